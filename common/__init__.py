@@ -1,0 +1,1 @@
+"""What every localmap service shares: message schemas, key expressions, Zenoh setup, settings."""

@@ -1,0 +1,94 @@
+"""Liveliness and status: what lets ``localmap status``, the viewer and the mapper see a service.
+
+Each service holds one :class:`Heartbeat`. It declares ``<prefix>/alive/<role>``, publishes a
+:class:`~common.messages.Status` once a second and logs a one-line summary every ``log_every``
+seconds, on its own thread so a busy service loop never delays it.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+
+from common.keys import Keys
+from common.messages import Status, encode_status
+
+Snapshot = Callable[[], tuple[str, dict[str, Any]]]
+
+
+class Heartbeat:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: Keys,
+        role: str,
+        snapshot: Snapshot,
+        summary: Callable[[str, dict[str, Any]], str],
+        *,
+        logger: logging.Logger,
+        period: float = 1.0,
+        log_every: float = 10.0,
+    ) -> None:
+        self._session = session
+        self._keys = keys
+        self._role = role
+        self._snapshot = snapshot
+        self._summary = summary
+        self._logger = logger
+        self._period = period
+        self._log_every = log_every
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._token: Any = None
+        self._pub: Any = None
+
+    def open(self) -> None:
+        self._token = self._session.liveliness().declare_token(self._keys.alive(self._role))
+        self._pub = self._session.declare_publisher(
+            self._keys.status(self._role), encoding=zenoh.Encoding(Status.ENCODING)
+        )
+        self._thread = threading.Thread(target=self._run, name=f"{self._role}-status", daemon=True)
+        self._thread.start()
+
+    def publish_now(self) -> None:
+        state, fields = self._snapshot()
+        if self._pub is not None:
+            msg = Status(role=self._role, stamp_ns=time.time_ns(), state=state, fields=fields)
+            self._pub.put(encode_status(msg))
+
+    def _run(self) -> None:
+        last_log = time.monotonic()
+        while not self._stop.wait(self._period):
+            try:
+                self.publish_now()
+                now = time.monotonic()
+                if now - last_log >= self._log_every:
+                    last_log = now
+                    state, fields = self._snapshot()
+                    self._logger.info("%s", self._summary(state, fields))
+            except Exception:  # never let status reporting take the service down
+                self._logger.exception("status publication failed")
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        for obj in (self._pub, self._token):
+            if obj is not None:
+                try:
+                    obj.undeclare()
+                except Exception:
+                    self._logger.debug("undeclare failed", exc_info=True)
+        self._pub = self._token = None
+
+    def __enter__(self) -> Heartbeat:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

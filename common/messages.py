@@ -1,0 +1,354 @@
+"""Wire messages (msgpack maps), declared once: each type has one encode/decode pair.
+
+A decoder never trusts its input: anything malformed raises :class:`MessageError` whose ``kind``
+names what was wrong, so a service can count rejections by kind. docs/wire-format.md describes the
+same schemas in language-neutral terms.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import msgpack
+import numpy as np
+import numpy.typing as npt
+
+MSGPACK = "application/msgpack"
+MAX_BEAMS = 65_536
+MAX_CELLS = 16_000_000
+
+
+class MessageError(ValueError):
+    """A payload that is not a valid message of the expected schema."""
+
+    def __init__(self, kind: str, detail: str) -> None:
+        super().__init__(f"{kind}: {detail}")
+        self.kind = kind
+        self.detail = detail
+
+
+def encoding(schema: str, version: int) -> str:
+    """The Zenoh encoding string for a message type, e.g. ``application/msgpack;localmap.Scan.v1``."""
+    return f"{MSGPACK};{schema}.v{version}"
+
+
+@dataclass(frozen=True, slots=True)
+class DeviceInfo:
+    """What the scanner reported about itself (VV)."""
+
+    model: str = ""
+    serial: str = ""
+    firmware: str = ""
+    protocol: str = ""
+
+
+@dataclass(frozen=True, slots=True, eq=False, kw_only=True)
+class Scan:
+    """One laser scan. ``ranges`` follow REP 117: +inf no echo, NaN invalid."""
+
+    SCHEMA: ClassVar[str] = "localmap.Scan"
+    VERSION: ClassVar[int] = 1
+    ENCODING: ClassVar[str] = encoding(SCHEMA, VERSION)
+
+    seq: int
+    stamp_ns: int
+    device_stamp_ms: int = 0
+    frame_id: str = "laser"
+    angle_min: float
+    angle_max: float
+    angle_increment: float
+    time_increment: float = 0.0
+    scan_time: float = 0.0
+    range_min: float
+    range_max: float
+    ranges: npt.NDArray[np.float32]
+    angles: npt.NDArray[np.float32]
+    raw: npt.NDArray[np.uint16] = field(default_factory=lambda: np.zeros(0, np.uint16))
+    device: DeviceInfo = field(default_factory=DeviceInfo)
+
+
+@dataclass(frozen=True, slots=True)
+class CellValues:
+    """The four cell values of a grid (the original design's defaults)."""
+
+    free: int = 0
+    occupied: int = 100
+    unknown: int = 50
+    probably_free: int = 25
+
+
+@dataclass(frozen=True, slots=True, eq=False, kw_only=True)
+class Grid:
+    """A local occupancy grid, laid out exactly like ``nav_msgs/OccupancyGrid``."""
+
+    SCHEMA: ClassVar[str] = "localmap.Grid"
+    VERSION: ClassVar[int] = 1
+    ENCODING: ClassVar[str] = encoding(SCHEMA, VERSION)
+
+    seq: int
+    stamp_ns: int
+    frame_id: str
+    resolution: float
+    width: int
+    height: int
+    position: tuple[float, float, float]
+    orientation: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+    data: npt.NDArray[np.int8]
+    values: CellValues = field(default_factory=CellValues)
+    scan_seq: int
+    stale: bool = False
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Status:
+    """A service's health, published once a second on ``<prefix>/status/<role>``."""
+
+    SCHEMA: ClassVar[str] = "localmap.Status"
+    VERSION: ClassVar[int] = 1
+    ENCODING: ClassVar[str] = encoding(SCHEMA, VERSION)
+
+    role: str
+    stamp_ns: int
+    state: str
+    fields: dict[str, Any] = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------------------------------
+# Encoding
+
+
+def _header(schema: str, version: int) -> dict[str, Any]:
+    return {"schema": schema, "version": version}
+
+
+def encode_scan(scan: Scan) -> bytes:
+    d = scan.device
+    return _pack(
+        {
+            **_header(Scan.SCHEMA, Scan.VERSION),
+            "seq": scan.seq,
+            "stamp_ns": scan.stamp_ns,
+            "device_stamp_ms": scan.device_stamp_ms,
+            "frame_id": scan.frame_id,
+            "angle_min": float(scan.angle_min),
+            "angle_max": float(scan.angle_max),
+            "angle_increment": float(scan.angle_increment),
+            "time_increment": float(scan.time_increment),
+            "scan_time": float(scan.scan_time),
+            "range_min": float(scan.range_min),
+            "range_max": float(scan.range_max),
+            "ranges": np.ascontiguousarray(scan.ranges, "<f4").tobytes(),
+            "angles": np.ascontiguousarray(scan.angles, "<f4").tobytes(),
+            "raw": np.ascontiguousarray(scan.raw, "<u2").tobytes(),
+            "device": {
+                "model": d.model,
+                "serial": d.serial,
+                "firmware": d.firmware,
+                "protocol": d.protocol,
+            },
+        }
+    )
+
+
+def encode_grid(grid: Grid) -> bytes:
+    v = grid.values
+    return _pack(
+        {
+            **_header(Grid.SCHEMA, Grid.VERSION),
+            "seq": grid.seq,
+            "stamp_ns": grid.stamp_ns,
+            "frame_id": grid.frame_id,
+            "resolution": float(grid.resolution),
+            "width": grid.width,
+            "height": grid.height,
+            "origin": {
+                "position": [float(x) for x in grid.position],
+                "orientation": [float(x) for x in grid.orientation],
+            },
+            "data": np.ascontiguousarray(grid.data, np.int8).tobytes(),
+            "values": {
+                "free": v.free,
+                "occupied": v.occupied,
+                "unknown": v.unknown,
+                "probably_free": v.probably_free,
+            },
+            "scan_seq": grid.scan_seq,
+            "stale": grid.stale,
+        }
+    )
+
+
+def encode_status(status: Status) -> bytes:
+    return _pack(
+        {
+            **_header(Status.SCHEMA, Status.VERSION),
+            "role": status.role,
+            "stamp_ns": status.stamp_ns,
+            "state": status.state,
+            "fields": status.fields,
+        }
+    )
+
+
+def _pack(obj: dict[str, Any]) -> bytes:
+    out = msgpack.packb(obj, use_bin_type=True)
+    assert isinstance(out, bytes)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Decoding
+
+
+class _Fields:
+    """Typed access to a decoded map; every failure is a MessageError with a kind."""
+
+    def __init__(self, m: dict[Any, Any]) -> None:
+        self.m = m
+
+    def get(self, key: str, types: tuple[type, ...], default: Any = ...) -> Any:
+        if key not in self.m:
+            if default is ...:
+                raise MessageError("missing_field", f"no field {key!r}")
+            return default
+        value = self.m[key]
+        if isinstance(value, bool) and bool not in types:
+            raise MessageError("field_type", f"{key!r} is a bool")
+        if not isinstance(value, types):
+            names = "/".join(t.__name__ for t in types)
+            raise MessageError("field_type", f"{key!r} is {type(value).__name__}, not {names}")
+        return value
+
+    def int(self, key: str, default: Any = ...) -> int:
+        return int(self.get(key, (int,), default))
+
+    def float(self, key: str, default: Any = ...) -> float:
+        value = float(self.get(key, (int, float), default))
+        if math.isnan(value):
+            raise MessageError("field_value", f"{key!r} is NaN")
+        return value
+
+    def str(self, key: str, default: Any = ...) -> str:
+        return str(self.get(key, (str,), default))
+
+    def bin(self, key: str, default: Any = ...) -> bytes:
+        return bytes(self.get(key, (bytes,), default))
+
+    def map(self, key: str, default: Any = ...) -> _Fields:
+        return _Fields(self.get(key, (dict,), default))
+
+    def list(self, key: str, n: int) -> list[float]:
+        value = self.get(key, (list, tuple))
+        if len(value) != n or not all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) for x in value
+        ):
+            raise MessageError("field_type", f"{key!r} must be {n} numbers")
+        return [float(x) for x in value]
+
+
+def _unpack(payload: bytes | bytearray | memoryview, schema: str, version: int) -> _Fields:
+    try:
+        obj = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+    except Exception as e:  # msgpack raises several unrelated types for garbage
+        raise MessageError("not_msgpack", f"{type(e).__name__}: {e}") from None
+    if not isinstance(obj, dict):
+        raise MessageError("not_msgpack", f"top level is {type(obj).__name__}, not a map")
+    f = _Fields(obj)
+    got = obj.get("schema")
+    if got != schema:
+        raise MessageError("schema", f"schema {got!r}, expected {schema!r}")
+    ver = obj.get("version")
+    if ver != version or isinstance(ver, bool):
+        raise MessageError("version", f"version {ver!r} is not supported (want {version})")
+    return f
+
+
+def _array(buf: bytes, dtype: str, key: str) -> npt.NDArray[Any]:
+    size = np.dtype(dtype).itemsize
+    if len(buf) % size:
+        raise MessageError("array_size", f"{key!r} is {len(buf)} bytes, not a multiple of {size}")
+    return np.frombuffer(buf, dtype=dtype)
+
+
+def decode_scan(payload: bytes | bytearray | memoryview) -> Scan:
+    f = _unpack(payload, Scan.SCHEMA, Scan.VERSION)
+    ranges = _array(f.bin("ranges"), "<f4", "ranges")
+    angles = _array(f.bin("angles"), "<f4", "angles")
+    if ranges.size != angles.size:
+        raise MessageError("array_size", f"{ranges.size} ranges but {angles.size} angles")
+    if ranges.size > MAX_BEAMS:
+        raise MessageError("too_many_beams", f"{ranges.size} beams (limit {MAX_BEAMS})")
+    if not np.isfinite(angles).all():
+        raise MessageError("non_finite_angles", "angles hold NaN or infinity")
+    raw = _array(f.bin("raw", b""), "<u2", "raw")
+    if raw.size not in (0, ranges.size):
+        raise MessageError("array_size", f"{raw.size} raw values but {ranges.size} ranges")
+    dev = f.map("device", {})
+    range_min, range_max = f.float("range_min"), f.float("range_max")
+    return Scan(
+        seq=f.int("seq"),
+        stamp_ns=f.int("stamp_ns"),
+        device_stamp_ms=f.int("device_stamp_ms", 0),
+        frame_id=f.str("frame_id"),
+        angle_min=f.float("angle_min"),
+        angle_max=f.float("angle_max"),
+        angle_increment=f.float("angle_increment"),
+        time_increment=f.float("time_increment", 0.0),
+        scan_time=f.float("scan_time", 0.0),
+        range_min=range_min,
+        range_max=range_max,
+        ranges=ranges,
+        angles=angles,
+        raw=raw,
+        device=DeviceInfo(
+            model=dev.str("model", ""),
+            serial=dev.str("serial", ""),
+            firmware=dev.str("firmware", ""),
+            protocol=dev.str("protocol", ""),
+        ),
+    )
+
+
+def decode_grid(payload: bytes | bytearray | memoryview) -> Grid:
+    f = _unpack(payload, Grid.SCHEMA, Grid.VERSION)
+    width, height = f.int("width"), f.int("height")
+    if width <= 0 or height <= 0 or width * height > MAX_CELLS:
+        raise MessageError("field_value", f"grid size {width} x {height}")
+    data = _array(f.bin("data"), "i1", "data")
+    if data.size != width * height:
+        raise MessageError("array_size", f"{data.size} cells for {width} x {height}")
+    origin = f.map("origin")
+    vals = f.map("values")
+    pos = origin.list("position", 3)
+    ori = origin.list("orientation", 4)
+    return Grid(
+        seq=f.int("seq"),
+        stamp_ns=f.int("stamp_ns"),
+        frame_id=f.str("frame_id"),
+        resolution=f.float("resolution"),
+        width=width,
+        height=height,
+        position=(pos[0], pos[1], pos[2]),
+        orientation=(ori[0], ori[1], ori[2], ori[3]),
+        data=data,
+        values=CellValues(
+            free=vals.int("free"),
+            occupied=vals.int("occupied"),
+            unknown=vals.int("unknown"),
+            probably_free=vals.int("probably_free"),
+        ),
+        scan_seq=f.int("scan_seq"),
+        stale=bool(f.get("stale", (bool,))),
+    )
+
+
+def decode_status(payload: bytes | bytearray | memoryview) -> Status:
+    f = _unpack(payload, Status.SCHEMA, Status.VERSION)
+    return Status(
+        role=f.str("role"),
+        stamp_ns=f.int("stamp_ns"),
+        state=f.str("state"),
+        fields=dict(f.map("fields", {}).m),
+    )

@@ -1,0 +1,126 @@
+"""The Zenoh command-line flags every service takes, and the one function that turns them into a
+``zenoh.Config``. Flag names match zenoh-python's examples, so users already know them."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import zenoh
+
+MODES = ("peer", "client", "router")
+
+
+class ZenohConfigError(ValueError):
+    """The Zenoh flags or config file are not usable."""
+
+
+@dataclass(frozen=True, slots=True)
+class ZenohOptions:
+    mode: str | None = None
+    connect: Sequence[str] = ()
+    listen: Sequence[str] = ()
+    config: str | None = None
+    multicast_scouting: bool | None = None
+    cfg: Sequence[str] = field(default_factory=tuple)
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("Zenoh")
+    g.add_argument("-m", "--mode", choices=MODES, help="session mode (default: peer)")
+    g.add_argument(
+        "-e",
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable)",
+    )
+    g.add_argument(
+        "-l",
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)",
+    )
+    g.add_argument(
+        "-c", "--config", metavar="FILE", help="Zenoh JSON5 config file (default: $ZENOH_CONFIG)"
+    )
+    g.add_argument(
+        "--no-multicast-scouting",
+        dest="multicast_scouting",
+        action="store_false",
+        default=None,
+        help="do not look for peers and routers by UDP multicast",
+    )
+    g.add_argument(
+        "--cfg",
+        action="append",
+        default=[],
+        metavar="KEY:VALUE",
+        help="set any Zenoh config key to a JSON5 value, e.g. 'transport/link/tx/lease:2000'",
+    )
+
+
+def zenoh_options(ns: argparse.Namespace) -> ZenohOptions:
+    return ZenohOptions(
+        mode=ns.mode,
+        connect=tuple(ns.connect),
+        listen=tuple(ns.listen),
+        config=ns.config,
+        multicast_scouting=ns.multicast_scouting,
+        cfg=tuple(ns.cfg),
+    )
+
+
+def zenoh_config(opts: ZenohOptions, env: Mapping[str, str] = os.environ) -> zenoh.Config:
+    """Build the session config: the file first, then every flag on top of it."""
+    path = opts.config or env.get("ZENOH_CONFIG")
+    try:
+        conf = zenoh.Config.from_file(path) if path else zenoh.Config()
+    except Exception as e:
+        msg = f"Zenoh config {path}: {_one_line(e)}"
+        raise ZenohConfigError(msg) from None
+    items: list[tuple[str, str]] = []
+    if opts.mode:
+        items.append(("mode", json.dumps(opts.mode)))
+    for name, eps in (("connect", opts.connect), ("listen", opts.listen)):
+        for ep in eps:
+            if "/" not in ep:
+                msg = f"--{name} {ep!r}: an endpoint looks like tcp/127.0.0.1:7447"
+                raise ZenohConfigError(msg)
+        if eps:
+            items.append((f"{name}/endpoints", json.dumps(list(eps))))
+    if opts.multicast_scouting is not None:
+        items.append(("scouting/multicast/enabled", json.dumps(opts.multicast_scouting)))
+    for kv in opts.cfg:
+        key, sep, value = kv.partition(":")
+        if not sep or not key:
+            msg = f"--cfg {kv!r}: expected KEY:VALUE"
+            raise ZenohConfigError(msg)
+        items.append((key, value))
+    for key, value in items:
+        try:
+            conf.insert_json5(key, value)
+        except Exception as e:
+            msg = f"Zenoh config {key}={value}: {_one_line(e)}"
+            raise ZenohConfigError(msg) from None
+    return conf
+
+
+def open_session(opts: ZenohOptions) -> zenoh.Session:
+    conf = zenoh_config(opts)
+    try:
+        return zenoh.open(conf)
+    except Exception as e:
+        msg = f"cannot open Zenoh session: {_one_line(e)}"
+        raise ZenohConfigError(msg) from None
+
+
+def _one_line(e: BaseException) -> str:
+    text = str(e).strip().splitlines()
+    return text[0] if text else type(e).__name__

@@ -1,0 +1,50 @@
+"""The scanner's exceptions: one shallow tree rooted in builtins callers already catch.
+
+::
+
+    ScipError                          base of everything the scanner raises
+    ├── ProtocolError (ValueError)     the device sent bytes that are not valid SCIP 2.0
+    │   ├── ChecksumError              a line's check character does not match
+    │   └── FramingError               a reply has the wrong shape (lines, counts, echo)
+    ├── StatusError                    the device answered with an error status
+    ├── ScannerTimeout (TimeoutError)  no complete reply in time (partial line or stall)
+    └── ScannerDisconnected (ConnectionError)  the port went away (EIO, hang-up, node gone)
+
+Bad arguments from the caller stay plain ``ValueError``.
+"""
+
+from __future__ import annotations
+
+
+class ScipError(Exception):
+    """Base class of every error raised by the SCIP codec and the driver."""
+
+
+class ProtocolError(ScipError, ValueError):
+    """The device sent something that is not valid SCIP 2.0."""
+
+
+class ChecksumError(ProtocolError):
+    """A status, timestamp, data or info line failed its checksum."""
+
+
+class FramingError(ProtocolError):
+    """A reply does not have the shape its command calls for."""
+
+
+class StatusError(ScipError):
+    """The device refused a command; carries the device's code and what it means."""
+
+    def __init__(self, command: str, code: str, meaning: str) -> None:
+        super().__init__(f"{command}: status {code}: {meaning}")
+        self.command = command
+        self.code = code
+        self.meaning = meaning
+
+
+class ScannerTimeout(ScipError, TimeoutError):
+    """No complete reply arrived in time."""
+
+
+class ScannerDisconnected(ScipError, ConnectionError):
+    """The serial port is gone: unplugged, hung up, or its device node vanished."""

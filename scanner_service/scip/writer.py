@@ -1,0 +1,42 @@
+"""Device-side reply bytes, used by the emulator: the parser's inverse."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy.typing as npt
+
+from scanner_service.scip.encoding import encode_array, encode_int, with_checksum
+
+BLOCK = 64  # data characters per line
+
+
+def encode_status(echo: str, status: str) -> bytes:
+    return echo.encode("ascii") + b"\n" + with_checksum(status.encode("ascii")) + b"\n\n"
+
+
+def encode_info(echo: str, status: str, fields: Mapping[str, str]) -> bytes:
+    out = bytearray(echo.encode("ascii") + b"\n" + with_checksum(status.encode("ascii")) + b"\n")
+    for key, value in fields.items():
+        body = f"{key}:{value}".encode("latin-1")
+        out += body + b";" + with_checksum(body)[-1:] + b"\n"
+    out += b"\n"
+    return bytes(out)
+
+
+def encode_time(echo: str, status: str, timestamp_ms: int) -> bytes:
+    head = echo.encode("ascii") + b"\n" + with_checksum(status.encode("ascii")) + b"\n"
+    return head + with_checksum(encode_int(timestamp_ms & 0xFFFFFF, 4)) + b"\n\n"
+
+
+def encode_scan(
+    echo: str, status: str, timestamp_ms: int, values: npt.ArrayLike, width: int = 3
+) -> bytes:
+    """A scan reply: echo, status, timestamp, then the values cut into 64-char lines."""
+    data = encode_array(values, width)
+    out = bytearray(echo.encode("ascii") + b"\n" + with_checksum(status.encode("ascii")) + b"\n")
+    out += with_checksum(encode_int(timestamp_ms & 0xFFFFFF, 4)) + b"\n"
+    for i in range(0, len(data), BLOCK):
+        out += with_checksum(data[i : i + BLOCK]) + b"\n"
+    out += b"\n"
+    return bytes(out)
