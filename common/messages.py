@@ -30,7 +30,7 @@ class MessageError(ValueError):
 
 
 def encoding(schema: str, version: int) -> str:
-    """The Zenoh encoding string for a message type, e.g. ``application/msgpack;localmap.Scan.v1``."""
+    """The Zenoh encoding of a message type, e.g. ``application/msgpack;localmap.Scan.v1``."""
     return f"{MSGPACK};{schema}.v{version}"
 
 
@@ -221,25 +221,25 @@ class _Fields:
             raise MessageError("field_type", f"{key!r} is {type(value).__name__}, not {names}")
         return value
 
-    def int(self, key: str, default: Any = ...) -> int:
+    def get_int(self, key: str, default: Any = ...) -> int:
         return int(self.get(key, (int,), default))
 
-    def float(self, key: str, default: Any = ...) -> float:
+    def get_float(self, key: str, default: Any = ...) -> float:
         value = float(self.get(key, (int, float), default))
         if math.isnan(value):
             raise MessageError("field_value", f"{key!r} is NaN")
         return value
 
-    def str(self, key: str, default: Any = ...) -> str:
+    def get_str(self, key: str, default: Any = ...) -> str:
         return str(self.get(key, (str,), default))
 
-    def bin(self, key: str, default: Any = ...) -> bytes:
+    def get_bin(self, key: str, default: Any = ...) -> bytes:
         return bytes(self.get(key, (bytes,), default))
 
-    def map(self, key: str, default: Any = ...) -> _Fields:
+    def get_map(self, key: str, default: Any = ...) -> _Fields:
         return _Fields(self.get(key, (dict,), default))
 
-    def list(self, key: str, n: int) -> list[float]:
+    def get_list(self, key: str, n: int) -> list[float]:
         value = self.get(key, (list, tuple))
         if len(value) != n or not all(
             isinstance(x, (int, float)) and not isinstance(x, bool) for x in value
@@ -274,72 +274,72 @@ def _array(buf: bytes, dtype: str, key: str) -> npt.NDArray[Any]:
 
 def decode_scan(payload: bytes | bytearray | memoryview) -> Scan:
     f = _unpack(payload, Scan.SCHEMA, Scan.VERSION)
-    ranges = _array(f.bin("ranges"), "<f4", "ranges")
-    angles = _array(f.bin("angles"), "<f4", "angles")
+    ranges = _array(f.get_bin("ranges"), "<f4", "ranges")
+    angles = _array(f.get_bin("angles"), "<f4", "angles")
     if ranges.size != angles.size:
         raise MessageError("array_size", f"{ranges.size} ranges but {angles.size} angles")
     if ranges.size > MAX_BEAMS:
         raise MessageError("too_many_beams", f"{ranges.size} beams (limit {MAX_BEAMS})")
     if not np.isfinite(angles).all():
         raise MessageError("non_finite_angles", "angles hold NaN or infinity")
-    raw = _array(f.bin("raw", b""), "<u2", "raw")
+    raw = _array(f.get_bin("raw", b""), "<u2", "raw")
     if raw.size not in (0, ranges.size):
         raise MessageError("array_size", f"{raw.size} raw values but {ranges.size} ranges")
-    dev = f.map("device", {})
-    range_min, range_max = f.float("range_min"), f.float("range_max")
+    dev = f.get_map("device", {})
+    range_min, range_max = f.get_float("range_min"), f.get_float("range_max")
     return Scan(
-        seq=f.int("seq"),
-        stamp_ns=f.int("stamp_ns"),
-        device_stamp_ms=f.int("device_stamp_ms", 0),
-        frame_id=f.str("frame_id"),
-        angle_min=f.float("angle_min"),
-        angle_max=f.float("angle_max"),
-        angle_increment=f.float("angle_increment"),
-        time_increment=f.float("time_increment", 0.0),
-        scan_time=f.float("scan_time", 0.0),
+        seq=f.get_int("seq"),
+        stamp_ns=f.get_int("stamp_ns"),
+        device_stamp_ms=f.get_int("device_stamp_ms", 0),
+        frame_id=f.get_str("frame_id"),
+        angle_min=f.get_float("angle_min"),
+        angle_max=f.get_float("angle_max"),
+        angle_increment=f.get_float("angle_increment"),
+        time_increment=f.get_float("time_increment", 0.0),
+        scan_time=f.get_float("scan_time", 0.0),
         range_min=range_min,
         range_max=range_max,
         ranges=ranges,
         angles=angles,
         raw=raw,
         device=DeviceInfo(
-            model=dev.str("model", ""),
-            serial=dev.str("serial", ""),
-            firmware=dev.str("firmware", ""),
-            protocol=dev.str("protocol", ""),
+            model=dev.get_str("model", ""),
+            serial=dev.get_str("serial", ""),
+            firmware=dev.get_str("firmware", ""),
+            protocol=dev.get_str("protocol", ""),
         ),
     )
 
 
 def decode_grid(payload: bytes | bytearray | memoryview) -> Grid:
     f = _unpack(payload, Grid.SCHEMA, Grid.VERSION)
-    width, height = f.int("width"), f.int("height")
+    width, height = f.get_int("width"), f.get_int("height")
     if width <= 0 or height <= 0 or width * height > MAX_CELLS:
         raise MessageError("field_value", f"grid size {width} x {height}")
-    data = _array(f.bin("data"), "i1", "data")
+    data = _array(f.get_bin("data"), "i1", "data")
     if data.size != width * height:
         raise MessageError("array_size", f"{data.size} cells for {width} x {height}")
-    origin = f.map("origin")
-    vals = f.map("values")
-    pos = origin.list("position", 3)
-    ori = origin.list("orientation", 4)
+    origin = f.get_map("origin")
+    vals = f.get_map("values")
+    pos = origin.get_list("position", 3)
+    ori = origin.get_list("orientation", 4)
     return Grid(
-        seq=f.int("seq"),
-        stamp_ns=f.int("stamp_ns"),
-        frame_id=f.str("frame_id"),
-        resolution=f.float("resolution"),
+        seq=f.get_int("seq"),
+        stamp_ns=f.get_int("stamp_ns"),
+        frame_id=f.get_str("frame_id"),
+        resolution=f.get_float("resolution"),
         width=width,
         height=height,
         position=(pos[0], pos[1], pos[2]),
         orientation=(ori[0], ori[1], ori[2], ori[3]),
         data=data,
         values=CellValues(
-            free=vals.int("free"),
-            occupied=vals.int("occupied"),
-            unknown=vals.int("unknown"),
-            probably_free=vals.int("probably_free"),
+            free=vals.get_int("free"),
+            occupied=vals.get_int("occupied"),
+            unknown=vals.get_int("unknown"),
+            probably_free=vals.get_int("probably_free"),
         ),
-        scan_seq=f.int("scan_seq"),
+        scan_seq=f.get_int("scan_seq"),
         stale=bool(f.get("stale", (bool,))),
     )
 
@@ -347,8 +347,8 @@ def decode_grid(payload: bytes | bytearray | memoryview) -> Grid:
 def decode_status(payload: bytes | bytearray | memoryview) -> Status:
     f = _unpack(payload, Status.SCHEMA, Status.VERSION)
     return Status(
-        role=f.str("role"),
-        stamp_ns=f.int("stamp_ns"),
-        state=f.str("state"),
-        fields=dict(f.map("fields", {}).m),
+        role=f.get_str("role"),
+        stamp_ns=f.get_int("stamp_ns"),
+        state=f.get_str("state"),
+        fields=dict(f.get_map("fields", {}).m),
     )

@@ -51,13 +51,9 @@ def add_options(parser: argparse.ArgumentParser, options: Sequence[Option]) -> N
         flags = o.flags or ("--" + o.name.replace("_", "-"),)
         text = f"{o.help} (env {o.env}; default: {o.default})"
         if o.flag:
-            parser.add_argument(
-                *flags, dest=o.name, action="store_true", default=None, help=text
-            )
+            parser.add_argument(*flags, dest=o.name, action="store_true", default=None, help=text)
         else:
-            parser.add_argument(
-                *flags, dest=o.name, default=None, metavar=o.metavar, help=text
-            )
+            parser.add_argument(*flags, dest=o.name, default=None, metavar=o.metavar, help=text)
     parser.add_argument(
         "--settings",
         metavar="FILE",

@@ -1,0 +1,87 @@
+"""From a checked SCIP scan to the Scan v1 message: the one place device values become metres.
+
+Values below DMIN are URG error codes, never distances. By default every code means the beam did
+not come back (+inf, "no echo", as the original design treats them); ``no_echo_codes`` narrows
+that set and the other codes become NaN (invalid, REP 117). The raw values always travel too.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+import numpy.typing as npt
+
+from common.messages import DeviceInfo, Scan
+from scanner_service.geometry import Geometry
+from scanner_service.scip import ScanReply
+
+ALL_CODES = frozenset(range(20))
+
+
+def parse_codes(text: str) -> frozenset[int]:
+    """``"0,6"`` → {0, 6}; ``"all"`` → every code 0..19; ``"none"`` → no code."""
+    t = text.strip().lower()
+    if t == "all":
+        return ALL_CODES
+    if t in ("", "none"):
+        return frozenset()
+    try:
+        codes = frozenset(int(x) for x in t.split(","))
+    except ValueError:
+        msg = f"{text!r}: expected comma-separated error codes 0..19, 'all' or 'none'"
+        raise ValueError(msg) from None
+    bad = sorted(c for c in codes if not 0 <= c <= 19)
+    if bad:
+        msg = f"error codes {bad} are not 0..19"
+        raise ValueError(msg)
+    return codes
+
+
+def to_ranges(
+    raw: npt.NDArray[np.uint32], dmin: int, no_echo_codes: Iterable[int]
+) -> npt.NDArray[np.float32]:
+    ranges = raw.astype(np.float32) / np.float32(1000.0)
+    codes = raw < dmin
+    if codes.any():
+        no_echo = np.isin(raw, np.fromiter(no_echo_codes, dtype=np.uint32)) & codes
+        ranges[codes] = np.float32(np.nan)
+        ranges[no_echo] = np.float32(np.inf)
+    return ranges
+
+
+def build_scan(
+    reply: ScanReply,
+    *,
+    geometry: Geometry,
+    seq: int,
+    stamp_ns: int,
+    device_ms: int,
+    frame_id: str,
+    skip: int,
+    device: DeviceInfo,
+    no_echo_codes: Iterable[int] = ALL_CODES,
+) -> Scan:
+    g = geometry
+    values = reply.values
+    cluster = reply.cluster
+    angles = g.angles(reply.start_step, values.size, cluster)
+    # Step 0 is when the device clock was read; the first value is AMIN steps later.
+    first_beam_ns = stamp_ns + int(reply.start_step * g.step_time * 1e9)
+    return Scan(
+        seq=seq,
+        stamp_ns=first_beam_ns,
+        device_stamp_ms=device_ms,
+        frame_id=frame_id,
+        angle_min=float(angles[0]) if angles.size else 0.0,
+        angle_max=float(angles[-1]) if angles.size else 0.0,
+        angle_increment=cluster * 2.0 * np.pi / g.ares,
+        time_increment=cluster * g.step_time,
+        scan_time=g.scan_period * (skip + 1),
+        range_min=g.dmin / 1000.0,
+        range_max=g.dmax / 1000.0,
+        ranges=to_ranges(values, g.dmin, no_echo_codes),
+        angles=angles,
+        raw=np.minimum(values, 0xFFFF).astype(np.uint16),
+        device=device,
+    )

@@ -1,0 +1,212 @@
+"""The scanner service: the driver's scans, timestamped, on Zenoh. It never exits on a device
+fault: it counts the fault, logs it (rate-limited) and reconnects with backoff."""
+
+from __future__ import annotations
+
+import collections
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from common.health import Heartbeat
+from common.keys import Keys
+from common.messages import DeviceInfo, Scan, encode_scan
+from common.ratelimit import RateLimitedLog
+from scanner_service.driver import TimedScan, UrgDriver
+from scanner_service.errors import ScipError
+from scanner_service.scan import ALL_CODES, build_scan
+
+log = logging.getLogger("scanner_service")
+
+BACKOFF_START = 0.2
+BACKOFF_MAX = 2.0
+
+
+@dataclass(frozen=True, slots=True)
+class ScannerSettings:
+    port: str
+    prefix: str = "localmap"
+    frame_id: str = "laser"
+    no_echo_codes: frozenset[int] = ALL_CODES
+    cluster: int = 1
+    skip: int = 0
+    baudrate: int = 115200
+    status_every: float = 10.0
+
+
+class ScannerService:
+    def __init__(
+        self,
+        settings: ScannerSettings,
+        session: zenoh.Session,
+        driver_factory: Callable[..., UrgDriver] = UrgDriver,
+    ) -> None:
+        self.settings = settings
+        self.keys = Keys(settings.prefix)
+        self._session = session
+        self._driver = driver_factory(
+            settings.port, cluster=settings.cluster, skip=settings.skip, baudrate=settings.baudrate
+        )
+        self._rl = RateLimitedLog(log)
+        self._lock = threading.Lock()
+        self.state = "starting"
+        self.published = 0
+        self.reconnects = 0
+        self.last_error = ""
+        self._seq = -1
+        self._last_device_ms: int | None = None
+        self._times: collections.deque[float] = collections.deque(maxlen=50)
+        self._device = DeviceInfo()
+        self._pub: Any = None
+
+    # --- status --------------------------------------------------------------------------
+
+    def snapshot(self) -> tuple[str, dict[str, Any]]:
+        with self._lock:
+            d = self._driver.stats
+            return self.state, {
+                "port": self.settings.port,
+                "rate_hz": round(self._rate(), 2),
+                "scans": self.published,
+                "dropped": d.checksum_errors + d.framing_errors,
+                "checksum_errors": d.checksum_errors,
+                "framing_errors": d.framing_errors,
+                "timeouts": d.timeouts,
+                "stream_errors": d.stream_errors,
+                "stream_restarts": d.stream_restarts,
+                "stale_replies": d.stale_replies,
+                "reconnects": self.reconnects,
+                "last_error": self.last_error or d.last_error,
+                "device": {
+                    "model": self._device.model,
+                    "serial": self._device.serial,
+                    "firmware": self._device.firmware,
+                    "protocol": self._device.protocol,
+                },
+                "latency_s": round(self._driver.clock.latency_s, 4),
+            }
+
+    @staticmethod
+    def summary(state: str, f: dict[str, Any]) -> str:
+        return (
+            f"{state} | {f['rate_hz']:.1f} Hz | scans {f['scans']} | dropped {f['dropped']} "
+            f"| checksum {f['checksum_errors']} | timeouts {f['timeouts']} "
+            f"| reconnects {f['reconnects']}"
+        )
+
+    def _rate(self) -> float:
+        if len(self._times) < 2 or time.monotonic() - self._times[-1] > 2.0:
+            return 0.0
+        return (len(self._times) - 1) / (self._times[-1] - self._times[0])
+
+    # --- main loop -----------------------------------------------------------------------
+
+    def run(self, stop: threading.Event) -> None:
+        self._pub = self._session.declare_publisher(
+            self.keys.scan, encoding=zenoh.Encoding(Scan.ENCODING), express=True
+        )
+        heartbeat = Heartbeat(
+            self._session,
+            self.keys,
+            "scanner",
+            self.snapshot,
+            self.summary,
+            logger=log,
+            log_every=self.settings.status_every,
+        )
+        heartbeat.open()
+        log.info("scanner ready: publishing %s from %s", self.keys.scan, self.settings.port)
+        try:
+            self._loop(stop)
+        finally:
+            self._driver.close()
+            heartbeat.close()
+            self._pub.undeclare()
+
+    def _loop(self, stop: threading.Event) -> None:
+        backoff = BACKOFF_START
+        first = True
+        while not stop.is_set():
+            try:
+                self._set_state("starting")
+                self._driver.open()
+                self._on_connected()
+                backoff = BACKOFF_START
+                while not stop.is_set():
+                    self._publish(self._driver.read_scan())
+            except (ScipError, OSError) as e:
+                self._driver.close()
+                with self._lock:
+                    self.last_error = str(e)
+                    if not first or self.state == "streaming":
+                        self.reconnects += 1
+                first = False
+                waiting = "cannot open" in str(e)
+                self._set_state("waiting" if waiting else "reconnecting")
+                self._rl.log(
+                    "device",
+                    logging.WARNING,
+                    "waiting for the scanner: %s (retrying every %.1f-%.1f s)",
+                    e,
+                    BACKOFF_START,
+                    BACKOFF_MAX,
+                )
+                stop.wait(backoff)
+                backoff = min(BACKOFF_MAX, backoff * 2)
+
+    def _on_connected(self) -> None:
+        d = self._driver
+        model = d.geometry.model if d.geometry else ""
+        with self._lock:
+            self._device = DeviceInfo(
+                model=model or d.info.product,
+                serial=d.info.serial,
+                firmware=d.info.firmware,
+                protocol=d.info.protocol,
+            )
+            self._last_device_ms = None
+        d.start()
+        self._set_state("streaming")
+        self._rl.reset("device")
+        log.info(
+            "streaming from %s: %s, serial %s, firmware %s",
+            self.settings.port,
+            self._device.model,
+            self._device.serial,
+            self._device.firmware,
+        )
+
+    def _set_state(self, state: str) -> None:
+        with self._lock:
+            self.state = state
+
+    def _publish(self, ts: TimedScan) -> None:
+        g = self._driver.geometry
+        assert g is not None
+        # seq counts scan periods, so a gap tells a subscriber how many scans were lost.
+        period_ms = g.scan_period * 1000.0 * (self.settings.skip + 1)
+        step = 1
+        if self._last_device_ms is not None:
+            step = max(1, round((ts.device_ms - self._last_device_ms) / period_ms))
+        self._last_device_ms = ts.device_ms
+        self._seq += step
+        scan = build_scan(
+            ts.reply,
+            geometry=g,
+            seq=self._seq,
+            stamp_ns=ts.stamp_ns,
+            device_ms=ts.device_ms,
+            frame_id=self.settings.frame_id,
+            skip=self.settings.skip,
+            device=self._device,
+            no_echo_codes=self.settings.no_echo_codes,
+        )
+        self._pub.put(encode_scan(scan))
+        with self._lock:
+            self.published += 1
+            self._times.append(time.monotonic())

@@ -1,0 +1,80 @@
+"""Device clock: 24-bit unwrap, offset + drift estimation, strictly increasing stamps."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+from hypothesis import given
+from hypothesis import strategies as st
+
+from scanner_service.clock import WRAP, DeviceClock, Unwrapper
+
+
+def test_unwrap_across_the_24_bit_wrap() -> None:
+    u = Unwrapper()
+    raw = [WRAP - 150, WRAP - 50, 50, 150, 250]
+    assert [u(r) for r in raw] == [WRAP - 150, WRAP - 50, WRAP + 50, WRAP + 150, WRAP + 250]
+
+
+@given(st.integers(0, WRAP - 1), st.lists(st.integers(0, 5000), min_size=1, max_size=200))
+def test_unwrap_recovers_any_forward_sequence(start: int, steps: list[int]) -> None:
+    u = Unwrapper()
+    true = start
+    assert u(start) == start
+    for d in steps:
+        true += d
+        assert u(true % WRAP) == true
+
+
+def test_filter_tracks_offset_and_drift_through_jitter() -> None:
+    rng = np.random.default_rng(1)
+    base_ns = 1_700_000_000_000_000_000
+    drift = 50e-6  # the device clock runs 50 ppm slow
+    latency_ns = 75_000_000
+    clock = DeviceClock(default_latency_s=0.075)
+    errors = []
+    for k in range(600):
+        device_ms = 1000 + 100 * k
+        true_step0 = base_ns + int(device_ms * 1e6 * (1 + drift))
+        arrival = true_step0 + latency_ns + int(rng.exponential(2e6))  # USB / scheduler jitter
+        stamp = clock.observe(device_ms, arrival)
+        if k > 100:
+            errors.append(abs(stamp - true_step0))
+    # a single-sample estimate would carry the jitter (mean 2 ms); the filter removes most of it
+    assert np.median(errors) < 2_500_000
+    assert max(errors) < 6_000_000
+
+
+def test_tm_calibration_measures_latency() -> None:
+    base_ns = 1_700_000_000_000_000_000
+    clock = DeviceClock(default_latency_s=0.0)
+    for i, rtt in enumerate([3_000_000, 400_000, 2_000_000]):
+        device_ms = 10 + i
+        clock.calibrate(device_ms, base_ns + device_ms * 1_000_000, rtt)
+    for k in range(40):
+        device_ms = 100 + 100 * k
+        clock.observe(device_ms, base_ns + device_ms * 1_000_000 + 72_000_000)
+    assert abs(clock.latency_s - 0.072) < 0.002
+    stamp = clock.host_ns(5000)
+    assert abs(stamp - (base_ns + 5000 * 1_000_000)) < 2_000_000
+
+
+def test_stamps_strictly_increase_even_when_device_time_repeats_or_resets() -> None:
+    clock = DeviceClock()
+    t = 1_700_000_000_000_000_000
+    stamps = [clock.observe(100, t), clock.observe(100, t + 1), clock.observe(99, t + 2)]
+    clock.reset()  # RS after a reconnect restarts the device counter
+    stamps.append(clock.observe(0, t + 3))
+    assert all(b > a for a, b in itertools.pairwise(stamps))
+
+
+def test_clock_warp_restarts_the_fit() -> None:
+    clock = DeviceClock()
+    t = 1_700_000_000_000_000_000
+    for k in range(20):
+        clock.observe(100 * k, t + k * 100_000_000)
+    jump = 3_600 * 1_000_000_000  # the host clock was stepped by an hour (NTP)
+    for k in range(20, 30):
+        s = clock.observe(100 * k, t + jump + k * 100_000_000)
+    assert abs(s - (t + jump + 29 * 100_000_000)) < 10_000_000
