@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -57,6 +58,16 @@ class Geometry:
         return (step - self.afrt) * 2.0 * math.pi / self.ares
 
     def angles(self, start: int, count: int, cluster: int) -> npt.NDArray[np.float32]:
-        """Angles of ``count`` values starting at ``start`` (each cluster's first step)."""
-        steps = start + np.arange(count, dtype=np.float64) * max(1, cluster)
-        return ((steps - self.afrt) * (2.0 * math.pi / self.ares)).astype(np.float32)
+        """Angles of ``count`` values starting at ``start`` (each cluster's first step).
+
+        Cached and read-only: every scan of a stream has the same angles.
+        """
+        return _angles(self.afrt, self.ares, start, count, max(1, cluster))
+
+
+@functools.lru_cache(maxsize=16)
+def _angles(afrt: int, ares: int, start: int, count: int, cluster: int) -> npt.NDArray[np.float32]:
+    steps = start + np.arange(count, dtype=np.float64) * cluster
+    out = ((steps - afrt) * (2.0 * math.pi / ares)).astype(np.float32)
+    out.flags.writeable = False
+    return out

@@ -7,6 +7,7 @@ that set and the other codes become NaN (invalid, REP 117). The raw values alway
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable
 
 import numpy as np
@@ -41,13 +42,21 @@ def parse_codes(text: str) -> frozenset[int]:
 def to_ranges(
     raw: npt.NDArray[np.uint32], dmin: int, no_echo_codes: Iterable[int]
 ) -> npt.NDArray[np.float32]:
-    ranges = raw.astype(np.float32) / np.float32(1000.0)
+    ranges = raw.astype(np.float32)
+    ranges *= np.float32(0.001)
     codes = raw < dmin
     if codes.any():
-        no_echo = np.isin(raw, np.fromiter(no_echo_codes, dtype=np.uint32)) & codes
-        ranges[codes] = np.float32(np.nan)
-        ranges[no_echo] = np.float32(np.inf)
+        ranges[codes] = _code_table(dmin, frozenset(no_echo_codes))[raw[codes]]
     return ranges
+
+
+@functools.lru_cache(maxsize=8)
+def _code_table(dmin: int, no_echo_codes: frozenset[int]) -> npt.NDArray[np.float32]:
+    """What each error code becomes: +inf for no-echo codes, NaN for the rest."""
+    lut = np.full(dmin, np.nan, dtype=np.float32)
+    lut[[c for c in no_echo_codes if c < dmin]] = np.inf
+    lut.flags.writeable = False
+    return lut
 
 
 def build_scan(

@@ -60,14 +60,19 @@ def encode_int(value: int, width: int) -> bytes:
 
 def decode_array(data: bytes, width: int) -> npt.NDArray[np.uint32]:
     """Decode a run of ``width``-character values (already stripped of check characters)."""
-    if len(data) % width:
-        msg = f"{len(data)} data characters is not a whole number of {width}-char values"
+    return decode_chars(np.frombuffer(data, dtype=np.uint8), width)
+
+
+def decode_chars(chars: npt.NDArray[np.uint8], width: int) -> npt.NDArray[np.uint32]:
+    """:func:`decode_array` on a uint8 array, saving a copy on the hot path."""
+    if chars.size % width:
+        msg = f"{chars.size} data characters is not a whole number of {width}-char values"
         raise ProtocolError(msg)
-    raw = np.frombuffer(data, dtype=np.uint8)
-    if raw.size and (raw.min() < _LOW or raw.max() > _HIGH):
+    six8 = chars - np.uint8(_LOW)  # bytes below 0x30 wrap round to > 63
+    if six8.size and six8.max() > 0x3F:
         msg = "data block holds bytes outside the SCIP character range"
         raise ProtocolError(msg)
-    six = (raw - _LOW).astype(np.uint32).reshape(-1, width)
+    six = six8.reshape(-1, width).astype(np.uint32)
     out = six[:, 0].copy()
     for i in range(1, width):
         out <<= 6

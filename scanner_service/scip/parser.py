@@ -9,9 +9,10 @@ from __future__ import annotations
 import re
 
 import numpy as np
+import numpy.typing as npt
 
-from scanner_service.errors import FramingError, ProtocolError
-from scanner_service.scip.encoding import decode_array, decode_int, verify
+from scanner_service.errors import ChecksumError, FramingError, ProtocolError
+from scanner_service.scip.encoding import decode_chars, decode_int, verify
 from scanner_service.scip.replies import (
     InfoReply,
     Reply,
@@ -25,7 +26,6 @@ from scanner_service.scip.replies import (
 MAX_REPLY = 64 * 1024
 _ECHO = re.compile(rb"[\x20-\x7e]+")
 _SCAN_ECHO = re.compile(rb"(G[DS]|M[DSE])(\d{4})(\d{4})(\d{2})(\d)?(\d{2})?(;.*)?")
-_ECHO_IN_DATA = re.compile(rb"(G[DS]|M[DSE])\d{10}")
 _INFO = frozenset({"VV", "PP", "II"})
 _WIDTH = {"GD": 3, "GS": 2, "MD": 3, "MS": 2, "ME": 3}
 
@@ -120,6 +120,50 @@ def _parse_info(echo: str, payload: list[bytes]) -> dict[str, str]:
     return fields
 
 
+def _checked_data(echo: str, lines: bytes) -> npt.NDArray[np.uint8]:
+    """Check every data line's sum and return the data characters, sums and LFs removed.
+
+    Done with NumPy over the whole block: a 682-beam scan has 32 lines, and a per-line Python
+    loop would cost more than the decoding itself. Devices cut data into 64-character lines, so
+    the full lines are one (n, 66) view; anything else takes the general path.
+    """
+    arr = np.frombuffer(lines, dtype=np.uint8)
+    nfull = arr.size // 66
+    tail = lines[nfull * 66 :]
+    if nfull and (not tail or (len(tail) >= 3 and tail.find(b"\n") == len(tail) - 1)):
+        full = arr[: nfull * 66].reshape(nfull, 66)
+        if (full[:, 65] == 0x0A).all():
+            sums = (full[:, :64].sum(axis=1, dtype=np.int64) & 0x3F) + 0x30
+            if not np.array_equal(sums, full[:, 64]):
+                i = int(np.flatnonzero(sums != full[:, 64])[0])
+                msg = f"data checksum mismatch in line {i + 1}: {lines[i * 66 : i * 66 + 65]!r}"
+                raise ChecksumError(msg)
+            if not tail:
+                return full[:, :64].ravel()
+            body = verify(tail[:-1], "data")
+            return np.concatenate((full[:, :64].ravel(), np.frombuffer(body, dtype=np.uint8)))
+    ends = np.flatnonzero(arr == 0x0A)
+    starts = np.empty_like(ends)
+    starts[0] = 0
+    starts[1:] = ends[:-1] + 1
+    lengths = ends - starts
+    if lengths.min() < 2 or lengths.max() > 65:
+        msg = f"{echo}: data line of {int(lengths.max())} bytes (lost end of reply?)"
+        raise FramingError(msg)
+    csum = np.zeros(arr.size + 1, dtype=np.int64)
+    np.cumsum(arr, out=csum[1:])
+    sums = ((csum[ends - 1] - csum[starts]) & 0x3F) + 0x30
+    bad = np.flatnonzero(sums != arr[ends - 1])
+    if bad.size:
+        i = int(bad[0])
+        msg = f"data checksum mismatch in line {i + 1}: {lines[starts[i] : ends[i]][:70]!r}"
+        raise ChecksumError(msg)
+    keep = np.ones(arr.size, dtype=bool)
+    keep[ends] = False
+    keep[ends - 1] = False
+    return arr[keep]
+
+
 def _parse_scan(echo: str, status: str, m: re.Match[bytes], payload: list[bytes]) -> ScanReply:
     head = echo[:2]
     if (head[0] == "M") != (m.group(5) is not None and m.group(6) is not None):
@@ -129,13 +173,7 @@ def _parse_scan(echo: str, status: str, m: re.Match[bytes], payload: list[bytes]
         msg = f"{echo}: bad timestamp line {payload[0]!r}"
         raise FramingError(msg)
     stamp = decode_int(verify(payload[0], "timestamp"))
-    chunks = []
-    for line in payload[1:]:
-        if len(line) > 65 or _ECHO_IN_DATA.match(line):
-            msg = f"{echo}: data line of {len(line)} bytes (lost end of reply?)"
-            raise FramingError(msg)
-        chunks.append(verify(line, "data"))
-    data = b"".join(chunks)
+    data = _checked_data(echo, b"\n".join(payload[1:]) + b"\n")
     start, end, cluster = int(m.group(2)), int(m.group(3)), max(1, int(m.group(4)))
     if end < start:
         msg = f"{echo}: end step before start step"
@@ -143,10 +181,10 @@ def _parse_scan(echo: str, status: str, m: re.Match[bytes], payload: list[bytes]
     steps = -(-(end - start + 1) // cluster)
     per_step = 2 if head == "ME" else 1
     width = _WIDTH[head]
-    if len(data) != steps * per_step * width:
-        msg = f"{echo}: {len(data)} data characters, expected {steps * per_step * width}"
+    if data.size != steps * per_step * width:
+        msg = f"{echo}: {data.size} data characters, expected {steps * per_step * width}"
         raise FramingError(msg)
-    values = decode_array(data, width)
+    values = decode_chars(data, width)
     if head == "ME":
         return ScanReply(echo, status, stamp, np.ascontiguousarray(values[0::2]), values[1::2])
     return ScanReply(echo, status, stamp, values)

@@ -1,0 +1,122 @@
+"""Scanner benchmarks: decoding one 682-beam MD scan, against a per-character pure-Python
+decoder timed in the same run; optionally the scanner service's CPU and memory at 10 Hz.
+
+    python bench/bench_scip.py            # print the table
+    python bench/bench_scip.py --write    # also rewrite the Scanner section of docs/benchmarks.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.common import machine, median_us, write_section  # noqa: E402
+from common.messages import DeviceInfo, encode_scan  # noqa: E402
+from scanner_service.geometry import Geometry  # noqa: E402
+from scanner_service.scan import build_scan  # noqa: E402
+from scanner_service.scip import ReplyParser, ScanReply, encode_scan as encode_reply  # noqa: E402
+
+GEOMETRY = Geometry("URG-04LX-UG01", 20, 5600, 1024, 44, 725, 384, 600)
+
+
+def sample_reply() -> bytes:
+    rng = np.random.default_rng(0)
+    values = rng.integers(20, 5600, 682)
+    values[rng.random(682) < 0.15] = 0
+    return encode_reply("MD0044072501000", "99", 123_456, values)
+
+
+def naive_decode(data: bytes) -> list[float]:
+    """What a straightforward driver does: split lines, check sums, decode char by char."""
+    lines = data.split(b"\n")
+    body = b""
+    for line in lines[3:]:
+        if not line:
+            break
+        if (sum(line[:-1]) & 0x3F) + 0x30 != line[-1]:
+            raise ValueError("checksum")
+        body += line[:-1]
+    out = []
+    for i in range(0, len(body), 3):
+        v = 0
+        for c in body[i : i + 3]:
+            v = (v << 6) | (c - 0x30)
+        out.append(float("inf") if v < 20 else v / 1000.0)
+    return out
+
+
+def fast_decode(data: bytes) -> object:
+    p = ReplyParser()
+    p.feed(data)
+    r = p.next_reply()
+    assert isinstance(r, ScanReply)
+    return build_scan(
+        r,
+        geometry=GEOMETRY,
+        seq=1,
+        stamp_ns=0,
+        device_ms=0,
+        frame_id="laser",
+        skip=0,
+        device=DeviceInfo(),
+    )
+
+
+def parse_only(data: bytes) -> object:
+    p = ReplyParser()
+    p.feed(data)
+    return p.next_reply()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--write", action="store_true", help="rewrite docs/benchmarks.md")
+    args = ap.parse_args()
+    data = sample_reply()
+    scan = fast_decode(data)
+    naive = median_us(lambda: naive_decode(data), repeat=500)
+    parse = median_us(lambda: parse_only(data))
+    full = median_us(lambda: fast_decode(data))
+    enc = median_us(lambda: encode_scan(scan))  # type: ignore[arg-type]
+    rows = [
+        ("naive pure-Python decode (baseline)", naive, 1.0),
+        ("codec: frame + checksums + decode", parse, naive / parse),
+        ("codec + Scan v1 arrays (ranges, angles, raw)", full, naive / full),
+        ("Scan v1 msgpack encode", enc, None),
+    ]
+    lines = [
+        f"Machine: {machine()}.",
+        "",
+        f"One 682-beam MD reply ({len(data)} bytes), median of repeated runs:",
+        "",
+        "| step | median µs | vs baseline |",
+        "|---|---:|---:|",
+    ]
+    for name, us, x in rows:
+        lines.append(f"| {name} | {us:.1f} | {'' if x is None else f'{x:.1f}×'} |")
+    table = "\n".join(lines)
+    print(table)
+    if args.write:
+        write_section("Scanner", table + "\n\n" + _kept_service_part())
+
+
+def _kept_service_part() -> str:
+    """Keep the service CPU figures (written by bench_scanner_service.py) when rewriting."""
+    from bench.common import DOC
+
+    text = DOC.read_text()
+    marker = "### Scanner service at 10 Hz"
+    if marker not in text:
+        return ""
+    start = text.index(marker)
+    end = text.find("\n## ", start)
+    return text[start : end if end >= 0 else len(text)].strip()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,52 @@
+"""Shared benchmark helpers: medians of repeated timings, machine description, and writing a
+section of docs/benchmarks.md."""
+
+from __future__ import annotations
+
+import os
+import platform
+import re
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+DOC = Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md"
+
+
+def median_us(fn: Callable[[], object], *, repeat: int = 2000, warmup: int = 50) -> float:
+    for _ in range(warmup):
+        fn()
+    samples = []
+    for _ in range(repeat):
+        t0 = time.perf_counter_ns()
+        fn()
+        samples.append(time.perf_counter_ns() - t0)
+    return statistics.median(samples) / 1000.0
+
+
+def machine() -> str:
+    cpu = platform.processor() or "unknown CPU"
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+        m = re.search(r"model name\s*:\s*(.+)", text)
+        if m:
+            cpu = m.group(1).strip()
+    except OSError:
+        pass
+    return (
+        f"{os.cpu_count()} cores, {cpu}; Python {platform.python_version()}, "
+        f"NumPy {np.__version__}, {platform.system()} {platform.machine()}"
+    )
+
+
+def write_section(title: str, body: str) -> None:
+    """Replace the ``## title`` section of docs/benchmarks.md with ``body``."""
+    text = DOC.read_text()
+    head = f"## {title}\n"
+    start = text.index(head) + len(head)
+    nxt = text.find("\n## ", start)
+    end = len(text) if nxt < 0 else nxt + 1
+    DOC.write_text(text[:start] + "\n" + body.strip() + "\n\n" + text[end:].lstrip("\n"))
