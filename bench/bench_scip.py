@@ -15,11 +15,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.common import machine, median_us, write_section  # noqa: E402
-from common.messages import DeviceInfo, encode_scan  # noqa: E402
-from scanner_service.geometry import Geometry  # noqa: E402
-from scanner_service.scan import build_scan  # noqa: E402
-from scanner_service.scip import ReplyParser, ScanReply, encode_scan as encode_reply  # noqa: E402
+from bench.common import DOC, machine, median_us, write_section
+from common.messages import DeviceInfo, encode_scan
+from scanner_service.geometry import Geometry
+from scanner_service.scan import build_scan
+from scanner_service.scip import ReplyParser, ScanReply
+from scanner_service.scip import encode_scan as encode_reply
 
 GEOMETRY = Geometry("URG-04LX-UG01", 20, 5600, 1024, 44, 725, 384, 600)
 
@@ -107,8 +108,6 @@ def main() -> None:
 
 def _kept_service_part() -> str:
     """Keep the service CPU figures (written by bench_scanner_service.py) when rewriting."""
-    from bench.common import DOC
-
     text = DOC.read_text()
     marker = "### Scanner service at 10 Hz"
     if marker not in text:

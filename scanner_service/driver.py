@@ -277,8 +277,12 @@ class UrgDriver:
             raise FramingError(msg)
         return reply.fields
 
-    def _command(self, cmd: bytes, name: str, *, accept_any: bool = False) -> Reply:
-        """Send ``cmd`` and return its reply, skipping replies to other commands."""
+    def _command(self, cmd: bytes, name: str, *, accept_any: bool = False) -> Reply | None:
+        """Send ``cmd`` and return its reply, skipping replies to other commands.
+
+        With ``accept_any`` (the start-up resets), any status is fine and a device that does
+        not answer at all is fine too: the command was only a precaution.
+        """
         self._write(cmd)
         deadline = time.monotonic() + self._timeout(0.5)
         while True:
@@ -287,6 +291,11 @@ class UrgDriver:
             except ProtocolError:
                 if accept_any:
                     continue
+                raise
+            except ScannerTimeout:
+                if accept_any:
+                    log.debug("no answer to %s; carrying on", name)
+                    return None
                 raise
             if reply.echo.split(";", 1)[0] != name:
                 self.stats.stale_replies += 1

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import collections
 import logging
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -60,6 +61,7 @@ class ScannerService:
         self.last_error = ""
         self._seq = -1
         self._last_device_ms: int | None = None
+        self._deltas: collections.deque[int] = collections.deque(maxlen=32)
         self._times: collections.deque[float] = collections.deque(maxlen=50)
         self._device = DeviceInfo()
         self._pub: Any = None
@@ -156,8 +158,22 @@ class ScannerService:
                     BACKOFF_START,
                     BACKOFF_MAX,
                 )
-                stop.wait(backoff)
+                self._wait(stop, backoff)
                 backoff = min(BACKOFF_MAX, backoff * 2)
+
+    def _wait(self, stop: threading.Event, backoff: float) -> None:
+        """Wait out the backoff, but try at once when an absent device node reappears."""
+        port = self.settings.port
+        if "://" in port:
+            stop.wait(backoff)
+            return
+        was_there = os.path.exists(port)
+        deadline = time.monotonic() + backoff
+        while not stop.is_set() and (left := deadline - time.monotonic()) > 0:
+            if stop.wait(min(0.05, left)):
+                return
+            if not was_there and os.path.exists(port):
+                return
 
     def _on_connected(self) -> None:
         d = self._driver
@@ -170,6 +186,7 @@ class ScannerService:
                 protocol=d.info.protocol,
             )
             self._last_device_ms = None
+            self._deltas.clear()
         d.start()
         self._set_state("streaming")
         self._rl.reset("device")
@@ -188,11 +205,17 @@ class ScannerService:
     def _publish(self, ts: TimedScan) -> None:
         g = self._driver.geometry
         assert g is not None
-        # seq counts scan periods, so a gap tells a subscriber how many scans were lost.
-        period_ms = g.scan_period * 1000.0 * (self.settings.skip + 1)
+        # seq counts scan periods, so a gap tells a subscriber how many scans were lost. The
+        # period is the shortest recent spacing of device stamps (lost scans only lengthen
+        # it), starting from what PP says.
         step = 1
         if self._last_device_ms is not None:
-            step = max(1, round((ts.device_ms - self._last_device_ms) / period_ms))
+            delta = ts.device_ms - self._last_device_ms
+            if delta > 0:
+                self._deltas.append(delta)
+            nominal = g.scan_period * 1000.0 * (self.settings.skip + 1)
+            period_ms = min(min(self._deltas, default=nominal), nominal)
+            step = max(1, round(delta / period_ms)) if period_ms > 0 else 1
         self._last_device_ms = ts.device_ms
         self._seq += step
         scan = build_scan(

@@ -12,6 +12,7 @@ the spec sheet's noise, and error codes (< 20) where the real sensor gives no di
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from collections.abc import Iterable, Mapping, Sequence
@@ -45,9 +46,7 @@ CODE_UNMEASURABLE = 19  # steps outside AMIN..AMAX (behaviour of the real device
 class RangeSource(Protocol):
     """Anything that can produce one scan of raw device values (mm and error codes)."""
 
-    def measure(
-        self, t0: float, period: float, rng: np.random.Generator | None = None
-    ) -> IntArray:
+    def measure(self, t0: float, period: float, rng: np.random.Generator | None = None) -> IntArray:
         """Values for steps 0..768 of the scan whose step 0 is at time ``t0``."""
         ...
 
@@ -73,7 +72,7 @@ class Wall:
         pts = list(self.points)
         if self.closed and len(pts) > 2:
             pts.append(pts[0])
-        return list(zip(pts[:-1], pts[1:], strict=True))
+        return list(itertools.pairwise(pts))
 
 
 @dataclass(frozen=True, slots=True)
@@ -245,9 +244,7 @@ class World:
             cosi = np.where(closer, c, cosi)
         return Hit(best, dark, cosi)
 
-    def measure(
-        self, t0: float, period: float, rng: np.random.Generator | None = None
-    ) -> IntArray:
+    def measure(self, t0: float, period: float, rng: np.random.Generator | None = None) -> IntArray:
         """Raw device values for steps 0..768 of the scan starting at ``t0``.
 
         ``rng=None`` gives the exact geometry (no noise, no random dropouts); the deterministic
@@ -301,8 +298,7 @@ class World:
                 for b in self.boxes
             ],
             "circles": [
-                {"center": list(c.center), "radius": c.radius, "dark": c.dark}
-                for c in self.circles
+                {"center": list(c.center), "radius": c.radius, "dark": c.dark} for c in self.circles
             ],
             "movers": [
                 {

@@ -1,0 +1,130 @@
+"""``python -m scanner_service.emulator``: run the emulator on a pty until SIGINT/SIGTERM.
+
+Prints exactly one line, ``emulator ready: <slave path>[ link: <link>]``, once the pty is
+open, so scripts and tests can wait for it. Bad flags exit 2 with a one-line reason.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+from types import FrameType
+from typing import NoReturn
+
+from scanner_service.emulator.device import INITIAL_STATES, DeviceConfig
+from scanner_service.emulator.faults import Faults
+from scanner_service.emulator.server import Emulator
+from scanner_service.emulator.world import load_world
+
+PROG = "localmap-emulator"
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{PROG}: error: {message}\n")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog=PROG, description="Emulate a Hokuyo URG-04LX-UG01 (SCIP 2.0) on a pty.")
+    p.add_argument("--link", type=Path, metavar="PATH", help="keep this symlink at the pty")
+    p.add_argument("--world", type=Path, metavar="FILE", help="JSON world (default: built-in)")
+    p.add_argument("--replay", type=Path, metavar="BIN", help="serve this sensor-to-host file")
+    p.add_argument(
+        "--replay-host", type=Path, metavar="TXT", help="host-to-sensor lines for --replay"
+    )
+    p.add_argument(
+        "--period", type=float, default=0.1, metavar="S", help="scan period (default 0.1 s)"
+    )
+    p.add_argument(
+        "--clock-start", type=int, default=0, metavar="MS", help="ms counter at power-on"
+    )
+    p.add_argument(
+        "--corrupt-rate", type=float, default=0.0, metavar="P", help="chance a scan is corrupted"
+    )
+    p.add_argument(
+        "--qt-inflight",
+        type=float,
+        default=0.25,
+        metavar="P",
+        help="chance one more scan precedes a QT reply (default 0.25)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed for noise and faults")
+    p.add_argument("--no-noise", action="store_true", help="exact ranges, no random dropouts")
+    p.add_argument(
+        "--initial-state",
+        choices=INITIAL_STATES,
+        default="idle",
+        help="what a previous process left behind (default idle)",
+    )
+    p.add_argument(
+        "--log-level",
+        default="WARNING",
+        type=str.upper,
+        choices=["DEBUG", "INFO", "WARNING", "ERROR"],
+    )
+    return p
+
+
+def _build(args: argparse.Namespace) -> Emulator:
+    """The emulator the flags describe; ``ValueError`` with a one-line reason if they clash."""
+    if args.replay is not None:
+        if args.world is not None:
+            raise ValueError("--world and --replay cannot be combined")
+        try:
+            return Emulator.replay(args.replay, args.replay_host, link=args.link)
+        except OSError as e:
+            raise ValueError(f"cannot read replay file: {e.filename}: {e.strerror}") from None
+    if args.replay_host is not None:
+        raise ValueError("--replay-host needs --replay")
+    world = load_world(args.world) if args.world is not None else None
+    config = DeviceConfig(
+        world=world,
+        period=args.period,
+        clock_start=args.clock_start,
+        initial_state=args.initial_state,
+        seed=args.seed,
+        noise=not args.no_noise,
+        qt_inflight=args.qt_inflight,
+    )
+    faults = Faults(corrupt_rate=args.corrupt_rate, seed=args.seed)
+    return Emulator(config, link=args.link, faults=faults)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(
+        level=args.log_level, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s"
+    )
+    try:
+        emulator = _build(args)
+    except ValueError as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+
+    def _on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, _on_signal)
+    signal.signal(signal.SIGTERM, _on_signal)
+    try:
+        emulator.start()
+    except OSError as e:
+        print(f"{PROG}: error: cannot start: {e}", file=sys.stderr)
+        return 1
+    try:
+        link = f" link: {emulator.link}" if emulator.link is not None else ""
+        print(f"emulator ready: {emulator.path}{link}", flush=True)
+        stop.wait()
+    finally:
+        emulator.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

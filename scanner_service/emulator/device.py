@@ -1,0 +1,630 @@
+"""The emulated URG-04LX-UG01, sans-I/O: host bytes in, device bytes out, time passed in.
+
+Nothing here reads a clock or a file descriptor, so the same object runs under the pty
+server, in unit tests with a hand-driven clock, and in the fuzzer. All reply bytes come from
+the codec's writer (:mod:`scanner_service.scip.writer`); the device only decides *what* to say
+and *when* (scip.md §9 is the behaviour checklist).
+
+Timing model: the motor spins from power-on, so scan ``k`` covers
+``[t0 + k·period, t0 + (k+1)·period)`` and its timestamp is the 24-bit ms counter at its
+start (step 0). A scan is sent when it completes. GD/GS wait for the scan in progress; MD/MS
+stream from the first scan that starts after the command (the laser has to come on first).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal, Protocol, get_args
+
+import numpy as np
+
+from scanner_service.emulator.faults import Faults, Stats
+from scanner_service.emulator.world import (
+    AFRT,
+    AMAX,
+    AMIN,
+    ARES,
+    DMAX_MM,
+    DMIN_MM,
+    STEPS,
+    IntArray,
+    RangeSource,
+    default_world,
+    merge_clusters,
+)
+from scanner_service.scip.writer import encode_info, encode_scan, encode_status, encode_time
+
+InitialState = Literal["idle", "streaming", "time_adjust", "scip1"]
+INITIAL_STATES: tuple[str, ...] = get_args(InitialState)
+
+COUNTER_MASK = 0xFFFFFF  # the device's 24-bit millisecond counter
+LAST_STEP = STEPS - 1  # 768, at +135°
+MODEL = "URG-04LX-UG01(Simple-URG)(Hokuyo Automatic Co.,Ltd.)"
+VERSION = {
+    "VEND": "Hokuyo Automatic Co.,Ltd.",
+    "PROD": "SOKUIKI Sensor URG-04LX-UG01(Simple-URG)",
+    "FIRM": "3.4.03(17/Dec./2012)",
+    "PROT": "SCIP 2.0",
+}
+PARAMETERS = {
+    "MODL": MODEL,
+    "DMIN": str(DMIN_MM),
+    "DMAX": str(DMAX_MM),
+    "ARES": str(ARES),
+    "AMIN": str(AMIN),
+    "AMAX": str(AMAX),
+    "AFRT": str(AFRT),
+    "SCAN": "600",
+}
+BIT_RATES = frozenset({19200, 38400, 57600, 115200, 250000, 500000, 750000})
+DEFAULT_BIT_RATE = 19200
+UNSUPPORTED = frozenset({"ME", "HD", "ND"})  # intensity / multi-echo: not on this model
+_TAG = re.compile(r"[A-Za-z0-9 ._+@]*")
+_EPS = 1e-9
+
+
+class LineSplitter:
+    """Cuts host bytes into command lines at LF, CR or CR LF (the host may use any)."""
+
+    MAX_LINE = 1024  # a runaway line is cut, as a small device buffer would
+
+    def __init__(self) -> None:
+        self._buf = bytearray()
+
+    def feed(self, data: bytes) -> list[bytes]:
+        """Complete lines in ``data`` (without terminators); keeps the rest for later.
+
+        CR and LF both end a line and empty lines are dropped, so CR LF is one terminator."""
+        lines: list[bytes] = []
+        for b in data:
+            if b in (0x0A, 0x0D):
+                if self._buf:
+                    lines.append(bytes(self._buf))
+                self._buf.clear()
+            elif len(self._buf) < self.MAX_LINE:
+                self._buf.append(b)
+        return lines
+
+
+class Device(Protocol):
+    """What the pty server drives: :class:`ScipDevice` and :class:`ReplayDevice`."""
+
+    def receive(self, data: bytes, now: float) -> bytes:
+        """Feed host bytes that arrived at ``now``; return the device bytes due by then."""
+        ...
+
+    def poll(self, now: float) -> bytes:
+        """Device bytes due by ``now`` with no new input (stream scans, delayed replies)."""
+        ...
+
+    def next_deadline(self) -> float | None:
+        """When :meth:`poll` next has something to say; None when only input can wake it."""
+        ...
+
+
+@dataclass(frozen=True, slots=True)
+class DeviceConfig:
+    """How the emulated device behaves. All fields are plain values, so tests can build one.
+
+    ``world`` is anything with a ``measure()`` (:class:`~.world.RangeSource`; default
+    :func:`~.world.default_world`). ``period`` is the scan period in seconds (0.1 on the real
+    device; shorter for fast tests: the ms counter still advances in real milliseconds).
+    ``clock_start`` is the counter value at power-on (and never again: RS zeroes it).
+    ``initial_state`` picks what a previous process left behind: ``"streaming"`` runs
+    ``stale_command`` from power-on; ``"time_adjust"`` is inside TM0; ``"scip1"`` boots in
+    SCIP 1.1 like a classic URG-04LX. ``qt_inflight`` is the chance that a QT stopping a stream
+    is preceded by one more scan. ``noise=False`` gives exact geometry.
+    """
+
+    world: RangeSource | None = None
+    period: float = 0.1
+    clock_start: int = 0
+    initial_state: InitialState = "idle"
+    seed: int | None = 0
+    noise: bool = True
+    qt_inflight: float = 0.25
+    serial: str = "H1000001"
+    stale_command: str = "MD0044072501000"
+
+    def __post_init__(self) -> None:
+        if not self.period > 0:
+            raise ValueError(f"scan period {self.period} s must be positive")
+        if not 0 <= self.clock_start <= COUNTER_MASK:
+            raise ValueError(f"clock start {self.clock_start} is not a 24-bit value")
+        if self.initial_state not in INITIAL_STATES:
+            raise ValueError(f"initial state {self.initial_state!r} is not one of {INITIAL_STATES}")
+        if not 0.0 <= self.qt_inflight <= 1.0:
+            raise ValueError(f"qt_inflight {self.qt_inflight} is not a probability")
+        body = self.stale_command.split(";", 1)[0]
+        req = _parse_request(body[:2], body[2:], 13) if body[:2] in ("MD", "MS") else "0E"
+        if isinstance(req, str):
+            raise ValueError(f"stale command {self.stale_command!r} is not a valid MD/MS")
+
+
+@dataclass(frozen=True, slots=True)
+class _Request:
+    """Parsed GD/GS/MD/MS parameters."""
+
+    head: str
+    start: int
+    end: int
+    cluster: int
+    interval: int = 0
+    scans: int = 0
+
+    @property
+    def width(self) -> int:
+        return 2 if self.head[1] == "S" else 3
+
+
+@dataclass(slots=True)
+class _Stream:
+    req: _Request
+    params: str  # start, end, cluster and interval as sent (11 characters)
+    tag: str  # ";tag" as sent, or ""
+    remaining: int
+    next_scan: int
+
+    def echo(self) -> str:
+        """The echo of each scan: the request with the REMAINING count (00 stays 00)."""
+        return f"{self.req.head}{self.params}{self.remaining:02d}{self.tag}"
+
+
+@dataclass(frozen=True, slots=True)
+class _PendingScan:
+    req: _Request
+    echo: str
+    scan: int
+
+
+class ScipDevice:
+    """A URG-04LX-UG01 speaking SCIP 2.0. See the module docstring for the timing model.
+
+    ``now`` is the power-on time on whatever clock the caller passes to :meth:`receive` and
+    :meth:`poll` (the pty server uses ``time.monotonic()``; tests start at 0).
+    """
+
+    def __init__(
+        self,
+        config: DeviceConfig | None = None,
+        *,
+        now: float = 0.0,
+        faults: Faults | None = None,
+        stats: Stats | None = None,
+    ) -> None:
+        self.config = cfg = config or DeviceConfig()
+        self.faults = faults if faults is not None else Faults()
+        self.stats = stats if stats is not None else Stats()
+        self._world: RangeSource = cfg.world if cfg.world is not None else default_world()
+        noise_seed, behaviour_seed = np.random.SeedSequence(cfg.seed).spawn(2)
+        self._noise = np.random.default_rng(noise_seed) if cfg.noise else None
+        self._rng = np.random.default_rng(behaviour_seed)
+        self._t0 = now
+        self._period = cfg.period
+        self._clock_epoch = now
+        self._clock_base = cfg.clock_start
+        self._splitter = LineSplitter()
+        self._lines: deque[bytes] = deque()
+        self._out = bytearray()
+        self._held = bytearray()
+        self._frozen_until: float | None = None
+        self._merge_next = False  # the previous reply lost its final LF
+        self._laser = False
+        self._tm = cfg.initial_state == "time_adjust"
+        self._scip1 = cfg.initial_state == "scip1"
+        self._wedged = False
+        self._stream: _Stream | None = None
+        self._pending: _PendingScan | None = None
+        self._bit_rate = DEFAULT_BIT_RATE
+        self._motor = 0
+        self._hs = 0
+        self._cache: tuple[int, IntArray] | None = None
+        if cfg.initial_state == "streaming":
+            body, sep, tag = cfg.stale_command.partition(";")
+            req = _parse_request(body[:2], body[2:], 13)
+            assert isinstance(req, _Request)  # checked by DeviceConfig
+            self._stream = _Stream(req, body[2:13], sep + tag, req.scans, 0)
+            self._laser = True
+        self._handlers: dict[str, Callable[[str, str, float], None]] = {
+            "VV": self._vv,
+            "PP": self._pp,
+            "II": self._ii,
+            "BM": self._bm,
+            "QT": self._qt,
+            "RS": self._rs,
+            "TM": self._tm_cmd,
+            "SS": self._ss,
+            "CR": self._cr,
+            "HS": self._hs_cmd,
+            "GD": self._gd,
+            "GS": self._gd,
+            "MD": self._md,
+            "MS": self._md,
+        }
+
+    # --- the sans-I/O surface ---
+
+    def receive(self, data: bytes, now: float) -> bytes:
+        self._advance(now)
+        self._lines.extend(self._splitter.feed(data))
+        self._drain(now)
+        return self._take()
+
+    def poll(self, now: float) -> bytes:
+        self._advance(now)
+        return self._take()
+
+    def next_deadline(self) -> float | None:
+        if self._frozen_until is not None:
+            return self._frozen_until
+        k = self._next_due()
+        return None if k is None else self._scan_start(k + 1)
+
+    # --- state, for tests and logs ---
+
+    @property
+    def laser_on(self) -> bool:
+        return self._laser
+
+    @property
+    def streaming(self) -> bool:
+        return self._stream is not None
+
+    @property
+    def time_adjust(self) -> bool:
+        return self._tm
+
+    @property
+    def wedged(self) -> bool:
+        return self._wedged
+
+    def counter(self, now: float) -> int:
+        """The 24-bit ms counter at ``now``."""
+        ms = self._clock_base + math.floor((now - self._clock_epoch) * 1000 + 1e-6)
+        return ms & COUNTER_MASK
+
+    # --- time ---
+
+    def _scan_start(self, k: int) -> float:
+        return self._t0 + k * self._period
+
+    def _scan_at(self, t: float) -> int:
+        """Index of the scan in progress at ``t``."""
+        return math.floor((t - self._t0) / self._period + _EPS)
+
+    def _next_due(self) -> int | None:
+        ks = [x.next_scan for x in (self._stream,) if x is not None]
+        ks += [x.scan for x in (self._pending,) if x is not None]
+        return min(ks) if ks else None
+
+    def _advance(self, now: float) -> None:
+        """Run every event due by ``now`` in time order: scans completing, a stall ending."""
+        while True:
+            if self._frozen_until is not None:
+                if now + _EPS < self._frozen_until:
+                    return
+                t = self._frozen_until
+                self._frozen_until = None
+                self._out += self._held
+                self._held.clear()
+                k = self._scan_at(t)  # scans due while frozen were never sent
+                if self._stream is not None:
+                    self._stream.next_scan = max(self._stream.next_scan, k)
+                if self._pending is not None and self._pending.scan < k:
+                    p = self._pending
+                    self._pending = _PendingScan(p.req, p.echo, k)
+                self._drain(t)
+                continue
+            k_due = self._next_due()
+            if k_due is None:
+                return
+            t = self._scan_start(k_due + 1)
+            if t > now + _EPS:
+                return
+            if self._stream is not None and self._stream.next_scan == k_due:
+                self._stream_scan(k_due, t)
+            if self._pending is not None and self._pending.scan == k_due:
+                p, self._pending = self._pending, None
+                self._scan_reply(p.echo, "00", p.req, k_due, t)
+            self._drain(t)
+
+    # --- input ---
+
+    def _drain(self, t: float) -> None:
+        """Handle queued command lines, in order, until one has to wait (GD) or a stall."""
+        while self._lines and self._frozen_until is None and self._pending is None:
+            line = self._lines.popleft()
+            if self._wedged:
+                continue
+            with self.stats.update() as c:
+                c.commands += 1
+            self._command(line, t)
+
+    def _command(self, line: bytes, t: float) -> None:
+        text = line.decode("latin-1")
+        echo = "".join(ch if " " <= ch <= "~" else "?" for ch in text)
+        if self._scip1:
+            self._scip1_command(echo, t)
+            return
+        body, sep, tag = echo.partition(";")
+        if sep and len(tag) > 16:
+            self._status(echo, "0G", t)
+            return
+        if sep and (not _TAG.fullmatch(tag) or text.partition(";")[2] != tag):
+            self._status(echo, "0H", t)
+            return
+        name, params = body[:2], body[2:]
+        if body == "SCIP2.0" or (self._tm and name != "TM"):
+            self._status(echo, "0E", t)  # already in SCIP 2.0 / refused in time-adjust mode
+            return
+        handler = self._handlers.get(name)
+        if handler is None:
+            self._status(echo, "0E", t)
+            if name in UNSUPPORTED and self.faults.wedge_on_unsupported:
+                self._wedged = True  # silent from now on, until power-cycled
+                self._stream = None
+            return
+        handler(params, echo, t)
+
+    def _scip1_command(self, echo: str, t: float) -> None:
+        # SCIP 1.1 replies carry a 1-character status and no checksum, so the 2.0 writer cannot
+        # build them. The exact bytes are unverified (scip.md §1).
+        if echo == "SCIP2.0":
+            self._emit(b"SCIP2.0\n0\n\n", t)
+            self._scip1 = False
+        else:
+            self._emit(echo.encode("ascii") + b"\nE\n\n", t)
+
+    # --- output ---
+
+    def _take(self) -> bytes:
+        out = bytes(self._out)
+        self._out.clear()
+        return out
+
+    def _emit(self, data: bytes, t: float) -> None:
+        self._merge_next = False
+        with self.stats.update() as c:
+            c.replies += 1
+        if self._frozen_until is not None:
+            self._held += data
+            return
+        stall = self.faults.take_stall()
+        if stall is None:
+            self._out += data
+            return
+        cut = max(1, len(data) // 2)
+        while cut < len(data) - 1 and data[cut - 1] == 0x0A:
+            cut += 1  # stop inside a line, not between two
+        self._out += data[:cut]
+        self._held += data[cut:]
+        self._frozen_until = t + stall
+        with self.stats.update() as c:
+            c.stalls += 1
+
+    def _status(self, echo: str, status: str, t: float) -> None:
+        self._emit(encode_status(echo, status), t)
+
+    def _values(self, k: int) -> IntArray:
+        if self._cache is None or self._cache[0] != k:
+            self._cache = (k, self._world.measure(self._scan_start(k), self._period, self._noise))
+        return self._cache[1]
+
+    def _scan_reply(self, echo: str, status: str, req: _Request, k: int, t: float) -> None:
+        """Send scan ``k``, or an injected hardware error in its place (which ends a stream)."""
+        error = self.faults.take_hardware_error() or ("50" if self.faults.laser_fault else None)
+        if error is not None:
+            with self.stats.update() as c:
+                c.errors_injected += 1
+            self._status(echo, error, t)
+            if req.head[0] == "M":
+                self._stream = None
+            self._laser = False
+            return
+        values = merge_clusters(self._values(k)[req.start : req.end + 1], req.cluster)
+        if req.width == 2:
+            values = np.where(values > 0xFFF, 0, values)  # unverified: too far for 2 chars
+        stamp = self.counter(self._scan_start(k))
+        data = encode_scan(echo, status, stamp, values, req.width)
+        clean = not self._merge_next
+        corrupt = self.faults.take_corrupt()
+        if corrupt:
+            data = self.faults.corrupt(data)
+        drop = self.faults.take_drop_terminator()
+        if drop:
+            data = data[:-1]
+        with self.stats.update() as c:
+            c.scans_sent += 1
+            c.clean_scans_sent += int(clean and not corrupt and not drop)
+            c.corrupted_scans += int(corrupt)
+            c.dropped_terminators += int(drop)
+            c.last_scan_timestamp = stamp
+        self._emit(data, t)
+        self._merge_next = drop
+
+    def _stream_scan(self, k: int, t: float) -> None:
+        st = self._stream
+        assert st is not None
+        limited = st.req.scans != 0
+        if limited:
+            st.remaining -= 1
+        st.next_scan = k + st.req.interval + 1
+        self._scan_reply(st.echo(), "99", st.req, k, t)
+        if limited and st.remaining == 0 and self._stream is st:
+            self._stream = None  # done: the laser goes off with it
+            self._laser = False
+
+    # --- commands ---
+
+    def _vv(self, params: str, echo: str, t: float) -> None:
+        if not self._arity(params, 0, echo, t):
+            self._emit(encode_info(echo, "00", {**VERSION, "SERI": self.config.serial}), t)
+
+    def _pp(self, params: str, echo: str, t: float) -> None:
+        if not self._arity(params, 0, echo, t):
+            self._emit(encode_info(echo, "00", PARAMETERS), t)
+
+    def _ii(self, params: str, echo: str, t: float) -> None:
+        if self._arity(params, 0, echo, t):
+            return
+        default = "<-Default setting by user"
+        fields = {
+            "MODL": MODEL,
+            "LASR": "ON" if self._laser else "OFF",
+            "SCSP": f"Initial(600[rpm]){default}" if self._motor == 0 else f"Level {self._motor}",
+            "MESM": "CLASSIC" if self._laser else "IDLE",
+            "SBPS": f"{self._bit_rate}[bps]" + (default if self._bit_rate == 19200 else ""),
+            "TIME": f"{self.counter(t):06X}",
+            "STAT": "Laser malfunction." if self.faults.laser_fault else "Sensor works well.",
+        }
+        self._emit(encode_info(echo, "00", fields), t)
+
+    def _bm(self, params: str, echo: str, t: float) -> None:
+        if self._arity(params, 0, echo, t):
+            return
+        if self.faults.laser_fault:
+            status = "01"
+        elif self._laser:
+            status = "02"
+        else:
+            self._laser, status = True, "00"
+        self._status(echo, status, t)
+
+    def _qt(self, params: str, echo: str, t: float) -> None:
+        if self._arity(params, 0, echo, t):
+            return
+        st = self._stream
+        if st is not None and (
+            self.faults.take_inflight() or self._rng.random() < self.config.qt_inflight
+        ):
+            with self.stats.update() as c:
+                c.inflight_scans += 1
+            self._stream_scan(min(st.next_scan, self._scan_at(t)), t)
+        self._stream = None
+        self._laser = False
+        self._status(echo, "00", t)
+
+    def _rs(self, params: str, echo: str, t: float) -> None:
+        if self._arity(params, 0, echo, t):
+            return
+        self._stream = None
+        self._laser = False
+        self._clock_epoch, self._clock_base = t, 0
+        self._bit_rate, self._motor, self._hs = DEFAULT_BIT_RATE, 0, 0
+        self._status(echo, "00", t)
+
+    def _tm_cmd(self, params: str, echo: str, t: float) -> None:
+        if self._arity(params, 1, echo, t):
+            return
+        if params == "0":
+            if self._tm:
+                status = "02"
+            else:
+                self._tm, self._laser, self._stream, status = True, False, None, "00"
+        elif params == "1":
+            if self._tm:
+                self._emit(encode_time(echo, "00", self.counter(t)), t)
+                return
+            status = "04"
+        elif params == "2":
+            if self._tm:
+                self._tm, status = False, "00"
+            else:
+                status = "03"
+        else:
+            status = "01"
+        self._status(echo, status, t)
+
+    def _ss(self, params: str, echo: str, t: float) -> None:
+        if self._arity(params, 6, echo, t):
+            return
+        if not _digits(params):
+            status = "01"
+        elif int(params) not in BIT_RATES:
+            status = "02"
+        elif int(params) == self._bit_rate:
+            status = "03"
+        else:
+            self._bit_rate, status = int(params), "00"  # accepted; no effect on USB
+        self._status(echo, status, t)
+
+    def _cr(self, params: str, echo: str, t: float) -> None:
+        if self._arity(params, 2, echo, t):
+            return
+        level = int(params) if _digits(params) else -1
+        if level < 0:
+            status = "01"
+        elif level == 99:
+            level = 0
+            status = "03" if self._motor == 0 else "00"
+        elif level > 10:
+            status = "02"
+        else:
+            status = "03" if level == self._motor else "00"
+        if status == "00":
+            self._motor = level  # recorded for II only: the scan period does not change
+        self._status(echo, status, t)
+
+    def _hs_cmd(self, params: str, echo: str, t: float) -> None:
+        if self._arity(params, 1, echo, t):
+            return
+        if params not in ("0", "1"):
+            status = "01"
+        elif int(params) == self._hs:
+            status = "02"
+        else:
+            self._hs, status = int(params), "00"
+        self._status(echo, status, t)
+
+    def _gd(self, params: str, echo: str, t: float) -> None:
+        req = _parse_request(echo[:2], params, 10)
+        if isinstance(req, str):
+            self._status(echo, req, t)
+        elif not self._laser:
+            self._status(echo, "10", t)
+        else:
+            self._pending = _PendingScan(req, echo, self._scan_at(t))
+
+    def _md(self, params: str, echo: str, t: float) -> None:
+        req = _parse_request(echo[:2], params, 13)
+        if isinstance(req, str):
+            self._status(echo, req, t)
+            return
+        tag = echo[2 + 13 :]  # ";tag" or ""
+        self._status(echo, "00", t)  # the ack carries the ORIGINAL count
+        self._laser = True
+        self._stream = _Stream(req, params[:11], tag, req.scans, self._scan_at(t) + 1)
+
+    def _arity(self, params: str, n: int, echo: str, t: float) -> bool:
+        """Reply 0C (too few) or 0F (too many parameter characters); True if it did."""
+        if len(params) == n:
+            return False
+        self._status(echo, "0C" if len(params) < n else "0F", t)
+        return True
+
+
+def _digits(s: str) -> bool:
+    return s.isascii() and s.isdigit()
+
+
+def _parse_request(head: str, params: str, n: int) -> _Request | str:
+    """GD/GS (``n`` = 10) or MD/MS (13) parameters, or the status code that refuses them."""
+    if len(params) != n:
+        return "0C" if len(params) < n else "0F"
+    fields = [params[0:4], params[4:8], params[8:10], params[10:11], params[11:13]]
+    for code, f in zip(("01", "02", "03", "06", "07"), fields, strict=True):
+        if f and not _digits(f):
+            return code
+    start, end = int(fields[0]), int(fields[1])
+    if end > LAST_STEP:
+        return "04"
+    if end < start:
+        return "05"
+    cluster = max(1, int(fields[2]))
+    if n == 10:
+        return _Request(head, start, end, cluster)
+    return _Request(head, start, end, cluster, int(fields[3]), int(fields[4]))

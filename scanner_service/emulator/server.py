@@ -1,0 +1,275 @@
+"""The emulator's I/O: a pseudo-terminal whose far end behaves like the scanner's ttyACM.
+
+The device side is sans-I/O (:mod:`.device`); this module only moves bytes. One background
+thread per "plug" polls the pty master and a wake-up pipe, feeds what the client wrote into
+the device and writes back what the device says, waking for the device's next deadline.
+
+The emulator keeps its own slave fd open so the master never sees EIO/HUP when a client
+closes the port (a real device does not vanish when the host closes it). ``unplug()`` closes
+both ends: the client then gets EOF/EIO like a yanked USB cable. ``replug()`` opens a fresh pty
+(a new /dev/pts/N) with a freshly powered-on device and moves the symlink to it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import logging
+import math
+import os
+import select
+import threading
+import time
+import tty
+from collections.abc import Callable
+from pathlib import Path
+from types import TracebackType
+
+from scanner_service.emulator.device import Device, DeviceConfig, ScipDevice
+from scanner_service.emulator.faults import Counters, Faults, Stats
+from scanner_service.emulator.replay import ReplayDevice
+
+log = logging.getLogger(__name__)
+
+DeviceFactory = Callable[[float], Device]
+"""Builds a freshly powered-on device; called with the power-on time (``time.monotonic()``)."""
+
+MAX_BACKLOG = 256 * 1024  # bytes held for a client that does not read; newer output is lost
+
+
+class _Plug:
+    """One pty pair, one device and the thread that serves them."""
+
+    def __init__(self, device: Device) -> None:
+        master, slave = os.openpty()
+        fds = [master, slave]
+        try:
+            tty.setraw(slave)
+            os.set_blocking(master, False)
+            self.path = os.ttyname(slave)
+            wake_r, wake_w = os.pipe()
+            fds += [wake_r, wake_w]
+            os.set_blocking(wake_r, False)
+            os.set_blocking(wake_w, False)
+        except BaseException:
+            for fd in fds:
+                os.close(fd)
+            raise
+        self._master, self._slave, self._wake_r, self._wake_w = master, slave, wake_r, wake_w
+        self.device = device
+        self._stopping = False
+        self._thread = threading.Thread(
+            target=self._run, name=f"scip-emulator {self.path}", daemon=True
+        )
+        self._thread.start()
+
+    def close(self) -> None:
+        """Stop the thread, then close every fd of this plug."""
+        self._stopping = True
+        with contextlib.suppress(BlockingIOError):
+            os.write(self._wake_w, b"x")
+        self._thread.join()
+        for fd in (self._master, self._slave, self._wake_r, self._wake_w):
+            os.close(fd)
+
+    def _run(self) -> None:
+        poller = select.poll()
+        poller.register(self._wake_r, select.POLLIN)
+        out = bytearray()
+        try:
+            while not self._stopping:
+                poller.register(self._master, select.POLLIN | (select.POLLOUT if out else 0))
+                deadline = self.device.next_deadline()
+                timeout = None
+                if deadline is not None:
+                    timeout = max(0, math.ceil((deadline - time.monotonic()) * 1000))
+                for fd, ev in poller.poll(timeout):
+                    if fd == self._wake_r:
+                        with contextlib.suppress(BlockingIOError):
+                            os.read(self._wake_r, 64)
+                    elif ev & select.POLLIN:
+                        data = self._read()
+                        if data:
+                            log.debug("%s <- %r", self.path, data)
+                            out += self.device.receive(data, time.monotonic())
+                    elif ev & (select.POLLERR | select.POLLNVAL):
+                        log.error("%s: pty master failed (poll events %#x)", self.path, ev)
+                        return
+                out += self.device.poll(time.monotonic())
+                if out:
+                    self._write(out)
+                if len(out) > MAX_BACKLOG:
+                    log.warning("%s: client is not reading; dropping %d bytes", self.path, len(out))
+                    out.clear()
+        except Exception:
+            log.exception("%s: emulator loop failed", self.path)
+
+    def _read(self) -> bytes:
+        try:
+            return os.read(self._master, 4096)
+        except BlockingIOError:
+            return b""
+        except OSError as e:
+            if e.errno != errno.EIO:
+                raise
+            return b""
+
+    def _write(self, out: bytearray) -> None:
+        try:
+            n = os.write(self._master, out)
+        except BlockingIOError:
+            return
+        log.debug("%s -> %d bytes", self.path, n)
+        del out[:n]
+
+
+class Emulator:
+    """A URG-04LX-UG01 on a pty. Cheap to construct; :meth:`start` opens the pty.
+
+    ``config`` shapes the device (period, clock start, initial state, world...); ``link`` is a
+    symlink kept pointing at the current pty, replaced atomically like udev's /dev/hokuyo.
+    ``faults`` arms faults from any thread; :attr:`stats` counts what was sent, across
+    replugs. ``factory`` replaces the device altogether (see :meth:`replay`).
+    """
+
+    def __init__(
+        self,
+        config: DeviceConfig | None = None,
+        *,
+        link: str | os.PathLike[str] | None = None,
+        faults: Faults | None = None,
+        factory: DeviceFactory | None = None,
+    ) -> None:
+        self.config = config or DeviceConfig()
+        self.link = Path(link) if link is not None else None
+        self.faults = faults if faults is not None else Faults()
+        self._stats = Stats()
+        self._factory = factory or self._scip_device
+        self._lock = threading.RLock()
+        self._plug: _Plug | None = None
+        self._started = False
+
+    @classmethod
+    def replay(
+        cls,
+        sensor_to_host: str | Path,
+        host_to_sensor: str | Path | None = None,
+        *,
+        link: str | os.PathLike[str] | None = None,
+    ) -> Emulator:
+        """An emulator serving a recorded transcript verbatim (a new copy on each replug)."""
+        replies = Path(sensor_to_host).read_bytes()
+        commands = Path(host_to_sensor).read_bytes() if host_to_sensor is not None else None
+        ReplayDevice(replies, commands)  # fail now, not in the I/O thread
+        return cls(link=link, factory=lambda now: ReplayDevice(replies, commands))
+
+    def _scip_device(self, now: float) -> Device:
+        return ScipDevice(self.config, now=now, faults=self.faults, stats=self._stats)
+
+    # --- lifecycle ---
+
+    def start(self) -> Emulator:
+        with self._lock:
+            if self._started:
+                raise RuntimeError("emulator already started")
+            self._plug_in()
+            self._started = True
+        return self
+
+    def stop(self) -> None:
+        """Close the pty and remove the symlink. Safe to call twice."""
+        with self._lock:
+            self._pull_out()
+            self._started = False
+
+    def unplug(self) -> None:
+        """Yank the cable: both pty ends close (the client sees EOF/EIO), the symlink goes."""
+        with self._lock:
+            self._require_started()
+            self._pull_out()
+
+    def replug(self) -> None:
+        """Plug in again: a new pty, a device fresh from power-on, the symlink moved to it."""
+        with self._lock:
+            self._require_started()
+            self._pull_out()
+            self._plug_in()
+
+    def __enter__(self) -> Emulator:
+        return self.start()
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop()
+
+    # --- what tests look at ---
+
+    @property
+    def path(self) -> str:
+        """The slave tty path (``/dev/pts/N``) of the current plug."""
+        plug = self._plug
+        if plug is None:
+            raise RuntimeError("emulator is not plugged in")
+        return plug.path
+
+    @property
+    def plugged(self) -> bool:
+        return self._plug is not None
+
+    @property
+    def device(self) -> Device | None:
+        """The current device (owned by the I/O thread: read its state, do not drive it)."""
+        plug = self._plug
+        return plug.device if plug is not None else None
+
+    @property
+    def stats(self) -> Counters:
+        return self._stats.snapshot()
+
+    def wait_for(self, predicate: Callable[[Counters], bool], timeout: float = 5.0) -> bool:
+        """Block until ``predicate(stats)`` holds; False on timeout."""
+        return self._stats.wait(predicate, timeout)
+
+    # --- internals ---
+
+    def _require_started(self) -> None:
+        if not self._started:
+            raise RuntimeError("emulator is not started")
+
+    def _plug_in(self) -> None:
+        plug = _Plug(self._factory(time.monotonic()))
+        try:
+            if self.link is not None:
+                self._point_link(plug.path)
+        except BaseException:
+            plug.close()
+            raise
+        self._plug = plug
+        log.info("emulator plugged in at %s%s", plug.path, f" ({self.link})" if self.link else "")
+
+    def _pull_out(self) -> None:
+        plug, self._plug = self._plug, None
+        if plug is None:
+            return
+        plug.close()
+        if self.link is not None:
+            with contextlib.suppress(OSError):
+                if os.readlink(self.link) == plug.path:
+                    os.unlink(self.link)
+        log.info("emulator unplugged from %s", plug.path)
+
+    def _point_link(self, target: str) -> None:
+        assert self.link is not None
+        tmp = self.link.with_name(f".{self.link.name}.{os.getpid()}.tmp")
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        os.symlink(target, tmp)
+        try:
+            os.replace(tmp, self.link)
+        except BaseException:
+            tmp.unlink()
+            raise

@@ -1,0 +1,254 @@
+"""The driver against the emulator on a real pty: clean streaming, every fault, leftover device
+state, unplug/replug through a symlink. Synchronised on emulator counters, never on sleeps."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.messages import DeviceInfo
+from scanner_service.driver import TimedScan, UrgDriver
+from scanner_service.emulator import DeviceConfig, Emulator, Faults
+from scanner_service.errors import ScannerDisconnected
+from scanner_service.scan import build_scan
+
+PERIOD = 0.02  # fast scans where the device's 100 ms does not matter
+
+
+class Pattern:
+    """A range source whose every scan is known: step i reads 20 + ((i + k·7) mod 5000) mm,
+    with error codes sprinkled at fixed steps, where k is the scan number."""
+
+    def __init__(self) -> None:
+        self.k = 0
+        self.lock = threading.Lock()
+
+    @staticmethod
+    def values(k: int) -> np.ndarray:
+        v = 20 + (np.arange(769) + 7 * k) % 5000
+        v[100:105] = 0
+        v[200] = 6
+        v[300] = 7
+        return v.astype(np.int64)
+
+    def measure(
+        self, t0: float, period: float, rng: np.random.Generator | None = None
+    ) -> np.ndarray:
+        with self.lock:
+            k, self.k = self.k, self.k + 1
+        return self.values(k)
+
+
+@pytest.fixture
+def emu(tmp_path: Path) -> Iterator[Emulator]:
+    e = Emulator(DeviceConfig(period=PERIOD, noise=False), link=tmp_path / "hokuyo")
+    e.start()
+    try:
+        yield e
+    finally:
+        e.stop()
+
+
+def _fds() -> int:
+    return len(os.listdir("/proc/self/fd"))
+
+
+def test_geometry_and_angles_come_from_pp(emu: Emulator) -> None:
+    with UrgDriver(str(emu.link)) as d:
+        g = d.geometry
+        assert g is not None
+        assert (g.amin, g.amax, g.afrt, g.ares, g.dmin, g.dmax, g.rpm) == (
+            44,
+            725,
+            384,
+            1024,
+            20,
+            5600,
+            600,
+        )
+        assert d.info.protocol == "SCIP 2.0"
+        ts = d.read_scan()
+        assert ts.reply.values.size == 682
+        scan = build_scan(
+            ts.reply,
+            geometry=g,
+            seq=0,
+            stamp_ns=ts.stamp_ns,
+            device_ms=ts.device_ms,
+            frame_id="laser",
+            skip=0,
+            device=DeviceInfo(),
+        )
+        assert scan.angles[0] == pytest.approx((44 - 384) * 2 * math.pi / 1024, abs=1e-6)
+        assert scan.angles[-1] == pytest.approx((725 - 384) * 2 * math.pi / 1024, abs=1e-6)
+        assert scan.angles[340] == pytest.approx(0.0, abs=1e-6)  # step 384 is straight ahead
+
+
+def test_streams_exact_device_values() -> None:
+    pattern = Pattern()
+    with Emulator(DeviceConfig(period=PERIOD, world=pattern, noise=False)) as e:
+        with UrgDriver(e.path) as d:
+            got = [d.read_scan() for _ in range(10)]
+    ks = [_which(s) for s in got]
+    assert ks == list(range(ks[0], ks[0] + 10))  # consecutive, none lost
+    for s, k in zip(got, ks, strict=True):
+        assert s.reply.values.tolist() == Pattern.values(k)[44:726].tolist()
+
+
+def _which(s: TimedScan) -> int:
+    """Recover the pattern's scan number from step 44's value."""
+    v0 = int(s.reply.values[0]) - 20
+    for k in range(0, 10_000):
+        if (44 + 7 * k) % 5000 == v0:
+            return k
+    raise AssertionError("not a pattern scan")
+
+
+def test_stamps_strictly_increase_and_track_host_time(emu: Emulator) -> None:
+    import time
+
+    with UrgDriver(emu.path) as d:
+        scans = [d.read_scan() for _ in range(30)]
+    stamps = [s.stamp_ns for s in scans]
+    assert all(b > a for a, b in itertools.pairwise(stamps))
+    # the device stamps step 0 and sends after the sweep: stamps precede arrival, but not by much
+    for s in scans[10:]:
+        assert 0 < s.arrival_ns - s.stamp_ns < 200_000_000
+    assert abs(time.time_ns() - stamps[-1]) < 1_000_000_000
+    gaps = np.diff([s.device_ms for s in scans])
+    assert (gaps > 0).all()
+
+
+def test_checksum_corruption_is_dropped_and_counted() -> None:
+    faults = Faults()
+    pattern = Pattern()
+    with Emulator(DeviceConfig(period=PERIOD, world=pattern, noise=False), faults=faults) as e:
+        with UrgDriver(e.path) as d:
+            first = d.read_scan()
+            faults.corrupt_next(3)
+            got = [d.read_scan() for _ in range(5)]
+            assert d.stats.checksum_errors == 3
+    ks = [_which(s) for s in got]
+    k0 = _which(first)
+    assert ks == [k0 + 4, k0 + 5, k0 + 6, k0 + 7, k0 + 8]  # the three corrupted ones are gone
+    assert e.stats.corrupted_scans == 3
+
+
+def test_random_corruption_publishes_only_clean_scans() -> None:
+    faults = Faults(corrupt_rate=0.2, seed=3)
+    with Emulator(DeviceConfig(period=PERIOD, noise=False), faults=faults) as e:
+        with UrgDriver(e.path) as d:
+            for _ in range(40):
+                d.read_scan()
+            faults.corrupt_rate = 0.0
+            sent_clean_before = e.stats.clean_scans_sent
+            stats = d.stats
+    assert stats.checksum_errors == e.stats.corrupted_scans
+    assert stats.checksum_errors > 0
+    assert stats.scans <= sent_clean_before
+
+
+def test_dropped_terminator_loses_two_scans_then_resyncs(emu: Emulator) -> None:
+    with UrgDriver(emu.path) as d:
+        d.read_scan()
+        emu.faults.drop_terminator_next(1)
+        before = d.stats.scans
+        for _ in range(5):
+            d.read_scan()
+        assert d.stats.framing_errors + d.stats.checksum_errors >= 1
+        assert d.stats.scans == before + 5
+
+
+def test_stall_times_out_and_restarts_the_stream(emu: Emulator) -> None:
+    with UrgDriver(emu.path) as d:
+        d.read_scan()
+        emu.faults.stall_next(0.5)
+        for _ in range(3):
+            d.read_scan()
+        assert d.stats.timeouts >= 1
+        assert d.stats.stream_restarts >= 1
+
+
+def test_hardware_error_in_stream_restarts_it(emu: Emulator) -> None:
+    with UrgDriver(emu.path) as d:
+        d.read_scan()
+        emu.faults.hardware_error_next("50")
+        for _ in range(3):
+            d.read_scan()
+        assert d.stats.stream_errors == 1
+        assert "50" in d.stats.last_error
+        assert d.stats.stream_restarts == 1
+
+
+@pytest.mark.parametrize("state", ["streaming", "time_adjust"])
+def test_start_up_survives_leftover_state(state: str) -> None:
+    cfg = DeviceConfig(period=PERIOD, initial_state=state, noise=False)  # type: ignore[arg-type]
+    with Emulator(cfg) as e, UrgDriver(e.path) as d:
+        assert d.geometry is not None
+        assert d.read_scan().reply.values.size == 682
+
+
+def test_counter_wrap_keeps_device_time_increasing() -> None:
+    cfg = DeviceConfig(period=PERIOD, clock_start=(1 << 24) - 300, noise=False)
+    with Emulator(cfg) as e, UrgDriver(e.path, calibration_samples=0) as d:
+        # RS zeroes the counter, so start the stream without resetting again
+        scans = [d.read_scan() for _ in range(5)]
+    ms = [s.device_ms for s in scans]
+    assert ms == sorted(ms)
+
+
+def test_unplug_raises_disconnected_and_replug_resumes(emu: Emulator) -> None:
+    d = UrgDriver(str(emu.link))
+    d.open()
+    try:
+        d.read_scan()
+        emu.unplug()
+        with pytest.raises(ScannerDisconnected):
+            for _ in range(50):
+                d.read_scan()
+    finally:
+        d.close()
+    with pytest.raises(ScannerDisconnected):
+        d.open()  # the link is gone while unplugged
+    emu.replug()
+    with d:
+        assert d.read_scan().reply.values.size == 682
+
+
+def test_close_stops_the_stream_and_leaks_nothing(emu: Emulator) -> None:
+    before = _fds()
+    for _ in range(3):
+        with UrgDriver(emu.path) as d:
+            d.read_scan()
+    assert _fds() == before
+    # QT reached the device: it is no longer streaming and the laser is off
+    dev = emu.device
+    assert dev is not None
+    assert emu.wait_for(lambda c: not dev.streaming and not dev.laser_on)
+
+
+def test_constructor_is_cheap_and_validates() -> None:
+    d = UrgDriver("/nonexistent/port")
+    assert not d.is_open
+    with pytest.raises(ScannerDisconnected):
+        d.open()
+    with pytest.raises(ValueError):
+        UrgDriver("x", cluster=100)
+    with pytest.raises(ValueError):
+        UrgDriver("x", skip=10)
+
+
+def test_cluster_and_skip() -> None:
+    with Emulator(DeviceConfig(period=PERIOD, noise=False)) as e:
+        with UrgDriver(e.path, cluster=3, skip=1) as d:
+            a, b = d.read_scan(), d.read_scan()
+    assert a.reply.values.size == math.ceil(682 / 3)
+    assert a.reply.cluster == 3
+    assert b.device_ms - a.device_ms >= 2 * PERIOD * 1000 * 0.9

@@ -1,0 +1,233 @@
+"""The scanner service as a user runs it: a subprocess on the emulator's pty, a Zenoh router,
+and a subscriber checking what arrives on localmap/scan."""
+
+from __future__ import annotations
+
+import math
+import queue
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from common.keys import Keys
+from common.messages import Scan, decode_scan, decode_status
+from scanner_service.emulator import DeviceConfig, Emulator, Faults
+from tests.conftest import Router, Service
+
+KEYS = Keys()
+
+
+class Inbox:
+    """Collects decoded samples from a key; ``get`` waits for the next one."""
+
+    def __init__(self, session: zenoh.Session, key: str, decode: object) -> None:
+        self.q: queue.Queue[object] = queue.Queue()
+        self.items: list[object] = []
+        self.lock = threading.Lock()
+
+        def cb(sample: zenoh.Sample) -> None:
+            item = decode(sample.payload.to_bytes())  # type: ignore[operator]
+            with self.lock:
+                self.items.append(item)
+            self.q.put(item)
+
+        self.sub = session.declare_subscriber(key, cb)
+
+    def get(self, timeout: float = 10.0) -> object:
+        return self.q.get(timeout=timeout)
+
+    def wait(self, pred: object, timeout: float = 15.0) -> object:
+        import time
+
+        deadline = time.monotonic() + timeout
+        while (left := deadline - time.monotonic()) > 0:
+            try:
+                item = self.q.get(timeout=left)
+            except queue.Empty:
+                break
+            if pred(item):  # type: ignore[operator]
+                return item
+        pytest.fail("expected sample did not arrive")
+
+
+@pytest.fixture
+def emu(tmp_path: Path) -> Iterator[Emulator]:
+    e = Emulator(
+        DeviceConfig(period=0.05, noise=False), link=tmp_path / "hokuyo", faults=Faults(seed=1)
+    )
+    e.start()
+    try:
+        yield e
+    finally:
+        e.stop()
+
+
+def _start(spawn: type[Service], router: Router, port: str, *extra: str) -> Service:
+    svc = spawn(
+        [
+            "-m",
+            "scanner_service",
+            "--port",
+            port,
+            *router.client_args,
+            "--status-every",
+            "1",
+            *extra,
+        ]
+    )
+    svc.wait_for(r"scanner ready")
+    return svc
+
+
+def test_publishes_device_values_as_metres(
+    emu: Emulator, router: Router, zsession: zenoh.Session, spawn: type[Service]
+) -> None:
+    inbox = Inbox(zsession, KEYS.scan, decode_scan)
+    _start(spawn, router, str(emu.link))
+    scans = [inbox.get() for _ in range(5)]
+    for s in scans:
+        assert isinstance(s, Scan)
+        assert s.ranges.size == s.angles.size == s.raw.size == 682
+        raw = s.raw.astype(np.float64)
+        good = raw >= 20
+        np.testing.assert_allclose(s.ranges[good], raw[good] / 1000.0, rtol=1e-6)
+        assert np.isposinf(s.ranges[~good]).all()  # every error code is "no echo" by default
+        assert s.angles[0] == pytest.approx((44 - 384) * 2 * math.pi / 1024, abs=1e-6)
+        assert s.range_min == pytest.approx(0.02)
+        assert s.range_max == pytest.approx(5.6)
+        assert s.device.protocol == "SCIP 2.0"
+        assert s.device.serial
+    seqs = [s.seq for s in scans]  # type: ignore[attr-defined]
+    assert seqs == list(range(seqs[0], seqs[0] + 5))
+    stamps = [s.stamp_ns for s in scans]  # type: ignore[attr-defined]
+    assert stamps == sorted(stamps)
+
+
+def test_no_echo_codes_narrow_the_inf_set(
+    emu: Emulator, router: Router, zsession: zenoh.Session, spawn: type[Service]
+) -> None:
+    inbox = Inbox(zsession, KEYS.scan, decode_scan)
+    _start(spawn, router, str(emu.link), "--no-echo-codes", "0")
+
+    def has_codes(s: object) -> bool:
+        assert isinstance(s, Scan)
+        return bool(((s.raw > 0) & (s.raw < 20)).any() and (s.raw == 0).any())
+
+    s = inbox.wait(has_codes)
+    assert isinstance(s, Scan)
+    assert np.isposinf(s.ranges[s.raw == 0]).all()
+    assert np.isnan(s.ranges[(s.raw > 0) & (s.raw < 20)]).all()
+
+
+def test_corrupted_scans_never_published_and_counted(
+    emu: Emulator, router: Router, zsession: zenoh.Session, spawn: type[Service]
+) -> None:
+    inbox = Inbox(zsession, KEYS.scan, decode_scan)
+    status = Inbox(zsession, KEYS.status("scanner"), decode_status)
+    _start(spawn, router, str(emu.link))
+    for _ in range(3):  # a few clean scans first, so the service has seen the scan period
+        last = inbox.get()
+    emu.faults.corrupt_next(4)
+    assert emu.wait_for(lambda c: c.corrupted_scans >= 4, timeout=10)
+    st = status.wait(lambda s: s.fields["checksum_errors"] >= 4)  # type: ignore[attr-defined]
+    assert st.fields["dropped"] >= 4  # type: ignore[attr-defined]
+    # seq shows the gap of the four lost scans
+    assert isinstance(last, Scan)
+    prev: int | None = last.seq
+    for _ in range(200):
+        scan = inbox.get()
+        assert isinstance(scan, Scan)
+        if prev is not None and scan.seq - prev == 5:
+            break
+        assert prev is None or scan.seq == prev + 1, (prev, scan.seq, scan.device_stamp_ms)
+        prev = scan.seq
+    else:
+        pytest.fail("no gap of 5 in seq")
+    with inbox.lock:
+        published = len(inbox.items)
+    assert published <= emu.stats.clean_scans_sent
+
+
+def test_unplug_replug_resumes_within_3_s(
+    emu: Emulator, router: Router, zsession: zenoh.Session, spawn: type[Service]
+) -> None:
+    import time
+
+    inbox = Inbox(zsession, KEYS.scan, decode_scan)
+    status = Inbox(zsession, KEYS.status("scanner"), decode_status)
+    svc = _start(spawn, router, str(emu.link))
+    inbox.get()
+    emu.unplug()
+    svc.wait_for(r"waiting for the scanner|reconnect|no reply|disconnect", timeout=10)
+    emu.replug()
+    t0 = time.monotonic()
+    while True:  # drain scans sent before the unplug
+        s = inbox.get(timeout=5)
+        if s.stamp_ns > time.time_ns() - 2_000_000_000 and time.monotonic() > t0:  # type: ignore[attr-defined]
+            break
+    assert time.monotonic() - t0 < 3.0
+    st = status.wait(lambda s: s.fields["reconnects"] >= 1 and s.state == "streaming")  # type: ignore[attr-defined]
+    assert st.fields["device"]["protocol"] == "SCIP 2.0"  # type: ignore[attr-defined]
+
+
+def test_started_unplugged_waits_then_streams(
+    tmp_path: Path, router: Router, zsession: zenoh.Session, spawn: type[Service]
+) -> None:
+    link = tmp_path / "hokuyo"
+    inbox = Inbox(zsession, KEYS.scan, decode_scan)
+    status = Inbox(zsession, KEYS.status("scanner"), decode_status)
+    svc = _start(spawn, router, str(link))
+    svc.wait_for(r"waiting for the scanner")
+    st = status.wait(lambda s: s.state == "waiting")  # type: ignore[attr-defined]
+    assert "cannot open" in st.fields["last_error"]  # type: ignore[attr-defined]
+    with Emulator(DeviceConfig(period=0.05), link=link):
+        s = inbox.get(timeout=10)
+        assert isinstance(s, Scan)
+        assert svc.proc.poll() is None
+
+
+def test_liveliness_token_and_clean_exit(
+    emu: Emulator, router: Router, zsession: zenoh.Session, spawn: type[Service]
+) -> None:
+    events: queue.Queue[tuple[str, str]] = queue.Queue()
+
+    def cb(sample: zenoh.Sample) -> None:
+        events.put((str(sample.key_expr), str(sample.kind)))
+
+    zsession.liveliness().declare_subscriber(KEYS.alive_all, cb, history=True)
+    svc = _start(spawn, router, str(emu.link))
+    key, kind = events.get(timeout=10)
+    assert key == KEYS.alive("scanner")
+    assert "PUT" in kind
+    assert svc.stop() == 0
+    key, kind = events.get(timeout=10)
+    assert "DELETE" in kind
+    # QT was sent on the way out: the device stopped streaming
+    dev = emu.device
+    assert dev is not None
+    assert emu.wait_for(lambda c: not dev.streaming)
+
+
+@pytest.mark.parametrize(
+    ("argv", "reason"),
+    [
+        ([], "no scanner port"),
+        (["--port", "x", "--cluster", "0"], "--cluster"),
+        (["--port", "x", "--no-echo-codes", "0,99"], "--no-echo-codes"),
+        (["--port", "x", "-e", "localhost"], "endpoint"),
+        (["--port", "x", "--prefix", "a/*"], "prefix"),
+    ],
+)
+def test_bad_command_line_exits_with_one_line(
+    spawn: type[Service], argv: list[str], reason: str
+) -> None:
+    svc = spawn(["-m", "scanner_service", *argv])
+    code = svc.proc.wait(timeout=20)
+    svc.stop()
+    assert code == 2
+    assert len(svc.lines) == 1, svc.lines
+    assert reason in svc.lines[0]
