@@ -36,8 +36,10 @@ class _Figures:
         self.count = 0
         self.gaps = 0
         self.times: list[float] = []
+        self.age_ms = 0.0
 
     def on_sample(self, sample: zenoh.Sample) -> None:
+        received_ns = time.time_ns()
         try:
             scan = decode_scan(sample.payload.to_bytes())
         except MessageError:
@@ -46,13 +48,14 @@ class _Figures:
             if self.last is not None and scan.seq != self.last.seq + 1:
                 self.gaps += 1
             self.last = scan
+            self.age_ms = (received_ns - scan.stamp_ns) / 1e6
             self.count += 1
             self.times = [*self.times[-20:], time.monotonic()]
 
     def line(self) -> str:
         with self.lock:
             s, times = self.last, list(self.times)
-            count, gaps = self.count, self.gaps
+            count, gaps, age_ms = self.count, self.gaps, self.age_ms
         if s is None:
             return "waiting for scans ..."
         rate = (len(times) - 1) / (times[-1] - times[0]) if len(times) > 1 else 0.0
@@ -62,10 +65,9 @@ class _Figures:
         if echo.any():
             i = int(np.argmin(np.where(echo, r, np.inf)))
             near = f"{r[i]:.2f} m at {math.degrees(float(s.angles[i])):+.0f}°"
-        age_ms = (time.time_ns() - s.stamp_ns) / 1e6
         return (
             f"scan {s.seq:6d} | {rate:4.1f} Hz | {r.size} beams, {int(echo.sum())} echoes, "
-            f"{int(np.isinf(r).sum())} no echo | nearest {near} | age {age_ms:5.1f} ms "
+            f"{int(np.isinf(r).sum())} no echo | nearest {near} | first beam to here {age_ms:5.1f} ms "
             f"| received {count}, gaps {gaps}"
         )
 
