@@ -17,8 +17,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.common import DOC, machine  # noqa: E402
-from scanner_service.emulator import DeviceConfig, Emulator  # noqa: E402
+from bench.common import DOC, machine
+from scanner_service.emulator import DeviceConfig, Emulator
 
 TICK = os.sysconf("SC_CLK_TCK")
 MARKER = "### Scanner service at 10 Hz"

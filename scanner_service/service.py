@@ -57,7 +57,9 @@ class ScannerService:
         self._lock = threading.Lock()
         self.state = "starting"
         self.published = 0
-        self.reconnects = 0
+        self.reconnects = 0  # times the stream came back after the device was lost
+        self.disconnects = 0
+        self._connected_once = False
         self.last_error = ""
         self._seq = -1
         self._last_device_ms: int | None = None
@@ -83,6 +85,7 @@ class ScannerService:
                 "stream_restarts": d.stream_restarts,
                 "stale_replies": d.stale_replies,
                 "reconnects": self.reconnects,
+                "disconnects": self.disconnects,
                 "last_error": self.last_error or d.last_error,
                 "device": {
                     "model": self._device.model,
@@ -132,7 +135,6 @@ class ScannerService:
 
     def _loop(self, stop: threading.Event) -> None:
         backoff = BACKOFF_START
-        first = True
         while not stop.is_set():
             try:
                 self._set_state("starting")
@@ -145,9 +147,8 @@ class ScannerService:
                 self._driver.close()
                 with self._lock:
                     self.last_error = str(e)
-                    if not first or self.state == "streaming":
-                        self.reconnects += 1
-                first = False
+                    if self.state == "streaming":
+                        self.disconnects += 1
                 waiting = "cannot open" in str(e)
                 self._set_state("waiting" if waiting else "reconnecting")
                 self._rl.log(
@@ -188,6 +189,10 @@ class ScannerService:
             self._last_device_ms = None
             self._deltas.clear()
         d.start()
+        with self._lock:
+            if self._connected_once:
+                self.reconnects += 1
+            self._connected_once = True
         self._set_state("streaming")
         self._rl.reset("device")
         log.info(
