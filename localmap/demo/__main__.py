@@ -1,4 +1,4 @@
-"""``python -m scanner_service.demo``: emulator + scanner service + live scan figures."""
+"""``localmap demo``: emulator + scanner service + live scan figures."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from scanner_service.demo import run_demo
+from localmap.demo import run_demo
 
 
 def _positive(text: str) -> float:
