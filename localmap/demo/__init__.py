@@ -67,8 +67,8 @@ class _Figures:
             near = f"{r[i]:.2f} m at {math.degrees(float(s.angles[i])):+.0f}°"
         return (
             f"scan {s.seq:6d} | {rate:4.1f} Hz | {r.size} beams, {int(echo.sum())} echoes, "
-            f"{int(np.isinf(r).sum())} no echo | nearest {near} | first beam to here {age_ms:5.1f} ms "
-            f"| received {count}, gaps {gaps}"
+            f"{int(np.isinf(r).sum())} no echo | nearest {near} "
+            f"| first beam to here {age_ms:5.1f} ms | received {count}, gaps {gaps}"
         )
 
 
