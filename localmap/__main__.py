@@ -11,10 +11,13 @@ import sys
 from collections.abc import Callable, Sequence
 
 COMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("localmap.demo.__main__", "emulator + scanner service + live figures, on loopback"),
+    "demo": ("localmap.demo.__main__", "emulator + scanner + mapper + web viewer, on loopback"),
     "scanner": ("scanner_service.__main__", "the scanner service"),
     "mapper": ("mapper_service.__main__", "the mapper service"),
     "emulator": ("scanner_service.emulator.__main__", "the URG-04LX emulator on a pty"),
+    "view": ("localmap.viewer.__main__", "the live web viewer (grid, scan, status)"),
+    "snapshot": ("localmap.snapshot.__main__", "write the latest map as PNG or map_saver PGM"),
+    "status": ("localmap.status.__main__", "every service on the network, on one screen"),
 }
 
 

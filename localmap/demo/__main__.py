@@ -1,4 +1,5 @@
-"""``localmap demo``: emulator + scanner service + live scan figures."""
+"""``localmap demo``: an emulated scanner, the scanner service, the mapper and the live web
+viewer, on loopback; prints the viewer's URL and opens a browser."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from localmap.demo import run_demo
+from localmap.demo import DEFAULT_HTTP_PORT, run_demo
 
 
 def _positive(text: str) -> float:
@@ -17,11 +18,31 @@ def _positive(text: str) -> float:
     return v
 
 
+def _port(text: str) -> int:
+    v = int(text)
+    if not 0 <= v <= 65535:
+        msg = f"{text} is not a TCP port (0..65535; 0 = any free port)"
+        raise argparse.ArgumentTypeError(msg)
+    return v
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="localmap-demo", description=__doc__)
+    p = argparse.ArgumentParser(
+        prog="localmap demo",
+        description="Run an emulated URG-04LX, the scanner service, the mapper and the live web "
+        "viewer on loopback; print the viewer's URL and open a browser.",
+    )
     p.add_argument("--duration", type=_positive, help="stop after this many seconds")
+    p.add_argument(
+        "--http-port",
+        type=_port,
+        default=DEFAULT_HTTP_PORT,
+        metavar="PORT",
+        help=f"viewer port on 127.0.0.1 (default {DEFAULT_HTTP_PORT}; 0 = any free port)",
+    )
+    p.add_argument("--no-browser", action="store_true", help="do not open a web browser")
     ns = p.parse_args(argv)
-    return run_demo(ns.duration)
+    return run_demo(ns.duration, http_port=ns.http_port, browser=not ns.no_browser)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,113 @@
+"""``localmap snapshot``: the latest grid as a picture.
+
+The grid comes from the mapper's queryable (a ``get`` on ``<prefix>/grid``), or failing that
+from the next grid published there. It is written either as a PNG in the viewer's palette
+(white free, black occupied, grey unknown, light grey probably free), or as the ROS
+``map_saver`` pair: a trinary PGM (254 free, 0 occupied, 205 unknown) and its YAML, which
+``map_server`` / nav2's ``map_server`` load as they are. Both pictures put +x to the right and
++y up: the top row of the image is the grid's last row.
+"""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import zenoh
+
+from common.keys import Keys
+from common.messages import Grid, MessageError, decode_grid
+from localmap.snapshot.png import encode_pgm, encode_png
+from localmap.viewer.frames import grey_image, yaw_of
+
+PGM_FREE = 254
+PGM_OCCUPIED = 0
+PGM_UNKNOWN = 205
+OCCUPIED_PERCENT = 65  # map_saver's defaults: at least this is occupied ...
+FREE_PERCENT = 25  # ... at most this is free, anything between is unknown
+
+
+class NoGrid(LookupError):
+    """No grid arrived in time."""
+
+
+def fetch_grid(session: zenoh.Session, keys: Keys, timeout: float) -> Grid:
+    """The latest grid: the queryable's answer, else the next one published."""
+    got: list[Grid] = []
+    errors: list[str] = []
+    arrived = threading.Event()
+
+    def on_grid(sample: zenoh.Sample) -> None:
+        try:
+            got.append(decode_grid(sample.payload.to_bytes()))
+            arrived.set()
+        except MessageError as e:
+            errors.append(str(e))
+
+    sub = session.declare_subscriber(keys.grid, on_grid)
+    try:
+        for reply in session.get(keys.grid, timeout=timeout):
+            if reply.ok is None:
+                continue
+            try:
+                return decode_grid(reply.ok.payload.to_bytes())
+            except MessageError as e:
+                errors.append(str(e))
+        if arrived.wait(timeout):
+            return got[0]
+    finally:
+        sub.undeclare()
+    bad = f" (ignored a bad grid: {errors[0]})" if errors else ""
+    msg = f"no grid on {keys.grid} within {timeout:g} s{bad}: is the mapper running?"
+    raise NoGrid(msg)
+
+
+def png_image(grid: Grid, scale: int = 1) -> npt.NDArray[np.uint8]:
+    """The grid in the palette, each cell a ``scale`` × ``scale`` block of pixels."""
+    img = grey_image(grid)
+    if scale > 1:
+        img = np.repeat(np.repeat(img, scale, axis=0), scale, axis=1)
+    return img
+
+
+def map_saver_image(
+    grid: Grid, occupied: int = OCCUPIED_PERCENT, free: int = FREE_PERCENT
+) -> npt.NDArray[np.uint8]:
+    """map_saver's trinary picture: a cell ≥ ``occupied`` is black, 0..``free`` is white, the
+    grid's unknown value, anything negative and anything between is 205."""
+    v = np.asarray(grid.data, np.int8).astype(np.int16).reshape(grid.height, grid.width)
+    out = np.full(v.shape, PGM_UNKNOWN, np.uint8)
+    out[(v >= 0) & (v <= free)] = PGM_FREE
+    out[v >= occupied] = PGM_OCCUPIED
+    out[v == grid.values.unknown] = PGM_UNKNOWN
+    return np.ascontiguousarray(out[::-1])
+
+
+def map_yaml(grid: Grid, image: str) -> str:
+    """The YAML map_server reads next to the PGM (origin: the pose of cell (0, 0)'s corner)."""
+    x, y, _ = grid.position
+    yaw = yaw_of(grid.orientation)
+    return (
+        f"image: {image}\n"
+        f"resolution: {grid.resolution:.6f}\n"
+        f"origin: [{x:.6f}, {y:.6f}, {yaw:.6f}]\n"
+        "negate: 0\n"
+        f"occupied_thresh: {OCCUPIED_PERCENT / 100:.2f}\n"
+        # 0.196 = (255 - 205) / 255: map_server reads 205 back as unknown, 254 as free.
+        "free_thresh: 0.196\n"
+    )
+
+
+def write_png(grid: Grid, out: Path, scale: int = 1) -> Path:
+    out.write_bytes(encode_png(png_image(grid, scale)))
+    return out
+
+
+def write_map_saver(grid: Grid, out: Path) -> tuple[Path, Path]:
+    """``out`` with suffixes .pgm and .yaml; the YAML names the PGM relative to itself."""
+    pgm, yaml = out.with_suffix(".pgm"), out.with_suffix(".yaml")
+    pgm.write_bytes(encode_pgm(map_saver_image(grid)))
+    yaml.write_text(map_yaml(grid, pgm.name))
+    return pgm, yaml

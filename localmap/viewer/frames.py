@@ -1,0 +1,195 @@
+"""What the viewer sends to the browser: the palette and the binary WebSocket frames (sans-I/O).
+
+The palette is the original article's: white free, black occupied, grey unknown, and a light
+grey for "probably free" (along beams that saw nothing). It is a 256-entry lookup table indexed
+by the cell's int8 value read as a byte, built here once and shipped inside every grid frame, so
+the page, ``localmap snapshot`` and the tests all colour a cell the same way.
+
+Frames are little-endian binary, never JSON number arrays:
+
+- grid frame: ``b"LMG1"``, :data:`GRID_HEAD`, the 256-byte palette, then ``width · height``
+  int8 cells, row-major exactly as in :class:`~common.messages.Grid` (index = col + row·width,
+  col along +x, row along +y).
+- scan frame: ``b"LMS1"``, :data:`SCAN_HEAD` (with the scanner pose used), then ``n`` float32 x
+  followed by ``n`` float32 y: the echoes in the map frame, in metres.
+
+The figures and banners travel as small JSON text frames (``{"type": "info", ...}``).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from common.messages import CellValues, Grid, Scan
+
+WHITE = 255  # free
+BLACK = 0  # occupied
+GREY = 128  # unknown
+LIGHT_GREY = 192  # probably free (25 on the 0..100 scale: 255 - 25 * 2.55 ≈ 191)
+
+GRID_MAGIC = b"LMG1"
+SCAN_MAGIC = b"LMS1"
+# magic, width, height, seq, stamp_ns, scan_seq, resolution, origin x, origin y, origin yaw,
+# values free / occupied / unknown / probably free, stale, 3 bytes padding.
+GRID_HEAD = struct.Struct("<4sIIqqqdddd4bB3x")
+# magic, seq, stamp_ns, point count, 4 bytes padding, scanner x, y, yaw (map frame).
+SCAN_HEAD = struct.Struct("<4sqqI4xddd")
+
+U8 = npt.NDArray[np.uint8]
+
+
+class FrameError(ValueError):
+    """Bytes that are not a frame this module wrote."""
+
+
+def palette(values: CellValues) -> U8:
+    """Grey level per cell value, indexed by ``value & 0xFF``.
+
+    The four named values get the article's colours. Any other value in 0..100 is shaded
+    linearly (0 white … 100 black, as RViz's "map" scheme); anything else (e.g. -1) is unknown.
+    """
+    v = np.arange(256, dtype=np.int16)
+    signed = np.where(v > 127, v - 256, v)
+    lut = np.where((signed >= 0) & (signed <= 100), np.rint(255 - signed * 2.55), GREY).astype(
+        np.uint8
+    )
+    lut[values.probably_free & 0xFF] = LIGHT_GREY
+    lut[values.occupied & 0xFF] = BLACK
+    lut[values.free & 0xFF] = WHITE
+    lut[values.unknown & 0xFF] = GREY  # last: a clash never hides that a cell is unknown
+    return lut
+
+
+def grey_image(grid: Grid) -> U8:
+    """The grid as an 8-bit grey image, one pixel per cell, top row = highest row (+y up)."""
+    cells = np.ascontiguousarray(grid.data, np.int8).view(np.uint8).reshape(grid.height, grid.width)
+    img: U8 = palette(grid.values)[cells][::-1]
+    return np.ascontiguousarray(img)
+
+
+def yaw_of(q: tuple[float, float, float, float]) -> float:
+    """Heading (rad) of a quaternion (x, y, z, w) about +z."""
+    x, y, z, w = q
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class GridFrame:
+    """A decoded grid frame (what the page reads)."""
+
+    seq: int
+    stamp_ns: int
+    scan_seq: int
+    width: int
+    height: int
+    resolution: float
+    origin: tuple[float, float, float]  # x, y, yaw of the corner of cell (0, 0)
+    values: CellValues
+    stale: bool
+    palette: U8
+    data: npt.NDArray[np.int8]
+
+
+def encode_grid_frame(grid: Grid) -> bytes:
+    v = grid.values
+    head = GRID_HEAD.pack(
+        GRID_MAGIC,
+        grid.width,
+        grid.height,
+        grid.seq,
+        grid.stamp_ns,
+        grid.scan_seq,
+        grid.resolution,
+        grid.position[0],
+        grid.position[1],
+        yaw_of(grid.orientation),
+        v.free,
+        v.occupied,
+        v.unknown,
+        v.probably_free,
+        1 if grid.stale else 0,
+    )
+    cells = np.ascontiguousarray(grid.data, np.int8)
+    return b"".join((head, palette(v).tobytes(), cells.tobytes()))
+
+
+def decode_grid_frame(frame: bytes) -> GridFrame:
+    if len(frame) < GRID_HEAD.size + 256 or frame[:4] != GRID_MAGIC:
+        raise FrameError("not a grid frame")
+    _, w, h, seq, stamp, scan_seq, res, ox, oy, yaw, fr, oc, un, pf, stale = GRID_HEAD.unpack_from(
+        frame
+    )
+    start = GRID_HEAD.size + 256
+    if len(frame) != start + w * h:
+        raise FrameError(f"grid frame of {len(frame)} bytes for {w} x {h} cells")
+    lut = np.frombuffer(frame, np.uint8, 256, GRID_HEAD.size)
+    return GridFrame(
+        seq=seq,
+        stamp_ns=stamp,
+        scan_seq=scan_seq,
+        width=w,
+        height=h,
+        resolution=res,
+        origin=(ox, oy, yaw),
+        values=CellValues(free=fr, occupied=oc, unknown=un, probably_free=pf),
+        stale=bool(stale),
+        palette=lut,
+        data=np.frombuffer(frame, np.int8, w * h, start),
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class Mount:
+    """Where the scanner sits in the map frame (the mapper's ``mount_*`` settings)."""
+
+    x: float = 0.0
+    y: float = 0.0
+    yaw: float = 0.0
+    upside_down: bool = False
+
+
+def scan_points(
+    scan: Scan, mount: Mount
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+    """Echo positions in the map frame (metres): finite ranges within the device's limits."""
+    r = np.asarray(scan.ranges, np.float64)
+    a = np.asarray(scan.angles, np.float64)
+    ok = np.isfinite(r) & (r >= scan.range_min) & (r <= scan.range_max)
+    r, a = r[ok], a[ok]
+    if mount.upside_down:
+        a = -a
+    a = a + mount.yaw
+    x = (mount.x + r * np.cos(a)).astype(np.float32)
+    y = (mount.y + r * np.sin(a)).astype(np.float32)
+    return x, y
+
+
+def encode_scan_frame(scan: Scan, mount: Mount) -> bytes:
+    x, y = scan_points(scan, mount)
+    head = SCAN_HEAD.pack(SCAN_MAGIC, scan.seq, scan.stamp_ns, x.size, mount.x, mount.y, mount.yaw)
+    return b"".join((head, x.astype("<f4").tobytes(), y.astype("<f4").tobytes()))
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class ScanFrame:
+    seq: int
+    stamp_ns: int
+    pose: tuple[float, float, float]
+    x: npt.NDArray[np.float32]
+    y: npt.NDArray[np.float32]
+
+
+def decode_scan_frame(frame: bytes) -> ScanFrame:
+    if len(frame) < SCAN_HEAD.size or frame[:4] != SCAN_MAGIC:
+        raise FrameError("not a scan frame")
+    _, seq, stamp, n, px, py, pyaw = SCAN_HEAD.unpack_from(frame)
+    if len(frame) != SCAN_HEAD.size + 8 * n:
+        raise FrameError(f"scan frame of {len(frame)} bytes for {n} points")
+    x = np.frombuffer(frame, "<f4", n, SCAN_HEAD.size)
+    y = np.frombuffer(frame, "<f4", n, SCAN_HEAD.size + 4 * n)
+    return ScanFrame(seq=seq, stamp_ns=stamp, pose=(px, py, pyaw), x=x, y=y)

@@ -1,0 +1,357 @@
+"""The viewer service: Zenoh in, one web page out (HTTP + WebSocket on one port).
+
+Threads, and who owns what:
+
+- Zenoh's callback threads decode grids, scans, status and liveliness, update the
+  :class:`~localmap.viewer.state.ViewerState` and encode the binary frames there, then hand
+  them to the event loop (:meth:`Hub.publish_threadsafe`).
+- The asyncio loop (the caller of :meth:`Viewer.serve`) runs the ``websockets`` server: plain
+  GETs get the page's files (read once from the package, no CDN) and ``/map.png``; ``/ws``
+  upgrades, and each page then gets the latest frame of each kind (latest-only slots).
+- :class:`~common.health.Heartbeat` declares ``<prefix>/alive/viewer`` and publishes the
+  viewer's own status.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import http
+import ipaddress
+import json
+import logging
+import signal
+import threading
+import time
+from collections.abc import Callable
+from importlib import resources
+from typing import Any
+
+import zenoh
+from websockets.asyncio.server import ServerConnection, serve
+from websockets.datastructures import Headers
+from websockets.exceptions import ConnectionClosed
+from websockets.http11 import Request, Response
+
+from common.health import Heartbeat
+from common.keys import Keys
+from common.messages import Grid, MessageError, decode_grid, decode_scan, decode_status
+from common.ratelimit import RateLimitedLog
+from localmap.snapshot.png import encode_png
+from localmap.viewer.frames import encode_grid_frame, encode_scan_frame, grey_image
+from localmap.viewer.hub import Hub
+from localmap.viewer.state import ViewerState
+
+log = logging.getLogger("localmap.viewer")
+ws_log = logging.getLogger("localmap.viewer.ws")  # the websockets library's own lines
+ws_log.setLevel(logging.WARNING)
+
+STATIC = {
+    "/": ("index.html", "text/html; charset=utf-8"),
+    "/index.html": ("index.html", "text/html; charset=utf-8"),
+    "/viewer.js": ("viewer.js", "text/javascript; charset=utf-8"),
+    "/viewer.css": ("viewer.css", "text/css; charset=utf-8"),
+    "/favicon.svg": ("favicon.svg", "image/svg+xml"),
+}
+CSP = (
+    "default-src 'self'; img-src 'self' data:; style-src 'self'; script-src 'self'; "
+    "connect-src 'self' ws: wss:; frame-ancestors 'none'"
+)
+INFO_PERIOD = 0.5  # s between info frames (figures and banners)
+FIRST_GRID_WAIT = 5.0  # s a GET /grid.bin waits for a first grid
+LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1", "[::1]")
+
+
+def load_static() -> dict[str, tuple[bytes, str]]:
+    """The page's files, read once from the package."""
+    root = resources.files("localmap.viewer") / "static"
+    return {path: ((root / name).read_bytes(), ctype) for path, (name, ctype) in STATIC.items()}
+
+
+def _is_loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return host == "localhost"
+
+
+def _response(status: http.HTTPStatus, body: bytes, ctype: str) -> Response:
+    headers = Headers(
+        {
+            "Content-Type": ctype,
+            "Content-Length": str(len(body)),
+            "Cache-Control": "no-store",
+            "X-Content-Type-Options": "nosniff",
+            "Content-Security-Policy": CSP,
+            "Connection": "close",
+        }
+    )
+    return Response(status.value, status.phrase, headers, body)
+
+
+def _text(status: http.HTTPStatus, text: str) -> Response:
+    return _response(status, text.encode(), "text/plain; charset=utf-8")
+
+
+class Viewer:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: Keys,
+        *,
+        bind: str = "127.0.0.1",
+        port: int = 8765,
+        state: ViewerState | None = None,
+        get_timeout: float = 2.0,
+    ) -> None:
+        self._session = session
+        self.keys = keys
+        self.bind = bind
+        self.port = port
+        self.state = state or ViewerState()
+        self._get_timeout = get_timeout
+        self._static = load_static()
+        self._rl = RateLimitedLog(log)
+        self._hub: Hub | None = None
+        self._png_lock = threading.Lock()
+        self._png: tuple[int, bytes] | None = None  # (grids_in when encoded, PNG)
+        self.url = ""
+
+    # --- Zenoh callbacks (Zenoh's threads) -------------------------------------------------
+
+    def _publish(self, kind: str, frame: bytes | str) -> None:
+        if self._hub is not None:
+            self._hub.publish_threadsafe(kind, frame)
+
+    def _take_grid(self, grid: Grid) -> None:
+        self.state.on_grid(grid)
+        self._publish("grid", encode_grid_frame(grid))
+
+    def _on_grid(self, sample: zenoh.Sample) -> None:
+        try:
+            grid = decode_grid(sample.payload.to_bytes())
+        except MessageError as e:
+            self._rl.log("grid:" + e.kind, logging.WARNING, "ignored a bad grid: %s", e)
+            return
+        self._take_grid(grid)
+
+    def _on_scan(self, sample: zenoh.Sample) -> None:
+        try:
+            scan = decode_scan(sample.payload.to_bytes())
+        except MessageError as e:
+            self._rl.log("scan:" + e.kind, logging.WARNING, "ignored a bad scan: %s", e)
+            return
+        self.state.on_scan(scan)
+        self._publish("scan", encode_scan_frame(scan, self.state.mount()))
+
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        try:
+            self.state.on_status(decode_status(sample.payload.to_bytes()))
+        except MessageError as e:
+            self._rl.log("status:" + e.kind, logging.WARNING, "ignored a bad status: %s", e)
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        role = str(sample.key_expr).rsplit("/", 1)[-1]
+        alive = sample.kind != zenoh.SampleKind.DELETE
+        self.state.on_alive(role, alive)
+        if not alive:
+            log.warning("%s is gone (liveliness token removed)", role)
+
+    def _fetch_latest(self) -> None:
+        """Ask the mapper's queryable for its latest grid, so the page has a map at once."""
+        try:
+            for reply in self._session.get(self.keys.grid, timeout=self._get_timeout):
+                if reply.ok is None:
+                    continue
+                grid = decode_grid(reply.ok.payload.to_bytes())
+                if self.state.grid is None:
+                    self._take_grid(grid)
+                    log.info("got grid %d from the %s queryable", grid.seq, self.keys.grid)
+                return
+        except MessageError as e:
+            log.warning("the grid queryable answered a bad grid: %s", e)
+        except Exception as e:  # a closing session; the subscription still delivers
+            log.debug("grid query failed: %s", e)
+
+    # --- status --------------------------------------------------------------------------
+
+    def snapshot(self) -> tuple[str, dict[str, Any]]:
+        hub = self._hub
+        clients = len(hub.clients) if hub else 0
+        sent, skipped = hub.totals() if hub else (0, 0)
+        return ("serving" if clients else "idle"), {
+            "url": self.url,
+            "clients": clients,
+            "grids_in": self.state.grids_in,
+            "scans_in": self.state.scans_in,
+            "frames_sent": sent,
+            "frames_skipped": skipped,
+        }
+
+    @staticmethod
+    def summary(state: str, f: dict[str, Any]) -> str:
+        return (
+            f"{state} | {f['url']} | clients {f['clients']} | grids {f['grids_in']} "
+            f"| sent {f['frames_sent']} | skipped {f['frames_skipped']}"
+        )
+
+    # --- HTTP ----------------------------------------------------------------------------
+
+    def _host_ok(self, host: str | None) -> bool:
+        """Bound to loopback, only loopback host names are served (no DNS rebinding)."""
+        if not _is_loopback(self.bind):
+            return True
+        if host is None:
+            return False
+        name = host.rsplit(":", 1)[0] if not host.endswith("]") else host
+        return name in LOOPBACK_NAMES
+
+    def _map_png(self) -> bytes | None:
+        grid = self.state.grid
+        if grid is None:
+            return None
+        n = self.state.grids_in
+        with self._png_lock:
+            if self._png is None or self._png[0] != n:
+                self._png = (n, encode_png(grey_image(grid)))
+            return self._png[1]
+
+    async def _http(self, conn: ServerConnection, request: Request) -> Response | None:
+        host = request.headers.get("Host")
+        if not self._host_ok(host):
+            return _text(http.HTTPStatus.MISDIRECTED_REQUEST, "unknown host\n")
+        path = request.path.split("?", 1)[0]
+        if path == "/ws":
+            origin = request.headers.get("Origin")
+            if origin is not None and origin not in (f"http://{host}", f"https://{host}"):
+                return _text(http.HTTPStatus.FORBIDDEN, "cross-origin WebSocket refused\n")
+            return None  # the WebSocket handshake goes ahead
+        if path in self._static:
+            body, ctype = self._static[path]
+            return _response(http.HTTPStatus.OK, body, ctype)
+        if path == "/grid.bin":
+            # The page's first map comes by plain HTTP: it can draw before its WebSocket is
+            # up, and a pending fetch holds a headless browser's virtual clock until it has.
+            assert self._hub is not None
+            frame = await self._hub.wait_latest("grid", FIRST_GRID_WAIT)
+            if not isinstance(frame, bytes):
+                return _text(http.HTTPStatus.SERVICE_UNAVAILABLE, "no map yet\n")
+            return _response(http.HTTPStatus.OK, frame, "application/octet-stream")
+        if path == "/map.png":
+            png = self._map_png()
+            if png is None:
+                return _text(http.HTTPStatus.SERVICE_UNAVAILABLE, "no map yet\n")
+            return _response(http.HTTPStatus.OK, png, "image/png")
+        if path == "/info.json":
+            info = self._info_json()
+            return _response(http.HTTPStatus.OK, info.encode(), "application/json")
+        return _text(http.HTTPStatus.NOT_FOUND, "not found\n")
+
+    def _info_json(self) -> str:
+        clients = len(self._hub.clients) if self._hub else 0
+        return json.dumps(self.state.info(clients), allow_nan=False)
+
+    async def _client(self, ws: ServerConnection) -> None:
+        assert self._hub is not None
+        hub = self._hub
+        c = hub.join()
+        c.put("info", self._info_json())
+        log.info("page connected from %s (%d open)", ws.remote_address, len(hub.clients))
+        # The page never sends data, so watch for its close while waiting for frames: a handler
+        # must end with its connection, or the server's shutdown would wait for it.
+        closed = asyncio.ensure_future(ws.wait_closed())
+        take: asyncio.Future[list[bytes | str]] | None = None
+        try:
+            while True:
+                take = asyncio.ensure_future(c.take())
+                await asyncio.wait({take, closed}, return_when=asyncio.FIRST_COMPLETED)
+                if not take.done():
+                    break
+                for frame in take.result():
+                    await ws.send(frame)
+                    c.sent += 1
+        except ConnectionClosed:
+            pass
+        finally:
+            for fut in (take, closed):
+                if fut is not None and not fut.done():
+                    fut.cancel()
+            hub.leave(c)
+            log.info("page disconnected (%d open)", len(hub.clients))
+
+    async def _tick(self) -> None:
+        assert self._hub is not None
+        while True:
+            await asyncio.sleep(INFO_PERIOD)
+            if self._hub.clients:
+                self._hub.publish("info", self._info_json())
+
+    # --- main ----------------------------------------------------------------------------
+
+    async def serve(
+        self, stop: asyncio.Event, on_ready: Callable[[str], None] | None = None
+    ) -> None:
+        """Serve until ``stop`` is set. Raises OSError if the port cannot be bound."""
+        loop = asyncio.get_running_loop()
+        self._hub = Hub(loop)
+        s = self._session
+        k = self.keys
+        declared: list[Any] = [
+            s.liveliness().declare_subscriber(k.alive_all, self._on_alive, history=True),
+            s.declare_subscriber(k.status_all, self._on_status),
+            s.declare_subscriber(k.grid, self._on_grid),
+            s.declare_subscriber(k.scan, self._on_scan),
+        ]
+        heartbeat = Heartbeat(s, k, "viewer", self.snapshot, self.summary, logger=log)
+        try:
+            async with serve(
+                self._client,
+                self.bind,
+                self.port,
+                process_request=self._http,
+                max_size=2**16,  # pages send nothing but control frames
+                close_timeout=2.0,
+                logger=ws_log,
+            ) as server:
+                sock = next(iter(server.sockets))
+                host, port = sock.getsockname()[:2]
+                shown = f"[{host}]" if ":" in host else host
+                self.url = f"http://{shown}:{port}/"
+                heartbeat.open()
+                fetch = loop.run_in_executor(None, self._fetch_latest)
+                ticker = asyncio.create_task(self._tick())
+                log.info("viewer ready: %s (prefix %s)", self.url, k.prefix)
+                if on_ready is not None:
+                    on_ready(self.url)
+                try:
+                    await stop.wait()
+                finally:
+                    ticker.cancel()
+                    with contextlib.suppress(asyncio.CancelledError):
+                        await ticker
+                    server.close()
+                    await server.wait_closed()
+                    await fetch
+        finally:
+            heartbeat.close()
+            for obj in declared:
+                try:
+                    obj.undeclare()
+                except Exception:
+                    log.debug("undeclare failed", exc_info=True)
+            self._hub = None
+
+
+def run(viewer: Viewer) -> None:
+    """Serve in a fresh event loop until SIGINT or SIGTERM."""
+
+    async def main() -> None:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        await viewer.serve(stop)
+
+    started = time.monotonic()
+    asyncio.run(main())
+    log.info("viewer stopped after %.0f s", time.monotonic() - started)

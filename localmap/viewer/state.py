@@ -1,0 +1,213 @@
+"""What the viewer knows about the robot: the latest grid and scan, the services' status and
+liveliness, and the figures and banners derived from them. Thread-safe and free of I/O (the
+clocks are injectable), so the banner rules are unit-tested without a network.
+"""
+
+from __future__ import annotations
+
+import collections
+import statistics
+import threading
+import time
+from collections.abc import Callable, Iterable
+from typing import Any
+
+from common.messages import Grid, Scan, Status
+from localmap.status import STATUS_STALE_S, Service, key_figures, problem
+from localmap.viewer.frames import Mount
+
+EXPECTED = ("scanner", "mapper")
+
+
+def _rate(times: collections.deque[float], now: float) -> float:
+    if len(times) < 2 or now - times[-1] > 2.0:
+        return 0.0
+    return (len(times) - 1) / (times[-1] - times[0])
+
+
+def _num(d: dict[str, Any], key: str) -> float | None:
+    v = d.get(key)
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
+
+
+class ViewerState:
+    def __init__(
+        self,
+        *,
+        expected: Iterable[str] = EXPECTED,
+        grace: float = 3.0,
+        no_map_after: float = 2.0,
+        clock: Callable[[], float] = time.monotonic,
+        wall_ns: Callable[[], int] = time.time_ns,
+    ) -> None:
+        self.expected = tuple(expected)
+        self.grace = grace
+        self.no_map_after = no_map_after
+        self._clock = clock
+        self._wall_ns = wall_ns
+        self._lock = threading.Lock()
+        self._started = clock()
+        self.grid: Grid | None = None
+        self._grid_at: float | None = None
+        self._grid_times: collections.deque[float] = collections.deque(maxlen=21)
+        self._scan_times: collections.deque[float] = collections.deque(maxlen=21)
+        self._age_ms: collections.deque[float] = collections.deque(maxlen=21)
+        self._scan_to_map_ms: collections.deque[float] = collections.deque(maxlen=21)
+        self._scan_arrivals: collections.OrderedDict[int, float] = collections.OrderedDict()
+        self._services: dict[str, Service] = {}
+        self._gone_at: dict[str, float] = {}
+        self.grids_in = 0
+        self.scans_in = 0
+
+    # --- inputs (any thread) -------------------------------------------------------------
+
+    def on_grid(self, grid: Grid) -> None:
+        now, wall = self._clock(), self._wall_ns()
+        with self._lock:
+            self.grid = grid
+            self._grid_at = now
+            self.grids_in += 1
+            if not grid.stale:
+                self._grid_times.append(now)
+                self._age_ms.append((wall - grid.stamp_ns) / 1e6)
+                arrived = self._scan_arrivals.get(grid.scan_seq)
+                if arrived is not None:
+                    self._scan_to_map_ms.append((now - arrived) * 1e3)
+
+    def on_scan(self, scan: Scan) -> None:
+        with self._lock:
+            self.scans_in += 1
+            now = self._clock()
+            self._scan_times.append(now)
+            self._scan_arrivals[scan.seq] = now
+            while len(self._scan_arrivals) > 64:
+                self._scan_arrivals.popitem(last=False)
+
+    def on_status(self, status: Status) -> None:
+        with self._lock:
+            svc = self._services.setdefault(status.role, Service(status.role))
+            svc.status = status
+            svc.received = self._clock()
+
+    def on_alive(self, role: str, alive: bool) -> None:
+        with self._lock:
+            svc = self._services.setdefault(role, Service(role))
+            svc.alive = alive
+            if alive:
+                self._gone_at.pop(role, None)
+            else:
+                self._gone_at[role] = self._clock()
+
+    # --- outputs -------------------------------------------------------------------------
+
+    def mount(self) -> Mount:
+        """The scanner's pose in the map frame: the mapper's ``mount`` status field if it
+        reports one, else the map frame's origin (where the mapper puts it by default)."""
+        with self._lock:
+            svc = self._services.get("mapper")
+            m = svc.status.fields.get("mount") if svc and svc.status else None
+        if not isinstance(m, dict):
+            return Mount()
+        return Mount(
+            x=_num(m, "x") or 0.0,
+            y=_num(m, "y") or 0.0,
+            yaw=_num(m, "yaw") or 0.0,
+            upside_down=m.get("upside_down") is True,
+        )
+
+    def banners(self) -> list[dict[str, str]]:
+        """What the page must say loudly, most serious first: ``{"level", "text"}``."""
+        now = self._clock()
+        out: list[dict[str, str]] = []
+        with self._lock:
+            grid, grid_at = self.grid, self._grid_at
+            services = dict(self._services)
+            gone = dict(self._gone_at)
+        for role, at in sorted(gone.items()):
+            out.append(
+                {"level": "error", "text": f"{role} is gone: liveliness lost {now - at:.0f} s ago"}
+            )
+        if grid is not None and grid.stale:
+            mapper = services.get("mapper")
+            reason = mapper.status.fields.get("stale_reason") if mapper and mapper.status else None
+            why = f": {reason}" if isinstance(reason, str) and reason else ""
+            out.append({"level": "error", "text": f"map is stale{why}"})
+        elif grid_at is not None and now - grid_at > self.no_map_after:
+            out.append({"level": "error", "text": f"no new map for {now - grid_at:.0f} s"})
+        if now - self._started >= self.grace:
+            for role in self.expected:
+                if role not in services:
+                    out.append({"level": "warn", "text": f"no {role} found on the network"})
+            if grid is None:
+                out.append({"level": "warn", "text": "waiting for a first map"})
+        for role, svc in sorted(services.items()):
+            if role in gone or svc.status is None:
+                continue
+            why = problem(svc, now)
+            if why and not why.startswith("map stale"):
+                out.append({"level": "warn", "text": f"{role}: {why}"})
+        return out
+
+    @staticmethod
+    def _fields(svc: Service | None) -> dict[str, Any]:
+        return svc.status.fields if svc is not None and svc.status is not None else {}
+
+    def info(self, clients: int = 0) -> dict[str, Any]:
+        """The JSON the page shows in its panel (and ``/info.json`` returns)."""
+        now = self._clock()
+        with self._lock:
+            grid = self.grid
+            services = {
+                r: Service(s.role, s.alive, s.status, s.received) for r, s in self._services.items()
+            }
+            ages = list(self._age_ms)
+            scan_to_map = list(self._scan_to_map_ms)
+            grid_rate = _rate(self._grid_times, now)
+            scan_rate = _rate(self._scan_times, now)
+            grids_in, scans_in = self.grids_in, self.scans_in
+        sf = self._fields(services.get("scanner"))
+        mf = self._fields(services.get("mapper"))
+        figures: dict[str, Any] = {
+            "scan_rate_hz": round(scan_rate, 2),
+            "map_rate_hz": round(grid_rate, 2),
+            "scan_to_map_ms": round(statistics.median(scan_to_map), 1) if scan_to_map else None,
+            "age_ms": round(statistics.median(ages), 1) if ages else None,
+            "build_ms_p50": _num(mf, "build_ms_p50"),
+            "build_ms_p99": _num(mf, "build_ms_p99"),
+            "scanner_dropped": _num(sf, "dropped"),
+            "mapper_dropped": _num(mf, "dropped"),
+            "rejected": _num(mf, "rejected_total"),
+            "checksum_errors": _num(sf, "checksum_errors"),
+            "reconnects": _num(sf, "reconnects"),
+            "grids_in": grids_in,
+            "scans_in": scans_in,
+        }
+        roles = {}
+        for role in sorted(set(services) | set(self.expected)):
+            svc = services.get(role)
+            age = svc.age(now) if svc else None
+            roles[role] = {
+                "alive": svc.alive if svc else None,
+                "state": svc.status.state if svc and svc.status else None,
+                "age_s": None if age is None else round(age, 1),
+                "status_stale": age is not None and age > STATUS_STALE_S,
+                "figures": dict(key_figures(svc.status if svc else None)),
+            }
+        grid_info = None
+        if grid is not None:
+            grid_info = {
+                "seq": grid.seq,
+                "width": grid.width,
+                "height": grid.height,
+                "resolution": grid.resolution,
+                "frame_id": grid.frame_id,
+                "stale": grid.stale,
+            }
+        return {
+            "type": "info",
+            "figures": figures,
+            "services": roles,
+            "grid": grid_info,
+            "banners": self.banners(),
+            "clients": clients,
+        }

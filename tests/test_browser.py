@@ -1,0 +1,236 @@
+"""A real browser on the demo: headless Chromium loads the viewer as a new user would and the
+screenshots must show the article's palette, and change as the obstacle walks.
+
+Skipped when no Chromium binary is installed (Debian: ``apt-get install chromium``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import re
+import shutil
+import subprocess
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pytest
+from websockets.sync.client import connect
+
+from localmap.snapshot.png import decode_png
+from localmap.viewer.frames import BLACK, GREY, LIGHT_GREY, WHITE
+from tests.conftest import Service
+from tests.test_demo import Demo
+
+NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable", "chrome")
+PANEL = 290  # the side panel's width (280 px and its border), right of the map
+
+
+def _chromium() -> str | None:
+    if env := os.environ.get("LOCALMAP_CHROMIUM"):
+        return env
+    return next((p for n in NAMES if (p := shutil.which(n))), None)
+
+
+BROWSER = _chromium()
+pytestmark = pytest.mark.skipif(BROWSER is None, reason="no chromium binary found")
+
+
+def _flags(profile: Path, size: tuple[int, int] | None, budget: int | None = 3000) -> list[str]:
+    assert BROWSER is not None
+    flags = [
+        BROWSER,
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--hide-scrollbars",
+        f"--user-data-dir={profile}",
+    ]
+    if budget is not None:  # screenshot when the page's clock has run this many ms
+        flags.append(f"--virtual-time-budget={budget}")
+    if size is not None:
+        flags.append(f"--window-size={size[0]},{size[1]}")
+    return flags
+
+
+def _run(args: list[str]) -> subprocess.CompletedProcess[str]:
+    done = subprocess.run(args, capture_output=True, text=True, timeout=60, check=False)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return done
+
+
+def screenshot(
+    url: str, tmp: Path, name: str, size: tuple[int, int] | None = (1000, 700)
+) -> npt.NDArray[np.uint8]:
+    out = tmp / f"{name}.png"
+    _run([*_flags(tmp / f"profile-{name}", size), f"--screenshot={out}", url])
+    img = decode_png(out.read_bytes())
+    return img[:, :, :3] if img.ndim == 3 else np.dstack([img] * 3)
+
+
+def map_area(img: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
+    return img[:, : img.shape[1] - PANEL]
+
+
+def palette_counts(img: npt.NDArray[np.uint8]) -> dict[int, int]:
+    grey = (img[:, :, 0] == img[:, :, 1]) & (img[:, :, 1] == img[:, :, 2])
+    return {v: int((grey & (img[:, :, 0] == v)).sum()) for v in (WHITE, BLACK, GREY, LIGHT_GREY)}
+
+
+def _assert_palette(img: npt.NDArray[np.uint8], what: str) -> None:
+    counts = palette_counts(map_area(img))
+    assert counts[WHITE] > 2000, (what, counts)  # free space around the scanner
+    assert counts[GREY] > 2000, (what, counts)  # unknown beyond the walls
+    assert counts[LIGHT_GREY] > 200, (what, counts)  # the doorway's no-echo beams
+    assert counts[BLACK] > 30, (what, counts)  # the walls and furniture
+
+
+def test_headless_chromium_shows_the_live_map(spawn: type[Service], tmp_path: Path) -> None:
+    demo = Demo(spawn)
+    seq0 = demo.wait_info(lambda i: i["grid"] is not None)["grid"]["seq"]
+
+    dom = _run([*_flags(tmp_path / "profile-dom", (1000, 700)), "--dump-dom", demo.url]).stdout
+    assert 'data-ready="true"' in dom, dom[:2000]
+    assert "<title>localmap · map " in dom
+
+    first = screenshot(demo.url, tmp_path, "first")
+    _assert_palette(first, "first")
+    seq1 = demo.info()["grid"]["seq"]
+    assert seq1 >= seq0
+    # Two seconds of maps later (the person walks 0.5 m/s), synchronised on the grid counter.
+    demo.wait_info(lambda i: i["grid"]["seq"] >= seq1 + 20, timeout=30)
+    second = screenshot(demo.url, tmp_path, "second")
+    _assert_palette(second, "second")
+    changed = (map_area(first) != map_area(second)).any(axis=2).sum()
+    assert changed > 200, f"only {changed} pixels of the map changed in 2 s"
+
+    # the browser's default window too (what a checker runs without --window-size)
+    _assert_palette(screenshot(demo.url, tmp_path, "default", size=None), "default window")
+    assert demo.proc.stop() == 0
+
+
+class DevTools:
+    """Just enough of the Chrome DevTools protocol: one page, commands, JS evaluation."""
+
+    def __init__(self, url: str, profile: Path, size: tuple[int, int]) -> None:
+        args = [*_flags(profile, size, None), "--remote-debugging-port=0", "about:blank"]
+        self.proc = subprocess.Popen(args, stderr=subprocess.PIPE, text=True)
+        assert self.proc.stderr is not None
+        for line in self.proc.stderr:  # the browser says where it listens: an event
+            if m := re.search(r"DevTools listening on (ws://\S+)", line):
+                break
+        else:
+            pytest.fail("chromium gave no DevTools address")
+        threading.Thread(target=self.proc.stderr.read, daemon=True).start()  # keep it drained
+        self._stack = contextlib.ExitStack()
+        self.ws = self._stack.enter_context(connect(m.group(1), max_size=2**26))
+        self.next_id = 0
+        self.events: list[dict[str, Any]] = []
+        target = self.call("Target.createTarget", url="about:blank")["targetId"]
+        self.session = self.call("Target.attachToTarget", targetId=target, flatten=True)[
+            "sessionId"
+        ]
+        self.call("Runtime.enable")
+        self.call("Log.enable")
+        self.call("Page.navigate", url=url)
+
+    def errors(self) -> list[dict[str, Any]]:
+        """Exceptions, console errors and browser log errors (CSP refusals among them)."""
+        bad = []
+        for e in self.events:
+            p, method = e.get("params", {}), e.get("method")
+            console_error = method == "Runtime.consoleAPICalled" and p.get("type") == "error"
+            if method == "Runtime.exceptionThrown" or console_error:
+                bad.append(p)
+            elif method == "Log.entryAdded" and p["entry"]["level"] == "error":
+                bad.append(p["entry"])
+        return bad
+
+    def call(self, method: str, **params: Any) -> dict[str, Any]:
+        self.next_id += 1
+        msg: dict[str, Any] = {"id": self.next_id, "method": method, "params": params}
+        if hasattr(self, "session"):
+            msg["sessionId"] = self.session
+        self.ws.send(json.dumps(msg))
+        while True:
+            reply = json.loads(self.ws.recv(timeout=30))
+            if "id" not in reply:
+                self.events.append(reply)
+            elif reply["id"] == self.next_id:
+                assert "error" not in reply, reply
+                result: dict[str, Any] = reply["result"]
+                return result
+
+    def js(self, expr: str) -> Any:
+        return self.call("Runtime.evaluate", expression=expr, returnByValue=True)["result"].get(
+            "value"
+        )
+
+    def wait_js(self, expr: str, timeout: float = 20.0) -> Any:
+        deadline = time.monotonic() + timeout
+        while not (value := self.js(expr)):
+            assert time.monotonic() < deadline, f"never true: {expr}"
+            time.sleep(0.05)
+        return value
+
+    def mouse(self, kind: str, x: float, y: float, **extra: Any) -> None:
+        self.call("Input.dispatchMouseEvent", type=kind, x=x, y=y, **extra)
+
+    def close(self) -> None:
+        self._stack.close()
+        self.proc.terminate()
+        self.proc.wait(10)
+
+
+def test_hover_readout_zoom_and_pan(spawn: type[Service], tmp_path: Path) -> None:
+    demo = Demo(spawn)
+    demo.wait_info(lambda i: i["grid"] is not None)
+    dt = DevTools(demo.url, tmp_path / "profile", (1000, 700))
+    try:
+        dt.wait_js("document.body.dataset.ready === 'true'")
+        w, h = dt.js(
+            "[document.getElementById('map').width, document.getElementById('map').height]"
+        )
+        zoom = int(min(w / 300, h / 300))
+        vx, vy = round((w - 300 * zoom) / 2), round((h - 300 * zoom) / 2)
+
+        def at(col: int, row: int, z: int, ox: int, oy: int) -> tuple[float, float]:
+            return ox + (col + 0.5) * z, oy + (300 - 1 - row + 0.5) * z
+
+        def hover_text() -> str:
+            return str(dt.js("document.getElementById('hover').textContent"))
+
+        # the scanner's cell: (150, 150), centre at (0.02, 0.02) m in the map frame
+        x, y = at(150, 150, zoom, vx, vy)
+        dt.mouse("mouseMoved", x, y)
+        text = hover_text()
+        assert "cell (150, 150) · index 45150" in text, text
+        assert re.search(r"x 0\.02 m, y 0\.02 m · value -?\d+", text), text
+
+        # zoom in around the cursor: the cell under it stays under it
+        dt.mouse("mouseWheel", x, y, deltaX=0, deltaY=-100)
+        dt.mouse("mouseMoved", x, y)
+        assert "cell (150, 150)" in hover_text()
+
+        # drag 40 px right: the cell under the original point is 40 / zoom columns further left
+        dt.mouse("mousePressed", x, y, button="left", clickCount=1)
+        dt.mouse("mouseMoved", x + 40, y, button="left")
+        dt.mouse("mouseReleased", x + 40, y, button="left", clickCount=1)
+        dt.mouse("mouseMoved", x, y)
+        col = int(re.search(r"cell \((\d+), 150\)", hover_text()).group(1))  # type: ignore[union-attr]
+        assert col == 150 - 40 // (zoom + 1), hover_text()
+        dt.js("1")  # flush the events so far
+        assert dt.errors() == []
+    finally:
+        dt.close()
+    assert demo.proc.stop() == 0

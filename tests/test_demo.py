@@ -1,0 +1,93 @@
+"""``localmap demo``: four processes that come up, serve a map, and always go away together."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import socket
+import time
+import urllib.request
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tests.conftest import Service
+
+ROLES = {"emulator", "scanner", "mapper", "viewer"}
+
+
+class Demo:
+    def __init__(self, spawn: type[Service], *args: str) -> None:
+        self.proc = spawn(["-m", "localmap", "demo", "--http-port", "0", "--no-browser", *args])
+        found = self.proc.wait_for(r"demo: processes (.*)").group(1)
+        self.pids = {k: int(v) for k, v in re.findall(r"(\w+)=(\d+)", found)}
+        self.url = self.proc.wait_for(r"live map is at (http://\S+)", timeout=60).group(1)
+        self.link = Path(self.proc.wait_for(r"emulated URG-04LX on (\S+),").group(1))
+
+    def info(self) -> dict[str, Any]:
+        with urllib.request.urlopen(self.url + "info.json", timeout=5) as r:
+            info: dict[str, Any] = json.loads(r.read())
+        return info
+
+    def wait_info(self, pred: Any, timeout: float = 30.0) -> dict[str, Any]:
+        """Poll the viewer until ``pred(info)`` holds (an event, not a fixed delay)."""
+        deadline = time.monotonic() + timeout
+        info = self.info()
+        while not pred(info):
+            assert time.monotonic() < deadline, f"viewer never got there: {info}"
+            time.sleep(0.1)
+            info = self.info()
+        return info
+
+    def port(self) -> int:
+        return int(self.url.rstrip("/").rsplit(":", 1)[1])
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def _assert_all_gone(demo: Demo) -> None:
+    left = {name: pid for name, pid in demo.pids.items() if _alive(pid)}
+    assert not left, f"processes left behind: {left}"
+    assert not demo.link.exists() and not demo.link.parent.exists(), "pty link left behind"
+    with socket.socket() as s, pytest.raises(ConnectionRefusedError):
+        s.connect(("127.0.0.1", demo.port()))
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_demo_serves_a_map_and_stops_cleanly(spawn: type[Service], sig: int) -> None:
+    demo = Demo(spawn)
+    assert set(demo.pids) == ROLES
+    info = demo.wait_info(lambda i: i["grid"] is not None and i["figures"]["scan_rate_hz"] > 0)
+    assert (info["grid"]["width"], info["grid"]["height"]) == (300, 300)
+    demo.wait_info(
+        lambda i: all(i["services"].get(r, {}).get("alive") for r in ROLES - {"emulator"})
+    )
+    assert demo.proc.stop(sig) == 0
+    assert "demo: stopped" in demo.proc.lines
+    _assert_all_gone(demo)
+
+
+def test_a_dead_child_stops_the_demo_and_is_named(spawn: type[Service]) -> None:
+    demo = Demo(spawn)
+    os.kill(demo.pids["mapper"], signal.SIGKILL)
+    assert demo.proc.proc.wait(20) == 1
+    demo.proc.stop()
+    said = [ln for ln in demo.proc.lines if "stopped unexpectedly" in ln]
+    assert said and said[0].startswith("demo: mapper stopped unexpectedly (killed by SIGKILL")
+    _assert_all_gone(demo)
+
+
+def test_bad_port_is_refused(spawn: type[Service]) -> None:
+    p = spawn(["-m", "localmap", "demo", "--http-port", "70000"])
+    assert p.proc.wait(20) == 2
+    p.stop()
+    assert any("is not a TCP port" in ln for ln in p.lines)

@@ -1,0 +1,140 @@
+"""``localmap status``: the table, and the command against stand-in services on a router."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+
+import pytest
+import zenoh
+
+from common.keys import Keys
+from common.messages import Status, encode_status
+from localmap.status import Service, key_figures, problem, render
+from tests.conftest import Router
+from tests.conftest import Service as Proc
+
+KEYS = Keys("stat")
+
+SCANNER = {
+    "rate_hz": 9.98,
+    "scans": 1234,
+    "dropped": 2,
+    "checksum_errors": 1,
+    "framing_errors": 1,
+    "timeouts": 0,
+    "reconnects": 3,
+    "last_error": "",
+    "device": {"model": "URG"},
+}
+MAPPER = {
+    "rate_hz": 10.0,
+    "scans_in": 1200,
+    "grids_out": 1200,
+    "dropped": 0,
+    "rejected": {"not_msgpack": 2},
+    "build_ms_p50": 0.8,
+    "build_ms_p99": 2.25,
+    "stale": False,
+}
+
+
+def _st(role: str, state: str, fields: dict[str, object]) -> Status:
+    return Status(role=role, stamp_ns=0, state=state, fields=dict(fields))
+
+
+def test_key_figures_read_defensively() -> None:
+    figs = dict(key_figures(_st("scanner", "streaming", SCANNER)))
+    assert figs["rate"] == "10.0 Hz" and figs["checksum"] == "1" and figs["reconnects"] == "3"
+    figs = dict(key_figures(_st("mapper", "mapping", MAPPER)))
+    assert figs["rejected"] == "2"  # summed from the per-kind map when no total is given
+    assert figs["build p50/p99"] == "0.80/2.25 ms"
+    assert dict(key_figures(_st("mapper", "mapping", {"scans_in": "x"})))["scans"] == "-"
+    assert key_figures(None) == []
+    assert dict(key_figures(_st("recorder", "ok", {"files": 2, "name": "x"}))) == {"files": "2"}
+
+
+def test_render_marks_what_is_wrong() -> None:
+    now = 50.0
+    rows = [
+        Service("scanner", True, _st("scanner", "reconnecting", {"last_error": "unplugged"}), 49.5),
+        Service(
+            "mapper", True, _st("mapper", "stale", {"stale": True, "stale_reason": "no scan"}), 49
+        ),
+        Service("viewer", False, _st("viewer", "serving", {"clients": 1}), 40),
+        Service("recorder", True, None, None),
+    ]
+    text = render(rows, now, prefix="stat")
+    lines = text.splitlines()
+    assert lines[0] == "localmap services under 'stat':"
+    assert lines[1].split() == ["role", "alive", "state", "age", "figures"]
+    assert [ln.split()[0] for ln in lines[2:6]] == ["mapper", "recorder", "scanner", "viewer"]
+    assert "GONE" in lines[5]
+    assert "! scanner: reconnecting: unplugged" in lines
+    assert "! mapper: map stale: no scan" in lines
+    assert "! viewer: gone (liveliness lost)" in lines
+    assert "! recorder: no status yet" in lines
+    assert problem(Service("m", True, _st("m", "ok", {}), 10.0), now) == "status 40 s old"
+    assert render([], now, prefix="stat") == "no localmap service found under prefix 'stat'\n"
+
+
+@pytest.fixture
+def services(zsession: zenoh.Session) -> Iterator[None]:
+    """A scanner and a mapper: liveliness tokens and a status every 0.2 s."""
+    tokens = [zsession.liveliness().declare_token(KEYS.alive(r)) for r in ("scanner", "mapper")]
+    stop = threading.Event()
+
+    def publish() -> None:
+        while True:
+            zsession.put(
+                KEYS.status("scanner"), encode_status(_st("scanner", "streaming", SCANNER))
+            )
+            zsession.put(KEYS.status("mapper"), encode_status(_st("mapper", "mapping", MAPPER)))
+            if stop.wait(0.2):
+                return
+
+    t = threading.Thread(target=publish)
+    t.start()
+    yield
+    stop.set()
+    t.join()
+    for tok in tokens:
+        tok.undeclare()
+
+
+def _status(spawn: type[Proc], router: Router, *args: str) -> Proc:
+    return spawn(["-m", "localmap", "status", *router.client_args, "--prefix", KEYS.prefix, *args])
+
+
+def test_status_lists_every_service(spawn: type[Proc], router: Router, services: None) -> None:
+    p = _status(spawn, router)
+    assert p.proc.wait(20) == 0
+    p.stop()
+    out = "\n".join(p.lines)
+    assert "localmap services under 'stat':" in out
+    scanner = next(ln for ln in p.lines if ln.startswith("scanner"))
+    assert "yes" in scanner and "streaming" in scanner and "rate 10.0 Hz" in scanner
+    assert "checksum 1" in scanner and "reconnects 3" in scanner
+    mapper = next(ln for ln in p.lines if ln.startswith("mapper"))
+    assert "mapping" in mapper and "rejected 2" in mapper and "build p50/p99 0.80/2.25 ms" in mapper
+    assert "!" not in out
+
+
+def test_status_watch_refreshes_until_ctrl_c(
+    spawn: type[Proc], router: Router, services: None
+) -> None:
+    p = _status(spawn, router, "--watch", "0.2")
+    p.wait_for(r"^scanner .*streaming")
+    deadline = time.monotonic() + 15
+    while sum("localmap services" in ln for ln in p.lines) < 3:  # screen after screen
+        assert time.monotonic() < deadline, p.lines
+        time.sleep(0.05)
+    assert p.stop() == 0
+
+
+def test_status_with_nothing_on_the_network(spawn: type[Proc], router: Router) -> None:
+    p = _status(spawn, router, "--wait", "0.3")
+    assert p.proc.wait(20) == 1
+    p.stop()
+    assert p.lines == ["no localmap service found under prefix 'stat'"]

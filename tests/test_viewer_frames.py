@@ -1,0 +1,163 @@
+"""The viewer's encoding: palette, grey image orientation, binary grid and scan frames."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from common.messages import CellValues, Grid, Scan
+from localmap.viewer.frames import (
+    BLACK,
+    GREY,
+    LIGHT_GREY,
+    WHITE,
+    FrameError,
+    Mount,
+    decode_grid_frame,
+    decode_scan_frame,
+    encode_grid_frame,
+    encode_scan_frame,
+    grey_image,
+    palette,
+    yaw_of,
+)
+
+ROS = CellValues(free=0, occupied=100, unknown=-1, probably_free=25)
+
+
+def _grid(width: int = 5, height: int = 3, values: CellValues | None = None, **kw: object) -> Grid:
+    v = values or CellValues()
+    rng = np.random.default_rng(7)
+    data = rng.choice([v.free, v.occupied, v.unknown, v.probably_free], width * height)
+    args: dict[str, object] = {
+        "seq": 41,
+        "stamp_ns": 1_700_000_000_123_456_789,
+        "frame_id": "laser",
+        "resolution": 0.04,
+        "width": width,
+        "height": height,
+        "position": (-0.1, -0.06, 0.0),
+        "data": data.astype(np.int8),
+        "values": v,
+        "scan_seq": 40,
+        "stale": False,
+    }
+    args.update(kw)
+    return Grid(**args)  # type: ignore[arg-type]
+
+
+def test_palette_is_the_articles_colours() -> None:
+    lut = palette(CellValues())
+    assert (lut[0], lut[100], lut[50], lut[25]) == (WHITE, BLACK, GREY, LIGHT_GREY)
+    assert (WHITE, BLACK, GREY) == (255, 0, 128)
+    assert BLACK < GREY < LIGHT_GREY < WHITE
+
+
+def test_palette_follows_the_grids_own_values() -> None:
+    lut = palette(ROS)
+    assert lut[0xFF] == GREY  # -1 read as a byte
+    assert (lut[0], lut[100], lut[25]) == (WHITE, BLACK, LIGHT_GREY)
+    custom = palette(CellValues(free=10, occupied=90, unknown=-5, probably_free=30))
+    assert (custom[10], custom[90], custom[(-5) & 0xFF], custom[30]) == (
+        WHITE,
+        BLACK,
+        GREY,
+        LIGHT_GREY,
+    )
+
+
+def test_other_values_shade_linearly_and_negatives_are_unknown() -> None:
+    lut = palette(CellValues())
+    assert lut[75] == round(255 - 75 * 2.55)
+    assert lut[1] > lut[99]
+    for v in (-128, -2, 101, 127):
+        assert lut[v & 0xFF] == GREY
+
+
+def test_grey_image_puts_plus_y_up_and_plus_x_right() -> None:
+    # index = col + row * width; row 0 is the lowest y, so it is the image's bottom line.
+    data = np.full(4 * 3, 50, np.int8)
+    data[0] = 100  # col 0, row 0: bottom-left
+    data[3 + 2 * 4] = 0  # col 3, row 2: top-right
+    img = grey_image(_grid(4, 3, data=data))
+    assert img.shape == (3, 4)
+    assert img[2, 0] == BLACK
+    assert img[0, 3] == WHITE
+    assert (img == GREY).sum() == 10
+
+
+def test_grid_frame_round_trip() -> None:
+    g = _grid(7, 4, stale=True, orientation=(0.0, 0.0, math.sin(0.25), math.cos(0.25)))
+    frame = encode_grid_frame(g)
+    assert isinstance(frame, bytes)
+    assert len(frame) == 76 + 256 + 7 * 4  # binary: one byte per cell, never JSON
+    f = decode_grid_frame(frame)
+    assert (f.seq, f.stamp_ns, f.scan_seq) == (g.seq, g.stamp_ns, g.scan_seq)
+    assert (f.width, f.height, f.resolution) == (7, 4, 0.04)
+    assert f.origin[:2] == g.position[:2]
+    assert f.origin[2] == pytest.approx(0.5)
+    assert f.values == g.values
+    assert f.stale is True
+    np.testing.assert_array_equal(f.data, g.data)
+    np.testing.assert_array_equal(f.palette, palette(g.values))
+
+
+def test_grid_frame_round_trip_with_ros_values() -> None:
+    g = _grid(300, 300, values=ROS)
+    f = decode_grid_frame(encode_grid_frame(g))
+    np.testing.assert_array_equal(f.data, g.data)
+    assert f.values == ROS
+    # the shipped palette colours the decoded cells exactly as the server would
+    cells = f.data.view(np.uint8).reshape(300, 300)[::-1]
+    np.testing.assert_array_equal(f.palette[cells], grey_image(g))
+
+
+@pytest.mark.parametrize("cut", [0, 10, 331, -1])
+def test_truncated_grid_frames_are_refused(cut: int) -> None:
+    frame = encode_grid_frame(_grid())
+    with pytest.raises(FrameError):
+        decode_grid_frame(frame[:cut])
+    with pytest.raises(FrameError):
+        decode_grid_frame(b"XXXX" + frame[4:])
+
+
+def _scan() -> Scan:
+    angles = np.array([-math.pi / 2, 0.0, math.pi / 2, math.pi / 4, 0.1], np.float32)
+    ranges = np.array([1.0, 2.0, np.inf, np.nan, 0.01], np.float32)
+    return Scan(
+        seq=9,
+        stamp_ns=123,
+        angle_min=-math.pi / 2,
+        angle_max=math.pi / 2,
+        angle_increment=0.1,
+        range_min=0.02,
+        range_max=5.6,
+        ranges=ranges,
+        angles=angles,
+    )
+
+
+def test_scan_frame_keeps_only_echoes_in_the_map_frame() -> None:
+    f = decode_scan_frame(encode_scan_frame(_scan(), Mount()))
+    assert (f.seq, f.stamp_ns, f.pose) == (9, 123, (0.0, 0.0, 0.0))
+    # inf (no echo), NaN (invalid) and below range_min are not points
+    np.testing.assert_allclose(f.x, [0.0, 2.0], atol=1e-6)
+    np.testing.assert_allclose(f.y, [-1.0, 0.0], atol=1e-6)
+
+
+def test_scan_frame_applies_the_mount() -> None:
+    mount = Mount(x=1.0, y=2.0, yaw=math.pi / 2, upside_down=True)
+    f = decode_scan_frame(encode_scan_frame(_scan(), mount))
+    assert f.pose == (1.0, 2.0, math.pi / 2)
+    # beam at -90° flipped to +90°, turned by +90°: pointing along -x
+    np.testing.assert_allclose(f.x, [0.0, 1.0], atol=1e-6)
+    np.testing.assert_allclose(f.y, [2.0, 4.0], atol=1e-6)
+    with pytest.raises(FrameError):
+        decode_scan_frame(encode_scan_frame(_scan(), mount)[:-1])
+
+
+def test_yaw_of_quaternion() -> None:
+    assert yaw_of((0.0, 0.0, 0.0, 1.0)) == 0.0
+    assert yaw_of((0.0, 0.0, 1.0, 0.0)) == pytest.approx(math.pi)

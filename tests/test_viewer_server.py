@@ -1,0 +1,184 @@
+"""``localmap view`` as a subprocess on a test router: the page, the frames, the late-joiner get."""
+
+from __future__ import annotations
+
+import http.client
+import json
+import re
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+from websockets.exceptions import InvalidStatus
+from websockets.sync.client import ClientConnection, connect
+from websockets.typing import Origin
+
+from common.keys import Keys
+from common.messages import Grid, Status, encode_grid, encode_scan, encode_status
+from localmap.snapshot.png import decode_png
+from localmap.viewer.frames import (
+    GRID_MAGIC,
+    SCAN_MAGIC,
+    decode_grid_frame,
+    decode_scan_frame,
+    grey_image,
+)
+from tests.conftest import Router, Service
+from tests.test_viewer_frames import _grid, _scan
+
+STATIC = Path(__file__).resolve().parents[1] / "localmap" / "viewer" / "static"
+KEYS = Keys("test/robot1")
+
+
+def _start_viewer(spawn: type[Service], router: Router) -> tuple[Service, str]:
+    args = ["--prefix", KEYS.prefix, "--http-port", "0", "--log-level", "debug"]
+    viewer = spawn(["-m", "localmap.viewer", *router.client_args, *args])
+    url = viewer.wait_for(r"viewer ready: (http://\S+)").group(1)
+    return viewer, url
+
+
+def _host(url: str) -> str:
+    m = re.match(r"http://([^/]+)/", url)
+    assert m is not None
+    return m.group(1)
+
+
+def _get(url: str, path: str, host: str | None = None) -> tuple[int, str, bytes]:
+    hostport = _host(url)
+    conn = http.client.HTTPConnection(hostport, timeout=5)
+    try:
+        conn.request("GET", path, headers={"Host": host or hostport})
+        r = conn.getresponse()
+        return r.status, r.getheader("Content-Type") or "", r.read()
+    finally:
+        conn.close()
+
+
+def _frame(ws: ClientConnection, magic: bytes | None, timeout: float) -> bytes | str:
+    """The next binary frame starting with ``magic``, or (None) the next info text frame."""
+    deadline = time.monotonic() + timeout
+    while (left := deadline - time.monotonic()) > 0:
+        frame = ws.recv(timeout=left)
+        if magic is None and isinstance(frame, str):
+            return frame
+        if magic is not None and isinstance(frame, bytes) and frame[:4] == magic:
+            return frame
+    pytest.fail(f"no {magic!r} frame within {timeout} s")
+
+
+def _next(ws: ClientConnection, magic: bytes, timeout: float = 10.0) -> bytes:
+    frame = _frame(ws, magic, timeout)
+    assert isinstance(frame, bytes)
+    return frame
+
+
+def _info(ws: ClientConnection, timeout: float = 10.0) -> dict[str, Any]:
+    info: dict[str, Any] = json.loads(_frame(ws, None, timeout))
+    return info
+
+
+@pytest.fixture
+def grid_queryable(zsession: zenoh.Session) -> Iterator[Grid]:
+    """A stand-in mapper that only answers ``get`` with one grid."""
+    g = _grid(30, 20, seq=5)
+    payload = encode_grid(g)
+
+    def answer(q: zenoh.Query) -> None:
+        q.reply(KEYS.grid, payload, encoding=zenoh.Encoding(Grid.ENCODING))
+
+    qbl = zsession.declare_queryable(KEYS.grid, answer, complete=True)
+    yield g
+    qbl.undeclare()
+
+
+def test_page_gets_the_queryable_grid_at_once_then_live_frames(
+    spawn: type[Service], router: Router, zsession: zenoh.Session, grid_queryable: Grid
+) -> None:
+    viewer, url = _start_viewer(spawn, router)
+    viewer.wait_for(r"got grid 5 from")
+    with connect(url.replace("http", "ws") + "ws") as ws:
+        first = decode_grid_frame(_next(ws, GRID_MAGIC))  # nothing published yet
+        np.testing.assert_array_equal(first.data, grid_queryable.data)
+        assert (first.seq, first.width, first.height) == (5, 30, 20)
+
+        live = _grid(30, 20, seq=6)
+        zsession.put(KEYS.grid, encode_grid(live))
+        got = decode_grid_frame(_next(ws, GRID_MAGIC))
+        assert got.seq == 6
+        np.testing.assert_array_equal(got.data, live.data)
+
+        zsession.put(KEYS.scan, encode_scan(_scan()))
+        scan = decode_scan_frame(_next(ws, SCAN_MAGIC))
+        np.testing.assert_allclose(scan.x, [0.0, 2.0], atol=1e-6)
+
+        token = zsession.liveliness().declare_token(KEYS.alive("mapper"))
+        status = Status(role="mapper", stamp_ns=0, state="mapping", fields={"dropped": 3})
+        zsession.put(KEYS.status("mapper"), encode_status(status))
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            info = _info(ws)
+            mapper = info["services"].get("mapper", {})
+            if mapper.get("alive") and info["figures"]["mapper_dropped"] == 3:
+                break
+        else:
+            pytest.fail(f"the info frame never showed the mapper: {info}")
+        assert info["services"]["viewer"]["alive"] is True  # the viewer's own token
+        assert info["grid"]["seq"] == 6
+        token.undeclare()
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            info = _info(ws)
+            if any("mapper is gone" in b["text"] for b in info["banners"]):
+                break
+        else:
+            pytest.fail(f"no 'mapper is gone' banner: {info['banners']}")
+    assert viewer.stop() == 0
+
+
+def test_http_routes_and_refusals(
+    spawn: type[Service], router: Router, grid_queryable: Grid
+) -> None:
+    viewer, url = _start_viewer(spawn, router)
+    status, ctype, body = _get(url, "/")
+    assert status == 200 and ctype.startswith("text/html")
+    assert b'<canvas id="map"' in body
+    status, ctype, body = _get(url, "/viewer.js")
+    assert status == 200 and "javascript" in ctype
+    viewer.wait_for(r"got grid 5 from")
+    status, ctype, body = _get(url, "/map.png")
+    assert status == 200 and ctype == "image/png"
+    np.testing.assert_array_equal(decode_png(body), grey_image(grid_queryable))
+    status, ctype, body = _get(url, "/info.json")
+    assert status == 200 and json.loads(body)["grid"]["seq"] == 5
+    assert _get(url, "/nope")[0] == 404
+    assert _get(url, "/", host="evil.example:80")[0] == 421  # DNS rebinding
+    with pytest.raises(InvalidStatus) as err:
+        connect(url.replace("http", "ws") + "ws", origin=Origin("http://evil.example"))
+    assert err.value.response.status_code == 403
+    assert viewer.stop() == 0
+
+
+def test_port_in_use_is_a_one_line_error(
+    spawn: type[Service], router: Router, grid_queryable: Grid
+) -> None:
+    _, url = _start_viewer(spawn, router)
+    port = _host(url).rsplit(":", 1)[1]
+    second = spawn(["-m", "localmap.viewer", *router.client_args, "--http-port", port])
+    second.wait_for(r"cannot serve on 127\.0\.0\.1:\d+: the port is in use")
+    assert second.proc.wait(10) == 1
+
+
+def test_page_is_self_contained() -> None:
+    """Offline: every asset is ours, nothing from a CDN, no inline script or style."""
+    html = (STATIC / "index.html").read_text()
+    for path in re.findall(r'(?:src|href)="([^"]+)"', html):
+        assert not re.match(r"[a-z]+:", path), path
+        assert path == "map.png" or (STATIC / path).is_file(), path  # map.png: the live map
+    assert "<script>" not in html and "style=" not in html
+    js = (STATIC / "viewer.js").read_text()
+    assert "http://" not in js and "https://" not in js
+    assert "imageSmoothingEnabled = false" in js
