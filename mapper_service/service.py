@@ -1,0 +1,321 @@
+"""The mapper service: scans in on ``<prefix>/scan``, grids out on ``<prefix>/grid``.
+
+Threads, and who owns what:
+
+- Zenoh's callback thread runs :meth:`MapperService._on_scan`. It only copies the payload into a
+  one-slot mailbox and wakes the mapper: a payload still waiting there is replaced (counted as
+  dropped), so when scans come faster than they are mapped the newest one wins and no queue
+  grows.
+- The mapping thread (the caller of :meth:`MapperService.run`) takes the payload, decodes it
+  (a malformed one is counted by its ``MessageError`` kind and logged once per kind, rate
+  limited), builds the grid with the pure kernel and publishes it. It also keeps time: after
+  ``stale_timeout`` without a valid scan, or when the scanner's liveliness token goes away, it
+  publishes one all-unknown grid marked stale, and resumes with the next valid scan.
+- A queryable on ``<prefix>/grid`` answers every ``get`` with the latest grid.
+- :class:`~common.health.Heartbeat` declares ``<prefix>/alive/mapper`` and publishes the status.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import zenoh
+
+from common.health import Heartbeat
+from common.keys import Keys
+from common.messages import Grid, MessageError, Scan, decode_scan, encode_grid
+from common.ratelimit import RateLimitedLog
+from mapper_service.config import MapperSettings
+from mapper_service.grid import TraversalCache, build_grid
+
+log = logging.getLogger("mapper_service")
+
+# Longest the mapping thread sleeps between looks at the stop flag.
+_POLL = 0.1
+_WINDOW = 1000  # timings kept for the percentiles
+
+
+def _percentile_ms(samples: collections.deque[int], q: float) -> float | None:
+    if not samples:
+        return None
+    return round(float(np.percentile(np.fromiter(samples, np.int64), q)) / 1e6, 3)
+
+
+@dataclass(slots=True)
+class _Mailbox:
+    """One slot for the newest scan payload, plus the scanner-gone flag; guarded by ``cond``."""
+
+    cond: threading.Condition = field(default_factory=threading.Condition)
+    payload: bytes | None = None
+    arrived_ns: int = 0
+    received: int = 0
+    dropped: int = 0
+    scanner_gone: bool = False
+    scanner_alive: bool | None = None
+
+
+class MapperService:
+    def __init__(self, settings: MapperSettings, session: zenoh.Session) -> None:
+        self.settings = settings
+        self.spec = settings.spec
+        self.keys = Keys(settings.prefix)
+        self._session = session
+        self._mail = _Mailbox()
+        self._cache = TraversalCache()
+        self._rl = RateLimitedLog(log)
+        self._lock = threading.Lock()  # guards the counters below for snapshot()
+        self.scans_in = 0
+        self.grids_out = 0
+        self.rejected: dict[str, int] = {}
+        self.errors = 0
+        self.stale = False
+        self.stale_reason = ""
+        self._grid_seq = -1
+        self._last_scan_seq = -1
+        self._build_ns: collections.deque[int] = collections.deque(maxlen=_WINDOW)
+        self._map_ns: collections.deque[int] = collections.deque(maxlen=_WINDOW)
+        self._out_times: collections.deque[float] = collections.deque(maxlen=50)
+        self._latest: bytes | None = None  # the last grid, encoded, for the queryable
+        self._pub: Any = None
+        self._frame_id = settings.frame_id or "laser"
+        ox, oy = self.spec.origin
+        self._position = (ox, oy, 0.0)
+
+    # --- status --------------------------------------------------------------------------
+
+    def snapshot(self) -> tuple[str, dict[str, Any]]:
+        with self._mail.cond:
+            received, dropped = self._mail.received, self._mail.dropped
+            alive = self._mail.scanner_alive
+        with self._lock:
+            state = "stale" if self.stale else ("mapping" if self.scans_in else "waiting")
+            return state, {
+                "received": received,
+                "scans_in": self.scans_in,
+                "grids_out": self.grids_out,
+                "dropped": dropped,
+                "rejected": dict(self.rejected),
+                "rejected_total": sum(self.rejected.values()),
+                "errors": self.errors,
+                "build_ms_p50": _percentile_ms(self._build_ns, 50),
+                "build_ms_p99": _percentile_ms(self._build_ns, 99),
+                "map_ms_p50": _percentile_ms(self._map_ns, 50),
+                "map_ms_p99": _percentile_ms(self._map_ns, 99),
+                "rate_hz": round(self._rate(), 2),
+                "stale": self.stale,
+                "stale_reason": self.stale_reason,
+                "scanner_alive": alive,
+                "last_scan_seq": self._last_scan_seq,
+                "grid_seq": self._grid_seq,
+                "grid": {
+                    "width": self.spec.width,
+                    "height": self.spec.height,
+                    "resolution": self.spec.resolution,
+                },
+                "mount": {
+                    "x": self.spec.mount_x,
+                    "y": self.spec.mount_y,
+                    "yaw": self.spec.mount_yaw,
+                    "upside_down": self.spec.upside_down,
+                },
+            }
+
+    @staticmethod
+    def summary(state: str, f: dict[str, Any]) -> str:
+        p50, p99 = f["build_ms_p50"], f["build_ms_p99"]
+        build = "-" if p50 is None else f"{p50:.2f}/{p99:.2f} ms"
+        return (
+            f"{state} | {f['rate_hz']:.1f} Hz | scans {f['scans_in']} | grids {f['grids_out']} "
+            f"| dropped {f['dropped']} | rejected {f['rejected_total']} | build p50/p99 {build}"
+        )
+
+    def _rate(self) -> float:
+        t = self._out_times
+        if len(t) < 2 or time.monotonic() - t[-1] > 2.0:
+            return 0.0
+        return (len(t) - 1) / (t[-1] - t[0])
+
+    # --- Zenoh callbacks (Zenoh's threads) -------------------------------------------------
+
+    def _on_scan(self, sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()
+        mail = self._mail
+        with mail.cond:
+            if mail.payload is not None:
+                mail.dropped += 1
+            mail.payload = payload
+            mail.arrived_ns = time.perf_counter_ns()
+            mail.received += 1
+            mail.cond.notify()
+
+    def _on_scanner_token(self, sample: zenoh.Sample) -> None:
+        mail = self._mail
+        with mail.cond:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                mail.scanner_alive = False
+                mail.scanner_gone = True
+                mail.cond.notify()
+            else:
+                mail.scanner_alive = True
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        latest = self._latest
+        if latest is None:
+            return  # nothing mapped yet: the get ends with no reply
+        try:
+            query.reply(self.keys.grid, latest, encoding=zenoh.Encoding(Grid.ENCODING))
+        except Exception as e:  # a selector that does not intersect our key, a closed session
+            self._rl.log("query", logging.WARNING, "could not answer a grid query: %s", e)
+
+    # --- main loop -----------------------------------------------------------------------
+
+    def run(self, stop: threading.Event) -> None:
+        s = self._session
+        self._pub = s.declare_publisher(
+            self.keys.grid, encoding=zenoh.Encoding(Grid.ENCODING), express=True
+        )
+        queryable = s.declare_queryable(self.keys.grid, self._on_query, complete=True)
+        token_sub = s.liveliness().declare_subscriber(
+            self.keys.alive("scanner"), self._on_scanner_token, history=True
+        )
+        sub = s.declare_subscriber(self.keys.scan, self._on_scan)
+        heartbeat = Heartbeat(
+            s,
+            self.keys,
+            "mapper",
+            self.snapshot,
+            self.summary,
+            logger=log,
+            log_every=self.settings.status_every,
+        )
+        heartbeat.open()
+        spec = self.spec
+        log.info(
+            "mapper ready: %s -> %s, %d x %d cells at %g m, stale after %g s",
+            self.keys.scan,
+            self.keys.grid,
+            spec.width,
+            spec.height,
+            spec.resolution,
+            self.settings.stale_timeout,
+        )
+        try:
+            self._loop(stop)
+        finally:
+            declared: tuple[Any, ...] = (sub, token_sub, queryable)
+            for obj in declared:
+                try:
+                    obj.undeclare()
+                except Exception:
+                    log.debug("undeclare failed", exc_info=True)
+            heartbeat.close()
+            self._pub.undeclare()
+
+    def _loop(self, stop: threading.Event) -> None:
+        mail = self._mail
+        timeout = self.settings.stale_timeout
+        last_valid = time.monotonic()
+        while not stop.is_set():
+            with mail.cond:
+                if mail.payload is None and not mail.scanner_gone:
+                    wait = _POLL if self.stale else last_valid + timeout - time.monotonic()
+                    mail.cond.wait(min(max(wait, 0.0), _POLL))
+                payload, arrived = mail.payload, mail.arrived_ns
+                mail.payload = None
+                gone, mail.scanner_gone = mail.scanner_gone, False
+            if payload is not None and self._map(payload, arrived):
+                last_valid = time.monotonic()
+            if gone:
+                self._go_stale("the scanner's liveliness token went away")
+            elif not self.stale and time.monotonic() - last_valid >= timeout:
+                self._go_stale(f"no valid scan for {timeout:g} s")
+
+    def _map(self, payload: bytes, arrived_ns: int) -> bool:
+        """Decode, map and publish one payload; True if it was a valid scan."""
+        try:
+            scan = decode_scan(payload)
+        except MessageError as e:
+            with self._lock:
+                self.rejected[e.kind] = self.rejected.get(e.kind, 0) + 1
+            self._rl.log(e.kind, logging.WARNING, "rejected scan (kind=%s): %s", e.kind, e.detail)
+            return False
+        try:
+            t0 = time.perf_counter_ns()
+            data = build_grid(
+                scan.ranges,
+                scan.angles,
+                scan.range_min,
+                scan.range_max,
+                self.spec,
+                cache=self._cache,
+            )
+            t1 = time.perf_counter_ns()
+            self._publish(scan, data)
+        except Exception as e:  # a bug must not stop the map: count it and carry on
+            with self._lock:
+                self.errors += 1
+            self._rl.log("error", logging.ERROR, "could not map scan %d: %r", scan.seq, e)
+            log.debug("mapping failed", exc_info=True)
+            return False
+        t2 = time.perf_counter_ns()
+        with self._lock:
+            self.scans_in += 1
+            self._build_ns.append(t1 - t0)
+            self._map_ns.append(t2 - arrived_ns)
+            resumed = self.stale
+            self.stale = False
+            self.stale_reason = ""
+        if resumed:
+            self._rl.log(
+                "resumed", logging.INFO, "resumed: mapping scans again (scan %d)", scan.seq
+            )
+        return True
+
+    def _publish(self, scan: Scan | None, data: npt.NDArray[np.int8]) -> None:
+        """Publish the grid of ``scan``, or (None) an all-unknown stale grid."""
+        with self._lock:
+            self._grid_seq += 1
+            if scan is not None:
+                self._last_scan_seq = scan.seq
+                self._frame_id = self.settings.frame_id or scan.frame_id
+        grid = Grid(
+            seq=self._grid_seq,
+            stamp_ns=scan.stamp_ns if scan is not None else time.time_ns(),
+            frame_id=self._frame_id,
+            resolution=self.spec.resolution,
+            width=self.spec.width,
+            height=self.spec.height,
+            position=self._position,
+            data=data,
+            values=self.spec.values,
+            scan_seq=self._last_scan_seq,
+            stale=scan is None,
+        )
+        payload = encode_grid(grid)
+        self._latest = payload
+        self._pub.put(payload)
+        with self._lock:
+            self.grids_out += 1
+            self._out_times.append(time.monotonic())
+
+    def _go_stale(self, reason: str) -> None:
+        """Publish one all-unknown stale grid (once per stale spell; a later reason is noted)."""
+        with self._lock:
+            was, self.stale, self.stale_reason = self.stale, True, reason
+        if was:
+            return
+        try:
+            self._publish(None, np.full(self.spec.size, self.spec.values.unknown, dtype=np.int8))
+        except Exception as e:  # e.g. the session is closing
+            with self._lock:
+                self.errors += 1
+            self._rl.log("error", logging.ERROR, "could not publish the stale grid: %r", e)
+            return
+        self._rl.log("stale", logging.WARNING, "stale: %s; published an all-unknown grid", reason)

@@ -1,0 +1,96 @@
+"""The mapper's options: flag > LOCALMAP_* > TOML [mapper] > default, and every option reaches
+the grid spec."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from common.messages import CellValues
+from common.settings import SettingsError, resolve
+from mapper_service.__main__ import build_parser
+from mapper_service.config import OPTIONS, MapperSettings, settings_from
+from mapper_service.grid import ROS_VALUES, GridSpec
+
+
+def settings(argv: list[str], env: dict[str, str] | None = None) -> MapperSettings:
+    ns = build_parser().parse_args(argv)
+    return settings_from(resolve(ns, OPTIONS, section="mapper", env=env or {}))
+
+
+def test_defaults_are_the_original_design() -> None:
+    s = settings([])
+    assert s.spec == GridSpec()
+    assert s.prefix == "localmap" and s.stale_timeout == 0.5 and s.frame_id == ""
+    assert s.spec.values == CellValues(free=0, occupied=100, unknown=50, probably_free=25)
+    assert s.spec.no_echo_range is None and s.spec.footprint is None
+
+
+def test_every_option_reaches_the_spec() -> None:
+    s = settings(
+        [
+            "--width=200",
+            "--height=100",
+            "--resolution=0.05",
+            "--values=ros",
+            "--probably-free=0",
+            "--no-echo-range=6",
+            "--mount-x=0.2",
+            "--mount-y=-0.1",
+            "--mount-yaw=3.14",
+            "--upside-down",
+            "--min-range=0.1",
+            "--max-range=4",
+            "--angle-min=-1.5",
+            "--angle-max=1.5",
+            "--footprint=-0.3,-0.25,0.3,0.25",
+            "--frame-id=base_link",
+            "--stale-timeout=2",
+            "--prefix=bot1",
+        ]
+    )
+    sp = s.spec
+    assert (sp.width, sp.height, sp.resolution) == (200, 100, 0.05)
+    assert sp.values == CellValues(free=0, occupied=100, unknown=-1, probably_free=0)
+    assert sp.no_echo_range == 6.0
+    assert (sp.mount_x, sp.mount_y, sp.mount_yaw, sp.upside_down) == (0.2, -0.1, 3.14, True)
+    assert (sp.min_range, sp.max_range) == (0.1, 4.0)
+    assert (sp.angle_min, sp.angle_max) == (-1.5, 1.5)
+    assert sp.footprint == (-0.3, -0.25, 0.3, 0.25)
+    assert (s.frame_id, s.stale_timeout, s.prefix) == ("base_link", 2.0, "bot1")
+
+
+def test_flag_beats_env_beats_file(tmp_path: Path) -> None:
+    toml = tmp_path / "localmap.toml"
+    toml.write_text('prefix = "shared"\n[mapper]\nwidth = 120\nheight = 80\nvalues = "ros"\n')
+    env = {"LOCALMAP_SETTINGS": str(toml), "LOCALMAP_WIDTH": "150"}
+    s = settings([], env)
+    assert (s.spec.width, s.spec.height, s.prefix) == (150, 80, "shared")
+    assert s.spec.values == ROS_VALUES
+    assert settings(["--width", "90"], env).spec.width == 90
+    assert settings([], {"LOCALMAP_UPSIDE_DOWN": "yes"}).spec.upside_down is True
+    assert settings([], {"LOCALMAP_NO_ECHO_RANGE": "max"}).spec.no_echo_range is None
+    assert settings([], {"LOCALMAP_MAX_RANGE": "inf"}).spec.max_range == math.inf
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["--resolution", "0"], "positive"),
+        (["--width", "x"], "--width"),
+        (["--free", "300"], "int8"),
+        (["--values", "rainbow"], "rainbow"),
+        (["--footprint", "1,2"], "x_min"),
+        (["--footprint=1,0,0,1"], "footprint"),
+        (["--mount-x", "50"], "not inside"),
+        (["--prefix", "a b"], "prefix"),
+        (["--min-range", "3", "--max-range", "2"], "max_range"),
+        (["--no-echo-range", "-1"], "negative"),
+    ],
+)
+def test_bad_values_are_one_line_settings_errors(argv: list[str], needle: str) -> None:
+    with pytest.raises(SettingsError, match=needle) as e:
+        settings(argv)
+    assert "\n" not in str(e.value)
