@@ -14,6 +14,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("localmap.demo.__main__", "emulator + scanner + mapper + web viewer, on loopback"),
     "scanner": ("scanner_service.__main__", "the scanner service"),
     "mapper": ("mapper_service.__main__", "the mapper service"),
+    "router": ("localmap.router.__main__", "a Zenoh router, for machines without zenohd"),
     "emulator": ("scanner_service.emulator.__main__", "the URG-04LX emulator on a pty"),
     "view": ("localmap.viewer.__main__", "the live web viewer (grid, scan, status)"),
     "snapshot": ("localmap.snapshot.__main__", "write the latest map as PNG or map_saver PGM"),

@@ -34,13 +34,16 @@ log = logging.getLogger(__name__)
 DeviceFactory = Callable[[float], Device]
 """Builds a freshly powered-on device; called with the power-on time (``time.monotonic()``)."""
 
+Tap = Callable[[bytes, int], None]
+
 MAX_BACKLOG = 256 * 1024  # bytes held for a client that does not read; newer output is lost
 
 
 class _Plug:
     """One pty pair, one device and the thread that serves them."""
 
-    def __init__(self, device: Device) -> None:
+    def __init__(self, device: Device, tap: Tap | None = None) -> None:
+        self._tap = tap
         master, slave = os.openpty()
         fds = [master, slave]
         try:
@@ -120,6 +123,8 @@ class _Plug:
         except BlockingIOError:
             return
         log.debug("%s -> %d bytes", self.path, n)
+        if self._tap is not None:
+            self._tap(bytes(out[:n]), time.time_ns())
         del out[:n]
 
 
@@ -129,7 +134,9 @@ class Emulator:
     ``config`` shapes the device (period, clock start, initial state, world...); ``link`` is a
     symlink kept pointing at the current pty, replaced atomically like udev's /dev/hokuyo.
     ``faults`` arms faults from any thread; :attr:`stats` counts what was sent, across
-    replugs. ``factory`` replaces the device altogether (see :meth:`replay`).
+    replugs. ``factory`` replaces the device altogether (see :meth:`replay`). ``tap`` is
+    called on the I/O thread with every chunk written to the host and the UNIX ns time the
+    write completed: what the end-to-end benchmark times latency from.
     """
 
     def __init__(
@@ -139,12 +146,14 @@ class Emulator:
         link: str | os.PathLike[str] | None = None,
         faults: Faults | None = None,
         factory: DeviceFactory | None = None,
+        tap: Tap | None = None,
     ) -> None:
         self.config = config or DeviceConfig()
         self.link = Path(link) if link is not None else None
         self.faults = faults if faults is not None else Faults()
         self._stats = Stats()
         self._factory = factory or self._scip_device
+        self._tap = tap
         self._lock = threading.RLock()
         self._plug: _Plug | None = None
         self._started = False
@@ -241,7 +250,7 @@ class Emulator:
             raise RuntimeError("emulator is not started")
 
     def _plug_in(self) -> None:
-        plug = _Plug(self._factory(time.monotonic()))
+        plug = _Plug(self._factory(time.monotonic()), self._tap)
         try:
             if self.link is not None:
                 self._point_link(plug.path)

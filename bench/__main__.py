@@ -1,0 +1,36 @@
+"""``python -m bench`` (``./dev bench``): every benchmark, each rewriting its section of
+docs/benchmarks.md with the machine it ran on. ``--quick`` shortens the soak and the runs."""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench", description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="short runs (a smoke test)")
+    args = ap.parse_args()
+    quick_e2e = ["--grids", "50", "--soak-scans", "3000"] if args.quick else []
+    plan = [
+        ("bench_scip.py", ["--write"]),
+        ("bench_scanner_service.py", ["--write", *(["--seconds", "8"] if args.quick else [])]),
+        ("bench_grid.py", ["--write"]),
+        ("bench_e2e.py", ["--write", *quick_e2e]),
+    ]
+    for script, extra in plan:
+        print(f"== {script}", flush=True)
+        code = subprocess.call([sys.executable, str(HERE / script), *extra], cwd=HERE.parent)
+        if code:
+            print(f"{script} failed with exit code {code}", file=sys.stderr)
+            return code
+    print("docs/benchmarks.md updated")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,342 @@
+"""The whole pipeline as separate processes, instrumented: emulator (in this process, tapped
+for the moment each scan's last byte is written) → pty → scanner service → Zenoh → mapper
+service → Zenoh → a subscriber here. Used by the end-to-end benchmark and the soak test."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from common.keys import Keys
+from common.messages import MessageError, decode_grid, decode_scan, decode_status
+from scanner_service.emulator import DeviceConfig, Emulator, Faults
+from scanner_service.errors import ProtocolError
+from scanner_service.scip import ReplyParser, ScanReply
+
+ROOT = Path(__file__).resolve().parents[1]
+TICK = os.sysconf("SC_CLK_TCK")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / TICK
+
+
+def rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def percentile(values: list[float], q: float) -> float:
+    if not values:
+        return float("nan")
+    ordered = sorted(values)
+    k = min(len(ordered) - 1, max(0, round(q / 100 * (len(ordered) - 1))))
+    return ordered[k]
+
+
+@dataclass
+class Counts:
+    scans: int = 0
+    grids: int = 0
+    stale_grids: int = 0
+    latencies_ms: list[float] = field(default_factory=list)
+    scan_stage_ms: list[float] = field(default_factory=list)
+    grid_stage_ms: list[float] = field(default_factory=list)
+    status: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+
+class _Proc:
+    def __init__(self, name: str, args: list[str]) -> None:
+        self.name = name
+        self.lines: list[str] = []
+        self.ready = threading.Event()
+        self.proc = subprocess.Popen(
+            [sys.executable, *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            cwd=ROOT,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            start_new_session=True,
+        )
+        threading.Thread(target=self._pump, daemon=True).start()
+
+    def _pump(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip())
+            if "ready" in line:
+                self.ready.set()
+
+    def wait_ready(self, timeout: float = 30.0) -> None:
+        if not self.ready.wait(timeout):
+            tail = "\n".join(self.lines[-20:])
+            raise RuntimeError(f"{self.name} not ready:\n{tail}")
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.proc.pid, 2)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, 9)
+                self.proc.wait(5)
+
+
+class Pipeline:
+    """``with Pipeline(period=0.1, router=True) as p: p.wait_scans(100)``."""
+
+    def __init__(
+        self,
+        tmp: Path,
+        *,
+        period: float = 0.1,
+        router: bool = True,
+        faults: Faults | None = None,
+        noise: bool = True,
+    ) -> None:
+        self.tmp = tmp
+        self.period = period
+        self.use_router = router
+        self.faults = faults or Faults()
+        self.counts = Counts()
+        self._lock = threading.Condition()
+        self._written: dict[int, int] = {}
+        # identities of clean scans: (plug session, device timestamp), as written / as published
+        self.plug_session = 0
+        self.sent_ids: list[tuple[int, int]] = []
+        self.published_ids: list[tuple[int, int]] = []
+        self._sub_session = 0
+        self._sub_last_ms = -1
+        self._scan_recv: dict[int, tuple[int, int]] = {}  # stamp_ns -> (device ms, recv ns)
+        self._tap_parser = ReplyParser()
+        self.emulator = Emulator(
+            DeviceConfig(period=period, noise=noise, qt_inflight=0.0),
+            link=tmp / "hokuyo",
+            faults=self.faults,
+            tap=self._tap,
+        )
+        self.procs: list[_Proc] = []
+        self.session: zenoh.Session | None = None
+        self.keys = Keys()
+
+    # --- instrumentation ---
+
+    def _tap(self, chunk: bytes, t_ns: int) -> None:
+        self._tap_parser.feed(chunk)
+        while True:
+            try:
+                r = self._tap_parser.next_reply()
+            except ProtocolError:
+                continue
+            if r is None:
+                return
+            if isinstance(r, ScanReply):
+                with self._lock:
+                    self._written[r.timestamp_ms] = t_ns
+                    self.sent_ids.append((self.plug_session, r.timestamp_ms))
+                    if len(self._written) > 50_000:
+                        self._written.clear()
+
+    def _on_scan(self, sample: zenoh.Sample) -> None:
+        now = time.time_ns()
+        try:
+            scan = decode_scan(sample.payload.to_bytes())
+        except MessageError:
+            return
+        with self._lock:
+            raw = scan.device_stamp_ms & 0xFFFFFF
+            if raw < self._sub_last_ms:  # the device was reset: the next plug session
+                self._sub_session += 1
+            self._sub_last_ms = raw
+            self.published_ids.append((self._sub_session, raw))
+            self._scan_recv[scan.stamp_ns] = (raw, now)
+            if len(self._scan_recv) > 50_000:
+                self._scan_recv.clear()
+            written = self._written.get(raw)
+            if written is not None:
+                self.counts.scan_stage_ms.append((now - written) / 1e6)
+            self.counts.scans += 1
+            self._lock.notify_all()
+
+    def _on_grid(self, sample: zenoh.Sample) -> None:
+        now = time.time_ns()
+        try:
+            grid = decode_grid(sample.payload.to_bytes())
+        except MessageError:
+            return
+        with self._lock:
+            self.counts.grids += 1
+            if grid.stale:
+                self.counts.stale_grids += 1
+            seen = self._scan_recv.get(grid.stamp_ns)
+            if seen is not None:
+                raw, scan_recv = seen
+                written = self._written.get(raw)
+                self.counts.grid_stage_ms.append((now - scan_recv) / 1e6)
+                if written is not None:
+                    self.counts.latencies_ms.append((now - written) / 1e6)
+            self._lock.notify_all()
+
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        try:
+            st = decode_status(sample.payload.to_bytes())
+        except MessageError:
+            return
+        with self._lock:
+            self.counts.status[st.role] = {"state": st.state, **st.fields}
+            self._lock.notify_all()
+
+    # --- lifecycle ---
+
+    def start(self) -> Pipeline:
+        self.emulator.start()
+        flags = ["--no-multicast-scouting", "--cfg", "scouting/gossip/enabled:false"]
+        if self.use_router:
+            rport = free_port()
+            ep = f"tcp/127.0.0.1:{rport}"
+            router = _Proc(
+                "router", ["-m", "localmap", "router", "-l", ep, "--no-multicast-scouting"]
+            )
+            self.procs.append(router)
+            router.wait_ready()
+            scanner_z = ["-m", "client", "-e", ep, *flags]
+            mapper_z = ["-m", "client", "-e", ep, *flags]
+            mine = {"mode": "client", "connect/endpoints": [ep]}
+        else:
+            sp, mp = free_port(), free_port()
+            s_ep, m_ep = f"tcp/127.0.0.1:{sp}", f"tcp/127.0.0.1:{mp}"
+            scanner_z = ["-m", "peer", "-l", s_ep, *flags]
+            mapper_z = ["-m", "peer", "-l", m_ep, "-e", s_ep, *flags]
+            mine = {
+                "mode": "peer",
+                "connect/endpoints": [s_ep, m_ep],
+                "listen/endpoints": ["tcp/127.0.0.1:0"],
+            }
+        conf = zenoh.Config()
+        for k, v in mine.items():
+            conf.insert_json5(k, json.dumps(v))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        self.session = zenoh.open(conf)
+        self.session.declare_subscriber(self.keys.scan, self._on_scan)
+        self.session.declare_subscriber(self.keys.grid, self._on_grid)
+        self.session.declare_subscriber(self.keys.status_all, self._on_status)
+        mapper = _Proc(
+            "mapper",
+            ["-m", "mapper_service", *mapper_z, "--log-level", "warning", "--stale-timeout", "2"],
+        )
+        self.procs.append(mapper)
+        scanner = _Proc(
+            "scanner",
+            [
+                "-m",
+                "scanner_service",
+                "--port",
+                str(self.emulator.link),
+                *scanner_z,
+                "--log-level",
+                "info",
+                "--status-every",
+                "3600",
+            ],
+        )
+        self.procs.append(scanner)
+        scanner.wait_ready()
+        self.wait(lambda c: c.grids >= 3, timeout=30)
+        return self
+
+    def stop(self) -> None:
+        for p in reversed(self.procs):
+            p.stop()
+        if self.session is not None:
+            self.session.close()
+        self.emulator.stop()
+
+    def __enter__(self) -> Pipeline:
+        try:
+            return self.start()
+        except BaseException:
+            self.stop()
+            raise
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def replug(self) -> None:
+        """Unplug and plug the emulator back, keeping scan identities apart per session."""
+        self.emulator.unplug()
+        self._tap_parser.clear()
+        with self._lock:
+            self.plug_session += 1
+        self.emulator.replug()
+
+    def account(self, timeout: float = 10.0) -> tuple[int, int, int]:
+        """(clean scans sent, of them published, lost): waits for everything sent so far."""
+        with self._lock:
+            sent = list(self.sent_ids)
+        last = sent[-1] if sent else None
+        with contextlib.suppress(TimeoutError):
+            self.wait(lambda c: last is None or last in self.published_ids[-200:], timeout)
+        with self._lock:
+            published = set(self.published_ids)
+        got = sum(1 for i in sent if i in published)
+        return len(sent), got, len(sent) - got
+
+    # --- waiting and measuring ---
+
+    def wait(self, pred: Any, timeout: float) -> None:
+        with self._lock:
+            if not self._lock.wait_for(lambda: pred(self.counts), timeout):
+                raise TimeoutError(
+                    f"pipeline condition not met in {timeout} s: {self.counts.status}"
+                )
+
+    def proc(self, name: str) -> _Proc:
+        return next(p for p in self.procs if p.name == name)
+
+    def reset_samples(self) -> None:
+        with self._lock:
+            self.counts.latencies_ms.clear()
+            self.counts.scan_stage_ms.clear()
+            self.counts.grid_stage_ms.clear()
+
+    def usage(self, seconds: float, windows: int = 4) -> dict[str, dict[str, float]]:
+        """Median CPU % of one core and resident MB per service over ``windows`` windows."""
+        out: dict[str, dict[str, float]] = {}
+        names = ("scanner", "mapper")
+        shares: dict[str, list[float]] = {n: [] for n in names}
+        rss: dict[str, list[float]] = {n: [] for n in names}
+        for _ in range(windows):
+            c0 = {n: cpu_seconds(self.proc(n).proc.pid) for n in names}
+            t0 = time.monotonic()
+            time.sleep(seconds / windows)
+            dt = time.monotonic() - t0
+            for n in names:
+                pid = self.proc(n).proc.pid
+                shares[n].append(100 * (cpu_seconds(pid) - c0[n]) / dt)
+                rss[n].append(rss_mb(pid))
+        for n in names:
+            out[n] = {"cpu": statistics.median(shares[n]), "rss": statistics.median(rss[n])}
+        return out

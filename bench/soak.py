@@ -1,0 +1,94 @@
+"""Endurance: many scans through scanner and mapper at a high rate, with optional checksum
+corruption and unplug/replug, sampling each service's resident memory. Every scan the
+emulator sent is accounted for at the end."""
+
+from __future__ import annotations
+
+import statistics
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from bench.pipeline import Pipeline, rss_mb
+from scanner_service.emulator import Faults
+
+
+@dataclass
+class SoakReport:
+    scans_target: int
+    seconds: float = 0.0
+    clean_sent: int = 0
+    corrupted_sent: int = 0
+    published: int = 0
+    grids: int = 0
+    unplugs: int = 0
+    lost_at_unplug: int = 0
+    scanner: dict[str, object] = field(default_factory=dict)
+    mapper: dict[str, object] = field(default_factory=dict)
+    rss: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
+    errors_in_logs: list[str] = field(default_factory=list)
+
+    def growth_mb(self, name: str, warmup: float = 0.2) -> float:
+        """Median RSS of the last fifth minus median of the first fifth after warm-up."""
+        samples = [mb for t, mb in self.rss[name] if t >= warmup * self.seconds]
+        if len(samples) < 10:
+            return float("nan")
+        k = max(1, len(samples) // 5)
+        return statistics.median(samples[-k:]) - statistics.median(samples[:k])
+
+    def slope_mb_per_min(self, name: str, warmup: float = 0.2) -> float:
+        pts = [(t, mb) for t, mb in self.rss[name] if t >= warmup * self.seconds]
+        if len(pts) < 3:
+            return float("nan")
+        ts = [t for t, _ in pts]
+        ms = [m for _, m in pts]
+        mt, mm = statistics.fmean(ts), statistics.fmean(ms)
+        var = sum((t - mt) ** 2 for t in ts)
+        return 60 * sum((t - mt) * (m - mm) for t, m in pts) / var if var else 0.0
+
+
+def run_soak(
+    tmp: Path,
+    scans: int,
+    *,
+    period: float = 0.005,
+    corrupt_rate: float = 0.0,
+    unplug_every: float | None = None,
+    router: bool = True,
+) -> SoakReport:
+    faults = Faults(corrupt_rate=corrupt_rate, seed=7)
+    report = SoakReport(scans_target=scans)
+    with Pipeline(tmp, period=period, router=router, faults=faults, noise=True) as p:
+        emu = p.emulator
+        start = time.monotonic()
+        base_sent = emu.stats.clean_scans_sent + emu.stats.corrupted_scans
+        last_unplug = start
+        names = ("scanner", "mapper")
+        report.rss = {n: [] for n in names}
+        next_sample = start
+        while True:
+            c = emu.stats
+            if c.clean_scans_sent + c.corrupted_scans - base_sent >= scans:
+                break
+            now = time.monotonic()
+            if now >= next_sample:
+                for n in names:
+                    report.rss[n].append((now - start, rss_mb(p.proc(n).proc.pid)))
+                next_sample = now + 0.5
+            if unplug_every is not None and now - last_unplug >= unplug_every:
+                p.replug()
+                report.unplugs += 1
+                p.wait(lambda cc, s=p.counts.scans: cc.scans > s, timeout=15)
+                last_unplug = time.monotonic()
+            emu.wait_for(lambda cc, t=c.scans_sent: cc.scans_sent > t, timeout=5)
+        faults.corrupt_rate = 0.0
+        report.seconds = time.monotonic() - start
+        report.clean_sent, report.published, report.lost_at_unplug = p.account()
+        report.corrupted_sent = emu.stats.corrupted_scans
+        report.grids = p.counts.grids
+        p.wait(lambda cc: cc.status.get("scanner", {}).get("scans", 0) >= cc.scans, timeout=5)
+        report.scanner = dict(p.counts.status.get("scanner", {}))
+        report.mapper = dict(p.counts.status.get("mapper", {}))
+        for proc in p.procs:
+            report.errors_in_logs += [ln for ln in proc.lines if "Traceback" in ln]
+    return report

@@ -1,0 +1,29 @@
+"""A short soak: a few thousand scans at a high rate through the real scanner and mapper, with
+checksum corruption and one unplug/replug. Nothing lost or unexplained, no memory growth trend,
+no traceback. The full 100,000-scan soak runs from the benchmark command (bench/bench_e2e.py)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from bench.soak import run_soak
+
+
+def test_short_soak_accounts_for_every_scan(tmp_path: Path) -> None:
+    r = run_soak(tmp_path, 3000, period=0.005, corrupt_rate=0.01, unplug_every=6.0)
+    assert r.errors_in_logs == []
+    assert r.unplugs >= 1
+    assert r.scanner["reconnects"] == r.unplugs  # the stream came back after every unplug
+    assert r.corrupted_sent > 0
+    assert r.scanner["checksum_errors"] == r.corrupted_sent  # every corrupt scan dropped
+    # every clean scan the device sent was published (a scan still in the pty when the cable
+    # is pulled is the only allowed loss: at most one per unplug)
+    assert r.clean_sent > 2500
+    assert r.clean_sent - r.published <= r.unplugs
+    # the mapper mapped or counted every scan it received (one may sit in its mailbox when
+    # the status snapshot is taken)
+    m = r.mapper
+    assert 0 <= m["received"] - (m["scans_in"] + m["dropped"] + m["rejected_total"]) <= 1
+    # no memory growth trend after warm-up (generous: allocator noise is a few hundred kB)
+    for name in ("scanner", "mapper"):
+        assert r.growth_mb(name) < 3.0, (name, r.rss[name][-5:])
