@@ -187,8 +187,11 @@ def main() -> None:
         "| figure | value |",
         "|---|---:|",
         f"| clean scans sent by the device | {soak.clean_sent} |",
-        f"| of them published by the scanner | {soak.published} |",
-        f"| clean scans lost | {soak.lost_at_unplug} |",
+        f"| published by the scanner (its status count) | {soak.published} |",
+        f"| clean scans not published (in the pty when the cable was pulled, incl. the final "
+        f"stop) | {soak.lost_at_unplug} |",
+        f"| of the published, received by the benchmark's subscriber (Zenoh drops a sample "
+        f"when a subscriber's queue is full: congestion control DROP) | {soak.received} |",
         f"| corrupted scans sent / dropped by the scanner (checksum) | {soak.corrupted_sent} / "
         f"{soak.scanner.get('checksum_errors')} |",
         f"| unplugs / streams re-established | {soak.unplugs} / {soak.scanner.get('reconnects')} |",

@@ -19,7 +19,8 @@ class SoakReport:
     seconds: float = 0.0
     clean_sent: int = 0
     corrupted_sent: int = 0
-    published: int = 0
+    published: int = 0  # by the scanner (its own count)
+    received: int = 0  # clean scans that reached the benchmark's subscriber
     grids: int = 0
     unplugs: int = 0
     lost_at_unplug: int = 0
@@ -83,12 +84,30 @@ def run_soak(
             emu.wait_for(lambda cc, t=c.scans_sent: cc.scans_sent > t, timeout=5)
         faults.corrupt_rate = 0.0
         report.seconds = time.monotonic() - start
-        report.clean_sent, report.published, report.lost_at_unplug = p.account()
+        # stop the device, then wait for the scanner's count to settle in two status reports
+        emu.unplug()
+        report.clean_sent, report.received, _ = p.account()
         report.corrupted_sent = emu.stats.corrupted_scans
-        report.grids = p.counts.grids
-        p.wait(lambda cc: cc.status.get("scanner", {}).get("scans", 0) >= cc.scans, timeout=5)
+        settled: list[int] = []
+
+        def steady(cc: object) -> bool:
+            n = int(p.counts.status.get("scanner", {}).get("scans", -1))
+            if not settled or settled[-1] != n:
+                settled.append(n)
+                return False
+            return True
+
+        for _ in range(5):
+            p.wait(lambda cc: bool(p.counts.status), timeout=5)
+            time.sleep(1.1)  # status comes once a second: let one more report arrive
+            if steady(None):
+                break
         report.scanner = dict(p.counts.status.get("scanner", {}))
         report.mapper = dict(p.counts.status.get("mapper", {}))
+        report.published = int(report.scanner.get("scans", 0))
+        report.grids = p.counts.grids
+        # the last plug session ends with the final unplug: it is one more unplug
+        report.lost_at_unplug = report.clean_sent - report.published
         for proc in p.procs:
             report.errors_in_logs += [ln for ln in proc.lines if "Traceback" in ln]
     return report

@@ -85,6 +85,11 @@ def zenoh_config(opts: ZenohOptions, env: Mapping[str, str] = os.environ) -> zen
     except Exception as e:
         msg = f"Zenoh config {path}: {_one_line(e)}"
         raise ZenohConfigError(msg) from None
+    if conf.get_json("connect/retry") == "null":  # the file did not choose: reconnect quickly
+        conf.insert_json5(
+            "connect/retry",
+            '{"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}',
+        )
     items: list[tuple[str, str]] = []
     if opts.mode:
         items.append(("mode", json.dumps(opts.mode)))

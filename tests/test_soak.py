@@ -17,9 +17,10 @@ def test_short_soak_accounts_for_every_scan(tmp_path: Path) -> None:
     assert r.corrupted_sent > 0
     assert r.scanner["checksum_errors"] == r.corrupted_sent  # every corrupt scan dropped
     # every clean scan the device sent was published (a scan still in the pty when the cable
-    # is pulled is the only allowed loss: at most one per unplug)
+    # is pulled is the only allowed loss: at most one per unplug, the final one included)
     assert r.clean_sent > 2500
-    assert r.clean_sent - r.published <= r.unplugs
+    assert 0 <= r.clean_sent - r.published <= r.unplugs + 1
+    assert r.received <= r.published
     # the mapper mapped or counted every scan it received (one may sit in its mailbox when
     # the status snapshot is taken)
     m = r.mapper

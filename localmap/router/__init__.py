@@ -4,6 +4,7 @@ liveliness and access control, from the eclipse-zenoh package the services alrea
 from __future__ import annotations
 
 import json
+import os
 import threading
 
 import zenoh
@@ -18,7 +19,8 @@ def router_config(opts: ZenohOptions) -> zenoh.Config:
         ZenohOptions(
             mode="router",
             connect=opts.connect,
-            listen=opts.listen or ((DEFAULT_LISTEN,) if not opts.config else ()),
+            listen=opts.listen
+            or (() if opts.config or os.environ.get("ZENOH_CONFIG") else (DEFAULT_LISTEN,)),
             config=opts.config,
             multicast_scouting=opts.multicast_scouting,
             cfg=opts.cfg,

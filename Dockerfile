@@ -1,0 +1,34 @@
+# The localmap image: every service and tool, as `localmap <command>` (compose.yaml runs
+# `scanner`, `mapper` and `view`). eclipse-zenoh, numpy and msgpack ship wheels for amd64 and
+# arm64 (Raspberry Pi OS 64-bit, JetPack 5/6), so nothing is compiled.
+#
+#   docker build -t localmap .
+#   docker run --rm --device /dev/hokuyo localmap scanner --port /dev/hokuyo -e tcp/ROUTER:7447
+FROM python:3.11-slim-bookworm
+
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1
+
+# A non-root user in dialout (gid 20 on Debian, Ubuntu and Raspberry Pi OS alike), which may
+# open the scanner that compose passes in (the udev rule gives /dev/hokuyo to dialout). Its uid
+# must be able to read the secured profile's keys in ./certs (docs/deploy.md).
+ARG LOCALMAP_UID=1000
+RUN useradd --uid "${LOCALMAP_UID}" --user-group --groups dialout \
+        --home-dir /nonexistent --no-create-home --shell /usr/sbin/nologin localmap
+
+WORKDIR /opt/localmap/src
+COPY pyproject.toml README.md ./
+COPY common ./common
+COPY scanner_service ./scanner_service
+COPY mapper_service ./mapper_service
+COPY localmap ./localmap
+RUN pip install . && rm -rf /opt/localmap/src/build
+
+USER localmap
+WORKDIR /
+# 8765: the web viewer (`localmap view --bind 0.0.0.0`).
+EXPOSE 8765/tcp
+ENTRYPOINT ["localmap"]
+CMD ["--help"]

@@ -1,0 +1,161 @@
+"""``localmap certs``: make the robot CA and the per-service certificates of the secured profile.
+
+localmap certs init  [--dir DIR] [--router-host HOST]...   CA + router, scanner, mapper, viewer
+localmap certs issue NAME [--dir DIR] [--cn CN] [--host HOST]...   one more leaf
+localmap certs show  [--dir DIR]                             what is there, checked against the CA
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from localmap.certs import (
+    CA_DAYS,
+    LEAF_DAYS,
+    ROUTER_HOSTS,
+    CertError,
+    Pair,
+    init_robot,
+    inspect,
+    issue,
+)
+
+PROG = "localmap certs"
+DEFAULT_DIR = Path("certs")
+
+
+def _days(text: str) -> int:
+    v = int(text)
+    if not 1 <= v <= 36500:
+        msg = f"{text}: use 1 to 36500 days"
+        raise argparse.ArgumentTypeError(msg)
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog=PROG,
+        description="Make the robot's certificate authority and one TLS certificate per "
+        "service, for the secured Zenoh profile (mutual TLS, access control by common name).",
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def folder(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument(
+            "-d",
+            "--dir",
+            type=Path,
+            default=DEFAULT_DIR,
+            help=f"certificate folder (default ./{DEFAULT_DIR})",
+        )
+
+    init = sub.add_parser(
+        "init",
+        help="the CA plus router, scanner, mapper and viewer certificates",
+        description="Create ca.pem/ca.key and a certificate for each role: router, scanner, "
+        "mapper, viewer. The common name is the role, which the router's ACL matches.",
+    )
+    folder(init)
+    init.add_argument(
+        "--router-host",
+        action="append",
+        default=[],
+        metavar="HOST",
+        help="a name or address the services dial the router by, e.g. pi.local or "
+        f"192.168.1.10 (repeatable; {', '.join(ROUTER_HOSTS)} are always included)",
+    )
+    init.add_argument("--days", type=_days, default=LEAF_DAYS, help=f"leaf validity ({LEAF_DAYS})")
+    init.add_argument("--ca-days", type=_days, default=CA_DAYS, help=f"CA validity ({CA_DAYS})")
+    init.add_argument("--force", action="store_true", help="replace existing files")
+
+    iss = sub.add_parser(
+        "issue",
+        help="one more certificate signed by the CA",
+        description="Sign NAME.pem/NAME.key with the CA in the folder, e.g. a second viewer: "
+        "'localmap certs issue laptop --cn viewer'.",
+    )
+    folder(iss)
+    iss.add_argument("name", help="file name (NAME.pem, NAME.key)")
+    iss.add_argument("--cn", default=None, help="common name, i.e. the ACL role (default NAME)")
+    iss.add_argument(
+        "--host",
+        action="append",
+        default=[],
+        metavar="HOST",
+        help="subject alternative name, needed on a certificate that listens (repeatable)",
+    )
+    iss.add_argument("--days", type=_days, default=LEAF_DAYS, help=f"validity ({LEAF_DAYS})")
+    iss.add_argument("--force", action="store_true", help="replace existing files")
+
+    show = sub.add_parser("show", help="list the certificates and check them against the CA")
+    folder(show)
+    return p
+
+
+def _made(pairs: Sequence[Pair]) -> None:
+    for p in pairs:
+        print(f"wrote {p.cert} and {p.key}")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    ns = parser.parse_args(argv)
+    try:
+        if ns.command == "init":
+            _made(
+                init_robot(
+                    ns.dir,
+                    router_hosts=ns.router_host,
+                    days=ns.days,
+                    ca_days=ns.ca_days,
+                    force=ns.force,
+                )
+            )
+            print(
+                f"keep {ns.dir / 'ca.key'} off the robot; copy ca.pem and each board's own "
+                "pairs to /etc/localmap/certs/ (see docs/deploy.md)"
+            )
+        elif ns.command == "issue":
+            _made(
+                [
+                    issue(
+                        ns.dir,
+                        ns.name,
+                        common_name=ns.cn,
+                        hosts=ns.host,
+                        days=ns.days,
+                        force=ns.force,
+                    )
+                ]
+            )
+        else:
+            infos = inspect(ns.dir)
+            if not infos:
+                print(f"no certificates in {ns.dir}", file=sys.stderr)
+                return 1
+            bad = 0
+            for i in infos:
+                if i.signed_by_ca is None:
+                    check = "no ca.pem to check"
+                elif i.signed_by_ca:
+                    check = "signed by ca.pem"
+                else:
+                    check = "NOT signed by ca.pem"
+                    bad += 1
+                kind = "CA" if i.is_ca else "leaf"
+                hosts = ",".join(i.hosts) or "-"
+                print(
+                    f"{i.path.name:<16} {kind:<4} CN={i.common_name:<18} hosts={hosts} "
+                    f"until {i.not_after:%Y-%m-%d}  {check}"
+                )
+            return 1 if bad else 0
+    except (CertError, OSError) as e:
+        parser.exit(1, f"{PROG}: error: {e}\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,270 @@
+"""Two boards for real: the scanner and the mapper in two network namespaces joined by a veth
+pair, each with its own address, and grids flowing from one to the other.
+
+Board A (namespace ``…a``, 10.200.N.1/30) has the emulated Hokuyo's service; board B
+(``…b``, 10.200.N.2/30) the mapper and a viewer-like probe. The namespaces have no other
+interface and no route out: the only traffic is between them, and multicast scouting stays
+off. They are made by the test and always deleted. Needs root and ``ip`` (iproute2); skipped
+elsewhere.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import os
+import queue
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from scanner_service.emulator import DeviceConfig, Emulator
+from tests.conftest import ROOT
+from tests.test_resilience import ROUTER_SCRIPT
+
+CONFIG = ROOT / "config"
+PORT = 7447  # the real port: each namespace has its own, so nothing can clash
+pytestmark = pytest.mark.skipif(
+    not (hasattr(os, "geteuid") and os.geteuid() == 0 and shutil.which("ip")),
+    reason="network namespaces need root and ip (iproute2)",
+)
+
+# Prints every grid it receives, and the address of the link it came over.
+PROBE_SCRIPT = r"""
+import os, signal, sys, threading
+import zenoh
+from common.keys import Keys
+from common.messages import decode_grid
+from common.zenoh_setup import ZenohOptions, zenoh_config
+
+config, endpoints = sys.argv[1], sys.argv[2:]
+opts = ZenohOptions(config=config, connect=tuple(endpoints), multicast_scouting=False)
+session = zenoh.open(zenoh_config(opts))
+for link in session.info.links():
+    print("probe link", link.src, "->", link.dst, flush=True)
+
+def on_grid(sample):
+    g = decode_grid(sample.payload.to_bytes())
+    known = int((g.data != g.values.unknown).sum())
+    print(f"grid seq={g.seq} scan_seq={g.scan_seq} stale={g.stale} known={known}", flush=True)
+
+sub = session.declare_subscriber(Keys().grid, on_grid)
+stop = threading.Event()
+signal.signal(signal.SIGINT, lambda *_: stop.set())
+print("probe ready", flush=True)
+stop.wait()
+session.close()
+os._exit(0)
+"""
+
+_names = itertools.count()
+
+
+@dataclass(frozen=True)
+class Boards:
+    a: str
+    b: str
+    addr_a: str
+    addr_b: str
+
+
+def _ip(*args: str) -> None:
+    subprocess.run(["ip", *args], check=True, capture_output=True, text=True, timeout=10)
+
+
+@pytest.fixture
+def boards() -> Iterator[Boards]:
+    tag = f"lm{os.getpid() % 100000}{next(_names)}"
+    net = f"10.200.{os.getpid() % 250}"
+    b = Boards(f"{tag}a", f"{tag}b", f"{net}.1", f"{net}.2")
+    made: list[str] = []
+    try:
+        for ns in (b.a, b.b):
+            _ip("netns", "add", ns)
+            made.append(ns)
+        # Both ends of the pair are created inside the namespaces: nothing in the host's.
+        _ip("link", "add", f"{tag}va", "netns", b.a, "type", "veth", "peer", "name", f"{tag}vb",
+            "netns", b.b)  # fmt: skip
+        for ns, dev, addr in ((b.a, f"{tag}va", b.addr_a), (b.b, f"{tag}vb", b.addr_b)):
+            _ip("-n", ns, "addr", "add", f"{addr}/30", "dev", dev)
+            _ip("-n", ns, "link", "set", dev, "up")
+            _ip("-n", ns, "link", "set", "lo", "up")
+    except subprocess.CalledProcessError as e:
+        for ns in made:
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True, check=False)
+        pytest.skip(f"cannot make network namespaces here: {e.stderr.strip()}")
+    try:
+        yield b
+    finally:
+        for ns in made:
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True, check=False)
+        left = subprocess.run(
+            ["ip", "netns", "list"], capture_output=True, text=True, check=False
+        ).stdout
+        assert not any(ns in left for ns in made), f"namespaces left behind: {left}"
+
+
+class NsProc:
+    """A Python process inside a network namespace, its output collected on a thread."""
+
+    def __init__(self, ns: str, args: Sequence[str]) -> None:
+        self.ns, self.args = ns, list(args)
+        self.lines: list[str] = []
+        self._q: queue.Queue[str | None] = queue.Queue()
+        self.proc = subprocess.Popen(
+            ["ip", "netns", "exec", ns, sys.executable, *self.args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            cwd=ROOT,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            start_new_session=True,
+        )
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip("\n"))
+            self._q.put(line.rstrip("\n"))
+        self._q.put(None)
+
+    def wait_for(self, pattern: str, timeout: float = 20.0) -> re.Match[str]:
+        """Block until an output line matches ``pattern`` (searched), or fail with the output."""
+        rx = re.compile(pattern)
+        for line in list(self.lines):
+            if m := rx.search(line):
+                return m
+        deadline = time.monotonic() + timeout
+        while (left := deadline - time.monotonic()) > 0:
+            try:
+                got = self._q.get(timeout=left)
+            except queue.Empty:
+                break
+            if got is None:
+                self._q.put(None)  # the process is gone: so are later waits
+                break
+            if m := rx.search(got):
+                return m
+        out = "\n".join(self.lines[-30:])
+        pytest.fail(f"[{self.ns}] no line matching {pattern!r} from {self.args[:3]}:\n{out}")
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.proc.pid, signal.SIGINT)
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(5)
+        self._reader.join(timeout=5)
+
+
+@pytest.fixture
+def run_in(boards: Boards) -> Iterator[type[NsProc]]:
+    """``run_in(ns, args)`` starts a process; all are stopped before the namespaces go."""
+    started: list[NsProc] = []
+
+    class _Tracked(NsProc):
+        def __init__(self, ns: str, args: Sequence[str]) -> None:
+            super().__init__(ns, args)
+            started.append(self)
+
+    yield _Tracked
+    for p in reversed(started):
+        p.stop()
+
+
+@pytest.fixture
+def hokuyo(tmp_path: Path) -> Iterator[Path]:
+    """The emulated scanner's pty link; a pty is a file, so it reaches into any namespace."""
+    link = tmp_path / "hokuyo"
+    emulator = Emulator(DeviceConfig(), link=link).start()
+    try:
+        yield link
+    finally:
+        emulator.stop()
+
+
+FRESH = r"grid seq=\d+ scan_seq=\d+ stale=False known=[1-9]"
+
+
+def test_router_on_board_a_mapper_on_board_b(
+    boards: Boards, run_in: type[NsProc], hokuyo: Path
+) -> None:
+    """Set-up (a) with the shipped files as they are, but for board A's address."""
+    router = run_in(
+        boards.a, ["-c", ROUTER_SCRIPT, str(CONFIG / "router.json5"), f"tcp/[::]:{PORT}"]
+    )
+    router.wait_for(r"router ready")
+    # The scanner's file dials the router beside it (tcp/127.0.0.1:7447) unchanged.
+    scanner = run_in(
+        boards.a,
+        [
+            "-m",
+            "scanner_service",
+            "--port",
+            str(hokuyo),
+            "-c",
+            str(CONFIG / "client/scanner.json5"),
+        ],
+    )
+    router_ep = f"tcp/{boards.addr_a}:{PORT}"
+    mapper = run_in(
+        boards.b,
+        ["-m", "mapper_service", "-c", str(CONFIG / "client/mapper.json5"), "-e", router_ep],
+    )
+    scanner.wait_for(r"scanner ready")
+    mapper.wait_for(r"mapper ready")
+    probe = run_in(boards.b, ["-c", PROBE_SCRIPT, str(CONFIG / "client/viewer.json5"), router_ep])
+    link = probe.wait_for(r"probe link (\S+) -> (\S+)")
+    assert boards.addr_b in link[1] and boards.addr_a in link[2], link[0]
+    probe.wait_for(FRESH)
+
+
+def test_lan_peers_on_two_boards(boards: Boards, run_in: type[NsProc], hokuyo: Path) -> None:
+    """Set-up (b), with the peer files; the mapper is told board A's address (multicast
+    scouting, which the files turn on, is kept off here)."""
+    scanner = run_in(
+        boards.a,
+        [
+            "-m",
+            "scanner_service",
+            "--port",
+            str(hokuyo),
+            "-c",
+            str(CONFIG / "peer/scanner.json5"),
+            "--no-multicast-scouting",
+        ],
+    )
+    mapper = run_in(
+        boards.b,
+        [
+            "-m",
+            "mapper_service",
+            "-c",
+            str(CONFIG / "peer/mapper.json5"),
+            "--no-multicast-scouting",
+            "-e",
+            f"tcp/{boards.addr_a}:{PORT}",
+        ],
+    )
+    scanner.wait_for(r"scanner ready")
+    mapper.wait_for(r"mapper ready")
+    # The viewer peer shares board B with the mapper and dials it there.
+    probe = run_in(
+        boards.b, ["-c", PROBE_SCRIPT, str(CONFIG / "peer/viewer.json5"), f"tcp/127.0.0.1:{PORT}"]
+    )
+    probe.wait_for(r"probe ready")
+    probe.wait_for(FRESH)

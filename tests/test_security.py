@@ -1,0 +1,404 @@
+"""The secured profile on loopback: mutual TLS with certificates from ``localmap certs``, and
+the access control of config/secure/router.json5 at a Python router, which loads that file as
+shipped (only the listen address and the certificate paths are changed for the test).
+
+Who may connect: a certificate from the robot CA, and nothing else (plain TCP, no client
+certificate, a certificate from another CA). What they may do: each role only its own keys;
+a forbidden put vanishes at the router. And the real services run under that ACL.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+import zenoh
+
+from common.keys import Keys
+from common.messages import decode_grid, decode_status
+from common.zenoh_setup import ZenohOptions, zenoh_config
+from localmap.__main__ import main as localmap_main
+from localmap.certs import CertError, inspect, issue, make_ca
+from localmap.certs import init_robot as make_robot_pki
+from scanner_service.emulator import DeviceConfig, Emulator
+from tests.conftest import ROOT, Service, free_port
+
+SECURE = ROOT / "config" / "secure"
+KEYS = Keys()  # the ACL is written for the default prefix
+REFUSAL_TIMEOUT_MS = 1500  # how long a refused client keeps trying before zenoh.open fails
+
+
+@dataclass(frozen=True)
+class Pki:
+    robot: Path  # ca + router, scanner, mapper, viewer (localmap certs init)
+    other: Path  # another CA, with a "scanner" certificate of its own
+
+
+@pytest.fixture(scope="module")
+def pki(tmp_path_factory: pytest.TempPathFactory) -> Pki:
+    robot = tmp_path_factory.mktemp("robot-certs")
+    assert localmap_main(["certs", "init", "--dir", str(robot)]) == 0
+    other = tmp_path_factory.mktemp("other-certs")
+    make_ca(other, common_name="somebody else's CA")
+    issue(other, "scanner")
+    return Pki(robot, other)
+
+
+def _tls(certs: Path, name: str) -> tuple[str, ...]:
+    """``--cfg`` values pointing the shipped file's certificate paths into ``certs``."""
+    return (
+        f"transport/link/tls/root_ca_certificate:{json.dumps(str(certs / 'ca.pem'))}",
+        f"transport/link/tls/connect_certificate:{json.dumps(str(certs / f'{name}.pem'))}",
+        f"transport/link/tls/connect_private_key:{json.dumps(str(certs / f'{name}.key'))}",
+    )
+
+
+class SecureRouter:
+    def __init__(self, certs: Path) -> None:
+        self.endpoint = f"tls/127.0.0.1:{free_port()}"
+        conf = zenoh.Config.from_file(str(SECURE / "router.json5"))
+        conf.insert_json5("listen/endpoints", json.dumps([self.endpoint]))
+        for key, file in (
+            ("root_ca_certificate", "ca.pem"),
+            ("listen_certificate", "router.pem"),
+            ("listen_private_key", "router.key"),
+        ):
+            conf.insert_json5(f"transport/link/tls/{key}", json.dumps(str(certs / file)))
+        self.session = zenoh.open(conf)
+
+    def client_conf(
+        self, role: str, certs: Path, name: str | None = None, *extra: str
+    ) -> zenoh.Config:
+        """The shipped secure file of ``role``, dialling this router, with ``name``'s pair."""
+        opts = ZenohOptions(
+            config=str(SECURE / f"{role}.json5"),
+            connect=(self.endpoint,),
+            cfg=(*_tls(certs, name or role), *extra),
+        )
+        return zenoh_config(opts)
+
+    def client(self, role: str, certs: Path, name: str | None = None) -> zenoh.Session:
+        return zenoh.open(self.client_conf(role, certs, name))
+
+    def service_args(self, role: str, certs: Path) -> list[str]:
+        args = ["-c", str(SECURE / f"{role}.json5"), "-e", self.endpoint]
+        for kv in _tls(certs, role):
+            args += ["--cfg", kv]
+        return args
+
+
+@pytest.fixture
+def router(pki: Pki) -> Iterator[SecureRouter]:
+    r = SecureRouter(pki.robot)
+    try:
+        yield r
+    finally:
+        r.session.close()
+
+
+@pytest.fixture
+def sessions() -> Iterator[list[zenoh.Session]]:
+    opened: list[zenoh.Session] = []
+    yield opened
+    for s in opened:
+        s.close()
+
+
+class Inbox:
+    """Samples on one key expression, in arrival order, with a wait for a given payload."""
+
+    def __init__(self, session: zenoh.Session, key: str) -> None:
+        self.items: list[tuple[str, bytes]] = []
+        self._cond = threading.Condition()
+        self._sub = session.declare_subscriber(key, self._on)
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        with self._cond:
+            self.items.append((str(sample.key_expr), sample.payload.to_bytes()))
+            self._cond.notify_all()
+
+    def wait_payload(self, payload: bytes, timeout: float = 5.0) -> None:
+        with self._cond:
+            ok = self._cond.wait_for(lambda: any(p == payload for _, p in self.items), timeout)
+        assert ok, f"{payload!r} never arrived; got {self.items}"
+
+
+def _wait_matching(entity: Any, timeout: float = 5.0) -> None:
+    """Until the router has told ``entity`` (a publisher or querier) that it has a match."""
+    matched = threading.Event()
+
+    def on_status(status: Any) -> None:
+        if status.matching:
+            matched.set()
+
+    listener = entity.declare_matching_listener(on_status)
+    try:
+        if not entity.matching_status.matching:
+            assert matched.wait(timeout), f"{entity.key_expr}: no match through the router"
+    finally:
+        listener.undeclare()
+
+
+# --- who may connect ---------------------------------------------------------------------------
+
+
+def test_a_robot_certificate_connects_and_is_known_by_its_cn(
+    pki: Pki, router: SecureRouter, sessions: list[zenoh.Session]
+) -> None:
+    viewer = router.client("viewer", pki.robot)
+    sessions.append(viewer)
+    assert [str(z) for z in viewer.info.routers_zid()] == [str(router.session.info.zid())]
+    # The router identifies the session by its certificate's common name: the ACL's subject.
+    names = {link.auth_identifier for link in router.session.info.links()}
+    assert "viewer" in names, names
+
+
+@pytest.mark.parametrize("how", ["plain-tcp", "no-certificate", "other-ca", "untrusted-router"])
+def test_everything_else_is_refused(pki: Pki, router: SecureRouter, how: str) -> None:
+    quick = (f"connect/timeout_ms:{REFUSAL_TIMEOUT_MS}",)
+    if how == "plain-tcp":  # the plain set-up's client file, dialling the TLS port over TCP
+        opts = ZenohOptions(
+            config=str(ROOT / "config" / "client" / "viewer.json5"),
+            connect=(router.endpoint.replace("tls/", "tcp/"),),
+            cfg=quick,
+        )
+        conf = zenoh_config(opts)
+    elif how == "no-certificate":  # trusts the router, shows nothing of its own
+        conf = zenoh.Config()
+        for key, value in (
+            ("mode", "client"),
+            ("connect/endpoints", [router.endpoint]),
+            ("connect/timeout_ms", REFUSAL_TIMEOUT_MS),
+            ("scouting/multicast/enabled", False),
+            ("transport/link/tls/root_ca_certificate", str(pki.robot / "ca.pem")),
+        ):
+            conf.insert_json5(key, json.dumps(value))
+    elif how == "other-ca":  # a "scanner" certificate, but not from the robot CA
+        conf = router.client_conf("scanner", pki.other, None, *quick)
+        conf.insert_json5(
+            "transport/link/tls/root_ca_certificate", json.dumps(str(pki.robot / "ca.pem"))
+        )
+    else:  # a good client certificate, but the client trusts another CA than the router's
+        conf = router.client_conf("viewer", pki.robot, None, *quick)
+        conf.insert_json5(
+            "transport/link/tls/root_ca_certificate", json.dumps(str(pki.other / "ca.pem"))
+        )
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(conf).close()
+    # And the router never admitted it.
+    assert not router.session.info.links()
+
+
+# --- what they may do --------------------------------------------------------------------------
+
+
+FORGERIES = [
+    # (who, a key it may not put, a key it may put)
+    ("scanner", KEYS.grid, KEYS.scan),  # the scanner may not publish grids
+    ("scanner", KEYS.status("mapper"), KEYS.status("scanner")),  # nor speak for the mapper
+    ("mapper", KEYS.scan, KEYS.grid),  # the mapper may not publish scans
+    ("mapper", KEYS.status("scanner"), "local_map"),
+]
+
+
+@pytest.mark.parametrize("case", FORGERIES, ids=lambda c: f"{c[0]}-puts-{c[1]}")
+def test_a_forbidden_put_is_dropped_at_the_router(
+    pki: Pki, router: SecureRouter, sessions: list[zenoh.Session], case: tuple[str, str, str]
+) -> None:
+    who, forged_key, allowed_key = case
+    viewer = router.client("viewer", pki.robot)
+    sender = router.client(who, pki.robot)
+    sessions += [viewer, sender]
+    inboxes = {k: Inbox(viewer, k) for k in ("localmap/**", "local_map", "scan")}
+    forged = sender.declare_publisher(forged_key)
+    allowed = sender.declare_publisher(allowed_key)
+    # Both publishers know the viewer subscribes: the forged put does leave the sender and
+    # reaches the router, which is where it has to stop.
+    _wait_matching(forged)
+    _wait_matching(allowed)
+    forged.put(b"forged")
+    allowed.put(b"marker")
+    # The marker went through the same router after the forged put, on the same link: had
+    # the forged one been forwarded, it would be here first.
+    inboxes[allowed_key if allowed_key in inboxes else "localmap/**"].wait_payload(b"marker")
+    everything = [item for box in inboxes.values() for item in box.items]
+    assert (forged_key, b"forged") not in everything, everything
+
+
+def test_only_the_mapper_may_answer_grid_queries(
+    pki: Pki, router: SecureRouter, sessions: list[zenoh.Session]
+) -> None:
+    mapper = router.client("mapper", pki.robot)
+    scanner = router.client("scanner", pki.robot)
+    viewer = router.client("viewer", pki.robot)
+    sessions += [mapper, scanner, viewer]
+    asked: list[str] = []
+
+    def answer(who: str) -> Any:
+        def on_query(q: zenoh.Query) -> None:
+            asked.append(f"{who} by {q.parameters}")
+            q.reply(KEYS.grid, who.encode())
+
+        return on_query
+
+    inbox = Inbox(viewer, "localmap/**")
+    # The scanner's queryable first. A put from the same session, once it reached the viewer,
+    # shows the router has handled the declaration before it (one link, in order).
+    queryables = [scanner.declare_queryable(KEYS.grid, answer("scanner"))]
+    scanner.put(KEYS.scan, b"scanner declared")
+    inbox.wait_payload(b"scanner declared")
+    queryables.append(mapper.declare_queryable(KEYS.grid, answer("mapper")))
+    mapper.put(KEYS.grid, b"mapper declared")
+    inbox.wait_payload(b"mapper declared")
+
+    replies = [r.ok.payload for r in viewer.get(f"{KEYS.grid}?by=viewer", timeout=5) if r.ok]
+    assert [p.to_bytes() for p in replies] == [b"mapper"]
+    assert asked == ["mapper by by=viewer"]
+    # A viewer may ask, but may not serve: its queryable is never asked by anyone else. (Its
+    # own get after the declaration shows the router has handled that.)
+    queryables.append(viewer.declare_queryable(KEYS.grid, answer("viewer")))
+    viewer.get(KEYS.grid, timeout=5.0)
+    other = router.client("viewer", pki.robot)
+    sessions.append(other)
+    replies = [r.ok.payload for r in other.get(f"{KEYS.grid}?by=other", timeout=5) if r.ok]
+    assert [p.to_bytes() for p in replies] == [b"mapper"]
+    assert [a for a in asked if a.endswith("by=other")] == ["mapper by by=other"]
+    for q in queryables:
+        q.undeclare()
+
+
+def test_the_services_run_under_the_acl(
+    pki: Pki, router: SecureRouter, spawn: type[Service], tmp_path: Path
+) -> None:
+    """The real scanner and mapper, each with its own certificate and the shipped secure file:
+    everything they need gets through (scans, grids, the ROS 2 copies, status, liveliness,
+    the grid queryable), so the ACL is not merely strict but sufficient."""
+    link = tmp_path / "hokuyo"
+    emulator = Emulator(DeviceConfig(), link=link).start()
+    viewer = router.client("viewer", pki.robot)
+    try:
+        keys = [KEYS.grid, KEYS.scan, "local_map", "scan", KEYS.status("mapper")]
+        inboxes = {k: Inbox(viewer, k) for k in keys}
+        scanner = spawn(
+            [
+                "-m",
+                "scanner_service",
+                "--port",
+                str(link),
+                *router.service_args("scanner", pki.robot),
+            ]
+        )
+        mapper = spawn(["-m", "mapper_service", *router.service_args("mapper", pki.robot)])
+        scanner.wait_for(r"scanner ready")
+        mapper.wait_for(r"mapper ready")
+
+        def arrived(key: str, pred: Any, timeout: float = 10.0) -> bytes:
+            box = inboxes[key]
+            with box._cond:
+                ok = box._cond.wait_for(lambda: any(pred(p) for _, p in box.items), timeout)
+            assert ok, f"nothing usable on {key}: {len(box.items)} samples"
+            return next(p for _, p in box.items if pred(p))
+
+        arrived(KEYS.grid, lambda p: not decode_grid(p).stale)
+        arrived(KEYS.scan, lambda p: len(p) > 100)
+        arrived("scan", lambda p: p[:4] == b"\x00\x01\x00\x00")  # CDR little-endian
+        arrived("local_map", lambda p: p[:4] == b"\x00\x01\x00\x00")
+        # The mapper sees the scanner's liveliness token through the router.
+        arrived(KEYS.status("mapper"), lambda p: decode_status(p).fields["scanner_alive"] is True)
+        tokens = {
+            str(r.ok.key_expr) for r in viewer.liveliness().get(KEYS.alive_all, timeout=3) if r.ok
+        }
+        assert tokens == {KEYS.alive("scanner"), KEYS.alive("mapper")}
+        replies = [r.ok for r in viewer.get(KEYS.grid, timeout=3) if r.ok]
+        assert len(replies) == 1 and decode_grid(replies[0].payload.to_bytes()).width > 0
+        # The ROS 2 map's late-joiner cache answers too (its @adv keys are allowed).
+        adv = [r.ok for r in viewer.liveliness().get("local_map/@adv/**", timeout=3) if r.ok]
+        assert adv, "the local_map publisher's cache token did not get through"
+    finally:
+        viewer.close()
+        emulator.stop()
+
+
+# --- localmap certs ---------------------------------------------------------------------------
+
+
+def test_certs_init_makes_a_ca_and_one_pair_per_role(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    d = tmp_path / "certs"
+    assert localmap_main(["certs", "init", "--dir", str(d), "--router-host", "board-a.local",
+                          "--router-host", "192.168.1.10"]) == 0  # fmt: skip
+    for name in ("ca", "router", "scanner", "mapper", "viewer"):
+        assert stat.S_IMODE(os.stat(d / f"{name}.key").st_mode) == 0o600
+        assert (d / f"{name}.pem").exists()
+    infos = {i.path.stem: i for i in inspect(d)}
+    assert infos["ca"].is_ca and not infos["scanner"].is_ca
+    assert {i.common_name for n, i in infos.items() if n != "ca"} == {
+        "router",
+        "scanner",
+        "mapper",
+        "viewer",
+    }
+    assert {"board-a.local", "192.168.1.10", "127.0.0.1", "localhost", "router"} <= set(
+        infos["router"].hosts
+    )
+    assert all(i.signed_by_ca for i in infos.values())
+    capsys.readouterr()
+    assert localmap_main(["certs", "show", "--dir", str(d)]) == 0
+    assert "NOT" not in capsys.readouterr().out
+
+
+def test_certs_refuse_to_overwrite_and_flag_strangers(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    d = tmp_path / "certs"
+    make_robot_pki(d)
+    before = (d / "ca.key").read_bytes()
+    with pytest.raises(SystemExit) as e:
+        localmap_main(["certs", "init", "--dir", str(d)])
+    assert e.value.code == 1 and (d / "ca.key").read_bytes() == before
+    assert "exists" in capsys.readouterr().err
+    # A second viewer: another file, the same role for the ACL.
+    assert localmap_main(["certs", "issue", "laptop", "--cn", "viewer", "--dir", str(d)]) == 0
+    assert {i.path.stem: i.common_name for i in inspect(d)}["laptop"] == "viewer"
+    with pytest.raises(CertError):
+        issue(d, "../escape")
+    # A certificate from elsewhere is called out.
+    other = tmp_path / "other"
+    make_ca(other)
+    issue(other, "stranger")
+    (d / "stranger.pem").write_bytes((other / "stranger.pem").read_bytes())
+    capsys.readouterr()
+    assert localmap_main(["certs", "show", "--dir", str(d)]) == 1
+    assert "stranger.pem" in capsys.readouterr().out
+    assert {i.path.stem: i.signed_by_ca for i in inspect(d)}["stranger"] is False
+
+
+def test_the_acl_is_default_deny_by_common_name() -> None:
+    acl = zenoh.Config.from_file(str(SECURE / "router.json5")).get_json("access_control")
+    acl = json.loads(acl)
+    assert acl["enabled"] is True and acl["default_permission"] == "deny"
+    rules = {r["id"] for r in acl["rules"]}
+    subjects = {s["id"]: s for s in acl["subjects"]}
+    for p in acl["policies"]:
+        assert set(p["rules"]) <= rules and set(p["subjects"]) <= set(subjects)
+    # Subjects only by certificate common name (zids are not authenticated).
+    for s in subjects.values():
+        assert {k for k, v in s.items() if v is not None} == {"id", "cert_common_names"}, s
+    # The scanner may put only its own keys.
+    by_id = {r["id"]: r for r in acl["rules"]}
+    scanner = next(p for p in acl["policies"] if p["subjects"] == ["scanner"])
+    puts = {
+        k
+        for rid in scanner["rules"]
+        if "put" in by_id[rid]["messages"] and "ingress" in by_id[rid]["flows"]
+        for k in by_id[rid]["key_exprs"]
+    }
+    assert puts == {KEYS.scan, "scan", KEYS.status("scanner")}
