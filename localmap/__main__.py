@@ -19,6 +19,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "view": ("localmap.viewer.__main__", "the live web viewer (grid, scan, status)"),
     "snapshot": ("localmap.snapshot.__main__", "write the latest map as PNG or map_saver PGM"),
     "status": ("localmap.status.__main__", "every service on the network, on one screen"),
+    "certs": ("localmap.certs.__main__", "the robot CA and TLS certificates (secured profile)"),
+    "record": ("localmap.record.__main__", "record scans and grids into an MCAP file (ros2)"),
+    "replay": ("localmap.replay.__main__", "republish a recording's scans at the recorded pace"),
 }
 
 
