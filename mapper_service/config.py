@@ -11,6 +11,7 @@ from typing import Any
 
 from common.keys import DEFAULT_PREFIX, Keys
 from common.messages import CellValues
+from common.ros2 import ros2_options
 from common.settings import Option, SettingsError
 from mapper_service.grid import ROS_VALUES, GridSpec
 
@@ -149,6 +150,7 @@ OPTIONS = (
         metavar="S",
     ),
     Option("status_every", _positive, 10.0, "seconds between one-line status logs", metavar="S"),
+    *ros2_options("local_map"),
     Option("log_level", str, "info", "debug, info, warning or error"),
 )
 
@@ -160,6 +162,8 @@ class MapperSettings:
     frame_id: str = ""
     stale_timeout: float = 0.5
     status_every: float = 10.0
+    ros2: bool = True  # also publish nav_msgs/msg/OccupancyGrid (CDR) on the bridge key
+    ros2_namespace: str = ""
 
 
 def settings_from(values: Mapping[str, Any]) -> MapperSettings:
@@ -209,4 +213,6 @@ def settings_from(values: Mapping[str, Any]) -> MapperSettings:
         frame_id=str(v["frame_id"]),
         stale_timeout=float(v["stale_timeout"]),
         status_every=float(v["status_every"]),
+        ros2=not v["no_ros2"],
+        ros2_namespace=str(v["ros2_namespace"]),
     )

@@ -12,6 +12,9 @@ Threads, and who owns what:
   ``stale_timeout`` without a valid scan, or when the scanner's liveliness token goes away, it
   publishes one all-unknown grid marked stale, and resumes with the next valid scan.
 - A queryable on ``<prefix>/grid`` answers every ``get`` with the latest grid.
+- Unless ROS 2 output is off, each grid also goes out as a CDR ``nav_msgs/msg/OccupancyGrid``
+  on the zenoh-bridge-ros2dds key ``local_map`` (``NS/local_map``), through an
+  AdvancedPublisher that caches the latest map for late transient-local subscribers.
 - :class:`~common.health.Heartbeat` declares ``<prefix>/alive/mapper`` and publishes the status.
 """
 
@@ -27,11 +30,20 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 import zenoh
+import zenoh.ext
 
+from common.cdr import CdrError
 from common.health import Heartbeat
 from common.keys import Keys
 from common.messages import Grid, MessageError, Scan, decode_scan, encode_grid
 from common.ratelimit import RateLimitedLog
+from common.ros2 import (
+    CDR,
+    OCCUPANCY_GRID,
+    Ros2Keys,
+    encode_occupancy_grid,
+    occupancy_grid_from_grid,
+)
 from mapper_service.config import MapperSettings
 from mapper_service.grid import TraversalCache, build_grid
 
@@ -84,6 +96,8 @@ class MapperService:
         self._out_times: collections.deque[float] = collections.deque(maxlen=50)
         self._latest: bytes | None = None  # the last grid, encoded, for the queryable
         self._pub: Any = None
+        self._ros_pub: Any = None
+        self.ros2_key = Ros2Keys(settings.ros2_namespace).local_map if settings.ros2 else None
         self._frame_id = settings.frame_id or "laser"
         ox, oy = self.spec.origin
         self._position = (ox, oy, 0.0)
@@ -182,6 +196,22 @@ class MapperService:
             self.keys.grid, encoding=zenoh.Encoding(Grid.ENCODING), express=True
         )
         queryable = s.declare_queryable(self.keys.grid, self._on_query, complete=True)
+        if self.ros2_key is not None:
+            # The cache of 1 plus publisher detection is what the bridge's AdvancedSubscriber
+            # (made for a transient-local ROS reader such as RViz's Map display) asks for.
+            # Sequence numbers (miss detection, no heartbeat) order the cached samples; the
+            # alternative, timestamps, would need 'timestamping' on in the session config.
+            self._ros_pub = zenoh.ext.declare_advanced_publisher(
+                s,
+                self.ros2_key,
+                encoding=zenoh.Encoding(CDR).with_schema(OCCUPANCY_GRID),
+                express=True,
+                cache=zenoh.ext.CacheConfig(1),
+                sample_miss_detection=zenoh.ext.MissDetectionConfig(
+                    heartbeat=None, sporadic_heartbeat=None
+                ),
+                publisher_detection=True,
+            )
         token_sub = s.liveliness().declare_subscriber(
             self.keys.alive("scanner"), self._on_scanner_token, history=True
         )
@@ -198,9 +228,10 @@ class MapperService:
         heartbeat.open()
         spec = self.spec
         log.info(
-            "mapper ready: %s -> %s, %d x %d cells at %g m, stale after %g s",
+            "mapper ready: %s -> %s%s, %d x %d cells at %g m, stale after %g s",
             self.keys.scan,
             self.keys.grid,
+            f" and {self.ros2_key} ({OCCUPANCY_GRID})" if self.ros2_key is not None else "",
             spec.width,
             spec.height,
             spec.resolution,
@@ -217,6 +248,8 @@ class MapperService:
                     log.debug("undeclare failed", exc_info=True)
             heartbeat.close()
             self._pub.undeclare()
+            if self._ros_pub is not None:
+                self._ros_pub.undeclare()
 
     def _loop(self, stop: threading.Event) -> None:
         mail = self._mail
@@ -301,6 +334,11 @@ class MapperService:
         payload = encode_grid(grid)
         self._latest = payload
         self._pub.put(payload)
+        if self._ros_pub is not None:
+            try:
+                self._ros_pub.put(encode_occupancy_grid(occupancy_grid_from_grid(grid)))
+            except CdrError as e:  # e.g. a stamp beyond int32 seconds: the msgpack grid went out
+                self._rl.log("cdr", logging.WARNING, "no OccupancyGrid of grid %d: %s", grid.seq, e)
         with self._lock:
             self.grids_out += 1
             self._out_times.append(time.monotonic())

@@ -8,6 +8,7 @@ from collections.abc import Sequence
 
 from common.keys import DEFAULT_PREFIX, Keys
 from common.lifecycle import setup_logging, stop_on_signals
+from common.ros2 import ros2_options
 from common.settings import Option, SettingsError, add_options, resolve
 from common.zenoh_setup import ZenohConfigError, add_zenoh_arguments, open_session, zenoh_options
 from scanner_service.scan import parse_codes
@@ -55,6 +56,7 @@ OPTIONS = (
     Option("skip", _range(0, 9), 0, "skip this many scans between transmitted scans"),
     Option("baudrate", int, 115200, "serial bit rate (ignored over USB)"),
     Option("status_every", _positive, 10.0, "seconds between one-line status logs", metavar="S"),
+    *ros2_options("scan"),
     Option("log_level", str, "info", "debug, info, warning or error"),
 )
 
@@ -86,6 +88,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             skip=s["skip"],
             baudrate=s["baudrate"],
             status_every=s["status_every"],
+            ros2=not s["no_ros2"],
+            ros2_namespace=s["ros2_namespace"],
         )
         setup_logging(s["log_level"], "scanner")
         session = open_session(zenoh_options(ns))

@@ -14,10 +14,12 @@ from typing import Any
 
 import zenoh
 
+from common.cdr import CdrError
 from common.health import Heartbeat
 from common.keys import Keys
 from common.messages import DeviceInfo, Scan, encode_scan
 from common.ratelimit import RateLimitedLog
+from common.ros2 import CDR, LASER_SCAN, Ros2Keys, encode_laser_scan, laser_scan_from_scan
 from scanner_service.driver import TimedScan, UrgDriver
 from scanner_service.errors import ScipError
 from scanner_service.scan import ALL_CODES, build_scan
@@ -38,6 +40,8 @@ class ScannerSettings:
     skip: int = 0
     baudrate: int = 115200
     status_every: float = 10.0
+    ros2: bool = True  # also publish sensor_msgs/msg/LaserScan (CDR) on the bridge key
+    ros2_namespace: str = ""
 
 
 class ScannerService:
@@ -67,6 +71,8 @@ class ScannerService:
         self._times: collections.deque[float] = collections.deque(maxlen=50)
         self._device = DeviceInfo()
         self._pub: Any = None
+        self._ros_pub: Any = None
+        self.ros2_key = Ros2Keys(settings.ros2_namespace).scan if settings.ros2 else None
 
     # --- status --------------------------------------------------------------------------
 
@@ -115,6 +121,12 @@ class ScannerService:
         self._pub = self._session.declare_publisher(
             self.keys.scan, encoding=zenoh.Encoding(Scan.ENCODING), express=True
         )
+        if self.ros2_key is not None:
+            self._ros_pub = self._session.declare_publisher(
+                self.ros2_key,
+                encoding=zenoh.Encoding(CDR).with_schema(LASER_SCAN),
+                express=True,
+            )
         heartbeat = Heartbeat(
             self._session,
             self.keys,
@@ -125,13 +137,16 @@ class ScannerService:
             log_every=self.settings.status_every,
         )
         heartbeat.open()
-        log.info("scanner ready: publishing %s from %s", self.keys.scan, self.settings.port)
+        ros = f" and {self.ros2_key} ({LASER_SCAN})" if self.ros2_key is not None else ""
+        log.info("scanner ready: publishing %s%s from %s", self.keys.scan, ros, self.settings.port)
         try:
             self._loop(stop)
         finally:
             self._driver.close()
             heartbeat.close()
             self._pub.undeclare()
+            if self._ros_pub is not None:
+                self._ros_pub.undeclare()
 
     def _loop(self, stop: threading.Event) -> None:
         backoff = BACKOFF_START
@@ -235,6 +250,11 @@ class ScannerService:
             no_echo_codes=self.settings.no_echo_codes,
         )
         self._pub.put(encode_scan(scan))
+        if self._ros_pub is not None:
+            try:
+                self._ros_pub.put(encode_laser_scan(laser_scan_from_scan(scan)))
+            except CdrError as e:  # e.g. a stamp beyond int32 seconds: the msgpack scan went out
+                self._rl.log("cdr", logging.WARNING, "no LaserScan for scan %d: %s", scan.seq, e)
         with self._lock:
             self.published += 1
             self._times.append(time.monotonic())

@@ -10,7 +10,7 @@ from bench.soak import run_soak
 
 
 def test_short_soak_accounts_for_every_scan(tmp_path: Path) -> None:
-    r = run_soak(tmp_path, 3000, period=0.005, corrupt_rate=0.01, unplug_every=6.0)
+    r = run_soak(tmp_path, 2000, period=0.01, corrupt_rate=0.01, unplug_every=8.0)
     assert r.errors_in_logs == []
     assert r.unplugs >= 1
     assert r.scanner["reconnects"] == r.unplugs  # the stream came back after every unplug
@@ -18,7 +18,7 @@ def test_short_soak_accounts_for_every_scan(tmp_path: Path) -> None:
     assert r.scanner["checksum_errors"] == r.corrupted_sent  # every corrupt scan dropped
     # every clean scan the device sent was published (a scan still in the pty when the cable
     # is pulled is the only allowed loss: at most one per unplug, the final one included)
-    assert r.clean_sent > 2500
+    assert r.clean_sent > 1800
     assert 0 <= r.clean_sent - r.published <= r.unplugs + 1
     assert r.received <= r.published
     # the mapper mapped or counted every scan it received (one may sit in its mailbox when

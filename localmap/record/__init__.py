@@ -1,0 +1,99 @@
+"""``localmap record``: the scans and grids on the network, into an MCAP file that ``ros2 bag
+play``, Foxglove and rosbags open (see :mod:`localmap.record.bag` for the format).
+
+The recorder subscribes to the msgpack keys (``<prefix>/scan``, ``<prefix>/grid``), so it works
+whether or not the services publish their ROS 2 copies, and converts each message with our own
+CDR encoder (:mod:`common.ros2`): the file holds exactly what the bridge keys carry.
+
+Threads: Zenoh's callbacks only stamp the receive time and queue the payload; the caller of
+:meth:`Recorder.pump` decodes, converts and writes, so the file is touched by one thread only.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import time
+from collections import Counter
+from collections.abc import Callable
+
+import zenoh
+
+from common.cdr import CdrError
+from common.keys import Keys
+from common.messages import MessageError, decode_grid, decode_scan
+from common.ratelimit import RateLimitedLog
+from common.ros2 import (
+    encode_laser_scan,
+    encode_occupancy_grid,
+    laser_scan_from_scan,
+    occupancy_grid_from_grid,
+)
+from localmap.record.bag import GRID_TOPIC, SCAN_TOPIC, BagWriter
+
+__all__ = ["Recorder"]
+
+log = logging.getLogger("localmap.record")
+
+
+class Recorder:
+    """Subscribes to one prefix's scans and grids and writes them into a :class:`BagWriter`."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, writer: BagWriter) -> None:
+        self.keys = keys
+        self.writer = writer
+        self._session = session
+        self._q: queue.SimpleQueue[tuple[str, bytes, int]] = queue.SimpleQueue()
+        self._subs: list[zenoh.Subscriber[None]] = []
+        self._rl = RateLimitedLog(log)
+        self.rejected: Counter[str] = Counter()
+
+    def open(self) -> None:
+        for key, topic in ((self.keys.scan, SCAN_TOPIC), (self.keys.grid, GRID_TOPIC)):
+            self._subs.append(self._session.declare_subscriber(key, self._callback(topic)))
+
+    def _callback(self, topic: str) -> Callable[[zenoh.Sample], None]:
+        q = self._q
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            q.put((topic, sample.payload.to_bytes(), time.time_ns()))
+
+        return on_sample
+
+    def close(self) -> None:
+        """Stop receiving (what is already queued is still written by the next :meth:`pump`)."""
+        for sub in self._subs:
+            try:
+                sub.undeclare()
+            except Exception:
+                log.debug("undeclare failed", exc_info=True)
+        self._subs.clear()
+
+    def pump(self, timeout: float) -> int:
+        """Write what has arrived, waiting up to ``timeout`` s for the first; how many were
+        written."""
+        written = 0
+        block = timeout > 0
+        while True:
+            try:
+                topic, payload, received_ns = self._q.get(block=block, timeout=timeout or None)
+            except queue.Empty:
+                return written
+            block = False
+            written += self._write(topic, payload, received_ns)
+
+    def _write(self, topic: str, payload: bytes, received_ns: int) -> int:
+        try:
+            if topic == SCAN_TOPIC:
+                scan = decode_scan(payload)
+                cdr, stamp = encode_laser_scan(laser_scan_from_scan(scan)), scan.stamp_ns
+            else:
+                grid = decode_grid(payload)
+                cdr, stamp = encode_occupancy_grid(occupancy_grid_from_grid(grid)), grid.stamp_ns
+        except (MessageError, CdrError) as e:
+            kind = e.kind if isinstance(e, MessageError) else "cdr"
+            self.rejected[kind] += 1
+            self._rl.log(kind, logging.WARNING, "not recorded (%s on %s): %s", kind, topic, e)
+            return 0
+        self.writer.write(topic, cdr, log_time_ns=received_ns, publish_time_ns=max(stamp, 0))
+        return 1

@@ -1,0 +1,165 @@
+"""MCAP files in the ``ros2`` profile, the format ``ros2 bag`` writes by default since Iron.
+
+The file layout is the ``mcap`` library's (Foxglove's reference implementation); this module
+only decides what goes in it:
+
+- header profile ``ros2``; one schema per message type, encoding ``ros2msg``, holding the
+  ``.msg`` text (:data:`common.ros2.LASER_SCAN_MSGDEF`, ...); one channel per topic, message
+  encoding ``cdr``;
+- topics ``/scan`` (``sensor_msgs/msg/LaserScan``) and ``/local_map``
+  (``nav_msgs/msg/OccupancyGrid``);
+- each message's ``log_time`` is when the recorder received it and its ``publish_time`` is the
+  message's own stamp;
+- zstd-compressed chunks, closed at least once a second (:meth:`BagWriter.flush`), so a
+  recorder that is killed loses at most its last second.
+
+:func:`read_bag` reads the messages back in file order, one chunk at a time, and raises
+:class:`BagError` where the file stops making sense: a truncated tail or a damaged chunk still
+yields every message before it.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+from collections import Counter
+from collections.abc import Collection, Iterator
+from dataclasses import dataclass
+from typing import IO
+
+from mcap.exceptions import EndOfFile, InvalidMagic
+from mcap.records import Channel, Header, Message, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
+
+from common.ros2 import LASER_SCAN, LASER_SCAN_MSGDEF, OCCUPANCY_GRID, OCCUPANCY_GRID_MSGDEF
+
+PROFILE = "ros2"
+SCAN_TOPIC = "/scan"
+GRID_TOPIC = "/local_map"
+TOPICS = {
+    SCAN_TOPIC: (LASER_SCAN, LASER_SCAN_MSGDEF),
+    GRID_TOPIC: (OCCUPANCY_GRID, OCCUPANCY_GRID_MSGDEF),
+}
+RECORD_LIMIT = 1 << 30  # no record of ours comes near 1 GiB; a larger length is damage
+
+
+def _library() -> str:
+    try:
+        version = importlib.metadata.version("localmap")
+    except importlib.metadata.PackageNotFoundError:
+        version = "dev"
+    return f"localmap/{version}; {LIBRARY_IDENTIFIER}"
+
+
+class BagWriter:
+    """Writes CDR messages on :data:`TOPICS` into an MCAP stream; :meth:`close` finishes it
+    (summary and footer) but leaves the stream open."""
+
+    def __init__(self, stream: IO[bytes], *, chunk_size: int = 1 << 20) -> None:
+        self._stream = stream
+        self._w = Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._w.start(profile=PROFILE, library=_library())
+        self._channels: dict[str, int] = {}
+        for topic, (type_name, msgdef) in TOPICS.items():
+            schema = self._w.register_schema(type_name, "ros2msg", msgdef.encode())
+            self._channels[topic] = self._w.register_channel(topic, "cdr", schema)
+        self.counts: Counter[str] = Counter()
+        self.data_bytes = 0
+        self.closed = False
+
+    def write(self, topic: str, payload: bytes, *, log_time_ns: int, publish_time_ns: int) -> None:
+        self._w.add_message(
+            self._channels[topic],
+            log_time=log_time_ns,
+            data=payload,
+            publish_time=publish_time_ns,
+            sequence=self.counts[topic] & 0xFFFFFFFF,
+        )
+        self.counts[topic] += 1
+        self.data_bytes += len(payload)
+
+    def flush(self) -> None:
+        """Close the chunk in progress and hand everything to the OS."""
+        self._w.flush()  # type: ignore[no-untyped-call]
+
+    @property
+    def file_bytes(self) -> int:
+        """Bytes in the file so far (as of the last chunk written)."""
+        return self._stream.tell()
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            self._w.finish()  # type: ignore[no-untyped-call]
+            self._stream.flush()
+
+
+class BagError(Exception):
+    """A recording that cannot be read (further): not an MCAP file, or damaged at some point."""
+
+    def __init__(self, reason: str, *, messages: int, not_mcap: bool = False) -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.messages = messages  # how many messages were read before the damage
+        self.not_mcap = not_mcap
+
+
+@dataclass(frozen=True, slots=True)
+class BagMessage:
+    topic: str
+    type_name: str  # the channel's schema name, e.g. sensor_msgs/msg/LaserScan
+    encoding: str  # the channel's message encoding, "cdr" for ROS 2
+    log_time_ns: int
+    publish_time_ns: int
+    data: bytes
+
+
+def read_bag(stream: IO[bytes], topics: Collection[str] | None = None) -> Iterator[BagMessage]:
+    """The messages of an MCAP stream (on ``topics``, or all) in file order.
+
+    Raises :class:`BagError` at the first thing that is not valid MCAP, after yielding every
+    message before it.
+    """
+    reader = StreamReader(stream, validate_crcs=True, record_size_limit=RECORD_LIMIT)
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    count = 0
+    first = True
+    try:
+        for record in reader.records:
+            if first and not isinstance(record, Header):
+                msg = f"the file starts with {type(record).__name__}, not an MCAP header"
+                raise BagError(msg, messages=0, not_mcap=True)
+            first = False
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Message):
+                ch = channels.get(record.channel_id)
+                if ch is None:
+                    msg = f"a message on channel {record.channel_id}, which was never declared"
+                    raise BagError(msg, messages=count)
+                if topics is not None and ch.topic not in topics:
+                    continue
+                schema = schemas.get(ch.schema_id)
+                count += 1
+                yield BagMessage(
+                    topic=ch.topic,
+                    type_name=schema.name if schema is not None else "",
+                    encoding=ch.message_encoding,
+                    log_time_ns=record.log_time,
+                    publish_time_ns=record.publish_time,
+                    data=bytes(record.data),
+                )
+    except BagError:
+        raise
+    except InvalidMagic as e:
+        raise BagError(f"not an MCAP file ({e})", messages=count, not_mcap=count == 0) from None
+    except EndOfFile:
+        reason = "the file ends in the middle of a record (truncated?)"
+        raise BagError(reason, messages=count, not_mcap=first) from None
+    except Exception as e:  # the library and its decompressors raise many unrelated types
+        text = str(e).strip().splitlines()
+        detail = f": {text[0]}" if text else ""
+        raise BagError(f"{type(e).__name__}{detail}", messages=count) from None

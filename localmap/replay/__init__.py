@@ -1,0 +1,212 @@
+"""``localmap replay``: a recording's scans back on Zenoh at the recorded pace, so a mapper (or
+the viewer, or RViz through the bridge) runs on it as on a live scanner.
+
+Each recorded ``sensor_msgs/msg/LaserScan`` goes out as a Scan v1 on ``<prefix>/scan`` and, as
+recorded, on the bridge key (``scan`` or ``NS/scan``). A LaserScan has no ``angles`` array and no
+raw device values, so the Scan's ``angles`` are rebuilt as ``angle_min + i · angle_increment``
+(exactly the scanner's own, see :func:`common.ros2.beam_angles`) and ``raw`` is empty; its seq
+counts the replayed scans. With grids on, each ``nav_msgs/msg/OccupancyGrid`` goes out as a
+Grid v1 on ``<prefix>/grid`` and on ``local_map`` (cached for late joiners, as the mapper does);
+an OccupancyGrid does not say which cell value means what, so the cell values are a preset.
+
+Timing follows the messages' ``log_time`` (when the recorder received them), divided by
+``rate``.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import Counter
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+import zenoh
+import zenoh.ext
+
+from common.cdr import CdrError
+from common.keys import Keys
+from common.messages import CellValues, Grid, Scan, encode_grid, encode_scan
+from common.ratelimit import RateLimitedLog
+from common.ros2 import (
+    CDR,
+    LASER_SCAN,
+    OCCUPANCY_GRID,
+    Ros2Keys,
+    decode_laser_scan,
+    decode_occupancy_grid,
+    grid_from_occupancy_grid,
+    scan_from_laser_scan,
+)
+from localmap.record.bag import GRID_TOPIC, SCAN_TOPIC, BagMessage
+
+__all__ = ["PlayOptions", "Player"]
+
+log = logging.getLogger("localmap.replay")
+
+
+@dataclass(frozen=True, slots=True)
+class PlayOptions:
+    rate: float = 1.0
+    grids: bool = False
+    ros2: bool = True
+    ros2_namespace: str = ""
+    scan_topic: str = SCAN_TOPIC
+    grid_topic: str = GRID_TOPIC
+    values: CellValues = field(default_factory=CellValues)
+
+
+class Player:
+    """Publishes recorded messages; :meth:`play` one pass, as often as the caller likes."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, options: PlayOptions) -> None:
+        if not options.rate > 0:
+            msg = f"rate {options.rate} must be positive"
+            raise ValueError(msg)
+        self.keys = keys
+        self.options = options
+        self.ros2 = Ros2Keys(options.ros2_namespace) if options.ros2 else None
+        self._session = session
+        self._pubs: dict[str, Any] = {}
+        self._rl = RateLimitedLog(log)
+        self.sent: Counter[str] = Counter()
+        self.skipped: Counter[str] = Counter()
+        self._scan_seq = 0
+        self._grid_seq = 0
+
+    @property
+    def topics(self) -> tuple[str, ...]:
+        o = self.options
+        return (o.scan_topic, o.grid_topic) if o.grids else (o.scan_topic,)
+
+    @property
+    def keys_out(self) -> list[str]:
+        """Every key this player publishes on."""
+        out = [self.keys.scan]
+        if self.ros2 is not None:
+            out.append(self.ros2.scan)
+        if self.options.grids:
+            out.append(self.keys.grid)
+            if self.ros2 is not None:
+                out.append(self.ros2.local_map)
+        return out
+
+    def open(self) -> None:
+        s = self._session
+        # A replay is paced by the file, not by a sensor: a congested link delays it rather
+        # than losing messages (the live services drop instead, to stay current).
+        block = zenoh.CongestionControl.BLOCK
+        self._pubs["scan"] = s.declare_publisher(
+            self.keys.scan,
+            encoding=zenoh.Encoding(Scan.ENCODING),
+            express=True,
+            congestion_control=block,
+        )
+        if self.ros2 is not None:
+            self._pubs["scan_cdr"] = s.declare_publisher(
+                self.ros2.scan,
+                encoding=zenoh.Encoding(CDR).with_schema(LASER_SCAN),
+                express=True,
+                congestion_control=block,
+            )
+        if self.options.grids:
+            self._pubs["grid"] = s.declare_publisher(
+                self.keys.grid,
+                encoding=zenoh.Encoding(Grid.ENCODING),
+                express=True,
+                congestion_control=block,
+            )
+            if self.ros2 is not None:
+                self._pubs["grid_cdr"] = zenoh.ext.declare_advanced_publisher(
+                    s,
+                    self.ros2.local_map,
+                    encoding=zenoh.Encoding(CDR).with_schema(OCCUPANCY_GRID),
+                    express=True,
+                    congestion_control=block,
+                    cache=zenoh.ext.CacheConfig(1),
+                    sample_miss_detection=zenoh.ext.MissDetectionConfig(
+                        heartbeat=None, sporadic_heartbeat=None
+                    ),
+                    publisher_detection=True,
+                )
+
+    def wait_for_subscriber(self, stop: threading.Event) -> bool:
+        """Block until something subscribes to ``<prefix>/scan`` (True), or ``stop`` is set."""
+        matched = threading.Event()
+        pub = self._pubs["scan"]
+
+        def on_matching(status: Any) -> None:
+            if status.matching:
+                matched.set()
+
+        listener = pub.declare_matching_listener(on_matching)
+        try:
+            if pub.matching_status.matching:
+                return True
+            while not stop.is_set():
+                if matched.wait(0.1):
+                    return True
+            return False
+        finally:
+            listener.undeclare()
+
+    def close(self) -> None:
+        for pub in self._pubs.values():
+            try:
+                pub.undeclare()
+            except Exception:
+                log.debug("undeclare failed", exc_info=True)
+        self._pubs.clear()
+
+    def play(self, messages: Iterable[BagMessage], stop: threading.Event) -> int:
+        """One pass at the recorded pace; how many messages were published. Returns early
+        (with what was sent so far) once ``stop`` is set."""
+        rate = self.options.rate
+        first_log: int | None = None
+        t0 = 0.0
+        sent = 0
+        for m in messages:
+            if stop.is_set():
+                break
+            if m.topic not in self.topics:
+                continue
+            if first_log is None:
+                first_log, t0 = m.log_time_ns, time.monotonic()
+            delay = t0 + (m.log_time_ns - first_log) / 1e9 / rate - time.monotonic()
+            if delay > 0 and stop.wait(delay):
+                break
+            sent += self._publish(m)
+        return sent
+
+    def _publish(self, m: BagMessage) -> int:
+        is_scan = m.topic == self.options.scan_topic
+        want = LASER_SCAN if is_scan else OCCUPANCY_GRID
+        kind = "scan" if is_scan else "grid"
+        try:
+            if m.encoding != "cdr" or m.type_name not in ("", want):
+                detail = f"{m.type_name or 'no schema'} in {m.encoding!r}, not {want} in 'cdr'"
+                raise ValueError(detail)
+            if is_scan:
+                scan = scan_from_laser_scan(decode_laser_scan(m.data), seq=self._scan_seq)
+                payload = encode_scan(scan)
+            else:
+                grid = grid_from_occupancy_grid(
+                    decode_occupancy_grid(m.data), seq=self._grid_seq, values=self.options.values
+                )
+                payload = encode_grid(grid)
+        except (CdrError, ValueError) as e:
+            self.skipped[kind] += 1
+            self._rl.log(kind, logging.WARNING, "skipped a recorded %s on %s: %s", kind, m.topic, e)
+            return 0
+        self._pubs[kind].put(payload)
+        cdr = self._pubs.get(f"{kind}_cdr")
+        if cdr is not None:
+            cdr.put(m.data)  # the recorded CDR bytes, as they are
+        if is_scan:
+            self._scan_seq += 1
+        else:
+            self._grid_seq += 1
+        self.sent[kind] += 1
+        return 1

@@ -1,0 +1,367 @@
+"""``localmap record`` and ``localmap replay`` on a live emulated session.
+
+One recording is made per module: a private router, the emulator, the scanner and the mapper
+(subprocesses), and ``localmap record`` until it has enough, then Ctrl-C. The tests read it back
+with rosbags (an independent MCAP + CDR reader), replay it into a fresh mapper, and damage it.
+Every wait is on a log line, a sample or a process exit; every process is stopped.
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+
+from common.messages import Grid, Scan, decode_grid, decode_scan
+from common.ros2 import LASER_SCAN, OCCUPANCY_GRID
+from localmap.record.bag import GRID_TOPIC, SCAN_TOPIC, BagError, BagMessage, BagWriter, read_bag
+from scanner_service.emulator import DeviceConfig, Emulator
+from tests.conftest import Router, Service
+from tests.test_ros2_services import Tap, check_laser_scan, check_occupancy_grid
+
+TS = get_typestore(Stores.ROS2_JAZZY)
+
+# "recording: N scans, M grids, ..." with N ≥ 40 and M ≥ 30
+ENOUGH = r"recording: (?:[4-9]\d|\d{3,}) scans, (?:[3-9]\d|\d{3,}) grids"
+SUMMARY = r"wrote .*: (\d+) scans, (\d+) grids"
+
+
+@dataclass
+class Live:
+    router: Router
+    path: Path
+    scans: int  # as the recorder's summary line says
+    grids: int
+    msgpack_scans: dict[int, Scan]  # everything the test saw on the network, by stamp
+    msgpack_grids: dict[int, Grid]
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
+    tmp = tmp_path_factory.mktemp("record")
+    router = Router()
+    emu = Emulator(DeviceConfig(period=0.05), link=tmp / "hokuyo")
+    procs: list[Service] = []
+    session = router.client()
+    try:
+        emu.start()
+        scans, grids = Tap(session, "localmap/scan"), Tap(session, "localmap/grid")
+        for args, ready in (
+            (["-m", "scanner_service", "--port", str(emu.link)], "scanner ready"),
+            (["-m", "mapper_service"], "mapper ready"),
+        ):
+            procs.append(Service([*args, *router.client_args]))
+            procs[-1].wait_for(ready)
+        out = tmp / "session.mcap"
+        rec = Service(["-m", "localmap.record", str(out), *router.client_args])
+        procs.append(rec)
+        rec.wait_for(r"^recording localmap/scan and localmap/grid into ")
+        rec.wait_for(ENOUGH, timeout=30)
+        assert rec.stop(signal.SIGINT) == 0, rec.lines
+        m = rec.wait_for(SUMMARY)
+        for p in procs:
+            p.stop()
+        yield Live(
+            router=router,
+            path=out,
+            scans=int(m.group(1)),
+            grids=int(m.group(2)),
+            msgpack_scans={s.stamp_ns: s for s in (decode_scan(p) for p, _ in scans.snapshot())},
+            msgpack_grids={g.stamp_ns: g for g in (decode_grid(p) for p, _ in grids.snapshot())},
+        )
+    finally:
+        for p in procs:
+            p.stop()
+        emu.stop()
+        session.close()
+        router.close()
+
+
+def recorded(path: Path, topic: str) -> list[BagMessage]:
+    with path.open("rb") as f:
+        return list(read_bag(f, {topic}))
+
+
+# --- the file ----------------------------------------------------------------------------------
+
+
+def test_recording_opens_with_rosbags(live: Live) -> None:
+    counts = {SCAN_TOPIC: 0, GRID_TOPIC: 0}
+    with AnyReader([live.path], default_typestore=TS) as reader:
+        types = {c.topic: c.msgtype for c in reader.connections}
+        assert types == {SCAN_TOPIC: LASER_SCAN, GRID_TOPIC: OCCUPANCY_GRID}
+        for conn, log_time, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            if conn.topic == SCAN_TOPIC:
+                check_laser_scan(msg, live.msgpack_scans[stamp])
+                assert msg.ranges.size == 682
+            else:
+                check_occupancy_grid(msg, live.msgpack_grids[stamp])
+                assert (msg.info.width, msg.info.height) == (300, 300)
+            assert abs(log_time - stamp) < 5e9  # received within seconds of its stamp
+            counts[conn.topic] += 1
+    assert counts == {SCAN_TOPIC: live.scans, GRID_TOPIC: live.grids}
+    assert live.scans >= 40 and live.grids >= 30
+
+
+def test_file_is_ros2_profile_with_publish_time_the_stamp(live: Live) -> None:
+    from mcap.reader import make_reader
+
+    with live.path.open("rb") as f:
+        reader = make_reader(f)
+        assert reader.get_header().profile == "ros2"
+        summary = reader.get_summary()
+        assert summary is not None
+        assert {s.name: s.encoding for s in summary.schemas.values()} == {
+            LASER_SCAN: "ros2msg",
+            OCCUPANCY_GRID: "ros2msg",
+        }
+        assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
+        assert summary.statistics is not None and summary.statistics.chunk_count >= 2
+    for m in recorded(live.path, SCAN_TOPIC):
+        assert m.publish_time_ns == live.msgpack_scans[_stamp(m)].stamp_ns
+
+
+def test_mcap_ros2_decodes_it_too(live: Live) -> None:
+    """A third CDR implementation (Foxglove's, which builds its decoder from the file's own
+    message definitions) reads every message."""
+    decoder = pytest.importorskip("mcap_ros2.decoder")
+    from mcap.reader import make_reader
+
+    counts = {SCAN_TOPIC: 0, GRID_TOPIC: 0}
+    with live.path.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[decoder.DecoderFactory()])
+        for _, channel, _, msg in reader.iter_decoded_messages():
+            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            if channel.topic == SCAN_TOPIC:
+                got = np.asarray(msg.ranges, np.float32).tobytes()
+                assert got == live.msgpack_scans[stamp].ranges.tobytes()
+            else:
+                assert bytes(np.asarray(msg.data, np.int8)) == bytes(live.msgpack_grids[stamp].data)
+            counts[channel.topic] += 1
+    assert counts == {SCAN_TOPIC: live.scans, GRID_TOPIC: live.grids}
+
+
+def _stamp_of(data: bytes) -> int:
+    """The header stamp of a little-endian CDR LaserScan or OccupancyGrid, in ns."""
+    sec = int.from_bytes(data[4:8], "little", signed=True)
+    nsec = int.from_bytes(data[8:12], "little")
+    return sec * 1_000_000_000 + nsec
+
+
+def _stamp(m: BagMessage) -> int:
+    return _stamp_of(m.data)
+
+
+# --- replay ------------------------------------------------------------------------------------
+
+
+def replay(live: Live, *args: str) -> Service:
+    svc = Service(["-m", "localmap.replay", *args, *live.router.client_args])
+    return svc
+
+
+def test_replay_into_a_fresh_mapper_gives_the_recorded_grids(live: Live) -> None:
+    session = live.router.client()
+    procs: list[Service] = []
+    try:
+        grids = Tap(session, "again/grid")
+        cdr = Tap(session, "scan")
+        mapper = Service(["-m", "mapper_service", "--prefix", "again", *live.router.client_args])
+        procs.append(mapper)
+        mapper.wait_for("mapper ready")
+        scans_in = recorded(live.path, SCAN_TOPIC)
+        last = _stamp(scans_in[-1])
+        span = (scans_in[-1].log_time_ns - scans_in[0].log_time_ns) / 1e9
+        player = replay(live, str(live.path), "--prefix", "again", "--wait", "--rate", "2")
+        procs.append(player)
+        player.wait_for(r"^replay ready: .* -> again/scan, scan at 2x")
+        t0 = time.monotonic()
+        assert player.proc.wait(30) == 0
+        took = time.monotonic() - t0
+        player.stop()
+        assert player.wait_for(r"^replayed (\d+) scans in").group(1) == str(live.scans)
+        assert took >= span / 2 * 0.9, (took, span)  # the recorded pace, twice as fast
+        grids.wait(lambda s: any(decode_grid(p).stamp_ns == last for p, _ in s))
+        mapper.stop()
+    finally:
+        for p in procs:
+            p.stop()
+        session.close()
+
+    # The recorded LaserScan bytes went out on the bridge key as they were.
+    assert [p for p, _ in cdr.snapshot()] == [m.data for m in scans_in]
+    # The same scan stamps give the same cells, bit for bit.
+    replayed = {g.stamp_ns: g for g in (decode_grid(p) for p, _ in grids.snapshot())}
+    matched = 0
+    for m in recorded(live.path, GRID_TOPIC):
+        stamp = _stamp(m)
+        original = live.msgpack_grids[stamp]
+        if original.stale or stamp not in replayed:
+            continue  # a stale grid has no scan; a scan the fresh mapper dropped has no grid
+        np.testing.assert_array_equal(replayed[stamp].data, original.data)
+        matched += 1
+    assert matched >= 0.8 * live.grids, (matched, live.grids)
+
+
+def test_replay_with_grids(live: Live) -> None:
+    session = live.router.client()
+    try:
+        grids, cdr, scans = (
+            Tap(session, "g/grid"),
+            Tap(session, "local_map"),
+            Tap(session, "g/scan"),
+        )
+        player = replay(live, str(live.path), "--prefix", "g", "--grids", "--rate", "4")
+        try:
+            player.wait_for("replay ready: .* -> g/scan, scan, g/grid, local_map at 4x")
+            assert player.proc.wait(30) == 0
+        finally:
+            player.stop()
+        assert player.wait_for(r"^replayed (\d+) scans, (\d+) grids in").groups() == (
+            str(live.scans),
+            str(live.grids),
+        )
+        # the publishers were declared before "ready", and the tap before them: nothing is lost
+        grids.wait(lambda s: len(s) == live.grids)
+        cdr.wait(lambda s: len(s) == live.grids)
+        scans.wait(lambda s: len(s) == live.scans)
+    finally:
+        session.close()
+    recorded_grids = recorded(live.path, GRID_TOPIC)
+    assert [p for p, _ in cdr.snapshot()] == [m.data for m in recorded_grids]
+    for (payload, enc), m in zip(grids.snapshot(), recorded_grids, strict=True):
+        g = decode_grid(payload)
+        original = live.msgpack_grids[_stamp(m)]
+        assert enc == Grid.ENCODING and g.stamp_ns == original.stamp_ns
+        assert (g.width, g.height, g.resolution, g.position) == (300, 300, 0.04, original.position)
+        np.testing.assert_array_equal(g.data, original.data)
+    for payload, _ in scans.snapshot():
+        s = decode_scan(payload)
+        original_scan = live.msgpack_scans[s.stamp_ns]
+        np.testing.assert_array_equal(s.ranges, original_scan.ranges)
+        np.testing.assert_array_equal(s.angles, original_scan.angles)  # rebuilt exactly
+        assert s.raw.size == 0
+        assert (s.range_min, s.range_max) == (original_scan.range_min, original_scan.range_max)
+
+
+# --- damage ------------------------------------------------------------------------------------
+
+
+def many_chunks(live: Live, out: Path) -> list[BagMessage]:
+    """The recording rewritten with small chunks, so a cut leaves several whole ones."""
+    with live.path.open("rb") as f:
+        messages = list(read_bag(f))
+    with out.open("wb") as f:
+        w = BagWriter(f, chunk_size=16_000)
+        for m in messages:
+            w.write(m.topic, m.data, log_time_ns=m.log_time_ns, publish_time_ns=m.publish_time_ns)
+        w.close()
+    return messages
+
+
+def test_truncated_file_replays_its_readable_part(live: Live, tmp_path: Path) -> None:
+    path = tmp_path / "cut.mcap"
+    messages = many_chunks(live, path)
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+
+    with path.open("rb") as f, pytest.raises(BagError, match="truncated") as err:
+        readable = []
+        for m in read_bag(f):
+            readable.append(m)
+    assert 0 < len(readable) < len(messages) and err.value.messages == len(readable)
+    assert readable == messages[: len(readable)]  # a prefix, in order, nothing invented
+
+    n_scans = sum(m.topic == SCAN_TOPIC for m in readable)
+    player = replay(live, str(path), "--prefix", "cut", "--rate", "8", "--no-ros2")
+    try:
+        assert player.proc.wait(30) == 1
+    finally:
+        player.stop()
+    assert player.wait_for(r"^replayed (\d+) scans in").group(1) == str(n_scans)
+    player.wait_for(
+        rf"warning: .*cut\.mcap is damaged after {n_scans} messages \(the file ends in the "
+        r"middle of a record \(truncated\?\)\); replayed the readable part"
+    )
+
+
+def test_corrupt_chunk_and_not_mcap_files(live: Live, tmp_path: Path) -> None:
+    path = tmp_path / "flipped.mcap"
+    messages = many_chunks(live, path)
+    data = bytearray(path.read_bytes())
+    middle = len(data) // 2
+    data[middle : middle + 64] = bytes(b ^ 0xFF for b in data[middle : middle + 64])
+    path.write_bytes(bytes(data))
+    with path.open("rb") as f, pytest.raises(BagError) as err:
+        list(read_bag(f))
+    assert 0 < err.value.messages < len(messages)
+    assert "CRC" in err.value.reason or "Error" in err.value.reason, err.value.reason
+
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not a recording at all\n")
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    for bad, reason in ((junk, "not an MCAP file"), (empty, "truncated")):
+        player = replay(live, str(bad))
+        try:
+            assert player.proc.wait(30) == 1
+        finally:
+            player.stop()
+        assert len(player.lines) == 1 and reason in player.lines[0], player.lines
+        assert "nothing to replay" in player.lines[0]
+
+
+# --- the recorder's own rules ------------------------------------------------------------------
+
+
+def test_existing_file_needs_force(live: Live, tmp_path: Path) -> None:
+    path = tmp_path / "exists.mcap"
+    path.write_bytes(b"keep me")
+    rec = Service(["-m", "localmap.record", str(path), *live.router.client_args])
+    try:
+        assert rec.proc.wait(30) == 1
+    finally:
+        rec.stop()
+    assert path.read_bytes() == b"keep me"
+    assert len(rec.lines) == 1 and "already exists (use --force" in rec.lines[0], rec.lines
+
+    # --force overwrites; SIGTERM closes the file cleanly, and rosbags opens it.
+    rec = Service(["-m", "localmap.record", str(path), "--force", *live.router.client_args])
+    try:
+        rec.wait_for("^recording ")
+        assert rec.stop(signal.SIGTERM) == 0, rec.lines
+    finally:
+        rec.stop()
+    rec.wait_for(r"wrote .*exists\.mcap: 0 scans, 0 grids")
+    with AnyReader([path], default_typestore=TS) as reader:
+        assert {c.topic for c in reader.connections} == {SCAN_TOPIC, GRID_TOPIC}
+        assert reader.message_count == 0
+
+
+def test_duration_stops_by_itself(live: Live, tmp_path: Path) -> None:
+    path = tmp_path / "short.mcap"
+    rec = Service(
+        ["-m", "localmap.record", str(path), "--duration", "0.2", *live.router.client_args]
+    )
+    try:
+        assert rec.proc.wait(30) == 0
+    finally:
+        rec.stop()
+    with path.open("rb") as f:
+        assert list(read_bag(f)) == []  # a complete, empty recording (nothing is running)
+
+
+def test_localmap_command_lists_record_and_replay() -> None:
+    from localmap.__main__ import COMMANDS
+
+    assert COMMANDS["record"][0] == "localmap.record.__main__"
+    assert COMMANDS["replay"][0] == "localmap.replay.__main__"

@@ -1,0 +1,272 @@
+"""The ROS 2 copies of the services' output, as zenoh-bridge-ros2dds would see them.
+
+A private router, the emulator streaming a *real* URG-04LX capture (682 values, 101 error
+codes), the scanner and the mapper with default settings. Every sample on the bridge keys
+``scan`` and ``local_map`` must decode with rosbags (an independent CDR implementation) as
+``sensor_msgs/msg/LaserScan`` / ``nav_msgs/msg/OccupancyGrid`` and agree with the msgpack
+message of the same stamp. Waits are on samples and log lines, never on fixed sleeps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+import zenoh.ext
+from rosbags.typesys import Stores, get_typestore
+
+from common.messages import Grid, Scan, decode_grid, decode_scan
+from common.ros2 import LASER_SCAN, OCCUPANCY_GRID, Ros2Keys, ros2_namespace
+from common.settings import resolve
+from scanner_service.emulator import DeviceConfig, Emulator
+from scanner_service.scip.parser import parse_reply
+from tests.conftest import FIXTURES, Router, Service
+
+TS = get_typestore(Stores.ROS2_JAZZY)
+
+CAPTURE = FIXTURES / "urg04lx_aist_gd_0044_0725_01.bin"
+
+
+class CaptureWorld:
+    """A RangeSource that measures the real capture every scan (steps 44..725; code 19 outside,
+    as the emulator's own world does)."""
+
+    def __init__(self) -> None:
+        reply = parse_reply(CAPTURE.read_bytes().removesuffix(b"\n\n"))
+        self.values = np.full(769, 19, np.int64)
+        self.values[44 : 44 + reply.values.size] = reply.values  # type: ignore[attr-defined]
+
+    def measure(self, t0: float, period: float, rng: Any = None) -> np.ndarray:
+        return self.values.copy()
+
+
+class Tap:
+    """Every sample on one key, raw, with its encoding; ``wait`` blocks for a condition."""
+
+    def __init__(self, session: zenoh.Session, key: str) -> None:
+        self.samples: list[tuple[bytes, str]] = []
+        self._cond = threading.Condition()
+        self._sub = session.declare_subscriber(key, self._on)
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        with self._cond:
+            self.samples.append((sample.payload.to_bytes(), str(sample.encoding)))
+            self._cond.notify_all()
+
+    def wait(self, pred: Callable[[list[tuple[bytes, str]]], bool], timeout: float = 15.0) -> None:
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while not pred(self.samples):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    pytest.fail(f"condition not met; {len(self.samples)} samples so far")
+                self._cond.wait(left)
+
+    def snapshot(self) -> list[tuple[bytes, str]]:
+        with self._cond:
+            return list(self.samples)
+
+
+@pytest.fixture
+def capture_emu(tmp_path: Path) -> Iterator[Emulator]:
+    e = Emulator(DeviceConfig(world=CaptureWorld(), period=0.05), link=tmp_path / "hokuyo")
+    e.start()
+    try:
+        yield e
+    finally:
+        e.stop()
+
+
+def start_scanner(spawn: type[Service], router: Router, port: str, *extra: str) -> Service:
+    svc = spawn(["-m", "scanner_service", "--port", port, *router.client_args, *extra])
+    svc.wait_for(r"scanner ready")
+    return svc
+
+
+def start_mapper(spawn: type[Service], router: Router, *extra: str) -> Service:
+    svc = spawn(["-m", "mapper_service", *router.client_args, *extra])
+    svc.wait_for(r"mapper ready")
+    return svc
+
+
+def f32(x: float) -> np.float32:
+    return np.float32(x)
+
+
+def check_laser_scan(ros: Any, scan: Scan) -> None:
+    assert ros.header.stamp.sec * 1_000_000_000 + ros.header.stamp.nanosec == scan.stamp_ns
+    assert 0 <= ros.header.stamp.nanosec < 1_000_000_000
+    assert ros.header.frame_id == scan.frame_id
+    for name in (
+        "angle_min",
+        "angle_max",
+        "angle_increment",
+        "time_increment",
+        "scan_time",
+        "range_min",
+        "range_max",
+    ):
+        assert f32(getattr(ros, name)) == f32(getattr(scan, name)), name
+    np.testing.assert_array_equal(ros.ranges, scan.ranges)  # bit for bit, +inf/NaN included
+    assert ros.intensities.size == 0
+
+
+def check_occupancy_grid(ros: Any, grid: Grid) -> None:
+    stamp = (grid.stamp_ns // 1_000_000_000, grid.stamp_ns % 1_000_000_000)
+    assert (ros.header.stamp.sec, ros.header.stamp.nanosec) == stamp
+    assert (ros.info.map_load_time.sec, ros.info.map_load_time.nanosec) == stamp
+    assert ros.header.frame_id == grid.frame_id
+    assert f32(ros.info.resolution) == f32(grid.resolution)
+    assert (ros.info.width, ros.info.height) == (grid.width, grid.height)
+    p, o = ros.info.origin.position, ros.info.origin.orientation
+    assert (p.x, p.y, p.z) == grid.position
+    assert (o.x, o.y, o.z, o.w) == grid.orientation
+    np.testing.assert_array_equal(ros.data, grid.data)
+
+
+def test_bridge_keys_carry_cdr_equal_to_the_msgpack_messages(
+    router: Router, zsession: zenoh.Session, spawn: type[Service], capture_emu: Emulator
+) -> None:
+    taps = {k: Tap(zsession, k) for k in ("localmap/scan", "localmap/grid", "scan", "local_map")}
+    scanner = start_scanner(spawn, router, str(capture_emu.link))
+    mapper = start_mapper(spawn, router)
+    assert "and scan (sensor_msgs/msg/LaserScan)" in scanner.wait_for("scanner ready").string
+    assert "and local_map (nav_msgs/msg/OccupancyGrid)" in mapper.wait_for("mapper ready").string
+    taps["local_map"].wait(lambda s: len(s) >= 15)
+    taps["scan"].wait(lambda s: len(s) >= 15)
+    scanner.stop()
+    mapper.stop()  # nothing more arrives: every sample below is checked
+
+    scans = {s.stamp_ns: s for s in (decode_scan(p) for p, _ in taps["localmap/scan"].snapshot())}
+    grids = {g.stamp_ns: g for g in (decode_grid(p) for p, _ in taps["localmap/grid"].snapshot())}
+    matched = {"scan": 0, "local_map": 0}
+    for key, type_name, table, check in (
+        ("scan", LASER_SCAN, scans, check_laser_scan),
+        ("local_map", OCCUPANCY_GRID, grids, check_occupancy_grid),
+    ):
+        samples = taps[key].snapshot()
+        assert samples
+        for payload, enc in samples:
+            assert enc == f"application/cdr;{type_name}"
+            assert payload[:4] == b"\x00\x01\x00\x00"
+            ros = TS.deserialize_cdr(payload, type_name)  # every sample decodes
+            stamp = ros.header.stamp.sec * 1_000_000_000 + ros.header.stamp.nanosec
+            if stamp in table:
+                check(ros, table[stamp])  # type: ignore[arg-type]
+                matched[key] += 1
+        # Both publishers drop rather than queue when a link is congested (the services' policy:
+        # stay current), each on its own, so a loaded machine may lose the twin of a sample.
+        assert matched[key] >= max(15, 0.9 * len(samples)), (key, matched[key], len(samples))
+
+    # the real capture: 682 beams, and its error codes became +inf (no echo), REP 117
+    some = next(iter(scans.values()))
+    assert some.ranges.size == 682 and np.isinf(some.ranges).sum() == 101
+
+
+def test_late_transient_local_subscriber_gets_the_current_map_at_once(
+    router: Router, zsession: zenoh.Session, spawn: type[Service], capture_emu: Emulator
+) -> None:
+    grids = Tap(zsession, "localmap/grid")
+    scanner = start_scanner(spawn, router, str(capture_emu.link))
+    start_mapper(spawn, router)
+    grids.wait(lambda s: len(s) >= 2)
+    scanner.stop()  # the mapper publishes one stale grid, then nothing until scans return
+    grids.wait(lambda s: decode_grid(s[-1][0]).stale)
+    last = decode_grid(grids.snapshot()[-1][0])
+
+    # What the bridge declares for a TRANSIENT_LOCAL ROS reader (RViz's Map display):
+    got: queue.Queue[bytes] = queue.Queue()
+    late = zenoh.ext.declare_advanced_subscriber(
+        zsession,
+        "local_map",
+        lambda sample: got.put(sample.payload.to_bytes()),
+        history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+    )
+    try:
+        payload = got.get(timeout=10)  # from the publisher's cache: nothing is published now
+    finally:
+        late.undeclare()
+    ros = TS.deserialize_cdr(payload, OCCUPANCY_GRID)
+    check_occupancy_grid(ros, last)
+    assert (ros.data == last.values.unknown).all()
+
+
+def test_namespace_and_no_ros2(
+    router: Router, zsession: zenoh.Session, spawn: type[Service], capture_emu: Emulator
+) -> None:
+    bot = Tap(zsession, "bot1/**")
+    bare = Tap(zsession, "local_map")
+    bare_scan = Tap(zsession, "scan")
+    grids = Tap(zsession, "localmap/grid")
+    scanner = start_scanner(spawn, router, str(capture_emu.link), "--ros2-namespace", "/bot1")
+    mapper = start_mapper(spawn, router, "--no-ros2")
+    assert "and bot1/scan (sensor_msgs/msg/LaserScan)" in scanner.wait_for("ready").string
+    assert " and " not in mapper.wait_for("mapper ready").string
+    grids.wait(lambda s: len(s) >= 5)
+    bot.wait(lambda s: len(s) >= 5)
+    scanner.stop()
+    mapper.stop()
+    for payload, enc in bot.snapshot():  # only scans: the mapper's copy is off
+        assert enc == f"application/cdr;{LASER_SCAN}"
+        TS.deserialize_cdr(payload, LASER_SCAN)
+    assert bare.snapshot() == [] and bare_scan.snapshot() == []
+
+
+# --- options: flag > LOCALMAP_* > settings file > default ----------------------------------------
+
+
+def _resolve_scanner(argv: list[str], env: dict[str, str]) -> dict[str, Any]:
+    from scanner_service.__main__ import OPTIONS, build_parser
+
+    ns: argparse.Namespace = build_parser().parse_args(["--port", "x", *argv])
+    return resolve(ns, OPTIONS, section="scanner", env=env)
+
+
+def test_options_precedence(tmp_path: Path) -> None:
+    from mapper_service.__main__ import build_parser as mapper_parser
+    from mapper_service.config import OPTIONS as MAPPER_OPTIONS
+    from mapper_service.config import settings_from
+
+    s = _resolve_scanner([], {})
+    assert s["ros2_namespace"] == "" and s["no_ros2"] is False
+    env = {"LOCALMAP_ROS2_NAMESPACE": "/robot_a/", "LOCALMAP_NO_ROS2": "true"}
+    s = _resolve_scanner([], env)
+    assert s["ros2_namespace"] == "robot_a" and s["no_ros2"] is True
+    s = _resolve_scanner(["--ros2-namespace", "b"], env)
+    assert s["ros2_namespace"] == "b"
+
+    toml = tmp_path / "localmap.toml"
+    toml.write_text('ros2_namespace = "shared"\n[mapper]\nno_ros2 = true\n')
+    ns = mapper_parser().parse_args(["--settings", str(toml)])
+    settings = settings_from(resolve(ns, MAPPER_OPTIONS, section="mapper", env={}))
+    assert settings.ros2 is False and settings.ros2_namespace == "shared"
+    ns = mapper_parser().parse_args([])
+    settings = settings_from(resolve(ns, MAPPER_OPTIONS, section="mapper", env={}))
+    assert settings.ros2 is True and settings.ros2_namespace == ""
+
+
+@pytest.mark.parametrize("bad", ["1bot", "a//b", "a b", "~x", "a-b"])
+def test_bad_namespace_is_refused(bad: str) -> None:
+    with pytest.raises(ValueError, match="not a ROS 2 namespace"):
+        ros2_namespace(bad)
+
+
+def test_bad_namespace_exits_with_one_line(spawn: type[Service]) -> None:
+    svc = spawn(["-m", "mapper_service", "--ros2-namespace", "1bot"])
+    assert svc.proc.wait(15) == 2
+    svc.stop()  # collects the output
+    assert len(svc.lines) == 1 and "ros2-namespace" in svc.lines[0], svc.lines
+
+
+def test_keys() -> None:
+    assert (Ros2Keys().scan, Ros2Keys().local_map) == ("scan", "local_map")
+    assert Ros2Keys("/bot1").local_map == "bot1/local_map"
+    assert Ros2Keys("a/b/").key("/tf") == "a/b/tf"
