@@ -21,6 +21,8 @@ Threads, and who owns what:
 from __future__ import annotations
 
 import collections
+import contextlib
+import ctypes
 import logging
 import threading
 import time
@@ -52,6 +54,12 @@ log = logging.getLogger("mapper_service")
 # Longest the mapping thread sleeps between looks at the stop flag.
 _POLL = 0.1
 _WINDOW = 1000  # timings kept for the percentiles
+
+
+def _release_memory() -> None:
+    """Return freed heap to the OS (glibc keeps it otherwise); a no-op elsewhere."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None).malloc_trim(0)
 
 
 def _percentile_ms(samples: collections.deque[int], q: float) -> float | None:
@@ -281,6 +289,7 @@ class MapperService:
             return False
         try:
             t0 = time.perf_counter_ns()
+            misses = self._cache.misses
             data = build_grid(
                 scan.ranges,
                 scan.angles,
@@ -290,6 +299,8 @@ class MapperService:
                 cache=self._cache,
             )
             t1 = time.perf_counter_ns()
+            if self._cache.misses != misses:
+                _release_memory()  # tracing a table peaks at ~3x its size; give that back
             self._publish(scan, data)
         except Exception as e:  # a bug must not stop the map: count it and carry on
             with self._lock:
