@@ -188,8 +188,9 @@ def main() -> None:
         "|---|---:|",
         f"| clean scans sent by the device | {soak.clean_sent} |",
         f"| published by the scanner (its status count) | {soak.published} |",
-        f"| clean scans not published (in the pty when the cable was pulled, incl. the final "
-        f"stop) | {soak.lost_at_unplug} |",
+        f"| clean scans sent but not published | {soak.lost_at_unplug} |",
+        f"| times the device discarded output the scanner had not read (scanner starved of CPU) "
+        f"| {soak.overflows} |",
         f"| of the published, received by the benchmark's subscriber (Zenoh drops a sample "
         f"when a subscriber's queue is full: congestion control DROP) | {soak.received} |",
         f"| corrupted scans sent / dropped by the scanner (checksum) | {soak.corrupted_sent} / "

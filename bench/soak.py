@@ -24,6 +24,7 @@ class SoakReport:
     grids: int = 0
     unplugs: int = 0
     lost_at_unplug: int = 0
+    overflows: int = 0
     scanner: dict[str, object] = field(default_factory=dict)
     mapper: dict[str, object] = field(default_factory=dict)
     rss: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
@@ -88,6 +89,7 @@ def run_soak(
         emu.unplug()
         report.clean_sent, report.received, _ = p.account()
         report.corrupted_sent = emu.stats.corrupted_scans
+        report.overflows = emu.stats.overflows
         settled: list[int] = []
 
         def steady(cc: object) -> bool:

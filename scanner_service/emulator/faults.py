@@ -35,6 +35,7 @@ class Counters:
     errors_injected: int = 0
     stalls: int = 0
     inflight_scans: int = 0
+    overflows: int = 0  # times output was discarded because the host did not read it
     last_scan_timestamp: int | None = None
 
 

@@ -104,6 +104,10 @@ class _Plug:
                 if len(out) > MAX_BACKLOG:
                     log.warning("%s: client is not reading; dropping %d bytes", self.path, len(out))
                     out.clear()
+                    stats = getattr(self.device, "stats", None)
+                    if stats is not None:
+                        with stats.update() as c:
+                            c.overflows += 1
         except Exception:
             log.exception("%s: emulator loop failed", self.path)
 
