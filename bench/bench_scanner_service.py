@@ -7,7 +7,6 @@ on the emulator's pty, measured from /proc over several windows (median reported
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
 import subprocess
 import sys
@@ -18,22 +17,10 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.common import DOC, machine
+from bench.pipeline import cpu_seconds, rss_mb
 from scanner_service.emulator import DeviceConfig, Emulator
 
-TICK = os.sysconf("SC_CLK_TCK")
 MARKER = "### Scanner service at 10 Hz"
-
-
-def cpu_seconds(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / TICK  # utime + stime
-
-
-def rss_mb(pid: int) -> float:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    return float("nan")
 
 
 def main() -> None:

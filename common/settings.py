@@ -19,6 +19,22 @@ class SettingsError(ValueError):
     """A setting has a value the service cannot use."""
 
 
+class InvalidValue(argparse.ArgumentTypeError, ValueError):
+    """A bad value: argparse shows its message for a flag, :func:`resolve` for env or file."""
+
+
+def positive(text: str) -> float:
+    """A number greater than zero (seconds, rates, ...), for ``type=`` and :class:`Option`."""
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if not v > 0:
+        msg = f"{text} is not a positive number"
+        raise InvalidValue(msg)
+    return v
+
+
 def parse_bool(text: str) -> bool:
     t = text.strip().lower()
     if t in ("1", "true", "yes", "on"):

@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from common.keys import DEFAULT_PREFIX, Keys
 from common.lifecycle import setup_logging, stop_on_signals
 from common.ros2 import ros2_options
-from common.settings import Option, SettingsError, add_options, resolve
+from common.settings import Option, SettingsError, add_options, positive, resolve
 from common.zenoh_setup import ZenohConfigError, add_zenoh_arguments, open_session, zenoh_options
 from scanner_service.scan import parse_codes
 from scanner_service.service import ScannerService, ScannerSettings
@@ -24,14 +24,6 @@ def _range(lo: int, hi: int) -> type[int]:
         return v
 
     return check  # type: ignore[return-value]
-
-
-def _positive(text: str) -> float:
-    v = float(text)
-    if not v > 0:
-        msg = f"{text} is not a positive number"
-        raise ValueError(msg)
-    return v
 
 
 OPTIONS = (
@@ -55,7 +47,7 @@ OPTIONS = (
     Option("cluster", _range(1, 99), 1, "merge this many adjacent steps into one value"),
     Option("skip", _range(0, 9), 0, "skip this many scans between transmitted scans"),
     Option("baudrate", int, 115200, "serial bit rate (ignored over USB)"),
-    Option("status_every", _positive, 10.0, "seconds between one-line status logs", metavar="S"),
+    Option("status_every", positive, 10.0, "seconds between one-line status logs", metavar="S"),
     *ros2_options("scan"),
     Option("log_level", str, "info", "debug, info, warning or error"),
 )

@@ -143,3 +143,18 @@ def test_rate_limited_log(caplog: pytest.LogCaptureFixture) -> None:
         assert rl.log("a", logging.WARNING, "fault a")
     msgs = [r.getMessage() for r in caplog.records]
     assert msgs == ["fault a", "fault b", "fault a (+1 more since last report)"]
+
+
+def test_positive_values_for_flags_and_settings() -> None:
+    from common.settings import InvalidValue, positive
+
+    assert positive("0.5") == 0.5
+    for bad in ("0", "-1", "nan", "x"):
+        with pytest.raises(InvalidValue, match="not a positive number"):
+            positive(bad)
+    assert issubclass(InvalidValue, ValueError)  # resolve() reports it with its source
+    opts = (Option("period", positive, 1.0, "a period"),)
+    p = argparse.ArgumentParser()
+    add_options(p, opts)
+    with pytest.raises(SettingsError, match="LOCALMAP_PERIOD: -2 is not a positive number"):
+        resolve(p.parse_args([]), opts, section="s", env={"LOCALMAP_PERIOD": "-2"})

@@ -7,15 +7,8 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from common.settings import positive
 from localmap.demo import DEFAULT_HTTP_PORT, run_demo
-
-
-def _positive(text: str) -> float:
-    v = float(text)
-    if not v > 0:
-        msg = f"{text} is not a positive number of seconds"
-        raise argparse.ArgumentTypeError(msg)
-    return v
 
 
 def _port(text: str) -> int:
@@ -32,7 +25,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         description="Run an emulated URG-04LX, the scanner service, the mapper and the live web "
         "viewer on loopback; print the viewer's URL and open a browser.",
     )
-    p.add_argument("--duration", type=_positive, help="stop after this many seconds")
+    p.add_argument("--duration", type=positive, help="stop after this many seconds")
     p.add_argument(
         "--http-port",
         type=_port,

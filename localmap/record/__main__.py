@@ -19,7 +19,7 @@ from typing import IO
 
 from common.keys import DEFAULT_PREFIX, Keys
 from common.lifecycle import setup_logging, stop_on_signals
-from common.settings import Option, SettingsError, add_options, resolve
+from common.settings import Option, SettingsError, add_options, positive, resolve
 from common.zenoh_setup import ZenohConfigError, add_zenoh_arguments, open_session, zenoh_options
 from localmap.record import Recorder
 from localmap.record.bag import GRID_TOPIC, SCAN_TOPIC, BagWriter
@@ -27,14 +27,6 @@ from localmap.record.bag import GRID_TOPIC, SCAN_TOPIC, BagWriter
 PROG = "localmap record"
 FLUSH_EVERY = 1.0  # s between closed chunks: what a killed recorder can lose at most
 OPTIONS = (Option("prefix", str, DEFAULT_PREFIX, "key prefix"),)
-
-
-def _positive(text: str) -> float:
-    v = float(text)
-    if not v > 0:
-        msg = f"{text} is not a positive number of seconds"
-        raise argparse.ArgumentTypeError(msg)
-    return v
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -47,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out", type=Path, metavar="OUT.mcap", help="the file to write")
     p.add_argument("-f", "--force", action="store_true", help="overwrite OUT if it exists")
     p.add_argument(
-        "--duration", type=_positive, default=None, metavar="S", help="stop after S seconds"
+        "--duration", type=positive, default=None, metavar="S", help="stop after S seconds"
     )
     add_options(p, OPTIONS)
     add_zenoh_arguments(p)

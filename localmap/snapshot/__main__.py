@@ -8,18 +8,11 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from common.keys import DEFAULT_PREFIX, Keys
+from common.settings import positive
 from common.zenoh_setup import ZenohConfigError, add_zenoh_arguments, open_session, zenoh_options
 from localmap.snapshot import NoGrid, fetch_grid, write_map_saver, write_png
 
 PROG = "localmap snapshot"
-
-
-def _positive(text: str) -> float:
-    v = float(text)
-    if not v > 0:
-        msg = f"{text} is not a positive number of seconds"
-        raise argparse.ArgumentTypeError(msg)
-    return v
 
 
 def _scale(text: str) -> int:
@@ -48,7 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--scale", type=_scale, default=1, help="PNG pixels per cell (default 1)")
     p.add_argument(
-        "--timeout", type=_positive, default=3.0, metavar="S", help="wait this long (default 3 s)"
+        "--timeout", type=positive, default=3.0, metavar="S", help="wait this long (default 3 s)"
     )
     p.add_argument(
         "--prefix", default=DEFAULT_PREFIX, help=f"key prefix (default {DEFAULT_PREFIX})"

@@ -11,19 +11,12 @@ from collections.abc import Sequence
 
 from common.keys import DEFAULT_PREFIX, Keys
 from common.lifecycle import stop_on_signals
+from common.settings import positive
 from common.zenoh_setup import ZenohConfigError, add_zenoh_arguments, open_session, zenoh_options
 from localmap.status import collect, render, watch
 
 PROG = "localmap status"
 CLEAR = "\x1b[H\x1b[2J"
-
-
-def _positive(text: str) -> float:
-    v = float(text)
-    if not v > 0:
-        msg = f"{text} is not a positive number of seconds"
-        raise argparse.ArgumentTypeError(msg)
-    return v
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -35,7 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--watch",
         nargs="?",
-        type=_positive,
+        type=positive,
         const=1.0,
         default=None,
         metavar="S",
@@ -43,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--wait",
-        type=_positive,
+        type=positive,
         default=1.5,
         metavar="S",
         help="how long to listen for status (default 1.5 s; services report once a second)",
