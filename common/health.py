@@ -17,8 +17,10 @@ import zenoh
 
 from common.keys import Keys
 from common.messages import Status, encode_status
+from common.pubsub import undeclare_all
+from common.status import RoleStatus
 
-Snapshot = Callable[[], tuple[str, dict[str, Any]]]
+Snapshot = Callable[[], RoleStatus]
 
 
 class Heartbeat:
@@ -26,9 +28,7 @@ class Heartbeat:
         self,
         session: zenoh.Session,
         keys: Keys,
-        role: str,
         snapshot: Snapshot,
-        summary: Callable[[str, dict[str, Any]], str],
         *,
         logger: logging.Logger,
         period: float = 1.0,
@@ -36,9 +36,8 @@ class Heartbeat:
     ) -> None:
         self._session = session
         self._keys = keys
-        self._role = role
         self._snapshot = snapshot
-        self._summary = summary
+        self._role = snapshot().ROLE
         self._logger = logger
         self._period = period
         self._log_every = log_every
@@ -56,10 +55,8 @@ class Heartbeat:
         self._thread.start()
 
     def publish_now(self) -> None:
-        state, fields = self._snapshot()
         if self._pub is not None:
-            msg = Status(role=self._role, stamp_ns=time.time_ns(), state=state, fields=fields)
-            self._pub.put(encode_status(msg))
+            self._pub.put(encode_status(self._snapshot().to_status(time.time_ns())))
 
     def _run(self) -> None:
         last_log = time.monotonic()
@@ -69,8 +66,7 @@ class Heartbeat:
                 now = time.monotonic()
                 if now - last_log >= self._log_every:
                     last_log = now
-                    state, fields = self._snapshot()
-                    self._logger.info("%s", self._summary(state, fields))
+                    self._logger.info("%s", self._snapshot().summary())
             except Exception:  # never let status reporting take the service down
                 self._logger.exception("status publication failed")
 
@@ -78,12 +74,7 @@ class Heartbeat:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
-        for obj in (self._pub, self._token):
-            if obj is not None:
-                try:
-                    obj.undeclare()
-                except Exception:
-                    self._logger.debug("undeclare failed", exc_info=True)
+        undeclare_all(self._pub, self._token)
         self._pub = self._token = None
 
     def __enter__(self) -> Heartbeat:

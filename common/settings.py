@@ -4,6 +4,7 @@ default, so every service behaves the same way under systemd, compose and a shel
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import tomllib
 from collections.abc import Callable, Mapping, Sequence
@@ -24,13 +25,63 @@ class InvalidValue(argparse.ArgumentTypeError, ValueError):
 
 
 def positive(text: str) -> float:
-    """A number greater than zero (seconds, rates, ...), for ``type=`` and :class:`Option`."""
+    """A finite number greater than zero (seconds, rates, ...), for ``type=`` and
+    :class:`Option`."""
     try:
         v = float(text)
     except ValueError:
         v = float("nan")
-    if not v > 0:
+    if not 0 < v < math.inf:
         msg = f"{text} is not a positive number"
+        raise InvalidValue(msg)
+    return v
+
+
+def finite(text: str) -> float:
+    """Any finite number (metres, radians)."""
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if not math.isfinite(v):
+        msg = f"{text} is not a finite number"
+        raise InvalidValue(msg)
+    return v
+
+
+def non_negative(text: str) -> float:
+    v = finite(text)
+    if v < 0:
+        msg = f"{text} is negative"
+        raise InvalidValue(msg)
+    return v
+
+
+def int_in(lo: int, hi: int, what: str = "") -> Callable[[str], int]:
+    """A parser for a whole number in ``lo..hi``; ``what`` names the unit in the message."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            v = lo - 1
+        if not lo <= v <= hi:
+            unit = f" {what}" if what else ""
+            msg = f"{text} is not a whole number in {lo}..{hi}{unit}"
+            raise InvalidValue(msg)
+        return v
+
+    return parse
+
+
+def tcp_port(text: str) -> int:
+    """A TCP port to serve on; 0 asks the kernel for any free one."""
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if not 0 <= v <= 65535:
+        msg = f"{text} is not a TCP port (0..65535; 0 = any free port)"
         raise InvalidValue(msg)
     return v
 
@@ -78,6 +129,14 @@ def add_options(parser: argparse.ArgumentParser, options: Sequence[Option]) -> N
     )
 
 
+def _typed_default(o: Option) -> Any:
+    """Defaults written as text (``"all"``, ``"0.5"``) go through the option's parser too, so
+    every caller sees one type whatever the value's source."""
+    if isinstance(o.default, str) and o.type is not str and not o.flag:
+        return o.type(o.default)
+    return o.default
+
+
 def resolve(
     ns: argparse.Namespace,
     options: Sequence[Option],
@@ -93,12 +152,22 @@ def resolve(
     path = getattr(ns, "settings", None) or env.get(SETTINGS_ENV)
     if path:
         try:
-            doc = tomllib.loads(Path(path).read_text())
-        except (OSError, tomllib.TOMLDecodeError) as e:
+            doc = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+        except OSError as e:
+            msg = f"settings file {path}: {e.strerror or e}"
+            raise SettingsError(msg) from None
+        except UnicodeDecodeError:
+            msg = f"settings file {path}: not UTF-8 text"
+            raise SettingsError(msg) from None
+        except tomllib.TOMLDecodeError as e:
             msg = f"settings file {path}: {e}"
             raise SettingsError(msg) from None
         table = {k: v for k, v in doc.items() if not isinstance(v, dict)}
-        table.update(doc.get(section, {}))
+        own = doc.get(section, {})
+        if not isinstance(own, dict):
+            msg = f"settings file {path}: {section} must be a table ([{section}]), not {own!r}"
+            raise SettingsError(msg)
+        table.update(own)
     out: dict[str, Any] = {}
     for o in options:
         flag_value = getattr(ns, o.name, None)
@@ -109,8 +178,11 @@ def resolve(
         elif o.name in table:
             source, raw = f"{path} {o.name}", table[o.name]
         else:
-            out[o.name] = o.default
+            out[o.name] = _typed_default(o)
             continue
+        if isinstance(raw, (list, dict)):
+            msg = f"{source}: expected one value, not {type(raw).__name__} {raw!r}"
+            raise SettingsError(msg)
         try:
             if o.flag:
                 out[o.name] = raw if isinstance(raw, bool) else parse_bool(str(raw))

@@ -27,6 +27,10 @@ class ZenohOptions:
     multicast_scouting: bool | None = None
     cfg: Sequence[str] = field(default_factory=tuple)
 
+    def check(self) -> None:
+        """Raise :class:`ZenohConfigError` now if these options cannot make a config."""
+        zenoh_config(self)
+
 
 def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("Zenoh")

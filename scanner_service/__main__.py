@@ -2,29 +2,14 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 from collections.abc import Sequence
 
-from common.keys import DEFAULT_PREFIX, Keys
-from common.lifecycle import setup_logging, stop_on_signals
-from common.ros2 import ros2_options
-from common.settings import Option, SettingsError, add_options, positive, resolve
-from common.zenoh_setup import ZenohConfigError, add_zenoh_arguments, open_session, zenoh_options
+from common.cli import LOG_LEVEL, PREFIX, Command, Invocation, run
+from common.ros2.options import ros2_options
+from common.settings import Option, SettingsError, int_in, positive
 from scanner_service.scan import parse_codes
 from scanner_service.service import ScannerService, ScannerSettings
-
-
-def _range(lo: int, hi: int) -> type[int]:
-    def check(text: str) -> int:
-        v = int(text)
-        if not lo <= v <= hi:
-            msg = f"{v} is not in {lo}..{hi}"
-            raise ValueError(msg)
-        return v
-
-    return check  # type: ignore[return-value]
-
 
 OPTIONS = (
     Option(
@@ -35,7 +20,7 @@ OPTIONS = (
         flags=("-p", "--port"),
         metavar="URL",
     ),
-    Option("prefix", str, DEFAULT_PREFIX, "key prefix"),
+    PREFIX,
     Option("frame_id", str, "laser", "frame id of the scans"),
     Option(
         "no_echo_codes",
@@ -44,55 +29,47 @@ OPTIONS = (
         "URG error codes published as +inf (no echo); others become NaN",
         metavar="CODES",
     ),
-    Option("cluster", _range(1, 99), 1, "merge this many adjacent steps into one value"),
-    Option("skip", _range(0, 9), 0, "skip this many scans between transmitted scans"),
-    Option("baudrate", int, 115200, "serial bit rate (ignored over USB)"),
+    Option("cluster", int_in(1, 99), 1, "merge this many adjacent steps into one value"),
+    Option("skip", int_in(0, 9), 0, "skip this many scans between transmitted scans"),
+    # The URG-04LX's RS-232 rates (SCIP 2.0 SS command); over USB the value is ignored.
+    Option(
+        "baudrate", int_in(1200, 1_000_000, "bit/s"), 115200, "serial bit rate (ignored over USB)"
+    ),
     Option("status_every", positive, 10.0, "seconds between one-line status logs", metavar="S"),
     *ros2_options("scan"),
-    Option("log_level", str, "info", "debug, info, warning or error"),
+    LOG_LEVEL,
+)
+
+COMMAND = Command(
+    prog="localmap-scanner",
+    description="Drive a Hokuyo URG-04LX over SCIP 2.0 and publish its scans on Zenoh.",
+    section="scanner",
+    options=OPTIONS,
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="localmap-scanner",
-        description="Drive a Hokuyo URG-04LX over SCIP 2.0 and publish its scans on Zenoh.",
+def _serve(inv: Invocation) -> int:
+    s = inv.settings
+    if not s["port"]:
+        raise SettingsError("no scanner port: give --port (or LOCALMAP_PORT)")
+    settings = ScannerSettings(
+        port=s["port"],
+        prefix=inv.keys.prefix,
+        frame_id=s["frame_id"],
+        no_echo_codes=s["no_echo_codes"],
+        cluster=s["cluster"],
+        skip=s["skip"],
+        baudrate=s["baudrate"],
+        status_every=s["status_every"],
+        ros2=not s["no_ros2"],
+        ros2_namespace=s["ros2_namespace"],
     )
-    add_options(p, OPTIONS)
-    add_zenoh_arguments(p)
-    return p
+    ScannerService(settings, inv.session).run(inv.stop)
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    ns = parser.parse_args(argv)
-    try:
-        s = resolve(ns, OPTIONS, section="scanner")
-        if not s["port"]:
-            raise SettingsError("no scanner port: give --port (or LOCALMAP_PORT)")
-        codes = s["no_echo_codes"]
-        settings = ScannerSettings(
-            port=s["port"],
-            prefix=Keys(s["prefix"]).prefix,
-            frame_id=s["frame_id"],
-            no_echo_codes=parse_codes(codes) if isinstance(codes, str) else codes,
-            cluster=s["cluster"],
-            skip=s["skip"],
-            baudrate=s["baudrate"],
-            status_every=s["status_every"],
-            ros2=not s["no_ros2"],
-            ros2_namespace=s["ros2_namespace"],
-        )
-        setup_logging(s["log_level"], "scanner")
-        session = open_session(zenoh_options(ns))
-    except (SettingsError, ZenohConfigError, ValueError) as e:
-        parser.exit(2, f"{parser.prog}: error: {e}\n")
-    stop = stop_on_signals()
-    try:
-        ScannerService(settings, session).run(stop)
-    finally:
-        session.close()
-    return 0
+    return run(COMMAND, argv, _serve)
 
 
 if __name__ == "__main__":

@@ -4,29 +4,12 @@ liveliness and access control, from the eclipse-zenoh package the services alrea
 from __future__ import annotations
 
 import json
-import os
 import threading
 
 import zenoh
 
-from common.zenoh_setup import ZenohOptions, zenoh_config
-
-DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
-
-
-def router_config(opts: ZenohOptions) -> zenoh.Config:
-    conf = zenoh_config(
-        ZenohOptions(
-            mode="router",
-            connect=opts.connect,
-            listen=opts.listen
-            or (() if opts.config or os.environ.get("ZENOH_CONFIG") else (DEFAULT_LISTEN,)),
-            config=opts.config,
-            multicast_scouting=opts.multicast_scouting,
-            cfg=opts.cfg,
-        )
-    )
-    return conf
+from common.router import router_config
+from common.zenoh_setup import ZenohOptions
 
 
 def run_router(opts: ZenohOptions, stop: threading.Event) -> None:

@@ -17,10 +17,8 @@ from typing import Any
 import zenoh
 
 from common.keys import Keys
-from common.messages import MessageError, Status, decode_status
-
-# A status older than this (the services publish once a second) is shown as stale.
-STATUS_STALE_S = 3.0
+from common.messages import MessageError, Status
+from common.status import STATUS_STALE_S, RoleStatus, StatusError, receive_status
 
 
 @dataclass(slots=True)
@@ -31,65 +29,28 @@ class Service:
     alive: bool | None = None  # None: no liveliness information
     status: Status | None = None
     received: float | None = None  # time.monotonic() when the status arrived
+    typed: RoleStatus | None = None  # the status read with its role's definition, if known
 
     def age(self, now: float) -> float | None:
         return None if self.received is None else max(0.0, now - self.received)
 
 
-def _num(f: dict[str, Any], key: str) -> Any:
-    v = f.get(key)
-    return v if isinstance(v, (int, float)) and not isinstance(v, bool) else None
-
-
-def _fmt(v: Any, unit: str = "", digits: int = 0) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, float):
-        return f"{v:.{digits}f}{unit}"
-    return f"{v}{unit}"
-
-
-def key_figures(status: Status | None) -> list[tuple[str, str]]:
-    """The figures that matter for a role, as (label, text) pairs, read defensively."""
-    if status is None:
-        return []
-    f = status.fields
-    if status.role == "scanner":
-        return [
-            ("rate", _fmt(_num(f, "rate_hz"), " Hz", 1)),
-            ("scans", _fmt(_num(f, "scans"))),
-            ("dropped", _fmt(_num(f, "dropped"))),
-            ("checksum", _fmt(_num(f, "checksum_errors"))),
-            ("framing", _fmt(_num(f, "framing_errors"))),
-            ("timeouts", _fmt(_num(f, "timeouts"))),
-            ("reconnects", _fmt(_num(f, "reconnects"))),
-        ]
-    if status.role == "mapper":
-        p50, p99 = _num(f, "build_ms_p50"), _num(f, "build_ms_p99")
-        build = "-" if p50 is None else f"{p50:.2f}/{_fmt(p99, '', 2)} ms"
-        rejected = _num(f, "rejected_total")
-        if rejected is None and isinstance(f.get("rejected"), dict):
-            rejected = sum(v for v in f["rejected"].values() if isinstance(v, int))
-        return [
-            ("rate", _fmt(_num(f, "rate_hz"), " Hz", 1)),
-            ("scans", _fmt(_num(f, "scans_in"))),
-            ("grids", _fmt(_num(f, "grids_out"))),
-            ("dropped", _fmt(_num(f, "dropped"))),
-            ("rejected", _fmt(rejected)),
-            ("build p50/p99", build),
-        ]
-    if status.role == "viewer":
-        return [
-            ("clients", _fmt(_num(f, "clients"))),
-            ("grids", _fmt(_num(f, "grids_in"))),
-            ("sent", _fmt(_num(f, "frames_sent"))),
-            ("skipped", _fmt(_num(f, "frames_skipped"))),
-        ]
+def _generic(status: Status) -> list[tuple[str, str]]:
+    """A role this version does not know: its numeric fields, as they are."""
     out = []
-    for k, v in f.items():
-        if _num(f, k) is not None:
-            out.append((k, _fmt(v, "", 2)))
+    for k, v in status.fields.items():
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            out.append((str(k), f"{v:.2f}" if isinstance(v, float) else str(v)))
     return out[:8]
+
+
+def key_figures(svc: Service | None) -> list[tuple[str, str]]:
+    """The figures that matter for a role, as (label, text) pairs."""
+    if svc is None or svc.status is None:
+        return []
+    if svc.typed is not None:
+        return svc.typed.figures()
+    return _generic(svc.status)
 
 
 def problem(svc: Service, now: float) -> str:
@@ -101,14 +62,15 @@ def problem(svc: Service, now: float) -> str:
         return "no status yet"
     if age is not None and age > STATUS_STALE_S:
         return f"status {age:.0f} s old"
-    f = svc.status.fields
-    if f.get("stale") is True:
-        reason = f.get("stale_reason")
-        return f"map stale: {reason}" if isinstance(reason, str) and reason else "map stale"
-    if svc.role == "scanner" and svc.status.state not in ("streaming",):
-        err = f.get("last_error")
-        return f"{svc.status.state}: {err}" if isinstance(err, str) and err else ""
-    return ""
+    return svc.typed.problem() if svc.typed is not None else ""
+
+
+def printable(text: str) -> str:
+    """``text`` safe for a terminal: control characters (ESC, BEL, C1 …) shown escaped, so a
+    status cannot set the title, write the clipboard (OSC 52) or move the cursor."""
+    return "".join(
+        c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in text
+    )
 
 
 def render(services: Iterable[Service], now: float, *, prefix: str) -> str:
@@ -127,17 +89,18 @@ def render(services: Iterable[Service], now: float, *, prefix: str) -> str:
                 alive,
                 s.status.state if s.status else "-",
                 "-" if age is None else f"{age:.1f} s",
-                "  ".join(f"{k} {v}" for k, v in key_figures(s.status)),
+                "  ".join(f"{k} {v}" for k, v in key_figures(s)),
             )
         )
-    widths = [max(len(r[i]) for r in (head, *table)) for i in range(len(head) - 1)]
     lines = [f"localmap services under {prefix!r}:"]
+    table = [tuple(printable(c) for c in row) for row in table]
+    widths = [max(len(r[i]) for r in (head, *table)) for i in range(len(head) - 1)]
     for r in (head, *table):
         cells = [c.ljust(w) for c, w in zip(r[:-1], widths, strict=True)]
         lines.append("  ".join([*cells, r[-1]]).rstrip())
     for s in rows:
         if why := problem(s, now):
-            lines.append(f"! {s.role}: {why}")
+            lines.append(printable(f"! {s.role}: {why}"))
     return "\n".join(lines) + "\n"
 
 
@@ -149,6 +112,7 @@ class Collector:
     clock: Callable[[], float] = time.monotonic
     services: dict[str, Service] = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock)
+    rejected: int = 0  # status payloads that did not fit their key's role
 
     def _role(self, key: str) -> str:
         return key.rsplit("/", 1)[-1]
@@ -165,17 +129,23 @@ class Collector:
 
     def on_status(self, sample: zenoh.Sample) -> None:
         try:
-            status = decode_status(sample.payload.to_bytes())
-        except MessageError:
+            status, typed = receive_status(str(sample.key_expr), sample.payload.to_bytes())
+        except (MessageError, StatusError):
+            with self.lock:
+                self.rejected += 1
             return
         with self.lock:
-            svc = self._svc(status.role or self._role(str(sample.key_expr)))
+            svc = self._svc(status.role)
             svc.status = status
+            svc.typed = typed
             svc.received = self.clock()
 
     def snapshot(self) -> list[Service]:
         with self.lock:
-            return [Service(s.role, s.alive, s.status, s.received) for s in self.services.values()]
+            return [
+                Service(s.role, s.alive, s.status, s.received, s.typed)
+                for s in self.services.values()
+            ]
 
     def complete(self) -> bool:
         """Every service known to be alive has reported a status."""

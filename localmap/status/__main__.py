@@ -5,26 +5,18 @@ from __future__ import annotations
 
 import argparse
 import sys
-import threading
 import time
 from collections.abc import Sequence
 
-from common.keys import DEFAULT_PREFIX, Keys
-from common.lifecycle import stop_on_signals
+from common.cli import PREFIX, Command, Invocation, run
+from common.pubsub import undeclare_all
 from common.settings import positive
-from common.zenoh_setup import ZenohConfigError, add_zenoh_arguments, open_session, zenoh_options
 from localmap.status import collect, render, watch
 
-PROG = "localmap status"
 CLEAR = "\x1b[H\x1b[2J"
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog=PROG,
-        description="One screen of every localmap service on the network (liveliness and "
-        "status): role, state, rate, counters, and what looks wrong.",
-    )
+def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--watch",
         nargs="?",
@@ -41,19 +33,24 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="how long to listen for status (default 1.5 s; services report once a second)",
     )
-    p.add_argument(
-        "--prefix", default=DEFAULT_PREFIX, help=f"key prefix (default {DEFAULT_PREFIX})"
-    )
-    add_zenoh_arguments(p)
-    return p
 
 
-def _watch(stop: threading.Event, every: float, ns: argparse.Namespace, keys: Keys) -> int:
-    session = open_session(zenoh_options(ns))
-    collector, handles = watch(session, keys)
+COMMAND = Command(
+    prog="localmap status",
+    description="One screen of every localmap service on the network (liveliness and "
+    "status): role, state, rate, counters, and what looks wrong.",
+    section="status",
+    options=(PREFIX,),
+    arguments=_arguments,
+)
+
+
+def _watch(inv: Invocation, every: float) -> int:
+    keys, stop = inv.keys, inv.stop
+    collector, handles = watch(inv.session, keys)
     tty = sys.stdout.isatty()
     try:
-        stop.wait(min(ns.wait, every))
+        stop.wait(min(inv.args.wait, every))
         while not stop.is_set():
             screen = render(collector.snapshot(), time.monotonic(), prefix=keys.prefix)
             stamp = time.strftime("%H:%M:%S")
@@ -61,28 +58,20 @@ def _watch(stop: threading.Event, every: float, ns: argparse.Namespace, keys: Ke
             sys.stdout.flush()
             stop.wait(every)
     finally:
-        for h in handles:
-            h.undeclare()
-        session.close()
+        undeclare_all(*handles)
     return 0
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    ns = parser.parse_args(argv)
-    try:
-        keys = Keys(ns.prefix)
-        if ns.watch is not None:
-            return _watch(stop_on_signals(), ns.watch, ns, keys)
-        session = open_session(zenoh_options(ns))
-    except (ZenohConfigError, ValueError) as e:
-        parser.exit(2, f"{PROG}: error: {e}\n")
-    try:
-        services = collect(session, keys, ns.wait)
-    finally:
-        session.close()
-    sys.stdout.write(render(services, time.monotonic(), prefix=keys.prefix))
+def _status(inv: Invocation) -> int:
+    if inv.args.watch is not None:
+        return _watch(inv, inv.args.watch)
+    services = collect(inv.session, inv.keys, inv.args.wait)
+    sys.stdout.write(render(services, time.monotonic(), prefix=inv.keys.prefix))
     return 0 if services else 1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run(COMMAND, argv, _status)
 
 
 if __name__ == "__main__":

@@ -2,30 +2,17 @@
 
 from __future__ import annotations
 
-import argparse
 import errno
 import sys
 from collections.abc import Sequence
 
-from common.keys import DEFAULT_PREFIX, Keys
-from common.lifecycle import setup_logging
-from common.settings import Option, SettingsError, add_options, resolve
-from common.zenoh_setup import ZenohConfigError, add_zenoh_arguments, open_session, zenoh_options
-from localmap.viewer.server import Viewer, run
-
-PROG = "localmap view"
-
-
-def _port(text: str) -> int:
-    v = int(text)
-    if not 0 <= v <= 65535:
-        msg = f"{text} is not a TCP port (0..65535; 0 = any free port)"
-        raise ValueError(msg)
-    return v
-
+from common.cli import LOG_LEVEL, PREFIX, Command, Failed, Invocation, run
+from common.settings import Option, tcp_port
+from localmap.viewer.server import Viewer
+from localmap.viewer.server import run as serve
 
 OPTIONS = (
-    Option("prefix", str, DEFAULT_PREFIX, "key prefix"),
+    PREFIX,
     Option(
         "bind",
         str,
@@ -33,44 +20,33 @@ OPTIONS = (
         "address to serve the page on; 0.0.0.0 exposes it to the network",
         metavar="ADDR",
     ),
-    Option("http_port", _port, 8765, "HTTP port (0 = any free port)", metavar="PORT"),
-    Option("log_level", str, "info", "debug, info, warning or error"),
+    Option("http_port", tcp_port, 8765, "HTTP port (0 = any free port)", metavar="PORT"),
+    LOG_LEVEL,
+)
+
+COMMAND = Command(
+    prog="localmap view",
+    description="Serve a live view of the local map (grid, scan, status) to a web browser.",
+    section="viewer",
+    options=OPTIONS,
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog=PROG,
-        description="Serve a live view of the local map (grid, scan, status) to a web browser.",
-    )
-    add_options(p, OPTIONS)
-    add_zenoh_arguments(p)
-    return p
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    ns = parser.parse_args(argv)
+def _serve(inv: Invocation) -> int:
+    bind, port = str(inv.settings["bind"]), int(inv.settings["http_port"])
     try:
-        values = resolve(ns, OPTIONS, section="viewer")
-        keys = Keys(str(values["prefix"]))
-        setup_logging(str(values["log_level"]), "viewer")
-        session = open_session(zenoh_options(ns))
-    except (SettingsError, ZenohConfigError, ValueError) as e:
-        parser.exit(2, f"{parser.prog}: error: {e}\n")
-    bind, port = str(values["bind"]), int(values["http_port"])
-    try:
-        run(Viewer(session, keys, bind=bind, port=port))
+        serve(Viewer(inv.session, inv.keys, bind=bind, port=port), inv.stop)
     except OSError as e:
         if e.errno == errno.EADDRINUSE:
             why = "the port is in use (try --http-port 0, or another port)"
         else:
             why = e.strerror or str(e)
-        print(f"{PROG}: error: cannot serve on {bind}:{port}: {why}", file=sys.stderr)
-        return 1
-    finally:
-        session.close()
+        raise Failed(f"cannot serve on {bind}:{port}: {why}") from None
     return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run(COMMAND, argv, _serve)
 
 
 if __name__ == "__main__":

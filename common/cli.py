@@ -1,0 +1,172 @@
+"""The one shape of every localmap command: parse, resolve, log, open Zenoh, run, exit.
+
+Each ``__main__`` declares a :class:`Command` (its options, and a hook for the few arguments
+that are not settings, such as a file name) and hands :func:`run` a body. The shell does the
+rest the same way for every service and tool:
+
+- the shared Zenoh flags and the ``--settings`` file, resolved flag > ``LOCALMAP_*`` env >
+  TOML > default, every value parsed to its type once;
+- logging on stderr, one line per event;
+- SIGINT/SIGTERM set :attr:`Invocation.stop` (a second one interrupts);
+- exit codes: 2 for bad input (flags, environment, settings file, Zenoh config), with one line
+  naming what is wrong; 1 for a runtime failure (:class:`Failed`, a Zenoh session that cannot
+  open), also one line; otherwise what the body returns.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from common.keys import DEFAULT_PREFIX, Keys
+from common.lifecycle import setup_logging, stop_on_signals
+from common.settings import Option, SettingsError, add_options, resolve
+from common.zenoh_setup import (
+    ZenohConfigError,
+    ZenohOptions,
+    add_zenoh_arguments,
+    open_session,
+    zenoh_options,
+)
+
+LOG_LEVELS = ("debug", "info", "warning", "error")
+USAGE = 2  # bad flags, environment, settings file or Zenoh configuration
+FAILURE = 1  # the command could not do its job
+
+
+def _prefix(text: str) -> str:
+    return Keys(text).prefix
+
+
+def _log_level(text: str) -> str:
+    t = text.strip().lower()
+    if t not in LOG_LEVELS:
+        msg = f"{text!r}: use {', '.join(LOG_LEVELS)}"
+        raise ValueError(msg)
+    return t
+
+
+# The options (nearly) every command shares.
+PREFIX = Option("prefix", _prefix, DEFAULT_PREFIX, "key prefix")
+LOG_LEVEL = Option("log_level", _log_level, "info", ", ".join(LOG_LEVELS))
+
+
+class Failed(RuntimeError):
+    """The command could not do its job; the message is the one line the user sees."""
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """What a command is: its name and help, its settings, and whether it speaks Zenoh.
+
+    ``section`` names the command's table in the settings file and its role in log lines.
+    ``arguments`` adds what is not a setting (positional files, one-off switches).
+    """
+
+    prog: str
+    description: str
+    section: str
+    options: Sequence[Option] = ()
+    zenoh: bool = True
+    arguments: Callable[[argparse.ArgumentParser], None] | None = None
+    epilog: str | None = None
+
+    def parser(self) -> argparse.ArgumentParser:
+        p = argparse.ArgumentParser(
+            prog=self.prog,
+            description=self.description,
+            epilog=self.epilog,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        if self.arguments is not None:
+            self.arguments(p)
+        if self.options:
+            add_options(p, self.options)
+        if self.zenoh:
+            add_zenoh_arguments(p)
+        return p
+
+
+class Invocation:
+    """One run of a command: its resolved settings, its stop event and its Zenoh session.
+
+    The session opens on first use (so a tool can check its files first) and closes when the
+    run ends, whatever happened.
+    """
+
+    def __init__(
+        self,
+        command: Command,
+        ns: argparse.Namespace,
+        settings: Mapping[str, Any],
+        stop: threading.Event,
+    ) -> None:
+        self.command = command
+        self.args = ns
+        self.settings = settings
+        self.stop = stop
+        self._zenoh = zenoh_options(ns) if command.zenoh else ZenohOptions()
+        self._session: zenoh.Session | None = None
+
+    @property
+    def zenoh_options(self) -> ZenohOptions:
+        return self._zenoh
+
+    @property
+    def keys(self) -> Keys:
+        return Keys(str(self.settings.get("prefix", Keys().prefix)))
+
+    @property
+    def session(self) -> zenoh.Session:
+        if self._session is None:
+            try:
+                self._session = open_session(self._zenoh)
+            except ZenohConfigError as e:
+                raise Failed(str(e)) from None
+        return self._session
+
+    def close(self) -> None:
+        if self._session is not None:
+            try:
+                self._session.close()
+            finally:
+                self._session = None
+
+
+Body = Callable[[Invocation], int | None]
+
+
+def fail(prog: str, code: int, message: str) -> int:
+    """Print the one-line reason and give the exit code back."""
+    first = message.strip().splitlines()[0] if message.strip() else "failed"
+    sys.stderr.write(f"{prog}: error: {first}\n")
+    sys.stderr.flush()
+    return code
+
+
+def run(command: Command, argv: Sequence[str] | None, body: Body) -> int:
+    parser = command.parser()
+    ns = parser.parse_args(argv)  # argparse's own errors exit 2 with its usage line
+    try:
+        settings = resolve(ns, command.options, section=command.section)
+        setup_logging(str(settings.get("log_level", "info")), command.section)
+        if command.zenoh:
+            zenoh_options(ns).check()
+    except (SettingsError, ZenohConfigError, ValueError) as e:
+        return fail(command.prog, USAGE, str(e))
+    inv = Invocation(command, ns, settings, stop_on_signals())
+    try:
+        rc = body(inv)
+    except Failed as e:
+        return fail(command.prog, FAILURE, str(e))
+    except (SettingsError, ZenohConfigError) as e:
+        return fail(command.prog, USAGE, str(e))
+    finally:
+        inv.close()
+    return int(rc or 0)

@@ -1,0 +1,84 @@
+"""Small Zenoh building blocks every service repeats otherwise: the latched publisher that
+serves late joiners, undeclaring everything on the way out, and a rate meter."""
+
+from __future__ import annotations
+
+import collections
+import logging
+import time
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+import zenoh.ext
+
+log = logging.getLogger("localmap")
+
+RATE_WINDOW = 50  # events kept by a RateMeter: five seconds at 10 Hz
+RATE_IDLE_S = 2.0  # no event for this long reads as 0 Hz (twenty scan periods at 10 Hz)
+
+
+def latched_publisher(
+    session: zenoh.Session,
+    key: str,
+    encoding: zenoh.Encoding,
+    *,
+    congestion_control: zenoh.CongestionControl | None = None,
+) -> Any:
+    """A publisher whose latest sample a late subscriber still gets: ROS 2's TRANSIENT_LOCAL.
+
+    The cache of 1 plus publisher detection is what zenoh-bridge-ros2dds' and rmw_zenoh's
+    AdvancedSubscribers (made for a transient-local reader such as RViz's Map display) ask for.
+    Sequence numbers (miss detection, no heartbeat) order the cached samples; the alternative,
+    timestamps, would need 'timestamping' on in the session config.
+    """
+    extra: dict[str, Any] = {}
+    if congestion_control is not None:
+        extra["congestion_control"] = congestion_control
+    return zenoh.ext.declare_advanced_publisher(
+        session,
+        key,
+        encoding=encoding,
+        express=True,
+        cache=zenoh.ext.CacheConfig(1),
+        sample_miss_detection=zenoh.ext.MissDetectionConfig(
+            heartbeat=None, sporadic_heartbeat=None
+        ),
+        publisher_detection=True,
+        **extra,
+    )
+
+
+def undeclare_all(*handles: Any) -> None:
+    """Undeclare every publisher, subscriber, queryable or token given (``None`` skipped),
+    even when one of them fails: a closing service must release all it declared."""
+    for h in handles:
+        if h is None:
+            continue
+        try:
+            h.undeclare()
+        except Exception:  # a closed session, an already undeclared handle
+            log.debug("undeclare failed", exc_info=True)
+
+
+class RateMeter:
+    """Events per second over the last :data:`RATE_WINDOW` events; 0 when they stopped."""
+
+    def __init__(
+        self, window: int = RATE_WINDOW, clock: Callable[[], float] = time.monotonic
+    ) -> None:
+        self._times: collections.deque[float] = collections.deque(maxlen=window)
+        self._clock = clock
+
+    def tick(self) -> None:
+        self._times.append(self._clock())
+
+    def rate(self, now: float | None = None) -> float:
+        t = self._times
+        now = self._clock() if now is None else now
+        if len(t) < 2 or now - t[-1] > RATE_IDLE_S or t[-1] <= t[0]:
+            return 0.0
+        return (len(t) - 1) / (t[-1] - t[0])
+
+    def clear(self) -> None:
+        self._times.clear()

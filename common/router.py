@@ -1,0 +1,91 @@
+"""Zenoh routers in this process: the configuration of ``localmap router``, and the loopback
+router that the demo, the tests and the benchmarks hold (no zenohd needed)."""
+
+from __future__ import annotations
+
+import os
+import socket
+
+import zenoh
+
+from common.zenoh_setup import ZenohOptions, open_session, zenoh_config
+
+LOOPBACK = "127.0.0.1"
+DEFAULT_PORT = 7447  # Zenoh's (and rmw_zenoh's) router port
+DEFAULT_LISTEN = f"tcp/{LOOPBACK}:{DEFAULT_PORT}"
+
+
+def free_port(host: str = LOOPBACK) -> int:
+    """A TCP port nobody listens on right now (the kernel's pick)."""
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def port_free(port: int, host: str = LOOPBACK) -> bool:
+    with socket.socket() as s:
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+        return True
+
+
+def router_config(opts: ZenohOptions) -> zenoh.Config:
+    """A router's config from the shared flags: listen on loopback unless told otherwise, and
+    scout nothing (no multicast, no gossip) unless a flag or the config file asks."""
+    listen = opts.listen or (
+        () if opts.config or os.environ.get("ZENOH_CONFIG") else (DEFAULT_LISTEN,)
+    )
+    conf = zenoh_config(
+        ZenohOptions(
+            mode="router",
+            connect=opts.connect,
+            listen=listen,
+            config=opts.config,
+            multicast_scouting=opts.multicast_scouting,
+            cfg=opts.cfg,
+        )
+    )
+    return conf
+
+
+class LoopbackRouter:
+    """A router on ``127.0.0.1:<port>`` (a free one by default), scouting off; clients of it
+    see each other and nothing else."""
+
+    def __init__(self, port: int | None = None) -> None:
+        self.port = port or free_port()
+        self.endpoint = f"tcp/{LOOPBACK}:{self.port}"
+        self.session: zenoh.Session | None = None
+
+    @property
+    def client_options(self) -> ZenohOptions:
+        return ZenohOptions(mode="client", connect=(self.endpoint,), multicast_scouting=False)
+
+    @property
+    def client_args(self) -> list[str]:
+        """The shared Zenoh flags that make a service or tool a client of this router."""
+        return ["-m", "client", "-e", self.endpoint, "--no-multicast-scouting"]
+
+    def open(self) -> LoopbackRouter:
+        opts = ZenohOptions(listen=(self.endpoint,), multicast_scouting=False)
+        conf = router_config(opts)
+        conf.insert_json5("scouting/gossip/enabled", "false")
+        self.session = zenoh.open(conf)
+        return self
+
+    def client(self) -> zenoh.Session:
+        """A new client session of this router (the caller closes it)."""
+        return open_session(self.client_options)
+
+    def close(self) -> None:
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+
+    def __enter__(self) -> LoopbackRouter:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,310 @@
+"""What each role reports about itself, typed: one definition per role, written by the service
+and read back by ``localmap status``, the viewer and the demo.
+
+On the wire it is still Status v1 (``role``, ``stamp_ns``, ``state``, ``fields``): a role's
+dataclass fields *are* the ``fields`` keys, so no field name is spelled anywhere else. Reading
+is defensive: a field that is missing or of the wrong type falls back to its default, and a
+state the role does not define makes :meth:`RoleStatus.parse` refuse the whole status.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Self
+
+from common.messages import DeviceInfo, Status, decode_status
+
+# A status older than this (the services publish once a second) is shown as stale.
+STATUS_STALE_S = 3.0
+
+
+class StatusError(ValueError):
+    """A status payload that does not fit its role's definition."""
+
+
+class ScannerState(enum.StrEnum):
+    STARTING = "starting"
+    STREAMING = "streaming"
+    WAITING = "waiting"  # no device at the port (unplugged, not yet plugged in)
+    RECONNECTING = "reconnecting"  # the device answered, then failed: trying again
+
+
+class MapperState(enum.StrEnum):
+    WAITING = "waiting"  # no scan mapped yet
+    MAPPING = "mapping"
+    STALE = "stale"
+
+
+class ViewerState(enum.StrEnum):
+    IDLE = "idle"  # no browser connected
+    SERVING = "serving"
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class GridShape:
+    width: int = 0
+    height: int = 0
+    resolution: float = 0.0
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Mount:
+    """The scanner's pose in the grid's frame (metres, radians)."""
+
+    x: float = 0.0
+    y: float = 0.0
+    yaw: float = 0.0
+    upside_down: bool = False
+
+
+@dataclass(frozen=True, kw_only=True)
+class RoleStatus:
+    """Base of the per-role definitions: encoding to and parsing from Status v1 ``fields``."""
+
+    ROLE: ClassVar[str] = ""
+    state: enum.StrEnum
+
+    def fields(self) -> dict[str, Any]:
+        """The Status v1 ``fields`` map (plain msgpack types)."""
+        return {
+            f.name: _plain(getattr(self, f.name)) for f in _fields(type(self)) if f.name != "state"
+        }
+
+    def to_status(self, stamp_ns: int) -> Status:
+        return Status(
+            role=self.ROLE, stamp_ns=stamp_ns, state=str(self.state), fields=self.fields()
+        )
+
+    @classmethod
+    def parse(cls, status: Status) -> Self:
+        """Read a received status; raise :class:`StatusError` if it is not this role's."""
+        if status.role != cls.ROLE:
+            msg = f"role {status.role!r} is not {cls.ROLE!r}"
+            raise StatusError(msg)
+        hints = _hints(cls)
+        try:
+            state = hints["state"](status.state)
+        except ValueError:
+            msg = f"{cls.ROLE} has no state {status.state!r}"
+            raise StatusError(msg) from None
+        values = _read(cls, status.fields, hints)
+        return cls(state=state, **values)
+
+    # What the terminal and the page show; each role says what matters for it.
+    def figures(self) -> list[tuple[str, str]]:
+        return []
+
+    def problem(self) -> str:
+        """Why this service needs attention, or ``""``."""
+        return ""
+
+    def summary(self) -> str:
+        """The service's periodic one-line log."""
+        return " | ".join([str(self.state), *(f"{k} {v}" for k, v in self.figures())])
+
+
+@dataclass(frozen=True, kw_only=True)
+class ScannerStatus(RoleStatus):
+    ROLE: ClassVar[str] = "scanner"
+    state: ScannerState = ScannerState.STARTING
+    port: str = ""
+    rate_hz: float = 0.0
+    scans: int = 0
+    dropped: int = 0  # scans lost to a defect in the reply (checksum, framing, data)
+    checksum_errors: int = 0
+    framing_errors: int = 0
+    data_errors: int = 0
+    timeouts: int = 0
+    stream_errors: int = 0
+    stream_restarts: int = 0
+    stale_replies: int = 0
+    device_faults: int = 0
+    reconnects: int = 0
+    disconnects: int = 0
+    last_error: str = ""
+    device: DeviceInfo = field(default_factory=DeviceInfo)
+    latency_s: float = 0.0
+
+    def figures(self) -> list[tuple[str, str]]:
+        return [
+            ("rate", f"{self.rate_hz:.1f} Hz"),
+            ("scans", str(self.scans)),
+            ("dropped", str(self.dropped)),
+            ("checksum", str(self.checksum_errors)),
+            ("framing", str(self.framing_errors)),
+            ("timeouts", str(self.timeouts)),
+            ("reconnects", str(self.reconnects)),
+        ]
+
+    def problem(self) -> str:
+        if self.state is ScannerState.STREAMING:
+            return ""
+        return f"{self.state}: {self.last_error}" if self.last_error else ""
+
+
+@dataclass(frozen=True, kw_only=True)
+class MapperStatus(RoleStatus):
+    ROLE: ClassVar[str] = "mapper"
+    state: MapperState = MapperState.WAITING
+    received: int = 0
+    scans_in: int = 0
+    grids_out: int = 0
+    dropped: int = 0  # scans replaced in the mailbox by a newer one before they were mapped
+    rejected: dict[str, int] = field(default_factory=dict)
+    rejected_total: int = 0
+    errors: int = 0
+    build_ms_p50: float | None = None
+    build_ms_p99: float | None = None
+    map_ms_p50: float | None = None
+    map_ms_p99: float | None = None
+    rate_hz: float = 0.0
+    stale: bool = False
+    stale_reason: str = ""
+    scanner_alive: bool | None = None
+    last_scan_seq: int = -1
+    grid_seq: int = -1
+    grid: GridShape = field(default_factory=GridShape)
+    mount: Mount = field(default_factory=Mount)
+
+    def figures(self) -> list[tuple[str, str]]:
+        p50, p99 = self.build_ms_p50, self.build_ms_p99
+        build = "-" if p50 is None else f"{p50:.2f}/{'-' if p99 is None else f'{p99:.2f}'} ms"
+        return [
+            ("rate", f"{self.rate_hz:.1f} Hz"),
+            ("scans", str(self.scans_in)),
+            ("grids", str(self.grids_out)),
+            ("dropped", str(self.dropped)),
+            ("rejected", str(self.rejected_total)),
+            ("build p50/p99", build),
+        ]
+
+    def problem(self) -> str:
+        if not self.stale:
+            return ""
+        return f"map stale: {self.stale_reason}" if self.stale_reason else "map stale"
+
+
+@dataclass(frozen=True, kw_only=True)
+class ViewerStatus(RoleStatus):
+    ROLE: ClassVar[str] = "viewer"
+    state: ViewerState = ViewerState.IDLE
+    url: str = ""
+    clients: int = 0
+    grids_in: int = 0
+    scans_in: int = 0
+    frames_sent: int = 0
+    frames_skipped: int = 0
+
+    def figures(self) -> list[tuple[str, str]]:
+        return [
+            ("clients", str(self.clients)),
+            ("grids", str(self.grids_in)),
+            ("sent", str(self.frames_sent)),
+            ("skipped", str(self.frames_skipped)),
+        ]
+
+    def summary(self) -> str:
+        return f"{self.state} | {self.url} | " + " | ".join(f"{k} {v}" for k, v in self.figures())
+
+
+ROLES: dict[str, type[RoleStatus]] = {
+    c.ROLE: c for c in (ScannerStatus, MapperStatus, ViewerStatus)
+}
+
+
+def parse_status(status: Status) -> RoleStatus | None:
+    """The typed status of a known role; ``None`` for a role this version does not know."""
+    cls = ROLES.get(status.role)
+    return None if cls is None else cls.parse(status)
+
+
+def receive_status(key: str, payload: bytes) -> tuple[Status, RoleStatus | None]:
+    """A status sample as a consumer must read it: the role is the key's last chunk, and a
+    payload that claims another role is refused (a scanner's credentials must not be able to
+    speak for the mapper). Raises MessageError or StatusError."""
+    status = decode_status(payload)
+    role = key.rsplit("/", 1)[-1]
+    if status.role != role:
+        msg = f"status on {key} claims role {status.role!r}"
+        raise StatusError(msg)
+    return status, parse_status(status)
+
+
+# --- reading and writing fields ----------------------------------------------------------------
+
+
+_FIELDS: dict[type, tuple[dataclasses.Field[Any], ...]] = {}
+_HINTS: dict[type, dict[str, Any]] = {}
+
+
+def _fields(cls: type) -> tuple[dataclasses.Field[Any], ...]:
+    if cls not in _FIELDS:
+        _FIELDS[cls] = dataclasses.fields(cls)
+    return _FIELDS[cls]
+
+
+def _hints(cls: type) -> dict[str, Any]:
+    if cls not in _HINTS:
+        _HINTS[cls] = typing.get_type_hints(cls)
+    return _HINTS[cls]
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, enum.Enum):
+        return v.value
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        return {f.name: _plain(getattr(v, f.name)) for f in _fields(type(v))}
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items()}
+    return v
+
+
+def _read(cls: type, data: Any, hints: dict[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    if not isinstance(data, dict):
+        return out
+    for f in _fields(cls):
+        if f.name == "state" or f.name not in data:
+            continue
+        ok, value = _coerce(hints[f.name], data[f.name])
+        if ok:
+            out[f.name] = value
+    return out
+
+
+def _coerce(tp: Any, v: Any) -> tuple[bool, Any]:
+    """(True, value) if ``v`` is a valid ``tp``; (False, None) otherwise."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        for arg in typing.get_args(tp):
+            ok, value = _coerce(arg, v)
+            if ok:
+                return ok, value
+        return False, None
+    if tp is type(None):
+        return v is None, None
+    if tp is bool:
+        return isinstance(v, bool), v
+    if tp is int:
+        return isinstance(v, int) and not isinstance(v, bool), v
+    if tp is float:
+        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+        return ok, float(v) if ok else None
+    if tp is str:
+        return isinstance(v, str), v
+    if origin is dict:
+        _, vt = typing.get_args(tp)
+        if not isinstance(v, dict):
+            return False, None
+        items = {k: _coerce(vt, x) for k, x in v.items() if isinstance(k, str)}
+        return True, {k: x for k, (ok, x) in items.items() if ok}
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
+        if not isinstance(v, dict):
+            return False, None
+        return True, tp(**_read(tp, v, _hints(tp)))
+    return False, None
