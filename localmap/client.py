@@ -1,0 +1,295 @@
+"""Use the live map from your own code: decoded scans and grids, and the latest grid on demand.
+
+::
+
+    from localmap.client import Client
+
+    with Client() as c:  # the tools' default rendezvous: a client of tcp/127.0.0.1:7447
+        grid = c.latest_grid()  # the mapper's answer to a get on localmap/grid
+        for scan in c.scans(timeout=5):  # blocks; TimeoutError if 5 s pass with no scan
+            print(scan.seq, scan.ranges.size)
+
+A :class:`Client` opens one Zenoh session with the same options as every localmap tool (a
+:class:`~common.zenoh_setup.ZenohOptions`, or the same fields as keywords: ``mode``,
+``connect``, ``listen``, ``config``, ``multicast_scouting``, ``cfg``; ``ZENOH_CONFIG`` is read
+as by the tools). Each :meth:`Client.scans` / :meth:`Client.grids` call declares one subscriber
+whose samples are decoded on Zenoh's thread and kept in a **bounded FIFO that drops the
+oldest**: a slow consumer sees the ``depth`` newest messages in order (``depth=1`` is
+latest-wins) and :attr:`Subscription.dropped` counts what it missed. A payload that does not
+decode is never raised into the iterator: it is counted by kind in
+:attr:`Subscription.malformed` (kinds are :class:`~common.messages.MessageError`'s).
+
+Timeouts raise the builtin :class:`TimeoutError` with one line naming the key. Closing a
+subscription or the client ends every iterator over it (a blocked one wakes up and stops).
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any, Generic, TypeVar
+
+import zenoh
+
+from common.keys import DEFAULT_PREFIX, Keys
+from common.messages import Grid, MessageError, Scan, decode_grid, decode_scan
+from common.pubsub import undeclare_all
+from common.zenoh_setup import ZenohConfigError, ZenohOptions, open_session
+
+__all__ = ["DEFAULT_DEPTH", "Client", "Subscription"]
+
+DEFAULT_DEPTH = 8  # messages a subscription keeps for a slow consumer: 0.8 s at 10 Hz
+DEFAULT_GET_TIMEOUT = 3.0  # s latest_grid waits, as `localmap snapshot`
+
+T = TypeVar("T")
+
+
+class Subscription(Generic[T]):
+    """Decoded messages from one key, in arrival order, the oldest dropped past ``depth``.
+
+    Iterate over it (blocking, each wait bounded by ``timeout`` if given), or call
+    :meth:`next`. :meth:`offer` is what the Zenoh callback calls with each payload; it is
+    public so that a test or a recording can feed a subscription without Zenoh.
+    """
+
+    def __init__(
+        self,
+        key: str,
+        decode: Callable[[bytes], T],
+        *,
+        depth: int = DEFAULT_DEPTH,
+        timeout: float | None = None,
+        hint: str = "",
+    ) -> None:
+        if depth < 1:
+            msg = f"depth {depth}: keep at least 1 message"
+            raise ValueError(msg)
+        self.key = key
+        self.timeout = timeout
+        self.hint = hint  # appended to the timeout message, e.g. "is the mapper running?"
+        self.received = 0  # payloads offered, good or bad
+        self.dropped = 0  # good messages pushed out by newer ones before being read
+        self.malformed: collections.Counter[str] = collections.Counter()
+        self._decode = decode
+        self._items: collections.deque[T] = collections.deque(maxlen=depth)
+        self._cond = threading.Condition()
+        self._closed = False
+        self._subscriber: zenoh.Subscriber[Any] | None = None  # set by Client
+        self._on_close: Callable[[Subscription[T]], None] | None = None  # set by Client
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def offer(self, payload: bytes) -> None:
+        """Decode one payload and queue it; a malformed one is counted and dropped."""
+        try:
+            item = self._decode(payload)
+        except MessageError as e:
+            with self._cond:
+                self.received += 1
+                self.malformed[e.kind] += 1
+            return
+        with self._cond:
+            self.received += 1
+            if self._closed:
+                return
+            if len(self._items) == self._items.maxlen:
+                self.dropped += 1
+            self._items.append(item)
+            self._cond.notify_all()
+
+    def next(self, timeout: float | None = None) -> T:
+        """The oldest queued message, waiting up to ``timeout`` s (``None``: the subscription's
+        timeout, and if that is ``None`` too, for ever).
+
+        Raises :class:`TimeoutError` when nothing arrived in time and :class:`StopIteration`
+        once the subscription is closed and empty.
+        """
+        wait = self.timeout if timeout is None else timeout
+        deadline = None if wait is None else time.monotonic() + wait
+        with self._cond:
+            while not self._items:
+                if self._closed:
+                    raise StopIteration
+                left = None if deadline is None else deadline - time.monotonic()
+                if left is not None and left <= 0:
+                    msg = f"nothing on {self.key} within {wait:g} s"
+                    msg += f": {self.hint}" if self.hint else ""
+                    raise TimeoutError(msg)
+                self._cond.wait(left)
+            return self._items.popleft()
+
+    def __iter__(self) -> Iterator[T]:
+        while True:
+            try:
+                yield self.next()
+            except StopIteration:
+                return
+
+    def close(self) -> None:
+        """Undeclare the subscriber and end every iterator (queued messages are discarded)."""
+        with self._cond:
+            if self._closed:
+                return
+            self._closed = True
+            self._items.clear()
+            self._cond.notify_all()
+        sub, self._subscriber = self._subscriber, None
+        undeclare_all(sub)  # never raises: the session may be closed already
+        if self._on_close is not None:
+            self._on_close(self)
+
+    def __enter__(self) -> Subscription[T]:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class Client:
+    """A consumer of one localmap stack: its scans, its grids and the latest grid.
+
+    ``options`` or the keyword fields choose the Zenoh session (not both); with neither, the
+    session is the tools' default. Building a client opens nothing: :meth:`open` (or ``with``)
+    does, and :meth:`close` ends every subscription and the session.
+    """
+
+    def __init__(
+        self,
+        options: ZenohOptions | None = None,
+        *,
+        prefix: str = DEFAULT_PREFIX,
+        mode: str | None = None,
+        connect: Sequence[str] = (),
+        listen: Sequence[str] = (),
+        config: str | None = None,
+        multicast_scouting: bool | None = None,
+        cfg: Sequence[str] = (),
+    ) -> None:
+        fields = ZenohOptions(
+            mode=mode,
+            connect=tuple(connect),
+            listen=tuple(listen),
+            config=config,
+            multicast_scouting=multicast_scouting,
+            cfg=tuple(cfg),
+        )
+        if options is not None and fields != ZenohOptions():
+            msg = "give Zenoh options either as a ZenohOptions or as keywords, not both"
+            raise ValueError(msg)
+        self.options = options if options is not None else fields
+        self.options.check()  # a ZenohConfigError (a ValueError) names the bad flag now
+        self.keys = Keys(prefix)
+        self._session: zenoh.Session | None = None
+        self._subs: list[Subscription[Any]] = []
+        self._past_malformed: collections.Counter[str] = collections.Counter()  # closed, gets
+        self._lock = threading.Lock()
+
+    # --- session ---------------------------------------------------------------------------
+
+    def open(self) -> Client:
+        """Open the Zenoh session (once); a session that cannot open is a ConnectionError."""
+        if self._session is None:
+            try:
+                self._session = open_session(self.options)
+            except ZenohConfigError as e:
+                raise ConnectionError(str(e)) from None
+        return self
+
+    @property
+    def session(self) -> zenoh.Session:
+        if self._session is None:
+            msg = "the client is not open: use `with Client() as c:` or Client().open()"
+            raise RuntimeError(msg)
+        return self._session
+
+    def close(self) -> None:
+        """End every subscription, then close the session. Closing twice is fine."""
+        with self._lock:
+            subs = list(self._subs)
+        for sub in subs:
+            sub.close()
+        session, self._session = self._session, None
+        if session is not None:
+            session.close()
+
+    def __enter__(self) -> Client:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- streams ---------------------------------------------------------------------------
+
+    def scans(
+        self, *, depth: int = DEFAULT_DEPTH, timeout: float | None = None
+    ) -> Subscription[Scan]:
+        """Subscribe to ``<prefix>/scan``: decoded :class:`~common.messages.Scan` messages."""
+        return self._subscribe(
+            self.keys.scan, decode_scan, depth, timeout, "is the scanner running?"
+        )
+
+    def grids(
+        self, *, depth: int = DEFAULT_DEPTH, timeout: float | None = None
+    ) -> Subscription[Grid]:
+        """Subscribe to ``<prefix>/grid``: decoded :class:`~common.messages.Grid` messages,
+        the all-unknown ``stale`` grid included."""
+        return self._subscribe(
+            self.keys.grid, decode_grid, depth, timeout, "is the mapper running?"
+        )
+
+    def _subscribe(
+        self,
+        key: str,
+        decode: Callable[[bytes], T],
+        depth: int,
+        timeout: float | None,
+        hint: str,
+    ) -> Subscription[T]:
+        session = self.session
+        sub = Subscription(key, decode, depth=depth, timeout=timeout, hint=hint)
+        sub._on_close = self._forget
+        with self._lock:
+            self._subs.append(sub)
+        sub._subscriber = session.declare_subscriber(
+            key, lambda sample: sub.offer(sample.payload.to_bytes())
+        )
+        return sub
+
+    def _forget(self, sub: Subscription[Any]) -> None:
+        with self._lock:
+            if sub in self._subs:
+                self._subs.remove(sub)
+                self._past_malformed.update(sub.malformed)
+
+    def latest_grid(self, timeout: float = DEFAULT_GET_TIMEOUT) -> Grid:
+        """The mapper's latest grid (its queryable's answer to a ``get`` on ``<prefix>/grid``),
+        or failing that the next grid published within ``timeout`` s; else TimeoutError."""
+        deadline = time.monotonic() + timeout
+        with self.grids(depth=1) as published:  # declared first: a grid sent meanwhile counts
+            for reply in self.session.get(self.keys.grid, timeout=timeout):
+                if reply.ok is None:
+                    continue
+                try:
+                    return decode_grid(reply.ok.payload.to_bytes())
+                except MessageError as e:
+                    with self._lock:
+                        self._past_malformed[e.kind] += 1
+            try:
+                return published.next(max(0.0, deadline - time.monotonic()))
+            except TimeoutError:
+                pass
+        msg = f"no grid on {self.keys.grid} within {timeout:g} s: is the mapper running?"
+        raise TimeoutError(msg)
+
+    @property
+    def malformed(self) -> collections.Counter[str]:
+        """Malformed payloads by kind, over every subscription and every get so far."""
+        with self._lock:
+            total = collections.Counter(self._past_malformed)
+            for sub in self._subs:
+                total.update(sub.malformed)
+        return total

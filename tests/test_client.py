@@ -1,0 +1,209 @@
+"""localmap.client against the running services (emulator, scanner and mapper subprocesses on a
+loopback router, scouting off), and its queue, malformed-payload and close behaviour. Every wait
+is on an event: a ready line, a sample, a matching subscriber."""
+
+from __future__ import annotations
+
+import itertools
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from common.messages import Grid, Scan, decode_scan, encode_scan
+from common.zenoh_setup import ZenohConfigError, ZenohOptions
+from localmap.client import Client, Subscription
+from tests.conftest import Router, Service
+
+_prefixes = itertools.count()
+ANGLES = ((np.arange(44, 726) - 384) * (2 * np.pi / 1024)).astype(np.float32)
+
+
+def make_scan(seq: int) -> Scan:
+    ranges = np.random.default_rng(seq).uniform(0.3, 5.0, ANGLES.size).astype(np.float32)
+    return Scan(
+        seq=seq,
+        stamp_ns=1_700_000_000_000_000_000 + seq,
+        angle_min=float(ANGLES[0]),
+        angle_max=float(ANGLES[-1]),
+        angle_increment=2 * np.pi / 1024,
+        range_min=0.02,
+        range_max=5.6,
+        ranges=ranges,
+        angles=ANGLES,
+    )
+
+
+def _prefix() -> str:
+    return f"client{next(_prefixes)}x{time.monotonic_ns() % 100000}"
+
+
+def _options(router: Router) -> ZenohOptions:
+    return ZenohOptions(mode="client", connect=(router.endpoint,), multicast_scouting=False)
+
+
+@pytest.fixture
+def client(router: Router) -> Iterator[Client]:
+    with Client(_options(router), prefix=_prefix()) as c:
+        yield c
+
+
+def _publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher on ``key`` that returns once a subscriber matches it (the client's)."""
+    pub = session.declare_publisher(key, encoding=zenoh.Encoding(Scan.ENCODING))
+    matched = threading.Event()
+    listener = pub.declare_matching_listener(lambda s: s.matching and matched.set())
+    status: object = pub.matching_status
+    if not getattr(status, "matching", False):
+        assert matched.wait(10), f"no subscriber on {key} matched"
+    listener.undeclare()
+    return pub
+
+
+# --- against the services ---------------------------------------------------------------------
+
+
+def test_scans_grids_and_latest_grid_from_the_running_services(
+    tmp_path: Path, router: Router, spawn: type[Service]
+) -> None:
+    prefix = _prefix()
+    link = tmp_path / "hokuyo"
+    emu = spawn(
+        ["-m", "scanner_service.emulator", "--link", str(link), "--period", "0.05", "--no-noise"]
+    )
+    emu.wait_for(r"emulator ready")
+    zen = [*router.client_args, "--prefix", prefix]
+    spawn(["-m", "mapper_service", *zen]).wait_for(r"mapper ready")
+    spawn(["-m", "scanner_service", "--port", str(link), *zen]).wait_for(r"scanner ready")
+
+    with Client(_options(router), prefix=prefix) as c:
+        scans = c.scans(timeout=20)
+        got = [scans.next() for _ in range(3)]
+        assert all(isinstance(s, Scan) for s in got)
+        assert [s.seq for s in got] == sorted(s.seq for s in got)
+        assert len({s.seq for s in got}) == 3
+        for s in got:
+            assert s.ranges.dtype == np.float32
+            assert s.ranges.size == s.angles.size == 682  # URG-04LX steps 44..725
+            assert s.device.model  # the emulator's VV answer made it through
+
+        grid = next(iter(c.grids(timeout=20)))
+        assert isinstance(grid, Grid)
+        assert grid.data.size == grid.width * grid.height
+        assert not grid.stale
+
+        latest = c.latest_grid(timeout=10)
+        assert latest.seq >= grid.seq
+        assert latest.data.size == latest.width * latest.height
+        assert latest.scan_seq >= got[0].seq
+        assert sum(c.malformed.values()) == 0
+
+
+def test_latest_grid_comes_from_the_mappers_queryable(
+    router: Router, spawn: type[Service], zsession: zenoh.Session
+) -> None:
+    """After the one grid, the mapper publishes nothing (no stale grid for 60 s), so only its
+    queryable can answer latest_grid."""
+    prefix = _prefix()
+    mapper = spawn(
+        ["-m", "mapper_service", *router.client_args, "--prefix", prefix, "--stale-timeout", "60"]
+    )
+    mapper.wait_for(r"mapper ready")
+    with Client(_options(router), prefix=prefix) as c:
+        grids = c.grids(timeout=20)
+        pub = _publisher(zsession, c.keys.scan)
+        pub.put(encode_scan(make_scan(41)))
+        first = grids.next()
+        assert first.scan_seq == 41
+        grids.close()
+        latest = c.latest_grid(timeout=10)
+        assert latest.scan_seq == 41
+        assert latest.seq == first.seq
+        np.testing.assert_array_equal(latest.data, first.data)
+
+
+def test_latest_grid_without_a_mapper_times_out_naming_the_key(client: Client) -> None:
+    with pytest.raises(TimeoutError, match=rf"no grid on {client.keys.grid} within 0.3 s"):
+        client.latest_grid(timeout=0.3)
+
+
+# --- malformed payloads, the queue, timeouts, close -------------------------------------------
+
+
+def test_malformed_payloads_are_counted_never_raised(
+    client: Client, zsession: zenoh.Session
+) -> None:
+    scans = client.scans(timeout=10)
+    pub = _publisher(zsession, client.keys.scan)
+    pub.put(b"\xc1 not msgpack")
+    pub.put(b"\x81\xa6schema\xadlocalmap.Grid")  # a map, but another schema
+    pub.put(encode_scan(make_scan(7)))
+    assert scans.next().seq == 7  # the two bad ones were skipped, not raised
+    assert scans.malformed == {"not_msgpack": 1, "schema": 1}
+    assert client.malformed == {"not_msgpack": 1, "schema": 1}
+    assert scans.received == 3
+
+
+def test_a_slow_consumer_gets_the_newest_messages_in_order() -> None:
+    sub = Subscription("k/scan", decode_scan, depth=3)
+    for seq in range(10):
+        sub.offer(encode_scan(make_scan(seq)))
+    assert [sub.next(0).seq for _ in range(3)] == [7, 8, 9]
+    assert sub.dropped == 7
+    with pytest.raises(TimeoutError, match="nothing on k/scan within 0 s"):
+        sub.next(0)
+
+
+def test_latest_wins_with_depth_one() -> None:
+    sub = Subscription("k/scan", decode_scan, depth=1)
+    sub.offer(encode_scan(make_scan(1)))
+    sub.offer(encode_scan(make_scan(2)))
+    assert sub.next(0).seq == 2
+    with pytest.raises(ValueError, match="depth 0"):
+        Subscription("k/scan", decode_scan, depth=0)
+
+
+def test_iteration_times_out_with_a_hint(client: Client) -> None:
+    scans = client.scans(timeout=0.2)
+    with pytest.raises(TimeoutError, match=r"nothing on .*/scan within 0.2 s: is the scanner"):
+        next(iter(scans))
+
+
+def test_close_ends_a_blocked_iterator(client: Client) -> None:
+    scans = client.scans()  # no timeout: blocks until close
+    seen: list[Scan] = []
+    started = threading.Event()
+
+    def consume() -> None:
+        started.set()
+        seen.extend(scans)
+
+    t = threading.Thread(target=consume)
+    t.start()
+    assert started.wait(5)
+    client.close()
+    t.join(5)
+    assert not t.is_alive(), "close did not wake the iterator"
+    assert seen == []
+    assert scans.closed
+    client.close()  # twice is fine
+
+
+def test_options_and_errors(router: Router) -> None:
+    c = Client()
+    assert c.options == ZenohOptions()  # the tools' default rendezvous
+    assert Client(connect=["tcp/127.0.0.1:1"], mode="client").options.connect == (
+        "tcp/127.0.0.1:1",
+    )
+    with pytest.raises(ValueError, match="not both"):
+        Client(_options(router), mode="peer")
+    with pytest.raises(ZenohConfigError, match="an endpoint looks like"):
+        Client(connect=["127.0.0.1:7447"])
+    with pytest.raises(ValueError, match="prefix"):
+        Client(prefix="bad prefix")
+    with pytest.raises(RuntimeError, match="not open"):
+        c.scans()
