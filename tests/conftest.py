@@ -20,7 +20,7 @@ import pytest
 import zenoh
 
 ROOT = Path(__file__).resolve().parents[1]
-FIXTURES = ROOT.parent / "shared" / "fixtures" / "scip"
+FIXTURES = ROOT / "tests" / "data" / "scip"
 
 
 def free_port() -> int:
