@@ -11,7 +11,7 @@ from typing import Any
 
 from common.keys import DEFAULT_PREFIX, Keys
 from common.messages import CellValues
-from common.ros2 import ros2_options
+from common.ros2.options import ros2_options
 from common.settings import Option, SettingsError
 from mapper_service.grid import ROS_VALUES, GridSpec
 

@@ -34,18 +34,14 @@ import numpy.typing as npt
 import zenoh
 import zenoh.ext
 
-from common.cdr import CdrError
 from common.health import Heartbeat
 from common.keys import Keys
 from common.messages import Grid, MessageError, Scan, decode_scan, encode_grid
 from common.ratelimit import RateLimitedLog
-from common.ros2 import (
-    CDR,
-    OCCUPANCY_GRID,
-    Ros2Keys,
-    encode_occupancy_grid,
-    occupancy_grid_from_grid,
-)
+from common.ros2.cdr import CdrError, encode_occupancy_grid
+from common.ros2.conversions import occupancy_grid_from_grid
+from common.ros2.keys import CDR, Ros2Keys
+from common.ros2.messages import OCCUPANCY_GRID
 from mapper_service.config import MapperSettings
 from mapper_service.grid import TraversalCache, build_grid
 

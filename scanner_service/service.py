@@ -14,12 +14,14 @@ from typing import Any
 
 import zenoh
 
-from common.cdr import CdrError
 from common.health import Heartbeat
 from common.keys import Keys
 from common.messages import DeviceInfo, Scan, encode_scan
 from common.ratelimit import RateLimitedLog
-from common.ros2 import CDR, LASER_SCAN, Ros2Keys, encode_laser_scan, laser_scan_from_scan
+from common.ros2.cdr import CdrError, encode_laser_scan
+from common.ros2.conversions import laser_scan_from_scan
+from common.ros2.keys import CDR, Ros2Keys
+from common.ros2.messages import LASER_SCAN
 from scanner_service.driver import TimedScan, UrgDriver
 from scanner_service.errors import ScipError
 from scanner_service.scan import ALL_CODES, build_scan

@@ -11,31 +11,49 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from common.messages import CellValues, DeviceInfo, Grid, Scan, encode_grid, encode_scan
 
 DATA = Path(__file__).parent / "data"
 
 
+def urg_scan(
+    ranges: npt.NDArray[np.float32], *, first_step: int = 44, cluster: int = 1, **extra: Any
+) -> Scan:
+    """A Scan as the URG-04LX gives it: ``ranges`` from step ``first_step`` every ``cluster``
+    steps (front step 384, 1024 steps a turn, 10 scans a second, 0.02..5.6 m)."""
+    steps = np.arange(ranges.size) * cluster + first_step - 384
+    angles = (steps * 2 * math.pi / 1024).astype(np.float32)
+    fields: dict[str, Any] = {
+        "seq": 0,
+        "stamp_ns": 1_765_000_000_123_456_789,
+        "frame_id": "laser",
+        "angle_increment": cluster * 2 * math.pi / 1024,
+        "time_increment": 0.1 / 1024,
+        "scan_time": 0.1,
+        "range_min": 0.02,
+        "range_max": 5.6,
+        **extra,
+    }
+    return Scan(
+        angle_min=float(angles[0]),
+        angle_max=float(angles[-1]),
+        ranges=ranges,
+        angles=angles,
+        **fields,
+    )
+
+
 def golden_scan() -> Scan:
     raw = np.array([0, 20, 1234, 5600, 7, 3000, 19, 800], dtype=np.uint16)
     ranges = np.where(raw < 20, np.inf, raw / 1000.0).astype(np.float32)
     ranges[6] = np.nan  # as with --no-echo-codes excluding 19
-    angles = ((np.arange(8) * 97 + 44 - 384) * 2 * math.pi / 1024).astype(np.float32)
-    return Scan(
+    return urg_scan(
+        ranges,
+        cluster=97,
         seq=42,
-        stamp_ns=1_765_000_000_123_456_789,
         device_stamp_ms=16_777_300,
-        frame_id="laser",
-        angle_min=float(angles[0]),
-        angle_max=float(angles[-1]),
-        angle_increment=97 * 2 * math.pi / 1024,
-        time_increment=0.1 / 1024,
-        scan_time=0.1,
-        range_min=0.02,
-        range_max=5.6,
-        ranges=ranges,
-        angles=angles,
         raw=raw,
         device=DeviceInfo(
             model="URG-04LX-UG01(Simple-URG)(Hokuyo Automatic Co.,Ltd.)",
@@ -80,30 +98,20 @@ def _floats(a: Any) -> list[Any]:
     ]
 
 
+def _same(msg: Any, names: tuple[str, ...]) -> dict[str, Any]:
+    return {name: getattr(msg, name) for name in names}
+
+
 def expected_scan_json(s: Scan) -> dict[str, Any]:
     return {
         "schema": Scan.SCHEMA,
         "version": Scan.VERSION,
-        "seq": s.seq,
-        "stamp_ns": s.stamp_ns,
-        "device_stamp_ms": s.device_stamp_ms,
-        "frame_id": s.frame_id,
-        "angle_min": s.angle_min,
-        "angle_max": s.angle_max,
-        "angle_increment": s.angle_increment,
-        "time_increment": s.time_increment,
-        "scan_time": s.scan_time,
-        "range_min": s.range_min,
-        "range_max": s.range_max,
+        **_same(s, ("seq", "stamp_ns", "device_stamp_ms", "frame_id", "angle_min", "angle_max")),
+        **_same(s, ("angle_increment", "time_increment", "scan_time", "range_min", "range_max")),
         "ranges": _floats(s.ranges),
         "angles": _floats(s.angles),
         "raw": s.raw.tolist(),
-        "device": {
-            "model": s.device.model,
-            "serial": s.device.serial,
-            "firmware": s.device.firmware,
-            "protocol": s.device.protocol,
-        },
+        "device": _same(s.device, ("model", "serial", "firmware", "protocol")),
     }
 
 
@@ -111,20 +119,10 @@ def expected_grid_json(g: Grid) -> dict[str, Any]:
     return {
         "schema": Grid.SCHEMA,
         "version": Grid.VERSION,
-        "seq": g.seq,
-        "stamp_ns": g.stamp_ns,
-        "frame_id": g.frame_id,
-        "resolution": g.resolution,
-        "width": g.width,
-        "height": g.height,
+        **_same(g, ("seq", "stamp_ns", "frame_id", "resolution", "width", "height")),
         "origin": {"position": list(g.position), "orientation": list(g.orientation)},
         "data": g.data.tolist(),
-        "values": {
-            "free": g.values.free,
-            "occupied": g.values.occupied,
-            "unknown": g.values.unknown,
-            "probably_free": g.values.probably_free,
-        },
+        "values": _same(g.values, ("free", "occupied", "unknown", "probably_free")),
         "scan_seq": g.scan_seq,
         "stale": g.stale,
     }

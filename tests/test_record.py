@@ -13,6 +13,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -20,11 +21,12 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from common.messages import Grid, Scan, decode_grid, decode_scan
-from common.ros2 import LASER_SCAN, OCCUPANCY_GRID
+from common.ros2.messages import LASER_SCAN, OCCUPANCY_GRID
 from localmap.record.bag import GRID_TOPIC, SCAN_TOPIC, BagError, BagMessage, BagWriter, read_bag
 from scanner_service.emulator import DeviceConfig, Emulator
 from tests.conftest import Router, Service
-from tests.test_ros2_services import Tap, check_laser_scan, check_occupancy_grid
+from tests.ros2_support import check_laser_scan, check_occupancy_grid
+from tests.test_ros2_services import Tap
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 
@@ -98,7 +100,7 @@ def test_recording_opens_with_rosbags(live: Live) -> None:
         types = {c.topic: c.msgtype for c in reader.connections}
         assert types == {SCAN_TOPIC: LASER_SCAN, GRID_TOPIC: OCCUPANCY_GRID}
         for conn, log_time, raw in reader.messages():
-            msg = reader.deserialize(raw, conn.msgtype)
+            msg: Any = reader.deserialize(raw, conn.msgtype)
             stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
             if conn.topic == SCAN_TOPIC:
                 check_laser_scan(msg, live.msgpack_scans[stamp])

@@ -23,12 +23,14 @@ import zenoh
 import zenoh.ext
 from rosbags.typesys import Stores, get_typestore
 
-from common.messages import Grid, Scan, decode_grid, decode_scan
-from common.ros2 import LASER_SCAN, OCCUPANCY_GRID, Ros2Keys, ros2_namespace
+from common.messages import decode_grid, decode_scan
+from common.ros2.keys import Ros2Keys, ros2_namespace
+from common.ros2.messages import LASER_SCAN, OCCUPANCY_GRID
 from common.settings import resolve
 from scanner_service.emulator import DeviceConfig, Emulator
 from scanner_service.scip.parser import parse_reply
 from tests.conftest import FIXTURES, Router, Service
+from tests.ros2_support import check_laser_scan, check_occupancy_grid
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 
@@ -97,41 +99,6 @@ def start_mapper(spawn: type[Service], router: Router, *extra: str) -> Service:
     return svc
 
 
-def f32(x: float) -> np.float32:
-    return np.float32(x)
-
-
-def check_laser_scan(ros: Any, scan: Scan) -> None:
-    assert ros.header.stamp.sec * 1_000_000_000 + ros.header.stamp.nanosec == scan.stamp_ns
-    assert 0 <= ros.header.stamp.nanosec < 1_000_000_000
-    assert ros.header.frame_id == scan.frame_id
-    for name in (
-        "angle_min",
-        "angle_max",
-        "angle_increment",
-        "time_increment",
-        "scan_time",
-        "range_min",
-        "range_max",
-    ):
-        assert f32(getattr(ros, name)) == f32(getattr(scan, name)), name
-    np.testing.assert_array_equal(ros.ranges, scan.ranges)  # bit for bit, +inf/NaN included
-    assert ros.intensities.size == 0
-
-
-def check_occupancy_grid(ros: Any, grid: Grid) -> None:
-    stamp = (grid.stamp_ns // 1_000_000_000, grid.stamp_ns % 1_000_000_000)
-    assert (ros.header.stamp.sec, ros.header.stamp.nanosec) == stamp
-    assert (ros.info.map_load_time.sec, ros.info.map_load_time.nanosec) == stamp
-    assert ros.header.frame_id == grid.frame_id
-    assert f32(ros.info.resolution) == f32(grid.resolution)
-    assert (ros.info.width, ros.info.height) == (grid.width, grid.height)
-    p, o = ros.info.origin.position, ros.info.origin.orientation
-    assert (p.x, p.y, p.z) == grid.position
-    assert (o.x, o.y, o.z, o.w) == grid.orientation
-    np.testing.assert_array_equal(ros.data, grid.data)
-
-
 def test_bridge_keys_carry_cdr_equal_to_the_msgpack_messages(
     router: Router, zsession: zenoh.Session, spawn: type[Service], capture_emu: Emulator
 ) -> None:
@@ -157,7 +124,7 @@ def test_bridge_keys_carry_cdr_equal_to_the_msgpack_messages(
         for payload, enc in samples:
             assert enc == f"application/cdr;{type_name}"
             assert payload[:4] == b"\x00\x01\x00\x00"
-            ros = TS.deserialize_cdr(payload, type_name)  # every sample decodes
+            ros: Any = TS.deserialize_cdr(payload, type_name)  # every sample decodes
             stamp = ros.header.stamp.sec * 1_000_000_000 + ros.header.stamp.nanosec
             if stamp in table:
                 check(ros, table[stamp])  # type: ignore[arg-type]
@@ -194,7 +161,7 @@ def test_late_transient_local_subscriber_gets_the_current_map_at_once(
         payload = got.get(timeout=10)  # from the publisher's cache: nothing is published now
     finally:
         late.undeclare()
-    ros = TS.deserialize_cdr(payload, OCCUPANCY_GRID)
+    ros: Any = TS.deserialize_cdr(payload, OCCUPANCY_GRID)
     check_occupancy_grid(ros, last)
     assert (ros.data == last.values.unknown).all()
 

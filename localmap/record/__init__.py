@@ -3,7 +3,7 @@ play``, Foxglove and rosbags open (see :mod:`localmap.record.bag` for the format
 
 The recorder subscribes to the msgpack keys (``<prefix>/scan``, ``<prefix>/grid``), so it works
 whether or not the services publish their ROS 2 copies, and converts each message with our own
-CDR encoder (:mod:`common.ros2`): the file holds exactly what the bridge keys carry.
+CDR encoder (:mod:`common.ros2.cdr`): the file holds exactly what the bridge keys carry.
 
 Threads: Zenoh's callbacks only stamp the receive time and queue the payload; the caller of
 :meth:`Recorder.pump` decodes, converts and writes, so the file is touched by one thread only.
@@ -19,16 +19,11 @@ from collections.abc import Callable
 
 import zenoh
 
-from common.cdr import CdrError
 from common.keys import Keys
 from common.messages import MessageError, decode_grid, decode_scan
 from common.ratelimit import RateLimitedLog
-from common.ros2 import (
-    encode_laser_scan,
-    encode_occupancy_grid,
-    laser_scan_from_scan,
-    occupancy_grid_from_grid,
-)
+from common.ros2.cdr import CdrError, encode_laser_scan, encode_occupancy_grid
+from common.ros2.conversions import laser_scan_from_scan, occupancy_grid_from_grid
 from localmap.record.bag import GRID_TOPIC, SCAN_TOPIC, BagWriter
 
 __all__ = ["Recorder"]

@@ -4,7 +4,7 @@ The file layout is the ``mcap`` library's (Foxglove's reference implementation);
 only decides what goes in it:
 
 - header profile ``ros2``; one schema per message type, encoding ``ros2msg``, holding the
-  ``.msg`` text (:data:`common.ros2.LASER_SCAN_MSGDEF`, ...); one channel per topic, message
+  ``.msg`` text (:func:`common.ros2.schema.msgdef`); one channel per topic, message
   encoding ``cdr``;
 - topics ``/scan`` (``sensor_msgs/msg/LaserScan``) and ``/local_map``
   (``nav_msgs/msg/OccupancyGrid``);
@@ -31,14 +31,15 @@ from mcap.records import Channel, Header, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
-from common.ros2 import LASER_SCAN, LASER_SCAN_MSGDEF, OCCUPANCY_GRID, OCCUPANCY_GRID_MSGDEF
+from common.ros2.messages import LaserScan, OccupancyGrid
+from common.ros2.schema import msgdef
 
 PROFILE = "ros2"
 SCAN_TOPIC = "/scan"
 GRID_TOPIC = "/local_map"
 TOPICS = {
-    SCAN_TOPIC: (LASER_SCAN, LASER_SCAN_MSGDEF),
-    GRID_TOPIC: (OCCUPANCY_GRID, OCCUPANCY_GRID_MSGDEF),
+    SCAN_TOPIC: (LaserScan.TYPE, msgdef(LaserScan)),
+    GRID_TOPIC: (OccupancyGrid.TYPE, msgdef(OccupancyGrid)),
 }
 RECORD_LIMIT = 1 << 30  # no record of ours comes near 1 GiB; a larger length is damage
 
@@ -60,8 +61,8 @@ class BagWriter:
         self._w = Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._w.start(profile=PROFILE, library=_library())
         self._channels: dict[str, int] = {}
-        for topic, (type_name, msgdef) in TOPICS.items():
-            schema = self._w.register_schema(type_name, "ros2msg", msgdef.encode())
+        for topic, (type_name, text) in TOPICS.items():
+            schema = self._w.register_schema(type_name, "ros2msg", text.encode())
             self._channels[topic] = self._w.register_channel(topic, "cdr", schema)
         self.counts: Counter[str] = Counter()
         self.data_bytes = 0

@@ -4,10 +4,11 @@ the viewer, or RViz through the bridge) runs on it as on a live scanner.
 Each recorded ``sensor_msgs/msg/LaserScan`` goes out as a Scan v1 on ``<prefix>/scan`` and, as
 recorded, on the bridge key (``scan`` or ``NS/scan``). A LaserScan has no ``angles`` array and no
 raw device values, so the Scan's ``angles`` are rebuilt as ``angle_min + i · angle_increment``
-(exactly the scanner's own, see :func:`common.ros2.beam_angles`) and ``raw`` is empty; its seq
-counts the replayed scans. With grids on, each ``nav_msgs/msg/OccupancyGrid`` goes out as a
-Grid v1 on ``<prefix>/grid`` and on ``local_map`` (cached for late joiners, as the mapper does);
-an OccupancyGrid does not say which cell value means what, so the cell values are a preset.
+(exactly the scanner's own, see :func:`common.ros2.conversions.beam_angles`) and ``raw`` is
+empty; its seq counts the replayed scans. With grids on, each ``nav_msgs/msg/OccupancyGrid``
+goes out as a Grid v1 on ``<prefix>/grid`` and on ``local_map`` (cached for late joiners, as
+the mapper does); an OccupancyGrid does not say which cell value means what, so the cell values
+are a preset.
 
 Timing follows the messages' ``log_time`` (when the recorder received them), divided by
 ``rate``.
@@ -26,20 +27,14 @@ from typing import Any
 import zenoh
 import zenoh.ext
 
-from common.cdr import CdrError
 from common.keys import Keys
 from common.messages import CellValues, Grid, Scan, encode_grid, encode_scan
+from common.pubsub import latched_publisher
 from common.ratelimit import RateLimitedLog
-from common.ros2 import (
-    CDR,
-    LASER_SCAN,
-    OCCUPANCY_GRID,
-    Ros2Keys,
-    decode_laser_scan,
-    decode_occupancy_grid,
-    grid_from_occupancy_grid,
-    scan_from_laser_scan,
-)
+from common.ros2.cdr import CdrError, decode_laser_scan, decode_occupancy_grid
+from common.ros2.conversions import grid_from_occupancy_grid, scan_from_laser_scan
+from common.ros2.keys import CDR, Ros2Keys
+from common.ros2.messages import LASER_SCAN, OCCUPANCY_GRID
 from localmap.record.bag import GRID_TOPIC, SCAN_TOPIC, BagMessage
 
 __all__ = ["PlayOptions", "Player"]
@@ -98,38 +93,25 @@ class Player:
         # A replay is paced by the file, not by a sensor: a congested link delays it rather
         # than losing messages (the live services drop instead, to stay current).
         block = zenoh.CongestionControl.BLOCK
-        self._pubs["scan"] = s.declare_publisher(
-            self.keys.scan,
-            encoding=zenoh.Encoding(Scan.ENCODING),
-            express=True,
-            congestion_control=block,
-        )
+
+        def publisher(key: str, encoding: zenoh.Encoding) -> Any:
+            return s.declare_publisher(
+                key, encoding=encoding, express=True, congestion_control=block
+            )
+
+        self._pubs["scan"] = publisher(self.keys.scan, zenoh.Encoding(Scan.ENCODING))
         if self.ros2 is not None:
-            self._pubs["scan_cdr"] = s.declare_publisher(
-                self.ros2.scan,
-                encoding=zenoh.Encoding(CDR).with_schema(LASER_SCAN),
-                express=True,
-                congestion_control=block,
+            self._pubs["scan_cdr"] = publisher(
+                self.ros2.scan, zenoh.Encoding(CDR).with_schema(LASER_SCAN)
             )
         if self.options.grids:
-            self._pubs["grid"] = s.declare_publisher(
-                self.keys.grid,
-                encoding=zenoh.Encoding(Grid.ENCODING),
-                express=True,
-                congestion_control=block,
-            )
+            self._pubs["grid"] = publisher(self.keys.grid, zenoh.Encoding(Grid.ENCODING))
             if self.ros2 is not None:
-                self._pubs["grid_cdr"] = zenoh.ext.declare_advanced_publisher(
+                self._pubs["grid_cdr"] = latched_publisher(
                     s,
                     self.ros2.local_map,
-                    encoding=zenoh.Encoding(CDR).with_schema(OCCUPANCY_GRID),
-                    express=True,
+                    zenoh.Encoding(CDR).with_schema(OCCUPANCY_GRID),
                     congestion_control=block,
-                    cache=zenoh.ext.CacheConfig(1),
-                    sample_miss_detection=zenoh.ext.MissDetectionConfig(
-                        heartbeat=None, sporadic_heartbeat=None
-                    ),
-                    publisher_detection=True,
                 )
 
     def wait_for_subscriber(self, stop: threading.Event) -> bool:

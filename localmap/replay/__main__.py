@@ -18,7 +18,7 @@ from pathlib import Path
 
 from common.keys import DEFAULT_PREFIX, Keys
 from common.lifecycle import setup_logging, stop_on_signals
-from common.ros2 import ros2_options
+from common.ros2.options import ros2_options
 from common.settings import Option, SettingsError, add_options, resolve
 from common.zenoh_setup import ZenohConfigError, add_zenoh_arguments, open_session, zenoh_options
 from localmap.record.bag import GRID_TOPIC, SCAN_TOPIC, BagError, read_bag

@@ -1,4 +1,4 @@
-"""Plain CDR (XCDR1), the serialization ROS 2 puts on the wire, in a few dozen lines of NumPy.
+"""Plain CDR (XCDR1), the serialization ROS 2 puts on the wire, sans-I/O, in NumPy.
 
 What a ROS 2 message looks like in CDR:
 
@@ -13,16 +13,40 @@ What a ROS 2 message looks like in CDR:
 
 :class:`CdrWriter` always writes little-endian; :class:`CdrReader` reads either byte order.
 Every read is bounds-checked: malformed input raises :class:`CdrError`, never anything else.
-The message layouts themselves live in :mod:`common.ros2`.
+:func:`serialize` and :func:`deserialize` walk any message class of
+:mod:`common.ros2.messages` by its declared fields (:func:`common.ros2.schema.fields_of`): no
+message layout is written out by hand here.
 """
 
 from __future__ import annotations
 
 import struct
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 import numpy.typing as npt
+
+from common.ros2.messages import LaserScan, OccupancyGrid, TFMessage
+from common.ros2.schema import Field, Primitive, fields_of
+
+__all__ = [
+    "HEADER_BE",
+    "HEADER_LE",
+    "CdrError",
+    "CdrReader",
+    "CdrWriter",
+    "decode_laser_scan",
+    "decode_occupancy_grid",
+    "decode_tf_message",
+    "deserialize",
+    "encode_laser_scan",
+    "encode_occupancy_grid",
+    "encode_tf_message",
+    "serialize",
+]
+
+# little-endian NumPy dtype → struct code, for the primitives of common.ros2.schema
+_STRUCT = {"i1": "b", "u1": "B", "<i4": "i", "<u4": "I", "<f4": "f", "<f8": "d"}
 
 HEADER_LE = b"\x00\x01\x00\x00"
 HEADER_BE = b"\x00\x00\x00\x00"
@@ -50,6 +74,11 @@ class CdrWriter:
         except (struct.error, OverflowError) as e:
             msg = f"{value!r} does not fit a CDR {fmt[1:]}: {e}"
             raise CdrError(msg) from None
+
+    def scalar(self, value: Any, dtype: str) -> None:
+        """A primitive given by its little-endian NumPy dtype (``<f4``, ``<i4``, ...)."""
+        fmt = _STRUCT[dtype]
+        self._pack("<" + fmt, struct.calcsize(fmt), value)
 
     def int32(self, value: int) -> None:
         self._pack("<i", 4, value)
@@ -118,6 +147,11 @@ class CdrReader:
         start = self._take(size, size, what)
         return struct.unpack_from(self._end + fmt, self._buf, start)[0]
 
+    def scalar(self, dtype: str, what: str) -> Any:
+        """A primitive given by its NumPy dtype, as a Python int or float."""
+        fmt = _STRUCT[dtype]
+        return self._unpack(fmt, struct.calcsize(fmt), what)
+
     def int32(self, what: str = "int32") -> int:
         return int(self._unpack("i", 4, what))
 
@@ -160,3 +194,97 @@ class CdrReader:
         if left >= 8:
             msg = f"{left} bytes left over after the message"
             raise CdrError(msg)
+
+
+# ---------------------------------------------------------------------------------------------
+# Messages, by their declared fields
+
+M = TypeVar("M")
+
+
+def _write_primitive(w: CdrWriter, prim: Primitive, value: Any) -> None:
+    if prim.dtype is None:
+        w.string(value)
+    else:
+        w.scalar(value, prim.dtype)
+
+
+def _write(w: CdrWriter, msg: Any) -> None:
+    for f in fields_of(type(msg)):
+        value = getattr(msg, f.name)
+        if f.primitive is not None:
+            if f.sequence:
+                w.sequence(value, f.primitive.dtype or "")
+            else:
+                _write_primitive(w, f.primitive, value)
+        elif f.sequence:
+            w.uint32(len(value))
+            for item in value:
+                _write(w, item)
+        else:
+            _write(w, value)
+
+
+def _read_field(r: CdrReader, f: Field, what: str) -> Any:
+    prim = f.primitive
+    if prim is None:
+        assert f.message is not None
+        if not f.sequence:
+            return _read(r, f.message, what)
+        n = r.uint32(f"{what} count")
+        return tuple(_read(r, f.message, f"{what}[{i}]") for i in range(n))
+    if prim.dtype is None:
+        return r.string(what)
+    if f.sequence:
+        return r.sequence(prim.dtype, what)
+    return r.scalar(prim.dtype, what)
+
+
+def _read(r: CdrReader, cls: type[M], path: str) -> M:
+    values = {f.name: _read_field(r, f, f"{_dotted(path)}{f.name}") for f in fields_of(cls)}
+    return cls(**values)
+
+
+def _dotted(path: str) -> str:
+    return f"{path}." if path else ""
+
+
+def serialize(msg: Any) -> bytes:
+    """The full CDR payload (header included) of any message of :mod:`common.ros2.messages`;
+    :class:`CdrError` if a value does not fit its field."""
+    w = CdrWriter()
+    _write(w, msg)
+    return w.getvalue()
+
+
+def deserialize(cls: type[M], payload: bytes | bytearray | memoryview) -> M:
+    """A message of class ``cls`` from its CDR payload; :class:`CdrError` if the bytes are
+    not one."""
+    r = CdrReader(payload)
+    msg = _read(r, cls, "")
+    r.finish()
+    return msg
+
+
+def encode_laser_scan(msg: LaserScan) -> bytes:
+    return serialize(msg)
+
+
+def decode_laser_scan(payload: bytes | bytearray | memoryview) -> LaserScan:
+    return deserialize(LaserScan, payload)
+
+
+def encode_occupancy_grid(msg: OccupancyGrid) -> bytes:
+    return serialize(msg)
+
+
+def decode_occupancy_grid(payload: bytes | bytearray | memoryview) -> OccupancyGrid:
+    return deserialize(OccupancyGrid, payload)
+
+
+def encode_tf_message(msg: TFMessage) -> bytes:
+    return serialize(msg)
+
+
+def decode_tf_message(payload: bytes | bytearray | memoryview) -> TFMessage:
+    return deserialize(TFMessage, payload)
