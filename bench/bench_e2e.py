@@ -18,7 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 
-from bench.common import machine, median_us, write_section
+from bench.common import machine, median_us, report
 from bench.pipeline import Pipeline, percentile
 from bench.soak import run_soak
 from common.messages import DeviceInfo, Grid, decode_scan, encode_grid, encode_scan
@@ -204,10 +204,7 @@ def main() -> None:
         f"| mapper resident memory growth after warm-up | {soak.growth_mb('mapper'):+.2f} MB |",
         f"| tracebacks in the services' logs | {len(soak.errors_in_logs)} |",
     ]
-    text = "\n".join(lines)
-    print(text)
-    if args.write:
-        write_section("End to end", text)
+    report("End to end", lines, write=args.write)
 
 
 if __name__ == "__main__":

@@ -10,9 +10,8 @@ and the mapper service through a Zenoh router on loopback (throughput, scan→gr
 from __future__ import annotations
 
 import argparse
-import json
+import functools
 import math
-import socket
 import statistics
 import sys
 import threading
@@ -29,11 +28,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import zenoh
 
-from bench.common import machine, write_section
+from bench.baseline_walk import baseline_grid
+from bench.common import machine, report
 from common.keys import Keys
 from common.messages import Scan, decode_status, encode_scan
-from common.supervise import Child
-from mapper_service.baseline import baseline_grid
+from common.router import LoopbackRouter
+from localmap.demo.supervise import Child
 from mapper_service.grid import GridSpec, TraversalCache, build_grid
 
 F32 = npt.NDArray[np.float32]
@@ -134,20 +134,19 @@ def kernel_vs_baseline(ranges: F32, angles: F32, rounds: int, per_round: int) ->
     """Interleave: one baseline run, then ``per_round`` kernel runs, ``rounds`` times, so both
     see the same machine conditions. Medians of all samples."""
     spec = GridSpec()
-    cache = TraversalCache()
-    cold = _once_ns(lambda: build_grid(ranges, angles, RANGE_MIN, RANGE_MAX, spec, cache=cache))
+    kernel = functools.partial(
+        build_grid, ranges, angles, RANGE_MIN, RANGE_MAX, spec, cache=TraversalCache()
+    )
+    walk = functools.partial(
+        baseline_grid, ranges, angles, spec, range_min=RANGE_MIN, range_max=RANGE_MAX
+    )
+    cold = _once_ns(kernel)
     fast: list[int] = []
     slow: list[int] = []
     for _ in range(rounds):
-        slow.append(_once_ns(lambda: baseline_grid(ranges, angles, RANGE_MIN, RANGE_MAX, spec)))
-        for _ in range(per_round):
-            fast.append(
-                _once_ns(
-                    lambda: build_grid(ranges, angles, RANGE_MIN, RANGE_MAX, spec, cache=cache)
-                )
-            )
-    g = build_grid(ranges, angles, RANGE_MIN, RANGE_MAX, spec, cache=cache)
-    w = baseline_grid(ranges, angles, RANGE_MIN, RANGE_MAX, spec)
+        slow.append(_once_ns(walk))
+        fast.extend(_once_ns(kernel) for _ in range(per_round))
+    g, w = kernel(), walk()
     k_us = statistics.median(fast) / 1e3
     b_us = statistics.median(slow) / 1e3
     return {
@@ -194,45 +193,20 @@ class Config:
 # --- the service through Zenoh --------------------------------------------------------------
 
 
-class _Router:
-    def __init__(self) -> None:
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        self.endpoint = f"tcp/127.0.0.1:{port}"
-        conf = zenoh.Config()
-        conf.insert_json5("mode", json.dumps("router"))
-        conf.insert_json5("listen/endpoints", json.dumps([self.endpoint]))
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        conf.insert_json5("scouting/gossip/enabled", "false")
-        self.session = zenoh.open(conf)
-
-    def client(self) -> zenoh.Session:
-        conf = zenoh.Config()
-        conf.insert_json5("mode", json.dumps("client"))
-        conf.insert_json5("connect/endpoints", json.dumps([self.endpoint]))
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        return zenoh.open(conf)
-
-
 def _scan_seq(payload: bytes) -> int:
     m = msgpack.unpackb(payload, raw=False)
     return int(m["scan_seq"]) if not m["stale"] else -1
 
 
 def service(rate_offered: float, seconds: float, latency_scans: int) -> dict[str, float]:
-    router = _Router()
+    router = LoopbackRouter().open()
     keys = Keys("benchgrid")
     child = Child(
         "mapper",
         [
             "-m",
             "mapper_service",
-            "-m",
-            "client",
-            "-e",
-            router.endpoint,
-            "--no-multicast-scouting",
+            *router.client_args,
             "--prefix",
             keys.prefix,
             "--stale-timeout",
@@ -349,7 +323,7 @@ def service(rate_offered: float, seconds: float, latency_scans: int) -> dict[str
         sub.undeclare()
         status_sub.undeclare()
         session.close()
-        router.session.close()
+        router.close()
 
 
 # --- report ---------------------------------------------------------------------------------
@@ -368,7 +342,7 @@ def main() -> None:
     lines += [
         "**Kernel**: one 682-beam URG-04LX scan into 300 × 300 cells at 0.04 m (`build_grid`,"
         " traversal tables cached), against the original article's fixed-step walk in plain"
-        f" Python (`mapper_service/baseline.py`), interleaved in the same run ({rounds} baseline"
+        f" Python (`bench/baseline_walk.py`), interleaved in the same run ({rounds} baseline"
         f" runs, {rounds * per_round} kernel runs; medians). *Missed*: cells the exact kernel"
         " marks that the walk leaves unknown.",
         "",
@@ -439,10 +413,7 @@ def main() -> None:
         ]
         print("\n".join(lines[-7:]), file=sys.stderr)
 
-    body = "\n".join(lines)
-    print(body)
-    if args.write:
-        write_section("Mapper", body)
+    report("Mapper", lines, write=args.write)
 
 
 if __name__ == "__main__":

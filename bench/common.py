@@ -1,5 +1,5 @@
-"""Shared benchmark helpers: medians of repeated timings, machine description, and writing a
-section of docs/benchmarks.md."""
+"""Shared benchmark helpers: medians of repeated timings, machine description, and printing or
+writing a section of docs/benchmarks.md."""
 
 from __future__ import annotations
 
@@ -50,3 +50,12 @@ def write_section(title: str, body: str) -> None:
     nxt = text.find("\n## ", start)
     end = len(text) if nxt < 0 else nxt + 1
     DOC.write_text(text[:start] + "\n" + body.strip() + "\n\n" + text[end:].lstrip("\n"))
+
+
+def report(title: str, lines: list[str], *, write: bool) -> None:
+    """Print a benchmark's section (Markdown); with ``write``, also put it in
+    docs/benchmarks.md under ``## title``."""
+    body = "\n".join(lines)
+    print(body)
+    if write:
+        write_section(title, body)

@@ -34,6 +34,21 @@ def encoding(schema: str, version: int) -> str:
     return f"{MSGPACK};{schema}.v{version}"
 
 
+class _Message:
+    """A wire message type: its schema name and version, and the Zenoh encoding they make,
+    given once in the class line (``class Scan(_Message, schema="localmap.Scan", version=1)``)."""
+
+    __slots__ = ()
+    SCHEMA: ClassVar[str]
+    VERSION: ClassVar[int]
+    ENCODING: ClassVar[str]
+
+    def __init_subclass__(cls, *, schema: str = "", version: int = 0, **kw: Any) -> None:
+        super().__init_subclass__(**kw)
+        if schema:  # (``slots=True`` rebuilds the class without them: it keeps these)
+            cls.SCHEMA, cls.VERSION, cls.ENCODING = schema, version, encoding(schema, version)
+
+
 @dataclass(frozen=True, slots=True)
 class DeviceInfo:
     """What the scanner reported about itself (VV)."""
@@ -45,12 +60,8 @@ class DeviceInfo:
 
 
 @dataclass(frozen=True, slots=True, eq=False, kw_only=True)
-class Scan:
+class Scan(_Message, schema="localmap.Scan", version=1):
     """One laser scan. ``ranges`` follow REP 117: +inf no echo, NaN invalid."""
-
-    SCHEMA: ClassVar[str] = "localmap.Scan"
-    VERSION: ClassVar[int] = 1
-    ENCODING: ClassVar[str] = encoding(SCHEMA, VERSION)
 
     seq: int
     stamp_ns: int
@@ -79,13 +90,17 @@ class CellValues:
     probably_free: int = 25
 
 
-@dataclass(frozen=True, slots=True, eq=False, kw_only=True)
-class Grid:
-    """A local occupancy grid, laid out exactly like ``nav_msgs/OccupancyGrid``."""
+# The values a stock ROS consumer reads correctly: -1 is unknown (RViz draws 50 as mid-grey,
+# nav2's static layer reads it as free). Probably free keeps 25, which every thresholding
+# consumer (nav2 StaticLayer, map_saver) reads as free.
+ROS_VALUES = CellValues(free=0, occupied=100, unknown=-1, probably_free=25)
+# The named sets a producer offers (the mapper's ``--values``, replay's re-mapping).
+PRESETS = {"default": CellValues(), "ros": ROS_VALUES}
 
-    SCHEMA: ClassVar[str] = "localmap.Grid"
-    VERSION: ClassVar[int] = 1
-    ENCODING: ClassVar[str] = encoding(SCHEMA, VERSION)
+
+@dataclass(frozen=True, slots=True, eq=False, kw_only=True)
+class Grid(_Message, schema="localmap.Grid", version=1):
+    """A local occupancy grid, laid out exactly like ``nav_msgs/OccupancyGrid``."""
 
     seq: int
     stamp_ns: int
@@ -100,14 +115,17 @@ class Grid:
     scan_seq: int
     stale: bool = False
 
+    @property
+    def yaw(self) -> float:
+        """Heading of the grid's origin about +z (rad): all a 2-D consumer needs of the
+        orientation quaternion (x, y, z, w)."""
+        x, y, z, w = self.orientation
+        return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
 
 @dataclass(frozen=True, slots=True, kw_only=True)
-class Status:
+class Status(_Message, schema="localmap.Status", version=1):
     """A service's health, published once a second on ``<prefix>/status/<role>``."""
-
-    SCHEMA: ClassVar[str] = "localmap.Status"
-    VERSION: ClassVar[int] = 1
-    ENCODING: ClassVar[str] = encoding(SCHEMA, VERSION)
 
     role: str
     stamp_ns: int
@@ -119,15 +137,10 @@ class Status:
 # Encoding
 
 
-def _header(schema: str, version: int) -> dict[str, Any]:
-    return {"schema": schema, "version": version}
-
-
 def encode_scan(scan: Scan) -> bytes:
-    d = scan.device
     return _pack(
+        scan,
         {
-            **_header(Scan.SCHEMA, Scan.VERSION),
             "seq": scan.seq,
             "stamp_ns": scan.stamp_ns,
             "device_stamp_ms": scan.device_stamp_ms,
@@ -143,20 +156,20 @@ def encode_scan(scan: Scan) -> bytes:
             "angles": np.ascontiguousarray(scan.angles, "<f4").tobytes(),
             "raw": np.ascontiguousarray(scan.raw, "<u2").tobytes(),
             "device": {
-                "model": d.model,
-                "serial": d.serial,
-                "firmware": d.firmware,
-                "protocol": d.protocol,
+                "model": scan.device.model,
+                "serial": scan.device.serial,
+                "firmware": scan.device.firmware,
+                "protocol": scan.device.protocol,
             },
-        }
+        },
     )
 
 
 def encode_grid(grid: Grid) -> bytes:
     v = grid.values
     return _pack(
+        grid,
         {
-            **_header(Grid.SCHEMA, Grid.VERSION),
             "seq": grid.seq,
             "stamp_ns": grid.stamp_ns,
             "frame_id": grid.frame_id,
@@ -176,24 +189,26 @@ def encode_grid(grid: Grid) -> bytes:
             },
             "scan_seq": grid.scan_seq,
             "stale": grid.stale,
-        }
+        },
     )
 
 
 def encode_status(status: Status) -> bytes:
     return _pack(
+        status,
         {
-            **_header(Status.SCHEMA, Status.VERSION),
             "role": status.role,
             "stamp_ns": status.stamp_ns,
             "state": status.state,
             "fields": status.fields,
-        }
+        },
     )
 
 
-def _pack(obj: dict[str, Any]) -> bytes:
-    out = msgpack.packb(obj, use_bin_type=True)
+def _pack(message: _Message, fields: dict[str, Any]) -> bytes:
+    """The message's map: its schema and version first, then ``fields``."""
+    head = {"schema": message.SCHEMA, "version": message.VERSION}
+    out = msgpack.packb({**head, **fields}, use_bin_type=True)
     assert isinstance(out, bytes)
     return out
 

@@ -5,73 +5,53 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 from common.keys import DEFAULT_PREFIX, Keys
-from common.messages import CellValues
+from common.messages import MAX_CELLS, PRESETS, CellValues
 from common.ros2.options import ros2_options
-from common.settings import Option, SettingsError
-from mapper_service.grid import ROS_VALUES, GridSpec
+from common.settings import Option, SettingsError, finite, int_in, non_negative, positive
+from mapper_service.grid import GridSpec
 
-PRESETS = {"default": CellValues(), "ros": ROS_VALUES}
-
-
-def _metres(text: str) -> float:
-    v = float(text)
-    if math.isnan(v):
-        raise ValueError("not a number")
-    return v
+_cells = int_in(1, MAX_CELLS, "cells")
+_int8 = int_in(-128, 127, "(an int8)")
 
 
-def _non_negative(text: str) -> float:
-    v = _metres(text)
-    if v < 0:
-        msg = f"{text} is negative"
-        raise ValueError(msg)
-    return v
+def _unbounded(parse: Callable[[str], float]) -> Callable[[str], float]:
+    """``parse``, except that an infinity passes: it means "no limit" (an angle crop, a range
+    clip, a no-echo range out to the grid's edge)."""
+
+    def parse_or_inf(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            v = 0.0
+        return v if math.isinf(v) else parse(text)
+
+    return parse_or_inf
 
 
-def _positive(text: str) -> float:
-    v = _metres(text)
-    if not v > 0:
-        msg = f"{text} is not a positive number"
-        raise ValueError(msg)
-    return v
+_reach = _unbounded(non_negative)
 
 
-def _cells(text: str) -> int:
-    v = int(text)
-    if v < 1:
-        msg = f"{text} is not a positive number of cells"
-        raise ValueError(msg)
-    return v
+def _cell_value(text: str) -> int | None:
+    """One cell value, or ``preset``: the value of the ``--values`` preset."""
+    return None if text.strip().lower() == "preset" else _int8(text)
 
 
-def _int8(text: str) -> int | None:
-    if text.strip().lower() == "preset":
-        return None
-    v = int(text)
-    if not -128 <= v <= 127:
-        msg = f"{text} is not an int8 (-128..127)"
-        raise ValueError(msg)
-    return v
-
-
-def _preset(text: str) -> str:
-    t = text.strip().lower()
-    if t not in PRESETS:
+def _preset(text: str) -> CellValues:
+    try:
+        return PRESETS[text.strip().lower()]
+    except KeyError:
         msg = f"{text!r}: use one of {', '.join(PRESETS)}"
-        raise ValueError(msg)
-    return t
+        raise ValueError(msg) from None
 
 
 def _no_echo(text: str) -> float | None:
     t = text.strip().lower()
-    if t in ("", "max", "range_max"):
-        return None
-    return _non_negative(t)
+    return None if t in ("", "max", "range_max") else _reach(t)
 
 
 def parse_footprint(text: str) -> tuple[float, float, float, float] | None:
@@ -83,7 +63,7 @@ def parse_footprint(text: str) -> tuple[float, float, float, float] | None:
     if len(parts) != 4:
         msg = f"{text!r}: expected x_min,y_min,x_max,y_max in metres"
         raise ValueError(msg)
-    x0, y0, x1, y1 = (_metres(p) for p in parts)
+    x0, y0, x1, y1 = (finite(p) for p in parts)
     return (x0, y0, x1, y1)
 
 
@@ -91,7 +71,7 @@ OPTIONS = (
     Option("prefix", str, DEFAULT_PREFIX, "key prefix"),
     Option("width", _cells, 300, "grid width in cells (along +x)"),
     Option("height", _cells, 300, "grid height in cells (along +y)"),
-    Option("resolution", _positive, 0.04, "cell size in metres", metavar="M"),
+    Option("resolution", positive, 0.04, "cell size in metres", metavar="M"),
     Option(
         "values",
         _preset,
@@ -100,10 +80,12 @@ OPTIONS = (
         "or ros (unknown -1)",
         metavar="PRESET",
     ),
-    Option("free", _int8, "preset", "value of a free cell (overrides the preset)", metavar="V"),
-    Option("occupied", _int8, "preset", "value of an occupied cell", metavar="V"),
-    Option("unknown", _int8, "preset", "value of an unknown cell", metavar="V"),
-    Option("probably_free", _int8, "preset", "value along no-echo beams", metavar="V"),
+    Option(
+        "free", _cell_value, "preset", "value of a free cell (overrides the preset)", metavar="V"
+    ),
+    Option("occupied", _cell_value, "preset", "value of an occupied cell", metavar="V"),
+    Option("unknown", _cell_value, "preset", "value of an unknown cell", metavar="V"),
+    Option("probably_free", _cell_value, "preset", "value along no-echo beams", metavar="V"),
     Option(
         "no_echo_range",
         _no_echo,
@@ -112,27 +94,31 @@ OPTIONS = (
         "0 = not at all",
         metavar="M",
     ),
-    Option("mount_x", _metres, 0.0, "scanner position in the map frame, x (m)", metavar="M"),
-    Option("mount_y", _metres, 0.0, "scanner position in the map frame, y (m)", metavar="M"),
-    Option("mount_yaw", _metres, 0.0, "scanner heading in the map frame (rad)", metavar="RAD"),
+    Option("mount_x", finite, 0.0, "scanner position in the map frame, x (m)", metavar="M"),
+    Option("mount_y", finite, 0.0, "scanner position in the map frame, y (m)", metavar="M"),
+    Option("mount_yaw", finite, 0.0, "scanner heading in the map frame (rad)", metavar="RAD"),
     Option("upside_down", str, False, "scanner mounted upside down (θ → −θ)", flag=True),
-    Option("min_range", _non_negative, 0.0, "ignore readings nearer than this (m)", metavar="M"),
+    Option("min_range", non_negative, 0.0, "ignore readings nearer than this (m)", metavar="M"),
     Option(
         "max_range",
-        _positive,
+        _unbounded(positive),
         math.inf,
         "readings at or beyond this count as no echo (m)",
         metavar="M",
     ),
     Option(
         "angle_min",
-        _metres,
+        _unbounded(finite),
         -math.inf,
         "ignore beams below this scanner angle (rad)",
         metavar="RAD",
     ),
     Option(
-        "angle_max", _metres, math.inf, "ignore beams above this scanner angle (rad)", metavar="RAD"
+        "angle_max",
+        _unbounded(finite),
+        math.inf,
+        "ignore beams above this scanner angle (rad)",
+        metavar="RAD",
     ),
     Option(
         "footprint",
@@ -144,12 +130,12 @@ OPTIONS = (
     Option("frame_id", str, "", "frame id of the grids (default: the scan's frame id)"),
     Option(
         "stale_timeout",
-        _positive,
+        positive,
         0.5,
         "publish one all-unknown stale grid after this long without a valid scan (s)",
         metavar="S",
     ),
-    Option("status_every", _positive, 10.0, "seconds between one-line status logs", metavar="S"),
+    Option("status_every", positive, 10.0, "seconds between one-line status logs", metavar="S"),
     *ros2_options("local_map"),
     Option("log_level", str, "info", "debug, info, warning or error"),
 )
@@ -166,33 +152,21 @@ class MapperSettings:
     ros2_namespace: str = ""
 
 
-def settings_from(values: Mapping[str, Any]) -> MapperSettings:
-    """Resolved option values → settings; raises SettingsError with a one-line reason."""
-    # Options left at their default arrive unparsed ("preset", "max", "none"): parse them here.
-    v = {
-        o.name: o.type(o.default)
-        if values[o.name] is o.default and isinstance(o.default, str)
-        else values[o.name]
-        for o in OPTIONS
-    }
-    base = PRESETS[str(v["values"])]
+def settings_from(v: Mapping[str, Any]) -> MapperSettings:
+    """Resolved option values (already typed, defaults included) → settings; raises
+    SettingsError with a one-line reason."""
+    base: CellValues = v["values"]
 
     def pick(name: str) -> int:
         own = v[name]
         return int(getattr(base, name) if own is None else own)
 
-    cell_values = CellValues(
-        free=pick("free"),
-        occupied=pick("occupied"),
-        unknown=pick("unknown"),
-        probably_free=pick("probably_free"),
-    )
     try:
         spec = GridSpec(
             width=int(v["width"]),
             height=int(v["height"]),
             resolution=float(v["resolution"]),
-            values=cell_values,
+            values=CellValues(*(pick(n) for n in ("free", "occupied", "unknown", "probably_free"))),
             no_echo_range=v["no_echo_range"],
             mount_x=float(v["mount_x"]),
             mount_y=float(v["mount_y"]),

@@ -41,10 +41,6 @@ F64 = npt.NDArray[np.float64]
 Ints = npt.NDArray[np.intp]
 Cells = npt.NDArray[np.int8]
 
-# The values a stock ROS consumer reads correctly: -1 is unknown. Probably-free keeps 25, which
-# every thresholding consumer (nav2 StaticLayer, map_saver) reads as free.
-ROS_VALUES = CellValues(free=0, occupied=100, unknown=-1, probably_free=25)
-
 # Ranks for the priority rule (higher wins).
 _UNKNOWN, _PROBABLY_FREE, _FREE, _OCCUPIED = 0, 1, 2, 3
 

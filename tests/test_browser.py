@@ -22,8 +22,7 @@ import numpy.typing as npt
 import pytest
 from websockets.sync.client import connect
 
-from localmap.snapshot.png import decode_png
-from localmap.viewer.frames import BLACK, GREY, LIGHT_GREY, WHITE
+from localmap.render import BLACK, GREY, LIGHT_GREY, WHITE, decode_png
 from tests.conftest import Service
 from tests.test_demo import Demo
 

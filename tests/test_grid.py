@@ -10,10 +10,10 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from common.messages import CellValues
-from mapper_service.baseline import baseline_grid
-from mapper_service.grid import ROS_VALUES, GridSpec, TraversalCache, _trace, build_grid
-from mapper_service.reference import cell_stretch, reference_grid
+from bench.baseline_walk import baseline_grid
+from common.messages import ROS_VALUES, CellValues
+from mapper_service.grid import GridSpec, TraversalCache, _trace, build_grid
+from tests.reference_grid import cell_stretch, reference_grid
 
 F, OCC, U, P = 0, 100, 50, 25  # free, occupied, unknown, probably free (the defaults)
 
@@ -242,7 +242,7 @@ def test_fixed_step_walk_misses_a_cell_that_exact_traversal_marks() -> None:
     """
     r, a = np.array([3.3], np.float32), np.array([0.35], np.float32)
     exact = build_grid(r, a, 0.0, 10.0, SMALL).reshape(8, 8)
-    walk = baseline_grid(r, a, 0.0, 10.0, SMALL).reshape(8, 8)
+    walk = baseline_grid(r, a, SMALL, range_min=0.0, range_max=10.0).reshape(8, 8)
     assert walk[4, 6] == U and exact[4, 6] == F
     phi = float(a[0])
     stretch = cell_stretch(
@@ -285,7 +285,7 @@ def test_shape_mismatch_is_a_value_error() -> None:
 def test_baseline_handles_every_kind_of_reading() -> None:
     r = np.array([math.nan, math.inf, 7.0, 1e30, -math.inf, 0.01, 2.2], np.float32)
     a = np.array([0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0], np.float32)
-    walk = baseline_grid(r, a, 0.02, 5.0, CENTRE).reshape(8, 8)
+    walk = baseline_grid(r, a, CENTRE, range_min=0.02, range_max=5.0).reshape(8, 8)
     exact = grid(r.tolist(), a.tolist(), CENTRE, range_min=0.02, range_max=5.0)
     assert set(np.unique(walk).tolist()) <= {U, F, OCC, P}
     assert P in walk and OCC in walk

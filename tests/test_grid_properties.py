@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mapper_service.grid import GridSpec, TraversalCache, build_grid
-from mapper_service.reference import reference_grid
+from tests.reference_grid import reference_grid
 
 RESOLUTIONS = (1.0, 0.5, 0.25, 0.1, 0.04)
 

@@ -8,15 +8,15 @@ from pathlib import Path
 
 import pytest
 
-from common.messages import CellValues
+from common.messages import ROS_VALUES, CellValues
 from common.settings import SettingsError, resolve
-from mapper_service.__main__ import build_parser
+from mapper_service.__main__ import COMMAND
 from mapper_service.config import OPTIONS, MapperSettings, settings_from
-from mapper_service.grid import ROS_VALUES, GridSpec
+from mapper_service.grid import GridSpec
 
 
 def settings(argv: list[str], env: dict[str, str] | None = None) -> MapperSettings:
-    ns = build_parser().parse_args(argv)
+    ns = COMMAND.parser().parse_args(argv)
     return settings_from(resolve(ns, OPTIONS, section="mapper", env=env or {}))
 
 

@@ -1,4 +1,4 @@
-"""The viewer's encoding: palette, grey image orientation, binary grid and scan frames."""
+"""The viewer's binary grid and scan frames."""
 
 from __future__ import annotations
 
@@ -8,20 +8,14 @@ import numpy as np
 import pytest
 
 from common.messages import CellValues, Grid, Scan
+from localmap.render import grey_image, palette
 from localmap.viewer.frames import (
-    BLACK,
-    GREY,
-    LIGHT_GREY,
-    WHITE,
     FrameError,
     Mount,
     decode_grid_frame,
     decode_scan_frame,
     encode_grid_frame,
     encode_scan_frame,
-    grey_image,
-    palette,
-    yaw_of,
 )
 
 ROS = CellValues(free=0, occupied=100, unknown=-1, probably_free=25)
@@ -46,46 +40,6 @@ def _grid(width: int = 5, height: int = 3, values: CellValues | None = None, **k
     }
     args.update(kw)
     return Grid(**args)  # type: ignore[arg-type]
-
-
-def test_palette_is_the_articles_colours() -> None:
-    lut = palette(CellValues())
-    assert (lut[0], lut[100], lut[50], lut[25]) == (WHITE, BLACK, GREY, LIGHT_GREY)
-    assert (WHITE, BLACK, GREY) == (255, 0, 128)
-    assert BLACK < GREY < LIGHT_GREY < WHITE
-
-
-def test_palette_follows_the_grids_own_values() -> None:
-    lut = palette(ROS)
-    assert lut[0xFF] == GREY  # -1 read as a byte
-    assert (lut[0], lut[100], lut[25]) == (WHITE, BLACK, LIGHT_GREY)
-    custom = palette(CellValues(free=10, occupied=90, unknown=-5, probably_free=30))
-    assert (custom[10], custom[90], custom[(-5) & 0xFF], custom[30]) == (
-        WHITE,
-        BLACK,
-        GREY,
-        LIGHT_GREY,
-    )
-
-
-def test_other_values_shade_linearly_and_negatives_are_unknown() -> None:
-    lut = palette(CellValues())
-    assert lut[75] == round(255 - 75 * 2.55)
-    assert lut[1] > lut[99]
-    for v in (-128, -2, 101, 127):
-        assert lut[v & 0xFF] == GREY
-
-
-def test_grey_image_puts_plus_y_up_and_plus_x_right() -> None:
-    # index = col + row * width; row 0 is the lowest y, so it is the image's bottom line.
-    data = np.full(4 * 3, 50, np.int8)
-    data[0] = 100  # col 0, row 0: bottom-left
-    data[3 + 2 * 4] = 0  # col 3, row 2: top-right
-    img = grey_image(_grid(4, 3, data=data))
-    assert img.shape == (3, 4)
-    assert img[2, 0] == BLACK
-    assert img[0, 3] == WHITE
-    assert (img == GREY).sum() == 10
 
 
 def test_grid_frame_round_trip() -> None:
@@ -156,8 +110,3 @@ def test_scan_frame_applies_the_mount() -> None:
     np.testing.assert_allclose(f.y, [2.0, 4.0], atol=1e-6)
     with pytest.raises(FrameError):
         decode_scan_frame(encode_scan_frame(_scan(), mount)[:-1])
-
-
-def test_yaw_of_quaternion() -> None:
-    assert yaw_of((0.0, 0.0, 0.0, 1.0)) == 0.0
-    assert yaw_of((0.0, 0.0, 1.0, 0.0)) == pytest.approx(math.pi)

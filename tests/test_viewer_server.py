@@ -19,13 +19,12 @@ from websockets.typing import Origin
 
 from common.keys import Keys
 from common.messages import Grid, Status, encode_grid, encode_scan, encode_status
-from localmap.snapshot.png import decode_png
+from localmap.render import decode_png, grey_image
 from localmap.viewer.frames import (
     GRID_MAGIC,
     SCAN_MAGIC,
     decode_grid_frame,
     decode_scan_frame,
-    grey_image,
 )
 from tests.conftest import Router, Service
 from tests.test_viewer_frames import _grid, _scan

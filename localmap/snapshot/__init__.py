@@ -4,8 +4,8 @@ The grid comes from the mapper's queryable (a ``get`` on ``<prefix>/grid``), or 
 from the next grid published there. It is written either as a PNG in the viewer's palette
 (white free, black occupied, grey unknown, light grey probably free), or as the ROS
 ``map_saver`` pair: a trinary PGM (254 free, 0 occupied, 205 unknown) and its YAML, which
-``map_server`` / nav2's ``map_server`` load as they are. Both pictures put +x to the right and
-+y up: the top row of the image is the grid's last row.
+``map_server`` / nav2's ``map_server`` load as they are. The pictures are drawn by
+:mod:`localmap.render`, as the viewer's are: +x to the right and +y up.
 """
 
 from __future__ import annotations
@@ -13,20 +13,17 @@ from __future__ import annotations
 import threading
 from pathlib import Path
 
-import numpy as np
-import numpy.typing as npt
 import zenoh
 
 from common.keys import Keys
 from common.messages import Grid, MessageError, decode_grid
-from localmap.snapshot.png import encode_pgm, encode_png
-from localmap.viewer.frames import grey_image, yaw_of
-
-PGM_FREE = 254
-PGM_OCCUPIED = 0
-PGM_UNKNOWN = 205
-OCCUPIED_PERCENT = 65  # map_saver's defaults: at least this is occupied ...
-FREE_PERCENT = 25  # ... at most this is free, anything between is unknown
+from localmap.render import (
+    OCCUPIED_PERCENT,
+    encode_pgm,
+    encode_png,
+    grey_image,
+    map_saver_image,
+)
 
 
 class NoGrid(LookupError):
@@ -64,31 +61,10 @@ def fetch_grid(session: zenoh.Session, keys: Keys, timeout: float) -> Grid:
     raise NoGrid(msg)
 
 
-def png_image(grid: Grid, scale: int = 1) -> npt.NDArray[np.uint8]:
-    """The grid in the palette, each cell a ``scale`` × ``scale`` block of pixels."""
-    img = grey_image(grid)
-    if scale > 1:
-        img = np.repeat(np.repeat(img, scale, axis=0), scale, axis=1)
-    return img
-
-
-def map_saver_image(
-    grid: Grid, occupied: int = OCCUPIED_PERCENT, free: int = FREE_PERCENT
-) -> npt.NDArray[np.uint8]:
-    """map_saver's trinary picture: a cell ≥ ``occupied`` is black, 0..``free`` is white, the
-    grid's unknown value, anything negative and anything between is 205."""
-    v = np.asarray(grid.data, np.int8).astype(np.int16).reshape(grid.height, grid.width)
-    out = np.full(v.shape, PGM_UNKNOWN, np.uint8)
-    out[(v >= 0) & (v <= free)] = PGM_FREE
-    out[v >= occupied] = PGM_OCCUPIED
-    out[v == grid.values.unknown] = PGM_UNKNOWN
-    return np.ascontiguousarray(out[::-1])
-
-
 def map_yaml(grid: Grid, image: str) -> str:
     """The YAML map_server reads next to the PGM (origin: the pose of cell (0, 0)'s corner)."""
     x, y, _ = grid.position
-    yaw = yaw_of(grid.orientation)
+    yaw = grid.yaw
     return (
         f"image: {image}\n"
         f"resolution: {grid.resolution:.6f}\n"
@@ -101,7 +77,7 @@ def map_yaml(grid: Grid, image: str) -> str:
 
 
 def write_png(grid: Grid, out: Path, scale: int = 1) -> Path:
-    out.write_bytes(encode_png(png_image(grid, scale)))
+    out.write_bytes(encode_png(grey_image(grid, scale)))
     return out
 
 

@@ -1,15 +1,11 @@
-"""What the viewer sends to the browser: the palette and the binary WebSocket frames (sans-I/O).
-
-The palette is the original article's: white free, black occupied, grey unknown, and a light
-grey for "probably free" (along beams that saw nothing). It is a 256-entry lookup table indexed
-by the cell's int8 value read as a byte, built here once and shipped inside every grid frame, so
-the page, ``localmap snapshot`` and the tests all colour a cell the same way.
+"""What the viewer sends to the browser: the binary WebSocket frames (sans-I/O).
 
 Frames are little-endian binary, never JSON number arrays:
 
-- grid frame: ``b"LMG1"``, :data:`GRID_HEAD`, the 256-byte palette, then ``width · height``
-  int8 cells, row-major exactly as in :class:`~common.messages.Grid` (index = col + row·width,
-  col along +x, row along +y).
+- grid frame: ``b"LMG1"``, :data:`GRID_HEAD`, the 256-byte palette
+  (:func:`localmap.render.palette`, so the page colours a cell as a snapshot does), then
+  ``width · height`` int8 cells, row-major exactly as in :class:`~common.messages.Grid`
+  (index = col + row·width, col along +x, row along +y).
 - scan frame: ``b"LMS1"``, :data:`SCAN_HEAD` (with the scanner pose used), then ``n`` float32 x
   followed by ``n`` float32 y: the echoes in the map frame, in metres.
 
@@ -18,7 +14,6 @@ The figures and banners travel as small JSON text frames (``{"type": "info", ...
 
 from __future__ import annotations
 
-import math
 import struct
 from dataclasses import dataclass
 
@@ -26,11 +21,7 @@ import numpy as np
 import numpy.typing as npt
 
 from common.messages import CellValues, Grid, Scan
-
-WHITE = 255  # free
-BLACK = 0  # occupied
-GREY = 128  # unknown
-LIGHT_GREY = 192  # probably free (25 on the 0..100 scale: 255 - 25 * 2.55 ≈ 191)
+from localmap.render import U8, palette
 
 GRID_MAGIC = b"LMG1"
 SCAN_MAGIC = b"LMS1"
@@ -40,42 +31,9 @@ GRID_HEAD = struct.Struct("<4sIIqqqdddd4bB3x")
 # magic, seq, stamp_ns, point count, 4 bytes padding, scanner x, y, yaw (map frame).
 SCAN_HEAD = struct.Struct("<4sqqI4xddd")
 
-U8 = npt.NDArray[np.uint8]
-
 
 class FrameError(ValueError):
     """Bytes that are not a frame this module wrote."""
-
-
-def palette(values: CellValues) -> U8:
-    """Grey level per cell value, indexed by ``value & 0xFF``.
-
-    The four named values get the article's colours. Any other value in 0..100 is shaded
-    linearly (0 white … 100 black, as RViz's "map" scheme); anything else (e.g. -1) is unknown.
-    """
-    v = np.arange(256, dtype=np.int16)
-    signed = np.where(v > 127, v - 256, v)
-    lut = np.where((signed >= 0) & (signed <= 100), np.rint(255 - signed * 2.55), GREY).astype(
-        np.uint8
-    )
-    lut[values.probably_free & 0xFF] = LIGHT_GREY
-    lut[values.occupied & 0xFF] = BLACK
-    lut[values.free & 0xFF] = WHITE
-    lut[values.unknown & 0xFF] = GREY  # last: a clash never hides that a cell is unknown
-    return lut
-
-
-def grey_image(grid: Grid) -> U8:
-    """The grid as an 8-bit grey image, one pixel per cell, top row = highest row (+y up)."""
-    cells = np.ascontiguousarray(grid.data, np.int8).view(np.uint8).reshape(grid.height, grid.width)
-    img: U8 = palette(grid.values)[cells][::-1]
-    return np.ascontiguousarray(img)
-
-
-def yaw_of(q: tuple[float, float, float, float]) -> float:
-    """Heading (rad) of a quaternion (x, y, z, w) about +z."""
-    x, y, z, w = q
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -107,7 +65,7 @@ def encode_grid_frame(grid: Grid) -> bytes:
         grid.resolution,
         grid.position[0],
         grid.position[1],
-        yaw_of(grid.orientation),
+        grid.yaw,
         v.free,
         v.occupied,
         v.unknown,

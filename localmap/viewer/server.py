@@ -37,8 +37,8 @@ from common.health import Heartbeat
 from common.keys import Keys
 from common.messages import Grid, MessageError, decode_grid, decode_scan, decode_status
 from common.ratelimit import RateLimitedLog
-from localmap.snapshot.png import encode_png
-from localmap.viewer.frames import encode_grid_frame, encode_scan_frame, grey_image
+from localmap.render import encode_png, grey_image
+from localmap.viewer.frames import encode_grid_frame, encode_scan_frame
 from localmap.viewer.hub import Hub
 from localmap.viewer.state import ViewerState
 

@@ -1,12 +1,13 @@
-"""The original article's algorithm, kept as the benchmark baseline and as the counter-example
-in the tests. Do not use it to map.
+"""The original article's algorithm: the benchmark's baseline and the tests' counter-example.
+It lives here, not in the shipped ``mapper_service`` package, because nothing should map with it.
 
 Per beam, in plain Python: walk from the scanner along the beam in fixed steps of one cell size,
 painting the cell under each sample (free, or probably free for a no-echo beam walked out to the
 no-echo range), then paint the endpoint's cell occupied. Later beams overwrite earlier ones.
 
 Its flaw: samples one cell apart can jump over a cell that the beam only clips (near a corner),
-so such cells stay unknown. Exact traversal (:mod:`mapper_service.grid`) never skips one.
+so such cells stay unknown. Exact traversal (:func:`mapper_service.grid.build_grid`) never
+skips one.
 """
 
 from __future__ import annotations
@@ -18,15 +19,14 @@ import numpy.typing as npt
 
 from mapper_service.grid import GridSpec, effective_limits
 
+Floats = npt.NDArray[np.floating]
+
 
 def baseline_grid(
-    ranges: npt.NDArray[np.floating],
-    angles: npt.NDArray[np.floating],
-    range_min: float,
-    range_max: float,
-    spec: GridSpec,
+    ranges: Floats, angles: Floats, spec: GridSpec, *, range_min: float, range_max: float
 ) -> npt.NDArray[np.int8]:
-    """The article's fixed-step walk, beam by beam (mount pose honoured; crop/footprint not)."""
+    """The article's fixed-step walk, beam by beam (mount pose honoured; crop/footprint not).
+    The scan's limits are keywords, as a reminder that this is not :func:`build_grid`'s call."""
     w, h, res = spec.width, spec.height, spec.resolution
     v = spec.values
     rmin, rmax, reach = effective_limits(range_min, range_max, spec)

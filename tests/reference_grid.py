@@ -1,4 +1,5 @@
-"""A slow, obviously correct grid builder: the test oracle for :mod:`mapper_service.grid`.
+"""A slow, obviously correct grid builder: the test oracle for :mod:`mapper_service.grid`
+(kept with the tests: nothing ships or maps with it).
 
 No traversal at all: for every beam and every cell it asks, in exact rational arithmetic, over
 which stretch [lo, hi) of the beam the cell is the one the beam is in (a point on a boundary

@@ -1,5 +1,14 @@
-"""Minimal PNG and PGM codecs with the standard library (zlib, struct): 8-bit grey and RGB(A)
-only, which is all a grid snapshot or a browser screenshot needs."""
+"""A grid as a picture, one way for the viewer and ``localmap snapshot`` alike: the article's
+palette, the grey image (+x right, +y up), map_saver's trinary image, and the PNG and PGM bytes.
+
+The palette is the original article's: white free, black occupied, grey unknown, and a light
+grey for "probably free" (along beams that saw nothing). It is a 256-entry lookup table indexed
+by the cell's int8 value read as a byte; the viewer ships it inside every grid frame, so the
+page, the snapshot and the tests colour a cell the same way.
+
+The PNG and PGM codecs use the standard library only (zlib, struct): 8-bit grey and RGB(A),
+which is all a grid snapshot or a browser screenshot needs.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +17,69 @@ import zlib
 
 import numpy as np
 import numpy.typing as npt
+
+from common.messages import CellValues, Grid
+
+U8 = npt.NDArray[np.uint8]
+
+WHITE = 255  # free
+BLACK = 0  # occupied
+GREY = 128  # unknown
+LIGHT_GREY = 192  # probably free (25 on the 0..100 scale: 255 - 25 * 2.55 ≈ 191)
+
+# map_saver's trinary picture and its thresholds (percent occupancy).
+PGM_FREE = 254
+PGM_OCCUPIED = 0
+PGM_UNKNOWN = 205
+OCCUPIED_PERCENT = 65  # map_saver's defaults: at least this is occupied ...
+FREE_PERCENT = 25  # ... at most this is free, anything between is unknown
+
+
+def palette(values: CellValues) -> U8:
+    """Grey level per cell value, indexed by ``value & 0xFF``.
+
+    The four named values get the article's colours. Any other value in 0..100 is shaded
+    linearly (0 white … 100 black, as RViz's "map" scheme); anything else (e.g. -1) is unknown.
+    """
+    v = np.arange(256, dtype=np.int16)
+    signed = np.where(v > 127, v - 256, v)
+    lut = np.where((signed >= 0) & (signed <= 100), np.rint(255 - signed * 2.55), GREY).astype(
+        np.uint8
+    )
+    lut[values.probably_free & 0xFF] = LIGHT_GREY
+    lut[values.occupied & 0xFF] = BLACK
+    lut[values.free & 0xFF] = WHITE
+    lut[values.unknown & 0xFF] = GREY  # last: a clash never hides that a cell is unknown
+    return lut
+
+
+def _rows_up(grid: Grid) -> npt.NDArray[np.int8]:
+    """The cells as (height, width), top row = the grid's last row, so +y is up."""
+    cells = np.ascontiguousarray(grid.data, np.int8).reshape(grid.height, grid.width)
+    return cells[::-1]
+
+
+def grey_image(grid: Grid, scale: int = 1) -> U8:
+    """The grid in the palette, each cell a ``scale`` × ``scale`` block of pixels."""
+    img: U8 = palette(grid.values)[_rows_up(grid).view(np.uint8)]
+    if scale > 1:
+        img = np.repeat(np.repeat(img, scale, axis=0), scale, axis=1)
+    return np.ascontiguousarray(img)
+
+
+def map_saver_image(grid: Grid, occupied: int = OCCUPIED_PERCENT, free: int = FREE_PERCENT) -> U8:
+    """map_saver's trinary picture: a cell ≥ ``occupied`` is black, 0..``free`` is white, the
+    grid's unknown value, anything negative and anything between is 205."""
+    v = _rows_up(grid).astype(np.int16)
+    out = np.full(v.shape, PGM_UNKNOWN, np.uint8)
+    out[(v >= 0) & (v <= free)] = PGM_FREE
+    out[v >= occupied] = PGM_OCCUPIED
+    out[v == grid.values.unknown] = PGM_UNKNOWN
+    return np.ascontiguousarray(out)
+
+
+# ---------------------------------------------------------------------------------------------
+# PNG and PGM bytes
 
 SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _CHANNELS = {0: 1, 2: 3, 4: 2, 6: 4}  # colour type -> samples per pixel
