@@ -5,12 +5,8 @@ service → Zenoh → a subscriber here. Used by the end-to-end benchmark and th
 from __future__ import annotations
 
 import contextlib
-import json
 import os
-import socket
 import statistics
-import subprocess
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -21,18 +17,15 @@ import zenoh
 
 from common.keys import Keys
 from common.messages import MessageError, decode_grid, decode_scan, decode_status
+from common.router import free_port
+from common.zenoh_setup import ZenohOptions, open_session
+from localmap.demo.supervise import Child
 from scanner_service.emulator import DeviceConfig, Emulator, Faults
 from scanner_service.errors import ProtocolError
 from scanner_service.scip import ReplyParser, ScanReply
 
 ROOT = Path(__file__).resolve().parents[1]
 TICK = os.sysconf("SC_CLK_TCK")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def cpu_seconds(pid: int) -> float:
@@ -66,43 +59,8 @@ class Counts:
     status: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
-class _Proc:
-    def __init__(self, name: str, args: list[str]) -> None:
-        self.name = name
-        self.lines: list[str] = []
-        self.ready = threading.Event()
-        self.proc = subprocess.Popen(
-            [sys.executable, *args],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            cwd=ROOT,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
-            start_new_session=True,
-        )
-        threading.Thread(target=self._pump, daemon=True).start()
-
-    def _pump(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip())
-            if "ready" in line:
-                self.ready.set()
-
-    def wait_ready(self, timeout: float = 30.0) -> None:
-        if not self.ready.wait(timeout):
-            tail = "\n".join(self.lines[-20:])
-            raise RuntimeError(f"{self.name} not ready:\n{tail}")
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(self.proc.pid, 2)
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, 9)
-                self.proc.wait(5)
+def _child(name: str, args: list[str]) -> Child:
+    return Child(name, args, cwd=ROOT).start()
 
 
 class Pipeline:
@@ -138,7 +96,7 @@ class Pipeline:
             faults=self.faults,
             tap=self._tap,
         )
-        self.procs: list[_Proc] = []
+        self.procs: list[Child] = []
         self.session: zenoh.Session | None = None
         self.keys = Keys()
 
@@ -217,38 +175,30 @@ class Pipeline:
         if self.use_router:
             rport = free_port()
             ep = f"tcp/127.0.0.1:{rport}"
-            router = _Proc(
+            router = _child(
                 "router", ["-m", "localmap", "router", "-l", ep, "--no-multicast-scouting"]
             )
             self.procs.append(router)
-            router.wait_ready()
+            router.wait_for("ready")
             scanner_z = ["-m", "client", "-e", ep, *flags]
             mapper_z = ["-m", "client", "-e", ep, *flags]
-            mine = {"mode": "client", "connect/endpoints": [ep]}
+            mine = ZenohOptions(mode="client", connect=(ep,))
         else:
             sp, mp = free_port(), free_port()
             s_ep, m_ep = f"tcp/127.0.0.1:{sp}", f"tcp/127.0.0.1:{mp}"
             scanner_z = ["-m", "peer", "-l", s_ep, *flags]
             mapper_z = ["-m", "peer", "-l", m_ep, "-e", s_ep, *flags]
-            mine = {
-                "mode": "peer",
-                "connect/endpoints": [s_ep, m_ep],
-                "listen/endpoints": ["tcp/127.0.0.1:0"],
-            }
-        conf = zenoh.Config()
-        for k, v in mine.items():
-            conf.insert_json5(k, json.dumps(v))
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        self.session = zenoh.open(conf)
+            mine = ZenohOptions(mode="peer", connect=(s_ep, m_ep))
+        self.session = open_session(mine)
         self.session.declare_subscriber(self.keys.scan, self._on_scan)
         self.session.declare_subscriber(self.keys.grid, self._on_grid)
         self.session.declare_subscriber(self.keys.status_all, self._on_status)
-        mapper = _Proc(
+        mapper = _child(
             "mapper",
             ["-m", "mapper_service", *mapper_z, "--log-level", "warning", "--stale-timeout", "2"],
         )
         self.procs.append(mapper)
-        scanner = _Proc(
+        scanner = _child(
             "scanner",
             [
                 "-m",
@@ -263,7 +213,7 @@ class Pipeline:
             ],
         )
         self.procs.append(scanner)
-        scanner.wait_ready()
+        scanner.wait_for("ready")
         self.wait(lambda c: c.grids >= 3, timeout=30)
         return self
 
@@ -313,7 +263,7 @@ class Pipeline:
                     f"pipeline condition not met in {timeout} s: {self.counts.status}"
                 )
 
-    def proc(self, name: str) -> _Proc:
+    def proc(self, name: str) -> Child:
         return next(p for p in self.procs if p.name == name)
 
     def reset_samples(self) -> None:
@@ -329,12 +279,12 @@ class Pipeline:
         shares: dict[str, list[float]] = {n: [] for n in names}
         rss: dict[str, list[float]] = {n: [] for n in names}
         for _ in range(windows):
-            c0 = {n: cpu_seconds(self.proc(n).proc.pid) for n in names}
+            c0 = {n: cpu_seconds(self.proc(n).pid) for n in names}
             t0 = time.monotonic()
             time.sleep(seconds / windows)
             dt = time.monotonic() - t0
             for n in names:
-                pid = self.proc(n).proc.pid
+                pid = self.proc(n).pid
                 shares[n].append(100 * (cpu_seconds(pid) - c0[n]) / dt)
                 rss[n].append(rss_mb(pid))
         for n in names:

@@ -75,7 +75,7 @@ def run_soak(
             now = time.monotonic()
             if now >= next_sample:
                 for n in names:
-                    report.rss[n].append((now - start, rss_mb(p.proc(n).proc.pid)))
+                    report.rss[n].append((now - start, rss_mb(p.proc(n).pid)))
                 next_sample = now + 0.5
             if unplug_every is not None and now - last_unplug >= unplug_every:
                 p.replug()

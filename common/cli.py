@@ -16,8 +16,10 @@ rest the same way for every service and tool:
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 import threading
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -28,6 +30,7 @@ from common.keys import DEFAULT_PREFIX, Keys
 from common.lifecycle import setup_logging, stop_on_signals
 from common.settings import Option, SettingsError, add_options, resolve
 from common.zenoh_setup import (
+    RouterUnreachable,
     ZenohConfigError,
     ZenohOptions,
     add_zenoh_arguments,
@@ -38,6 +41,9 @@ from common.zenoh_setup import (
 LOG_LEVELS = ("debug", "info", "warning", "error")
 USAGE = 2  # bad flags, environment, settings file or Zenoh configuration
 FAILURE = 1  # the command could not do its job
+ROUTER_RETRY_S = 0.5  # between tries to reach the router (zenoh's own retry starts at 0.25 s)
+HOW_TO_ROUTER = "start one with 'localmap router', or run 'localmap demo'"
+log = logging.getLogger("localmap")
 
 
 def _prefix(text: str) -> str:
@@ -57,6 +63,10 @@ PREFIX = Option("prefix", _prefix, DEFAULT_PREFIX, "key prefix")
 LOG_LEVEL = Option("log_level", _log_level, "info", ", ".join(LOG_LEVELS))
 
 
+class Stopped(Exception):
+    """SIGINT/SIGTERM came before the command had started its work: a clean exit."""
+
+
 class Failed(RuntimeError):
     """The command could not do its job; the message is the one line the user sees."""
 
@@ -74,6 +84,7 @@ class Command:
     section: str
     options: Sequence[Option] = ()
     zenoh: bool = True
+    zenoh_default: str | None = None  # what -m's help calls the default, if not the rendezvous
     arguments: Callable[[argparse.ArgumentParser], None] | None = None
     epilog: str | None = None
 
@@ -82,13 +93,14 @@ class Command:
             prog=self.prog,
             description=self.description,
             epilog=self.epilog,
-            formatter_class=argparse.RawDescriptionHelpFormatter,
         )
         if self.arguments is not None:
             self.arguments(p)
         if self.options:
             add_options(p, self.options)
-        if self.zenoh:
+        if self.zenoh and self.zenoh_default:
+            add_zenoh_arguments(p, self.zenoh_default)
+        elif self.zenoh:
             add_zenoh_arguments(p)
         return p
 
@@ -124,12 +136,39 @@ class Invocation:
 
     @property
     def session(self) -> zenoh.Session:
-        if self._session is None:
+        """The session, opened on first use; a service waits for its router as long as it
+        takes (one line says so), until the run is stopped."""
+        return self.open_session(wait=None)
+
+    def open_session(self, wait: float | None) -> zenoh.Session:
+        """Open the session, waiting at most ``wait`` s (None: until stopped) for a router."""
+        if self._session is not None:
+            return self._session
+        deadline = None if wait is None else time.monotonic() + wait
+        said = False
+        while True:
             try:
                 self._session = open_session(self._zenoh)
+                if said:
+                    log.info("connected to the Zenoh router")
+                return self._session
             except ZenohConfigError as e:
                 raise Failed(str(e)) from None
-        return self._session
+            except RouterUnreachable as e:
+                where = ", ".join(e.endpoints)
+                if deadline is not None and time.monotonic() >= deadline:
+                    msg = f"no Zenoh router at {where} ({HOW_TO_ROUTER})"
+                    raise Failed(msg) from None
+                if not said:
+                    said = True
+                    log.warning("waiting for a Zenoh router at %s (%s)", where, HOW_TO_ROUTER)
+            left = (
+                ROUTER_RETRY_S
+                if deadline is None
+                else min(ROUTER_RETRY_S, deadline - time.monotonic())
+            )
+            if self.stop.wait(max(0.0, left)):
+                raise Stopped
 
     def close(self) -> None:
         if self._session is not None:
@@ -163,6 +202,8 @@ def run(command: Command, argv: Sequence[str] | None, body: Body) -> int:
     inv = Invocation(command, ns, settings, stop_on_signals())
     try:
         rc = body(inv)
+    except Stopped:
+        return 0
     except Failed as e:
         return fail(command.prog, FAILURE, str(e))
     except (SettingsError, ZenohConfigError) as e:

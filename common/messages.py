@@ -17,7 +17,10 @@ import numpy.typing as npt
 
 MSGPACK = "application/msgpack"
 MAX_BEAMS = 65_536
+# The most cells a Grid v1 may hold (4000 x 4000: 160 m at 4 cm, or 16 MB a grid): what no
+# local map needs, and what every consumer can afford to decode.
 MAX_CELLS = 16_000_000
+_INT64 = (-(2**63), 2**63 - 1)  # seq, stamp_ns and scan_seq: what every consumer's int holds
 
 
 class MessageError(ValueError):
@@ -327,34 +330,46 @@ def decode_scan(payload: bytes | bytearray | memoryview) -> Scan:
 
 
 def decode_grid(payload: bytes | bytearray | memoryview) -> Grid:
+    """A Grid v1, refused (a :class:`MessageError` per kind) if it says what no producer could
+    mean: see docs/wire-format.md, Grid v1, for the rules."""
     f = _unpack(payload, Grid.SCHEMA, Grid.VERSION)
     width, height = f.get_int("width"), f.get_int("height")
-    if width <= 0 or height <= 0 or width * height > MAX_CELLS:
+    if width <= 0 or height <= 0:
         raise MessageError("field_value", f"grid size {width} x {height}")
+    if width * height > MAX_CELLS:
+        raise MessageError("too_many_cells", f"{width} x {height} cells (limit {MAX_CELLS})")
+    resolution = f.get_float("resolution")
+    if not 0 < resolution < math.inf:
+        raise MessageError("bad_resolution", f"resolution {resolution!r} is not a positive size")
     data = _array(f.get_bin("data"), "i1", "data")
     if data.size != width * height:
         raise MessageError("array_size", f"{data.size} cells for {width} x {height}")
     origin = f.get_map("origin")
-    vals = f.get_map("values")
     pos = origin.get_list("position", 3)
+    if not all(math.isfinite(x) for x in pos):
+        raise MessageError("non_finite_origin", f"origin position {pos}")
     ori = origin.get_list("orientation", 4)
+    if not all(math.isfinite(x) for x in ori):
+        raise MessageError("non_finite_orientation", f"origin orientation {ori}")
+    vals = f.get_map("values")
+    values = [vals.get_int(k) for k in ("free", "occupied", "unknown", "probably_free")]
+    if not all(-128 <= v <= 127 for v in values):
+        raise MessageError("bad_values", f"cell values {values} are not all int8")
+    ints = [f.get_int(k) for k in ("seq", "stamp_ns", "scan_seq")]
+    if not all(_INT64[0] <= v <= _INT64[1] for v in ints):
+        raise MessageError("int_range", f"seq, stamp_ns, scan_seq {ints} beyond int64")
     return Grid(
-        seq=f.get_int("seq"),
-        stamp_ns=f.get_int("stamp_ns"),
+        seq=ints[0],
+        stamp_ns=ints[1],
         frame_id=f.get_str("frame_id"),
-        resolution=f.get_float("resolution"),
+        resolution=resolution,
         width=width,
         height=height,
         position=(pos[0], pos[1], pos[2]),
         orientation=(ori[0], ori[1], ori[2], ori[3]),
         data=data,
-        values=CellValues(
-            free=vals.get_int("free"),
-            occupied=vals.get_int("occupied"),
-            unknown=vals.get_int("unknown"),
-            probably_free=vals.get_int("probably_free"),
-        ),
-        scan_seq=f.get_int("scan_seq"),
+        values=CellValues(*values),
+        scan_seq=ints[2],
         stale=bool(f.get("stale", (bool,))),
     )
 

@@ -57,7 +57,15 @@ class LoopbackRouter:
     def __init__(self, port: int | None = None) -> None:
         self.port = port or free_port()
         self.endpoint = f"tcp/{LOOPBACK}:{self.port}"
-        self.session: zenoh.Session | None = None
+        self._session: zenoh.Session | None = None
+
+    @property
+    def session(self) -> zenoh.Session:
+        """The router's own session (for in-process subscribers); it must be open."""
+        if self._session is None:
+            msg = "the router is not open"
+            raise RuntimeError(msg)
+        return self._session
 
     @property
     def client_options(self) -> ZenohOptions:
@@ -72,7 +80,7 @@ class LoopbackRouter:
         opts = ZenohOptions(listen=(self.endpoint,), multicast_scouting=False)
         conf = router_config(opts)
         conf.insert_json5("scouting/gossip/enabled", "false")
-        self.session = zenoh.open(conf)
+        self._session = zenoh.open(conf)
         return self
 
     def client(self) -> zenoh.Session:
@@ -80,9 +88,9 @@ class LoopbackRouter:
         return open_session(self.client_options)
 
     def close(self) -> None:
-        if self.session is not None:
-            self.session.close()
-            self.session = None
+        if self._session is not None:
+            self._session.close()
+            self._session = None
 
     def __enter__(self) -> LoopbackRouter:
         return self.open()

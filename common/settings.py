@@ -116,7 +116,8 @@ class Option:
 def add_options(parser: argparse.ArgumentParser, options: Sequence[Option]) -> None:
     for o in options:
         flags = o.flags or ("--" + o.name.replace("_", "-"),)
-        text = f"{o.help} (env {o.env}; default: {o.default})"
+        shown = "none" if o.default in ("", None) else ("off" if o.flag else o.default)
+        text = f"{o.help} (env {o.env}; default: {shown})"
         if o.flag:
             parser.add_argument(*flags, dest=o.name, action="store_true", default=None, help=text)
         else:

@@ -272,8 +272,10 @@ def _read(cls: type, data: Any, hints: dict[str, Any]) -> dict[str, Any]:
         if f.name == "state" or f.name not in data:
             continue
         ok, value = _coerce(hints[f.name], data[f.name])
-        if ok:
-            out[f.name] = value
+        if not ok:  # missing is fine (another version); present and wrong is not
+            msg = f"{cls.__name__} field {f.name!r}: {data[f.name]!r} is not {hints[f.name]}"
+            raise StatusError(msg)
+        out[f.name] = value
     return out
 
 
@@ -301,8 +303,12 @@ def _coerce(tp: Any, v: Any) -> tuple[bool, Any]:
         _, vt = typing.get_args(tp)
         if not isinstance(v, dict):
             return False, None
-        items = {k: _coerce(vt, x) for k, x in v.items() if isinstance(k, str)}
-        return True, {k: x for k, (ok, x) in items.items() if ok}
+        if not all(isinstance(k, str) for k in v):
+            return False, None
+        items = {k: _coerce(vt, x) for k, x in v.items()}
+        if not all(ok for ok, _ in items.values()):
+            return False, None
+        return True, {k: x for k, (_, x) in items.items()}
     if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         if not isinstance(v, dict):
             return False, None

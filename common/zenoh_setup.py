@@ -12,6 +12,11 @@ from dataclasses import dataclass, field
 import zenoh
 
 MODES = ("peer", "client", "router")
+# The rendezvous every service and tool uses when given no Zenoh flags and no config file: a
+# router on this machine, on Zenoh's port, the convention rmw_zenoh follows too.
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+# Where a peer or router listens when no -l flag or file says: this machine only.
+LOOPBACK_LISTEN = "tcp/127.0.0.1:0"
 
 
 class ZenohConfigError(ValueError):
@@ -27,14 +32,39 @@ class ZenohOptions:
     multicast_scouting: bool | None = None
     cfg: Sequence[str] = field(default_factory=tuple)
 
+    def is_default(self, env: Mapping[str, str] = os.environ) -> bool:
+        """No mode, endpoint or config file given: the local rendezvous applies."""
+        return not (
+            self.mode or self.connect or self.listen or self.config or env.get("ZENOH_CONFIG")
+        )
+
+    def describe(self, env: Mapping[str, str] = os.environ) -> str:
+        """Where this session goes, for messages: ``client of tcp/127.0.0.1:7447``."""
+        if self.is_default(env):
+            return f"client of {DEFAULT_ROUTER}"
+        path = self.config or env.get("ZENOH_CONFIG")
+        parts = [self.mode or ("as in " + path if path else "peer")]
+        if self.connect:
+            parts.append("connecting to " + ", ".join(self.connect))
+        if self.listen:
+            parts.append("listening on " + ", ".join(self.listen))
+        return " ".join(parts)
+
     def check(self) -> None:
         """Raise :class:`ZenohConfigError` now if these options cannot make a config."""
         zenoh_config(self)
 
 
-def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
+def add_zenoh_arguments(
+    parser: argparse.ArgumentParser, default_mode: str = f"client of {DEFAULT_ROUTER}"
+) -> None:
     g = parser.add_argument_group("Zenoh")
-    g.add_argument("-m", "--mode", choices=MODES, help="session mode (default: peer)")
+    g.add_argument(
+        "-m",
+        "--mode",
+        choices=MODES,
+        help=f"session mode (default: {default_mode})",
+    )
     g.add_argument(
         "-e",
         "--connect",
@@ -49,17 +79,27 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="ENDPOINT",
-        help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)",
+        help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable; a peer or router "
+        "listens on 127.0.0.1 only unless told)",
     )
     g.add_argument(
         "-c", "--config", metavar="FILE", help="Zenoh JSON5 config file (default: $ZENOH_CONFIG)"
     )
-    g.add_argument(
+    scouting = g.add_mutually_exclusive_group()
+    scouting.add_argument(
+        "--multicast-scouting",
+        dest="multicast_scouting",
+        action="store_true",
+        default=None,
+        help="look for peers and routers by UDP multicast on the LAN (off unless a config "
+        "file turns it on)",
+    )
+    scouting.add_argument(
         "--no-multicast-scouting",
         dest="multicast_scouting",
         action="store_false",
         default=None,
-        help="do not look for peers and routers by UDP multicast",
+        help="do not look for peers and routers by UDP multicast (the default)",
     )
     g.add_argument(
         "--cfg",
@@ -95,8 +135,17 @@ def zenoh_config(opts: ZenohOptions, env: Mapping[str, str] = os.environ) -> zen
             '{"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}',
         )
     items: list[tuple[str, str]] = []
+    if opts.is_default(env):
+        items.append(("mode", json.dumps("client")))
+        items.append(("connect/endpoints", json.dumps([DEFAULT_ROUTER])))
     if opts.mode:
         items.append(("mode", json.dumps(opts.mode)))
+    if not path:
+        # Nothing scouts a network or listens beyond this machine unless a flag or file asks.
+        if opts.multicast_scouting is None:
+            items.append(("scouting/multicast/enabled", "false"))
+        if opts.mode in ("peer", "router") and not opts.listen:
+            items.append(("listen/endpoints", json.dumps([LOOPBACK_LISTEN])))
     for name, eps in (("connect", opts.connect), ("listen", opts.listen)):
         for ep in eps:
             if "/" not in ep:
@@ -121,11 +170,24 @@ def zenoh_config(opts: ZenohOptions, env: Mapping[str, str] = os.environ) -> zen
     return conf
 
 
+class RouterUnreachable(ConnectionError):
+    """A client session found no router at any of its endpoints (yet)."""
+
+    def __init__(self, endpoints: Sequence[str], detail: str) -> None:
+        super().__init__(f"no Zenoh router at {', '.join(endpoints) or '?'}: {detail}")
+        self.endpoints = tuple(endpoints)
+
+
 def open_session(opts: ZenohOptions) -> zenoh.Session:
+    """Open the session once; a client that reaches no router raises :class:`RouterUnreachable`
+    (the caller may wait and try again), anything else :class:`ZenohConfigError`."""
     conf = zenoh_config(opts)
     try:
         return zenoh.open(conf)
     except Exception as e:
+        if json.loads(conf.get_json("mode") or "null") == "client":
+            endpoints = json.loads(conf.get_json("connect/endpoints") or "[]")
+            raise RouterUnreachable(endpoints, _one_line(e)) from None
         msg = f"cannot open Zenoh session: {_one_line(e)}"
         raise ZenohConfigError(msg) from None
 

@@ -37,13 +37,16 @@ import zenoh.ext
 from common.health import Heartbeat
 from common.keys import Keys
 from common.messages import Grid, MessageError, Scan, decode_scan, encode_grid
+from common.pubsub import RateMeter, latched_publisher, undeclare_all
 from common.ratelimit import RateLimitedLog
 from common.ros2.cdr import CdrError, encode_occupancy_grid
 from common.ros2.conversions import occupancy_grid_from_grid
 from common.ros2.keys import CDR, Ros2Keys
 from common.ros2.messages import OCCUPANCY_GRID
+from common.status import GridShape, MapperState, MapperStatus, Mount
 from mapper_service.config import MapperSettings
 from mapper_service.grid import TraversalCache, build_grid
+from mapper_service.tf import StaticTransformPublisher
 
 log = logging.getLogger("mapper_service")
 
@@ -97,7 +100,7 @@ class MapperService:
         self._last_scan_seq = -1
         self._build_ns: collections.deque[int] = collections.deque(maxlen=_WINDOW)
         self._map_ns: collections.deque[int] = collections.deque(maxlen=_WINDOW)
-        self._out_times: collections.deque[float] = collections.deque(maxlen=50)
+        self._rate = RateMeter()
         self._latest: bytes | None = None  # the last grid, encoded, for the queryable
         self._pub: Any = None
         self._ros_pub: Any = None
@@ -108,57 +111,40 @@ class MapperService:
 
     # --- status --------------------------------------------------------------------------
 
-    def snapshot(self) -> tuple[str, dict[str, Any]]:
+    def snapshot(self) -> MapperStatus:
         with self._mail.cond:
             received, dropped = self._mail.received, self._mail.dropped
             alive = self._mail.scanner_alive
+        spec = self.spec
         with self._lock:
-            state = "stale" if self.stale else ("mapping" if self.scans_in else "waiting")
-            return state, {
-                "received": received,
-                "scans_in": self.scans_in,
-                "grids_out": self.grids_out,
-                "dropped": dropped,
-                "rejected": dict(self.rejected),
-                "rejected_total": sum(self.rejected.values()),
-                "errors": self.errors,
-                "build_ms_p50": _percentile_ms(self._build_ns, 50),
-                "build_ms_p99": _percentile_ms(self._build_ns, 99),
-                "map_ms_p50": _percentile_ms(self._map_ns, 50),
-                "map_ms_p99": _percentile_ms(self._map_ns, 99),
-                "rate_hz": round(self._rate(), 2),
-                "stale": self.stale,
-                "stale_reason": self.stale_reason,
-                "scanner_alive": alive,
-                "last_scan_seq": self._last_scan_seq,
-                "grid_seq": self._grid_seq,
-                "grid": {
-                    "width": self.spec.width,
-                    "height": self.spec.height,
-                    "resolution": self.spec.resolution,
-                },
-                "mount": {
-                    "x": self.spec.mount_x,
-                    "y": self.spec.mount_y,
-                    "yaw": self.spec.mount_yaw,
-                    "upside_down": self.spec.upside_down,
-                },
-            }
-
-    @staticmethod
-    def summary(state: str, f: dict[str, Any]) -> str:
-        p50, p99 = f["build_ms_p50"], f["build_ms_p99"]
-        build = "-" if p50 is None else f"{p50:.2f}/{p99:.2f} ms"
-        return (
-            f"{state} | {f['rate_hz']:.1f} Hz | scans {f['scans_in']} | grids {f['grids_out']} "
-            f"| dropped {f['dropped']} | rejected {f['rejected_total']} | build p50/p99 {build}"
-        )
-
-    def _rate(self) -> float:
-        t = self._out_times
-        if len(t) < 2 or time.monotonic() - t[-1] > 2.0:
-            return 0.0
-        return (len(t) - 1) / (t[-1] - t[0])
+            if self.stale:
+                state = MapperState.STALE
+            else:
+                state = MapperState.MAPPING if self.scans_in else MapperState.WAITING
+            return MapperStatus(
+                state=state,
+                received=received,
+                scans_in=self.scans_in,
+                grids_out=self.grids_out,
+                dropped=dropped,
+                rejected=dict(self.rejected),
+                rejected_total=sum(self.rejected.values()),
+                errors=self.errors,
+                build_ms_p50=_percentile_ms(self._build_ns, 50),
+                build_ms_p99=_percentile_ms(self._build_ns, 99),
+                map_ms_p50=_percentile_ms(self._map_ns, 50),
+                map_ms_p99=_percentile_ms(self._map_ns, 99),
+                rate_hz=round(self._rate.rate(), 2),
+                stale=self.stale,
+                stale_reason=self.stale_reason,
+                scanner_alive=alive,
+                last_scan_seq=self._last_scan_seq,
+                grid_seq=self._grid_seq,
+                grid=GridShape(width=spec.width, height=spec.height, resolution=spec.resolution),
+                mount=Mount(
+                    x=spec.mount_x, y=spec.mount_y, yaw=spec.mount_yaw, upside_down=spec.upside_down
+                ),
+            )
 
     # --- Zenoh callbacks (Zenoh's threads) -------------------------------------------------
 
@@ -201,35 +187,19 @@ class MapperService:
         )
         queryable = s.declare_queryable(self.keys.grid, self._on_query, complete=True)
         if self.ros2_key is not None:
-            # The cache of 1 plus publisher detection is what the bridge's AdvancedSubscriber
-            # (made for a transient-local ROS reader such as RViz's Map display) asks for.
-            # Sequence numbers (miss detection, no heartbeat) order the cached samples; the
-            # alternative, timestamps, would need 'timestamping' on in the session config.
-            self._ros_pub = zenoh.ext.declare_advanced_publisher(
-                s,
-                self.ros2_key,
-                encoding=zenoh.Encoding(CDR).with_schema(OCCUPANCY_GRID),
-                express=True,
-                cache=zenoh.ext.CacheConfig(1),
-                sample_miss_detection=zenoh.ext.MissDetectionConfig(
-                    heartbeat=None, sporadic_heartbeat=None
-                ),
-                publisher_detection=True,
+            self._ros_pub = latched_publisher(
+                s, self.ros2_key, zenoh.Encoding(CDR).with_schema(OCCUPANCY_GRID)
             )
         token_sub = s.liveliness().declare_subscriber(
             self.keys.alive("scanner"), self._on_scanner_token, history=True
         )
         sub = s.declare_subscriber(self.keys.scan, self._on_scan)
         heartbeat = Heartbeat(
-            s,
-            self.keys,
-            "mapper",
-            self.snapshot,
-            self.summary,
-            logger=log,
-            log_every=self.settings.status_every,
+            s, self.keys, self.snapshot, logger=log, log_every=self.settings.status_every
         )
         heartbeat.open()
+        tf = StaticTransformPublisher(s, self.settings)
+        tf.open()
         spec = self.spec
         log.info(
             "mapper ready: %s -> %s%s, %d x %d cells at %g m, stale after %g s",
@@ -244,16 +214,10 @@ class MapperService:
         try:
             self._loop(stop)
         finally:
-            declared: tuple[Any, ...] = (sub, token_sub, queryable)
-            for obj in declared:
-                try:
-                    obj.undeclare()
-                except Exception:
-                    log.debug("undeclare failed", exc_info=True)
+            undeclare_all(sub, token_sub, queryable)
             heartbeat.close()
-            self._pub.undeclare()
-            if self._ros_pub is not None:
-                self._ros_pub.undeclare()
+            tf.close()
+            undeclare_all(self._pub, self._ros_pub)
 
     def _loop(self, stop: threading.Event) -> None:
         mail = self._mail
@@ -348,7 +312,7 @@ class MapperService:
                 self._rl.log("cdr", logging.WARNING, "no OccupancyGrid of grid %d: %s", grid.seq, e)
         with self._lock:
             self.grids_out += 1
-            self._out_times.append(time.monotonic())
+            self._rate.tick()
 
     def _go_stale(self, reason: str) -> None:
         """Publish one all-unknown stale grid (once per stale spell; a later reason is noted)."""

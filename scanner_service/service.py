@@ -17,19 +17,23 @@ import zenoh
 from common.health import Heartbeat
 from common.keys import Keys
 from common.messages import DeviceInfo, Scan, encode_scan
+from common.pubsub import RateMeter, undeclare_all
 from common.ratelimit import RateLimitedLog
 from common.ros2.cdr import CdrError, encode_laser_scan
 from common.ros2.conversions import laser_scan_from_scan
 from common.ros2.keys import CDR, Ros2Keys
 from common.ros2.messages import LASER_SCAN
+from common.status import ScannerState, ScannerStatus
 from scanner_service.driver import TimedScan, UrgDriver
-from scanner_service.errors import ScipError
+from scanner_service.errors import DeviceFault, ScannerAbsent, ScipError
 from scanner_service.scan import ALL_CODES, build_scan
 
 log = logging.getLogger("scanner_service")
 
 BACKOFF_START = 0.2
 BACKOFF_MAX = 2.0
+NODE_POLL_S = 0.05  # how often an absent device node is looked for during the back-off
+_RETRY = f" (retrying every {BACKOFF_START:.1f}-{BACKOFF_MAX:.1f} s)"
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,12 +69,13 @@ class ScannerService:
         self.published = 0
         self.reconnects = 0  # times the stream came back after the device was lost
         self.disconnects = 0
+        self.device_faults = 0  # sessions abandoned because the device's answers were impossible
         self._connected_once = False
         self.last_error = ""
         self._seq = -1
         self._last_device_ms: int | None = None
         self._deltas: collections.deque[int] = collections.deque(maxlen=32)
-        self._times: collections.deque[float] = collections.deque(maxlen=50)
+        self._rate = RateMeter()
         self._device = DeviceInfo()
         self._pub: Any = None
         self._ros_pub: Any = None
@@ -78,44 +83,29 @@ class ScannerService:
 
     # --- status --------------------------------------------------------------------------
 
-    def snapshot(self) -> tuple[str, dict[str, Any]]:
+    def snapshot(self) -> ScannerStatus:
         with self._lock:
             d = self._driver.stats
-            return self.state, {
-                "port": self.settings.port,
-                "rate_hz": round(self._rate(), 2),
-                "scans": self.published,
-                "dropped": d.checksum_errors + d.framing_errors,
-                "checksum_errors": d.checksum_errors,
-                "framing_errors": d.framing_errors,
-                "timeouts": d.timeouts,
-                "stream_errors": d.stream_errors,
-                "stream_restarts": d.stream_restarts,
-                "stale_replies": d.stale_replies,
-                "reconnects": self.reconnects,
-                "disconnects": self.disconnects,
-                "last_error": self.last_error or d.last_error,
-                "device": {
-                    "model": self._device.model,
-                    "serial": self._device.serial,
-                    "firmware": self._device.firmware,
-                    "protocol": self._device.protocol,
-                },
-                "latency_s": round(self._driver.clock.latency_s, 4),
-            }
-
-    @staticmethod
-    def summary(state: str, f: dict[str, Any]) -> str:
-        return (
-            f"{state} | {f['rate_hz']:.1f} Hz | scans {f['scans']} | dropped {f['dropped']} "
-            f"| checksum {f['checksum_errors']} | timeouts {f['timeouts']} "
-            f"| reconnects {f['reconnects']}"
-        )
-
-    def _rate(self) -> float:
-        if len(self._times) < 2 or time.monotonic() - self._times[-1] > 2.0:
-            return 0.0
-        return (len(self._times) - 1) / (self._times[-1] - self._times[0])
+            return ScannerStatus(
+                state=ScannerState(self.state),
+                port=self.settings.port,
+                rate_hz=round(self._rate.rate(), 2),
+                scans=self.published,
+                dropped=d.checksum_errors + d.framing_errors + d.data_errors,
+                checksum_errors=d.checksum_errors,
+                framing_errors=d.framing_errors,
+                data_errors=d.data_errors,
+                device_faults=self.device_faults,
+                timeouts=d.timeouts,
+                stream_errors=d.stream_errors,
+                stream_restarts=d.stream_restarts,
+                stale_replies=d.stale_replies,
+                reconnects=self.reconnects,
+                disconnects=self.disconnects,
+                last_error=self.last_error or d.last_error,
+                device=self._device,
+                latency_s=round(self._driver.clock.latency_s, 4),
+            )
 
     # --- main loop -----------------------------------------------------------------------
 
@@ -132,9 +122,7 @@ class ScannerService:
         heartbeat = Heartbeat(
             self._session,
             self.keys,
-            "scanner",
             self.snapshot,
-            self.summary,
             logger=log,
             log_every=self.settings.status_every,
         )
@@ -146,9 +134,7 @@ class ScannerService:
         finally:
             self._driver.close()
             heartbeat.close()
-            self._pub.undeclare()
-            if self._ros_pub is not None:
-                self._ros_pub.undeclare()
+            undeclare_all(self._pub, self._ros_pub)
 
     def _loop(self, stop: threading.Event) -> None:
         backoff = BACKOFF_START
@@ -160,24 +146,27 @@ class ScannerService:
                 backoff = BACKOFF_START
                 while not stop.is_set():
                     self._publish(self._driver.read_scan())
-            except (ScipError, OSError) as e:
-                self._driver.close()
+            except DeviceFault as e:
+                # The device answers, but describes no scanner that could exist (e.g. PP with
+                # AMAX beyond the 4-digit step field): one line, then retry like a lost device.
+                self._lost(e, "reconnecting")
                 with self._lock:
-                    self.last_error = str(e)
-                    if self.state == "streaming":
-                        self.disconnects += 1
-                waiting = "cannot open" in str(e)
-                self._set_state("waiting" if waiting else "reconnecting")
-                self._rl.log(
-                    "device",
-                    logging.WARNING,
-                    "waiting for the scanner: %s (retrying every %.1f-%.1f s)",
-                    e,
-                    BACKOFF_START,
-                    BACKOFF_MAX,
-                )
-                self._wait(stop, backoff)
-                backoff = min(BACKOFF_MAX, backoff * 2)
+                    self.device_faults += 1
+                self._rl.log("fault", logging.WARNING, "scanner device fault: %s%s", e, _RETRY)
+            except (ScipError, OSError) as e:
+                self._lost(e, "waiting" if isinstance(e, ScannerAbsent) else "reconnecting")
+                self._rl.log("device", logging.WARNING, "waiting for the scanner: %s%s", e, _RETRY)
+            self._wait(stop, backoff)
+            backoff = min(BACKOFF_MAX, backoff * 2)
+
+    def _lost(self, e: BaseException, state: str) -> None:
+        """Close the port after ``e`` and note why; a stream that was up counts as lost."""
+        self._driver.close()
+        with self._lock:
+            self.last_error = str(e)
+            if self.state == "streaming":
+                self.disconnects += 1
+            self.state = state
 
     def _wait(self, stop: threading.Event, backoff: float) -> None:
         """Wait out the backoff, but try at once when an absent device node reappears."""
@@ -188,7 +177,7 @@ class ScannerService:
         was_there = os.path.exists(port)
         deadline = time.monotonic() + backoff
         while not stop.is_set() and (left := deadline - time.monotonic()) > 0:
-            if stop.wait(min(0.05, left)):
+            if stop.wait(min(NODE_POLL_S, left)):
                 return
             if not was_there and os.path.exists(port):
                 return
@@ -212,6 +201,7 @@ class ScannerService:
             self._connected_once = True
         self._set_state("streaming")
         self._rl.reset("device")
+        self._rl.reset("fault")
         log.info(
             "streaming from %s: %s, serial %s, firmware %s",
             self.settings.port,
@@ -259,4 +249,4 @@ class ScannerService:
                 self._rl.log("cdr", logging.WARNING, "no LaserScan for scan %d: %s", scan.seq, e)
         with self._lock:
             self.published += 1
-            self._times.append(time.monotonic())
+            self._rate.tick()

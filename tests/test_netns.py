@@ -10,17 +10,10 @@ elsewhere.
 
 from __future__ import annotations
 
-import contextlib
 import itertools
 import os
-import queue
-import re
 import shutil
-import signal
 import subprocess
-import sys
-import threading
-import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,7 +21,7 @@ from pathlib import Path
 import pytest
 
 from scanner_service.emulator import DeviceConfig, Emulator
-from tests.conftest import ROOT
+from tests.conftest import ROOT, Service
 from tests.test_resilience import ROUTER_SCRIPT
 
 CONFIG = ROOT / "config"
@@ -113,62 +106,12 @@ def boards() -> Iterator[Boards]:
         assert not any(ns in left for ns in made), f"namespaces left behind: {left}"
 
 
-class NsProc:
-    """A Python process inside a network namespace, its output collected on a thread."""
+class NsProc(Service):
+    """A Python process inside a network namespace."""
 
     def __init__(self, ns: str, args: Sequence[str]) -> None:
-        self.ns, self.args = ns, list(args)
-        self.lines: list[str] = []
-        self._q: queue.Queue[str | None] = queue.Queue()
-        self.proc = subprocess.Popen(
-            ["ip", "netns", "exec", ns, sys.executable, *self.args],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            cwd=ROOT,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
-            start_new_session=True,
-        )
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip("\n"))
-            self._q.put(line.rstrip("\n"))
-        self._q.put(None)
-
-    def wait_for(self, pattern: str, timeout: float = 20.0) -> re.Match[str]:
-        """Block until an output line matches ``pattern`` (searched), or fail with the output."""
-        rx = re.compile(pattern)
-        for line in list(self.lines):
-            if m := rx.search(line):
-                return m
-        deadline = time.monotonic() + timeout
-        while (left := deadline - time.monotonic()) > 0:
-            try:
-                got = self._q.get(timeout=left)
-            except queue.Empty:
-                break
-            if got is None:
-                self._q.put(None)  # the process is gone: so are later waits
-                break
-            if m := rx.search(got):
-                return m
-        out = "\n".join(self.lines[-30:])
-        pytest.fail(f"[{self.ns}] no line matching {pattern!r} from {self.args[:3]}:\n{out}")
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(self.proc.pid, signal.SIGINT)
-            try:
-                self.proc.wait(5)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait(5)
-        self._reader.join(timeout=5)
+        self.ns = ns
+        super().__init__(args, prefix=["ip", "netns", "exec", ns], name=f"[{ns}] {args[1]}")
 
 
 @pytest.fixture

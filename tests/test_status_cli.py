@@ -10,7 +10,8 @@ import pytest
 import zenoh
 
 from common.keys import Keys
-from common.messages import Status, encode_status
+from common.messages import Status, decode_status, encode_status
+from common.status import MapperState, MapperStatus, StatusError, parse_status, receive_status
 from localmap.status import Service, key_figures, problem, render
 from tests.conftest import Router
 from tests.conftest import Service as Proc
@@ -34,6 +35,7 @@ MAPPER = {
     "grids_out": 1200,
     "dropped": 0,
     "rejected": {"not_msgpack": 2},
+    "rejected_total": 2,
     "build_ms_p50": 0.8,
     "build_ms_p99": 2.25,
     "stale": False,
@@ -44,26 +46,64 @@ def _st(role: str, state: str, fields: dict[str, object]) -> Status:
     return Status(role=role, stamp_ns=0, state=state, fields=dict(fields))
 
 
-def test_key_figures_read_defensively() -> None:
-    figs = dict(key_figures(_st("scanner", "streaming", SCANNER)))
+def _svc(role: str, alive: bool | None, status: Status | None, received: float | None) -> Service:
+    return Service(role, alive, status, received, parse_status(status) if status else None)
+
+
+def test_key_figures_come_from_the_role_definition() -> None:
+    figs = dict(key_figures(_svc("scanner", True, _st("scanner", "streaming", SCANNER), 0)))
     assert figs["rate"] == "10.0 Hz" and figs["checksum"] == "1" and figs["reconnects"] == "3"
-    figs = dict(key_figures(_st("mapper", "mapping", MAPPER)))
-    assert figs["rejected"] == "2"  # summed from the per-kind map when no total is given
+    figs = dict(key_figures(_svc("mapper", True, _st("mapper", "mapping", MAPPER), 0)))
+    assert figs["rejected"] == "2"
     assert figs["build p50/p99"] == "0.80/2.25 ms"
-    assert dict(key_figures(_st("mapper", "mapping", {"scans_in": "x"})))["scans"] == "-"
     assert key_figures(None) == []
-    assert dict(key_figures(_st("recorder", "ok", {"files": 2, "name": "x"}))) == {"files": "2"}
+    unknown = _svc("recorder", True, _st("recorder", "ok", {"files": 2, "name": "x"}), 0)
+    assert dict(key_figures(unknown)) == {"files": "2"}
+
+
+@pytest.mark.parametrize(
+    ("role", "state", "fields"),
+    [
+        ("mapper", "mapping", {"scans_in": "x"}),  # a count that is not a number
+        ("mapper", "mapping", {"build_ms_p50": float("inf")}),
+        ("mapper", "mapping", {"rejected_total": float("nan")}),
+        ("mapper", "mapping", {"rejected": {1: 2}}),  # a non-string key
+        ("scanner", "exploded", {}),  # a state the role does not have
+        ("viewer", "idle", {"clients": True}),
+    ],
+)
+def test_a_status_that_does_not_fit_its_role_is_refused(
+    role: str, state: str, fields: dict[str, object]
+) -> None:
+    with pytest.raises(StatusError):
+        parse_status(_st(role, state, fields))
+
+
+def test_the_role_is_the_keys_not_the_payloads() -> None:
+    spoof = encode_status(_st("mapper", "mapping", MAPPER))
+    with pytest.raises(StatusError, match="claims role 'mapper'"):
+        receive_status("localmap/status/scanner", spoof)
+    _, typed = receive_status("localmap/status/mapper", spoof)
+    assert isinstance(typed, MapperStatus) and typed.scans_in == 1200
+
+
+def test_typed_status_round_trips_through_status_v1() -> None:
+    st = MapperStatus(
+        state=MapperState.STALE, stale=True, stale_reason="no scan", rejected={"a": 1}
+    )
+    back = MapperStatus.parse(decode_status(encode_status(st.to_status(5))))
+    assert back == st
 
 
 def test_render_marks_what_is_wrong() -> None:
     now = 50.0
     rows = [
-        Service("scanner", True, _st("scanner", "reconnecting", {"last_error": "unplugged"}), 49.5),
-        Service(
+        _svc("scanner", True, _st("scanner", "reconnecting", {"last_error": "unplugged"}), 49.5),
+        _svc(
             "mapper", True, _st("mapper", "stale", {"stale": True, "stale_reason": "no scan"}), 49
         ),
-        Service("viewer", False, _st("viewer", "serving", {"clients": 1}), 40),
-        Service("recorder", True, None, None),
+        _svc("viewer", False, _st("viewer", "serving", {"clients": 1}), 40),
+        _svc("recorder", True, None, None),
     ]
     text = render(rows, now, prefix="stat")
     lines = text.splitlines()
@@ -75,8 +115,16 @@ def test_render_marks_what_is_wrong() -> None:
     assert "! mapper: map stale: no scan" in lines
     assert "! viewer: gone (liveliness lost)" in lines
     assert "! recorder: no status yet" in lines
-    assert problem(Service("m", True, _st("m", "ok", {}), 10.0), now) == "status 40 s old"
+    assert problem(_svc("m", True, _st("m", "ok", {}), 10.0), now) == "status 40 s old"
     assert render([], now, prefix="stat") == "no localmap service found under prefix 'stat'\n"
+
+
+def test_render_shows_control_characters_escaped() -> None:
+    evil = "\x1b]0;pwned\x07\x1b]52;c;ZXZpbA==\x07\x1b[2K"
+    rows = [_svc("scanner", True, _st("scanner", "waiting", {"last_error": evil}), 49.5)]
+    text = render(rows, 50.0, prefix="stat")
+    assert "\x1b" not in text and "\x07" not in text
+    assert "\\x1b]0;pwned\\x07" in text
 
 
 @pytest.fixture

@@ -7,8 +7,10 @@ import dataclasses
 import json
 
 import numpy as np
+import pytest
 
 from common.messages import Grid, Status
+from common.status import StatusError
 from localmap.viewer.hub import Hub
 from localmap.viewer.state import ViewerState
 from tests.test_viewer_frames import _scan
@@ -112,7 +114,7 @@ def test_info_figures() -> None:
     wall = [10_000_000_000]
     s = ViewerState(clock=clock, wall_ns=lambda: wall[0])
     s.on_status(
-        _status("scanner", "streaming", dropped=2, checksum_errors=1, reconnects=3, rate_hz=True)
+        _status("scanner", "streaming", dropped=2, checksum_errors=1, reconnects=3, rate_hz=9.5)
     )
     s.on_status(_status("mapper", "mapping", dropped=0, rejected_total=4, build_ms_p50=0.8))
     for i in range(11):
@@ -137,7 +139,10 @@ def test_info_figures() -> None:
 def test_mount_from_the_mappers_status() -> None:
     s = ViewerState()
     assert (s.mount().x, s.mount().yaw) == (0.0, 0.0)
-    s.on_status(_status("mapper", mount={"x": 0.5, "y": "bad", "yaw": 1.0, "upside_down": True}))
+    with pytest.raises(StatusError):  # a status that does not fit the mapper's is refused whole
+        s.on_status(_status("mapper", "mapping", mount={"x": 0.5, "y": "bad", "yaw": 1.0}))
+    assert (s.mount().x, s.mount().yaw) == (0.0, 0.0)
+    s.on_status(_status("mapper", "mapping", mount={"x": 0.5, "yaw": 1.0, "upside_down": True}))
     m = s.mount()
     assert (m.x, m.y, m.yaw, m.upside_down) == (0.5, 0.0, 1.0, True)
 

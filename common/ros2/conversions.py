@@ -4,6 +4,8 @@
   limits, REP 117 ranges; intensities empty). **Grid v1 → OccupancyGrid**: the stamp (also as
   ``map_load_time``), frame id, geometry and cells. What ROS has no field for (seq, device info,
   raw values, cell-value table, stale flag) stays in the msgpack messages only.
+- **Mount → TFMessage**: :func:`static_transform`, the scanner's pose on the robot as the one
+  transform parent → child that ``/tf_static`` carries.
 - **Back again** (replay): :func:`scan_from_laser_scan` rebuilds the ``angles`` array as
   ``angle_min + i · angle_increment`` (see :func:`beam_angles`) and leaves ``raw`` empty;
   :func:`grid_from_occupancy_grid` takes the cell values from the caller.
@@ -27,7 +29,11 @@ from common.ros2.messages import (
     Point,
     Pose,
     Quaternion,
+    TFMessage,
     Time,
+    Transform,
+    TransformStamped,
+    Vector3,
 )
 
 __all__ = [
@@ -36,6 +42,7 @@ __all__ = [
     "laser_scan_from_scan",
     "occupancy_grid_from_grid",
     "scan_from_laser_scan",
+    "static_transform",
 ]
 
 # The LaserScan fields a Scan v1 has under the same name and meaning (float32 on the wire).
@@ -174,4 +181,30 @@ def grid_from_occupancy_grid(
         data=np.ascontiguousarray(msg.data, np.int8),
         values=values or CellValues(),
         scan_seq=scan_seq,
+    )
+
+
+def static_transform(
+    parent: str,
+    child: str,
+    *,
+    xyz: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    yaw: float = 0.0,
+    roll: float = 0.0,
+    stamp_ns: int = 0,
+) -> TFMessage:
+    """The TFMessage of one transform ``parent`` → ``child``: the child's origin at ``xyz`` in
+    the parent, turned by ``yaw`` about z, then by ``roll`` about the turned x (π for a scanner
+    mounted upside down), as ``static_transform_publisher --yaw Y --roll R`` gives it."""
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    rotation = Quaternion(sr * cy, sr * sy, cr * sy, cr * cy)  # q(yaw about z) · q(roll about x)
+    return TFMessage(
+        (
+            TransformStamped(
+                Header(Time.from_ns(stamp_ns), parent),
+                child,
+                Transform(Vector3(*xyz), rotation),
+            ),
+        )
     )

@@ -1,8 +1,9 @@
 """The first-run demo: the emulator with its built-in world, the real scanner service on the
 emulator's pty, the mapper and the web viewer, as four processes wired over Zenoh.
 
-Nothing leaves the machine: this process holds a Zenoh router on ``127.0.0.1:<free port>``
-with multicast and gossip scouting off, every service is a client of it (clients listen on
+Nothing leaves the machine: this process holds a Zenoh router on ``127.0.0.1:7447`` (a free
+port if that one is taken, with the flags the other tools then need printed) with multicast and
+gossip scouting off, every service is a client of it (clients listen on
 nothing), and the viewer serves its page on 127.0.0.1 only. Ctrl-C or SIGTERM stops every
 child (SIGINT to its process group, SIGKILL after a grace period); if a child dies on its own,
 the demo names it, says why, stops the rest and exits 1.
@@ -10,44 +11,28 @@ the demo names it, says why, stops the rest and exits 1.
 
 from __future__ import annotations
 
-import json
+import contextlib
 import math
 import os
 import signal
-import socket
 import sys
 import tempfile
 import threading
 import time
 import webbrowser
 from pathlib import Path
-from types import FrameType
 
 import numpy as np
 import zenoh
 
 from common.keys import Keys
 from common.messages import MessageError, Scan, decode_grid, decode_scan
-from common.supervise import Child, ChildFailed
+from common.router import DEFAULT_PORT, LoopbackRouter, port_free
+from localmap.demo.supervise import Child, ChildFailed
 
 DEFAULT_HTTP_PORT = 8765
 FIGURES_EVERY = 5.0  # s between the demo's own figure lines
 CONSOLE_BROWSERS = {"www-browser", "links", "elinks", "lynx", "w3m"}
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _router(endpoint: str) -> zenoh.Session:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps("router"))
-    conf.insert_json5("listen/endpoints", json.dumps([endpoint]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "false")
-    return zenoh.open(conf)
 
 
 class _Figures:
@@ -107,41 +92,6 @@ class _Figures:
         )
 
 
-class _Signals:
-    """SIGINT/SIGTERM interrupt the demo (KeyboardInterrupt), except while it is cleaning up:
-    then they are noted and ignored, so the children are always stopped."""
-
-    def __init__(self) -> None:
-        self.cleaning = False
-        self.received: int | None = None
-
-    def install(self) -> None:
-        signal.signal(signal.SIGINT, self._handler)
-        signal.signal(signal.SIGTERM, self._handler)
-
-    def _handler(self, signum: int, frame: FrameType | None) -> None:
-        self.received = signum
-        if not self.cleaning:
-            raise KeyboardInterrupt
-
-
-def why(child: Child) -> str:
-    """How a child ended, in words: its exit code or the signal, and its last output line."""
-    p = child.proc
-    code = p.poll() if p is not None else None
-    if code is None:
-        how = "still running"
-    elif code < 0:
-        try:
-            how = f"killed by {signal.Signals(-code).name}"
-        except ValueError:
-            how = f"killed by signal {-code}"
-    else:
-        how = f"exit code {code}"
-    last = child.tail[-1] if child.tail else "no output"
-    return f"{how}; last output: {last}"
-
-
 def open_browser(url: str) -> None:
     """Ask for a browser tab in the background; never fails, never takes over the terminal."""
     linux = sys.platform.startswith("linux")
@@ -163,64 +113,76 @@ def open_browser(url: str) -> None:
     threading.Thread(target=go, name="browser", daemon=True).start()
 
 
-def _children(link: Path, endpoint: str, http_port: int) -> list[Child]:
-    zflags = ["-m", "client", "-e", endpoint, "--no-multicast-scouting"]
+def _children(link: Path, zflags: list[str], http_port: int) -> list[Child]:
+    viewer = [
+        "-m",
+        "localmap.viewer",
+        *zflags,
+        "--bind",
+        "127.0.0.1",
+        "--http-port",
+        f"{http_port}",
+    ]
     return [
-        Child("emulator", ["-m", "scanner_service.emulator", "--link", str(link)]),
+        Child("emulator", ["-m", "scanner_service.emulator", "--link", str(link)], echo=True),
         Child(
             "scanner",
             ["-m", "scanner_service", "--port", str(link), *zflags, "--status-every", "10"],
+            echo=True,
         ),
-        Child("mapper", ["-m", "mapper_service", *zflags]),
-        Child(
-            "viewer",
-            [
-                "-m",
-                "localmap.viewer",
-                *zflags,
-                "--bind",
-                "127.0.0.1",
-                "--http-port",
-                f"{http_port}",
-            ],
-        ),
+        Child("mapper", ["-m", "mapper_service", *zflags], echo=True),
+        Child("viewer", viewer, echo=True),
     ]
 
 
+def _router() -> tuple[LoopbackRouter, str]:
+    """The demo's router: on Zenoh's own port when it is free, so every tool finds it with no
+    flags; else on a free port, with the flags the tools then need."""
+    if port_free(DEFAULT_PORT):
+        with contextlib.suppress(zenoh.ZError):
+            return LoopbackRouter(DEFAULT_PORT).open(), ""
+    router = LoopbackRouter().open()
+    flags = " ".join(router.client_args)
+    note = (
+        f"  port {DEFAULT_PORT} is taken, so the other localmap tools need: {flags}\n"
+        f"  e.g. localmap status {flags}\n"
+    )
+    return router, note
+
+
 def run_demo(
+    stop: threading.Event,
     duration: float | None = None,
     *,
     http_port: int = DEFAULT_HTTP_PORT,
     browser: bool = True,
 ) -> int:
-    """Run until Ctrl-C or SIGTERM (or ``duration`` seconds); returns the exit code."""
-    signals = _Signals()
-    signals.install()
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    """Run until ``stop`` (SIGINT/SIGTERM) or ``duration`` seconds; returns the exit code."""
     keys = Keys()
     children: list[Child] = []
     code = 0
-    router: zenoh.Session | None = None
+    router: LoopbackRouter | None = None
     with tempfile.TemporaryDirectory(prefix="localmap-demo-") as tmp:
         try:
-            router = _router(endpoint)
+            router, note = _router()
             figures = _Figures()
-            router.declare_subscriber(keys.scan, figures.on_sample)
-            router.declare_subscriber(keys.grid, figures.on_grid)
-            children = _children(Path(tmp) / "hokuyo", endpoint, http_port)
+            router.session.declare_subscriber(keys.scan, figures.on_sample)
+            router.session.declare_subscriber(keys.grid, figures.on_grid)
+            children = _children(Path(tmp) / "hokuyo", router.client_args, http_port)
             emulator, scanner, mapper, viewer = children
             emulator.start()
-            emulator.wait_ready(r"emulator ready")
+            emulator.wait_for(r"emulator ready", stop=stop)
             for c in (scanner, mapper, viewer):
                 c.start()
-            pids = " ".join(f"{c.name}={c.proc.pid}" for c in children if c.proc)
+            pids = " ".join(f"{c.name}={c.pid}" for c in children)
             print(f"demo: processes {pids}", flush=True)
-            url = viewer.wait_ready(r"viewer ready: (http://\S+)").group(1)
-            mapper.wait_ready(r"mapper ready")
-            scanner.wait_ready(r"scanner ready")
+            url = viewer.wait_for(r"viewer ready: (http://\S+)", stop=stop).group(1)
+            mapper.wait_for(r"mapper ready", stop=stop)
+            scanner.wait_for(r"scanner ready", stop=stop)
             print(
                 f"\nlocalmap demo: the live map is at {url}\n"
-                f"  emulated URG-04LX on {emulator.args[-1]}, Zenoh router on {endpoint}\n"
+                f"  emulated URG-04LX on {emulator.args[-1]}, Zenoh router on {router.endpoint}\n"
+                f"{note}"
                 "  Ctrl-C to stop\n",
                 flush=True,
             )
@@ -228,29 +190,34 @@ def run_demo(
                 open_browser(url)
             start = last = time.monotonic()
             while duration is None or time.monotonic() - start < duration:
-                time.sleep(0.2)
+                if stop.wait(0.2):
+                    print("\ndemo: stopping ...", file=sys.stderr)
+                    break
                 for c in children:
                     if c.exited():
-                        print(f"demo: {c.name} stopped unexpectedly ({why(c)})", file=sys.stderr)
+                        print(f"demo: {c.name} stopped unexpectedly ({c.why()})", file=sys.stderr)
                         code = 1
                         return code
                 if time.monotonic() - last >= FIGURES_EVERY:
                     last = time.monotonic()
                     print(figures.line(), flush=True)
         except ChildFailed as e:
-            print(f"demo: {e}", file=sys.stderr)
-            code = 1
+            if not stop.is_set():
+                print(f"demo: {e}", file=sys.stderr)
+                code = 1
         except zenoh.ZError as e:
-            print(f"demo: cannot start the Zenoh router on {endpoint}: {e}", file=sys.stderr)
+            print(f"demo: cannot start the Zenoh router: {e}", file=sys.stderr)
             code = 1
-        except KeyboardInterrupt:
-            print("\ndemo: stopping ...", file=sys.stderr)
         finally:
-            signals.cleaning = True
-            for c in reversed(children):
-                c.stop()
-            if router is not None:
-                router.close()
+            # Cleaning up is not interruptible: every child is always stopped.
+            previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+            try:
+                for c in reversed(children):
+                    c.stop()
+                if router is not None:
+                    router.close()
+            finally:
+                signal.signal(signal.SIGINT, previous)
             if code == 0:
                 print("demo: stopped", file=sys.stderr)
     return code

@@ -7,35 +7,40 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from common.settings import positive
+from common.cli import Command, Invocation, run
+from common.settings import positive, tcp_port
 from localmap.demo import DEFAULT_HTTP_PORT, run_demo
 
 
-def _port(text: str) -> int:
-    v = int(text)
-    if not 0 <= v <= 65535:
-        msg = f"{text} is not a TCP port (0..65535; 0 = any free port)"
-        raise argparse.ArgumentTypeError(msg)
-    return v
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="localmap demo",
-        description="Run an emulated URG-04LX, the scanner service, the mapper and the live web "
-        "viewer on loopback; print the viewer's URL and open a browser.",
-    )
+def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=positive, help="stop after this many seconds")
     p.add_argument(
         "--http-port",
-        type=_port,
+        type=tcp_port,
         default=DEFAULT_HTTP_PORT,
         metavar="PORT",
         help=f"viewer port on 127.0.0.1 (default {DEFAULT_HTTP_PORT}; 0 = any free port)",
     )
     p.add_argument("--no-browser", action="store_true", help="do not open a web browser")
-    ns = p.parse_args(argv)
-    return run_demo(ns.duration, http_port=ns.http_port, browser=not ns.no_browser)
+
+
+COMMAND = Command(
+    prog="localmap demo",
+    description="Run an emulated URG-04LX, the scanner service, the mapper and the live web "
+    "viewer on loopback; print the viewer's URL and open a browser.",
+    section="demo",
+    zenoh=False,
+    arguments=_arguments,
+)
+
+
+def _demo(inv: Invocation) -> int:
+    ns = inv.args
+    return run_demo(inv.stop, ns.duration, http_port=ns.http_port, browser=not ns.no_browser)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run(COMMAND, argv, _demo)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,6 @@ file is kept unless ``--force``. Errors exit 1 with a one-line reason; bad flags
 from __future__ import annotations
 
 import argparse
-import contextlib
 import os
 import sys
 import threading
@@ -17,33 +16,31 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import IO
 
-from common.keys import DEFAULT_PREFIX, Keys
-from common.lifecycle import setup_logging, stop_on_signals
-from common.settings import Option, SettingsError, add_options, positive, resolve
-from common.zenoh_setup import ZenohConfigError, add_zenoh_arguments, open_session, zenoh_options
+from common.cli import PREFIX, Command, Failed, Invocation, run
+from common.settings import positive
 from localmap.record import Recorder
 from localmap.record.bag import GRID_TOPIC, SCAN_TOPIC, BagWriter
 
-PROG = "localmap record"
 FLUSH_EVERY = 1.0  # s between closed chunks: what a killed recorder can lose at most
-OPTIONS = (Option("prefix", str, DEFAULT_PREFIX, "key prefix"),)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog=PROG,
-        description="Record the scans and grids on the network into an MCAP file (ros2 "
-        f"profile: {SCAN_TOPIC} sensor_msgs/msg/LaserScan, {GRID_TOPIC} "
-        "nav_msgs/msg/OccupancyGrid) until Ctrl-C. ros2 bag play, Foxglove and rosbags open it.",
-    )
+def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("out", type=Path, metavar="OUT.mcap", help="the file to write")
     p.add_argument("-f", "--force", action="store_true", help="overwrite OUT if it exists")
     p.add_argument(
         "--duration", type=positive, default=None, metavar="S", help="stop after S seconds"
     )
-    add_options(p, OPTIONS)
-    add_zenoh_arguments(p)
-    return p
+
+
+COMMAND = Command(
+    prog="localmap record",
+    description="Record the scans and grids on the network into an MCAP file (ros2 "
+    f"profile: {SCAN_TOPIC} sensor_msgs/msg/LaserScan, {GRID_TOPIC} "
+    "nav_msgs/msg/OccupancyGrid) until Ctrl-C. ros2 bag play, Foxglove and rosbags open it.",
+    section="record",
+    options=(PREFIX,),
+    arguments=_arguments,
+)
 
 
 def _size(n: int) -> str:
@@ -68,34 +65,21 @@ def _open(path: Path, force: bool) -> IO[bytes]:
         raise OSError(msg) from None
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    ns = parser.parse_args(argv)
-    try:
-        keys = Keys(resolve(ns, OPTIONS, section="record")["prefix"])
-    except (SettingsError, ValueError) as e:
-        parser.exit(2, f"{PROG}: error: {e}\n")
-    setup_logging("info", "record")
+def _record(inv: Invocation) -> int:
+    keys, ns = inv.keys, inv.args
     out: Path = ns.out
     if out.is_dir():
-        print(f"{PROG}: error: {out} is a directory", file=sys.stderr)
-        return 1
-    try:
-        session = open_session(zenoh_options(ns))
-    except ZenohConfigError as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 1
+        raise Failed(f"{out} is a directory")
     try:
         stream = _open(out, ns.force)
     except OSError as e:
-        session.close()
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 1
-    stop = stop_on_signals()
+        raise Failed(str(e)) from None
+    stop = inv.stop
     tty = sys.stderr.isatty()
     start = time.monotonic()
     failure = None
     try:
+        session = inv.session
         writer = BagWriter(stream)
         recorder = Recorder(session, keys, writer)
         try:
@@ -111,8 +95,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             failure = f"writing {out}: {e.strerror or e}"
         finally:
             recorder.close()
-            with contextlib.suppress(Exception):
-                session.close()
+            inv.close()
         try:
             recorder.pump(0)  # what arrived before the subscribers went
             writer.close()
@@ -124,16 +107,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         rejected = sum(recorder.rejected.values())
         extra = f", {rejected} rejected" if rejected else ""
         summary = f"wrote {out}: {_progress(writer, time.monotonic() - start)}{extra}"
+        if failure is None and not any(writer.counts.values()):
+            failure = (
+                f"recorded nothing: no scan on {keys.scan} and no grid on {keys.grid} "
+                f"({inv.zenoh_options.describe()}); is the scanner running under prefix "
+                f"{keys.prefix!r}? {out} holds an empty recording"
+            )
     finally:
         try:
             stream.close()
         except OSError as e:
             failure = failure or f"writing {out}: {e.strerror or e}"
     if failure is not None:
-        print(f"{PROG}: error: {failure}", file=sys.stderr)
-        return 1
+        raise Failed(failure)
     print(summary, flush=True)
     return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run(COMMAND, argv, _record)
 
 
 def _loop(

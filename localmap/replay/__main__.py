@@ -9,55 +9,45 @@ nothing readable exits 1 at once. Bad flags exit 2.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import sys
 import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from common.keys import DEFAULT_PREFIX, Keys
-from common.lifecycle import setup_logging, stop_on_signals
+from common.cli import PREFIX, Command, Failed, Invocation, run
+from common.messages import PRESETS
 from common.ros2.options import ros2_options
-from common.settings import Option, SettingsError, add_options, resolve
-from common.zenoh_setup import ZenohConfigError, add_zenoh_arguments, open_session, zenoh_options
+from common.settings import Option, positive
 from localmap.record.bag import GRID_TOPIC, SCAN_TOPIC, BagError, read_bag
 from localmap.replay import Player, PlayOptions
-from mapper_service.config import PRESETS
 
-PROG = "localmap replay"
-
-# Like the scanner's: a replay stands in for it, under the same LOCALMAP_* settings.
-OPTIONS = (Option("prefix", str, DEFAULT_PREFIX, "key prefix"), *ros2_options("scan"))
-
-
-def _rate(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        v = float("nan")
-    if not 0 < v < float("inf"):
-        msg = f"{text!r} is not a positive speed factor"
-        raise argparse.ArgumentTypeError(msg)
-    return v
+# Like the scanner's: a replay stands in for it, under the same LOCALMAP_* settings. The ROS 2
+# bridge keys are opt-in: on a live robot, /scan and /local_map must not carry a second stream.
+OPTIONS = (
+    PREFIX,
+    Option(
+        "ros2",
+        str,
+        False,
+        "also publish the LaserScan (and with --grids the OccupancyGrid) on the ROS 2 bridge "
+        "keys scan and local_map",
+        flag=True,
+    ),
+    ros2_options("scan")[0],
+)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog=PROG,
-        description="Republish a recording's laser scans on Zenoh at the recorded pace "
-        "(Scan v1 on <prefix>/scan, and the LaserScan on the bridge key), e.g. to run the "
-        "mapper on it.",
-    )
+def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("bag", type=Path, metavar="IN.mcap", help="an MCAP recording (ros2 profile)")
     p.add_argument(
-        "--rate", type=_rate, default=1.0, metavar="X", help="speed factor (default 1.0)"
+        "--rate", type=positive, default=1.0, metavar="X", help="speed factor (default 1.0)"
     )
     p.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
     p.add_argument(
         "--grids",
         action="store_true",
-        help="also replay the recorded grids (on <prefix>/grid and local_map)",
+        help="also replay the recorded grids (on <prefix>/grid)",
     )
     p.add_argument(
         "--values",
@@ -82,9 +72,17 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="TOPIC",
         help=f"recorded topic of the grids (default {GRID_TOPIC})",
     )
-    add_options(p, OPTIONS)
-    add_zenoh_arguments(p)
-    return p
+
+
+COMMAND = Command(
+    prog="localmap replay",
+    description="Republish a recording's laser scans on Zenoh at the recorded pace (Scan v1 "
+    "on <prefix>/scan; with --ros2 also the LaserScan on the bridge key), e.g. to run the "
+    "mapper on it.",
+    section="replay",
+    options=OPTIONS,
+    arguments=_arguments,
+)
 
 
 def _check_readable(path: Path) -> str | None:
@@ -102,36 +100,23 @@ def _check_readable(path: Path) -> str | None:
     return f"{path} holds no messages; nothing to replay"
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    ns = parser.parse_args(argv)
-    try:
-        values = resolve(ns, OPTIONS, section="replay")
-        keys = Keys(values["prefix"])
-    except (SettingsError, ValueError) as e:
-        parser.exit(2, f"{PROG}: error: {e}\n")
-    setup_logging("info", "replay")
+def _replay(inv: Invocation) -> int:
+    ns, values, keys = inv.args, inv.settings, inv.keys
     path: Path = ns.bag
     reason = _check_readable(path)
     if reason is not None:
-        print(f"{PROG}: error: {reason}", file=sys.stderr)
-        return 1
+        raise Failed(reason)
     options = PlayOptions(
         rate=ns.rate,
         grids=ns.grids,
-        ros2=not values["no_ros2"],
+        ros2=bool(values["ros2"]),
         ros2_namespace=values["ros2_namespace"],
         scan_topic=ns.scan_topic,
         grid_topic=ns.grid_topic,
         values=PRESETS[ns.values],
     )
-    try:
-        session = open_session(zenoh_options(ns))
-    except ZenohConfigError as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 1
-    stop = stop_on_signals()
-    player = Player(session, keys, options)
+    stop = inv.stop
+    player = Player(inv.session, keys, options)
     damaged: BagError | None = None
     start = time.monotonic()
     try:
@@ -146,8 +131,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         damaged = _play(player, path, stop, loop=ns.loop)
     finally:
         player.close()
-        with contextlib.suppress(Exception):
-            session.close()
+        inv.close()
     parts = [f"{player.sent['scan']} scans"]
     if ns.grids:
         parts.append(f"{player.sent['grid']} grids")
@@ -156,14 +140,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         parts.append(f"{skipped} skipped")
     print(f"replayed {', '.join(parts)} in {time.monotonic() - start:.1f} s", flush=True)
     if damaged is not None:
-        print(
-            f"{PROG}: warning: {path} is damaged after {damaged.messages} messages "
-            f"({damaged.reason}); replayed the readable part",
-            file=sys.stderr,
-            flush=True,
+        raise Failed(
+            f"{path} is damaged after {damaged.messages} messages "
+            f"({damaged.reason}); replayed the readable part"
         )
-        return 1
     return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run(COMMAND, argv, _replay)
 
 
 def _play(player: Player, path: Path, stop: threading.Event, *, loop: bool) -> BagError | None:

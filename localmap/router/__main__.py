@@ -2,30 +2,37 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 from collections.abc import Sequence
 
-from common.lifecycle import stop_on_signals
-from common.zenoh_setup import ZenohConfigError, add_zenoh_arguments, zenoh_options
+from common.cli import Command, Failed, Invocation, run
+from common.router import DEFAULT_LISTEN
+from common.settings import SettingsError
 from localmap.router import run_router
+
+COMMAND = Command(
+    prog="localmap router",
+    description="A Zenoh router in Python, for machines without zenohd. With no flags it "
+    f"listens on {DEFAULT_LISTEN} only and scouts nothing; -l tcp/0.0.0.0:7447 exposes it to "
+    "the network, -c FILE takes a zenohd-style config (TLS, access control).",
+    section="router",
+    zenoh_default=f"router, listening on {DEFAULT_LISTEN}",
+)
+
+
+def _route(inv: Invocation) -> int:
+    opts = inv.zenoh_options
+    if opts.mode not in (None, "router"):
+        raise SettingsError(f"a router runs in router mode, not {opts.mode}")
+    try:
+        run_router(opts, inv.stop)
+    except Exception as e:  # zenoh.open: port in use, bad TLS files, ...
+        raise Failed(str(e) or type(e).__name__) from None
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="localmap router", description=__doc__)
-    add_zenoh_arguments(p)
-    ns = p.parse_args(argv)
-    opts = zenoh_options(ns)
-    if opts.mode not in (None, "router"):
-        p.exit(2, f"{p.prog}: error: a router runs in router mode, not {opts.mode}\n")
-    stop = stop_on_signals()
-    try:
-        run_router(opts, stop)
-    except (ZenohConfigError, ValueError) as e:
-        p.exit(2, f"{p.prog}: error: {e}\n")
-    except Exception as e:  # zenoh.open: port in use, bad TLS files, ...
-        p.exit(1, f"{p.prog}: error: {str(e).splitlines()[0] if str(e) else type(e).__name__}\n")
-    return 0
+    return run(COMMAND, argv, _route)
 
 
 if __name__ == "__main__":

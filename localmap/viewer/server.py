@@ -20,12 +20,11 @@ import http
 import ipaddress
 import json
 import logging
-import signal
 import threading
 import time
 from collections.abc import Callable
 from importlib import resources
-from typing import Any
+from typing import Any, TypeVar
 
 import zenoh
 from websockets.asyncio.server import ServerConnection, serve
@@ -35,12 +34,16 @@ from websockets.http11 import Request, Response
 
 from common.health import Heartbeat
 from common.keys import Keys
-from common.messages import Grid, MessageError, decode_grid, decode_scan, decode_status
+from common.messages import Grid, MessageError, decode_grid, decode_scan
 from common.ratelimit import RateLimitedLog
+from common.status import StatusError, ViewerStatus, receive_status
+from common.status import ViewerState as ViewerRunState
 from localmap.render import encode_png, grey_image
 from localmap.viewer.frames import encode_grid_frame, encode_scan_frame
 from localmap.viewer.hub import Hub
 from localmap.viewer.state import ViewerState
+
+_M = TypeVar("_M")
 
 log = logging.getLogger("localmap.viewer")
 ws_log = logging.getLogger("localmap.viewer.ws")  # the websockets library's own lines
@@ -127,28 +130,30 @@ class Viewer:
         self.state.on_grid(grid)
         self._publish("grid", encode_grid_frame(grid))
 
-    def _on_grid(self, sample: zenoh.Sample) -> None:
+    def _decoded(self, what: str, decode: Callable[[bytes], _M], sample: zenoh.Sample) -> _M | None:
+        """The sample's message, or None for a bad one (logged once per kind, rate-limited)."""
         try:
-            grid = decode_grid(sample.payload.to_bytes())
+            return decode(sample.payload.to_bytes())
         except MessageError as e:
-            self._rl.log("grid:" + e.kind, logging.WARNING, "ignored a bad grid: %s", e)
-            return
-        self._take_grid(grid)
+            self._rl.log(f"{what}:{e.kind}", logging.WARNING, "ignored a bad %s: %s", what, e)
+            return None
+
+    def _on_grid(self, sample: zenoh.Sample) -> None:
+        if (grid := self._decoded("grid", decode_grid, sample)) is not None:
+            self._take_grid(grid)
 
     def _on_scan(self, sample: zenoh.Sample) -> None:
-        try:
-            scan = decode_scan(sample.payload.to_bytes())
-        except MessageError as e:
-            self._rl.log("scan:" + e.kind, logging.WARNING, "ignored a bad scan: %s", e)
-            return
-        self.state.on_scan(scan)
-        self._publish("scan", encode_scan_frame(scan, self.state.mount()))
+        if (scan := self._decoded("scan", decode_scan, sample)) is not None:
+            self.state.on_scan(scan)
+            self._publish("scan", encode_scan_frame(scan, self.state.mount()))
 
     def _on_status(self, sample: zenoh.Sample) -> None:
         try:
-            self.state.on_status(decode_status(sample.payload.to_bytes()))
+            self.state.on_status(receive_status(str(sample.key_expr), sample.payload.to_bytes())[0])
         except MessageError as e:
             self._rl.log("status:" + e.kind, logging.WARNING, "ignored a bad status: %s", e)
+        except StatusError as e:
+            self._rl.log("status:role", logging.WARNING, "ignored a bad status: %s", e)
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         role = str(sample.key_expr).rsplit("/", 1)[-1]
@@ -175,24 +180,18 @@ class Viewer:
 
     # --- status --------------------------------------------------------------------------
 
-    def snapshot(self) -> tuple[str, dict[str, Any]]:
+    def snapshot(self) -> ViewerStatus:
         hub = self._hub
         clients = len(hub.clients) if hub else 0
         sent, skipped = hub.totals() if hub else (0, 0)
-        return ("serving" if clients else "idle"), {
-            "url": self.url,
-            "clients": clients,
-            "grids_in": self.state.grids_in,
-            "scans_in": self.state.scans_in,
-            "frames_sent": sent,
-            "frames_skipped": skipped,
-        }
-
-    @staticmethod
-    def summary(state: str, f: dict[str, Any]) -> str:
-        return (
-            f"{state} | {f['url']} | clients {f['clients']} | grids {f['grids_in']} "
-            f"| sent {f['frames_sent']} | skipped {f['frames_skipped']}"
+        return ViewerStatus(
+            state=ViewerRunState.SERVING if clients else ViewerRunState.IDLE,
+            url=self.url,
+            clients=clients,
+            grids_in=self.state.grids_in,
+            scans_in=self.state.scans_in,
+            frames_sent=sent,
+            frames_skipped=skipped,
         )
 
     # --- HTTP ----------------------------------------------------------------------------
@@ -302,7 +301,7 @@ class Viewer:
             s.declare_subscriber(k.grid, self._on_grid),
             s.declare_subscriber(k.scan, self._on_scan),
         ]
-        heartbeat = Heartbeat(s, k, "viewer", self.snapshot, self.summary, logger=log)
+        heartbeat = Heartbeat(s, k, self.snapshot, logger=log)
         try:
             async with serve(
                 self._client,
@@ -342,15 +341,20 @@ class Viewer:
             self._hub = None
 
 
-def run(viewer: Viewer) -> None:
-    """Serve in a fresh event loop until SIGINT or SIGTERM."""
+def run(viewer: Viewer, stop: threading.Event) -> None:
+    """Serve in a fresh event loop until ``stop`` (the shell sets it on SIGINT or SIGTERM)."""
 
     async def main() -> None:
-        stop = asyncio.Event()
+        done = asyncio.Event()
         loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stop.set)
-        await viewer.serve(stop)
+
+        def bridge() -> None:
+            stop.wait()
+            with contextlib.suppress(RuntimeError):  # the loop already ended on its own
+                loop.call_soon_threadsafe(done.set)
+
+        threading.Thread(target=bridge, name="viewer-stop", daemon=True).start()
+        await viewer.serve(done)
 
     started = time.monotonic()
     asyncio.run(main())

@@ -10,24 +10,21 @@ import statistics
 import threading
 import time
 from collections.abc import Callable, Iterable
-from typing import Any
+from typing import Any, TypeVar
 
 from common.messages import Grid, Scan, Status
-from localmap.status import STATUS_STALE_S, Service, key_figures, problem
+from common.status import STATUS_STALE_S, MapperStatus, ScannerStatus, parse_status
+from localmap.status import Service, key_figures, problem
 from localmap.viewer.frames import Mount
 
 EXPECTED = ("scanner", "mapper")
+_Role = TypeVar("_Role", ScannerStatus, MapperStatus)
 
 
 def _rate(times: collections.deque[float], now: float) -> float:
     if len(times) < 2 or now - times[-1] > 2.0:
         return 0.0
     return (len(times) - 1) / (times[-1] - times[0])
-
-
-def _num(d: dict[str, Any], key: str) -> float | None:
-    v = d.get(key)
-    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
 
 
 class ViewerState:
@@ -84,9 +81,13 @@ class ViewerState:
                 self._scan_arrivals.popitem(last=False)
 
     def on_status(self, status: Status) -> None:
+        """A status as :func:`~common.status.receive_status` let it through (this raises
+        :class:`~common.status.StatusError` too, if it does not fit its role)."""
+        typed = parse_status(status)
         with self._lock:
             svc = self._services.setdefault(status.role, Service(status.role))
             svc.status = status
+            svc.typed = typed
             svc.received = self._clock()
 
     def on_alive(self, role: str, alive: bool) -> None:
@@ -103,17 +104,17 @@ class ViewerState:
     def mount(self) -> Mount:
         """The scanner's pose in the map frame: the mapper's ``mount`` status field if it
         reports one, else the map frame's origin (where the mapper puts it by default)."""
-        with self._lock:
-            svc = self._services.get("mapper")
-            m = svc.status.fields.get("mount") if svc and svc.status else None
-        if not isinstance(m, dict):
+        mapper = self._typed(MapperStatus)
+        if mapper is None:
             return Mount()
-        return Mount(
-            x=_num(m, "x") or 0.0,
-            y=_num(m, "y") or 0.0,
-            yaw=_num(m, "yaw") or 0.0,
-            upside_down=m.get("upside_down") is True,
-        )
+        m = mapper.mount
+        return Mount(x=m.x, y=m.y, yaw=m.yaw, upside_down=m.upside_down)
+
+    def _typed(self, cls: type[_Role]) -> _Role | None:
+        with self._lock:
+            svc = self._services.get(cls.ROLE)
+            typed = svc.typed if svc is not None else None
+        return typed if isinstance(typed, cls) else None
 
     def banners(self) -> list[dict[str, str]]:
         """What the page must say loudly, most serious first: ``{"level", "text"}``."""
@@ -128,9 +129,9 @@ class ViewerState:
                 {"level": "error", "text": f"{role} is gone: liveliness lost {now - at:.0f} s ago"}
             )
         if grid is not None and grid.stale:
-            mapper = services.get("mapper")
-            reason = mapper.status.fields.get("stale_reason") if mapper and mapper.status else None
-            why = f": {reason}" if isinstance(reason, str) and reason else ""
+            mapper = self._typed(MapperStatus)
+            reason = mapper.stale_reason if mapper is not None else ""
+            why = f": {reason}" if reason else ""
             out.append({"level": "error", "text": f"map is stale{why}"})
         elif grid_at is not None and now - grid_at > self.no_map_after:
             out.append({"level": "error", "text": f"no new map for {now - grid_at:.0f} s"})
@@ -148,37 +149,34 @@ class ViewerState:
                 out.append({"level": "warn", "text": f"{role}: {why}"})
         return out
 
-    @staticmethod
-    def _fields(svc: Service | None) -> dict[str, Any]:
-        return svc.status.fields if svc is not None and svc.status is not None else {}
-
     def info(self, clients: int = 0) -> dict[str, Any]:
         """The JSON the page shows in its panel (and ``/info.json`` returns)."""
         now = self._clock()
         with self._lock:
             grid = self.grid
             services = {
-                r: Service(s.role, s.alive, s.status, s.received) for r, s in self._services.items()
+                r: Service(s.role, s.alive, s.status, s.received, s.typed)
+                for r, s in self._services.items()
             }
             ages = list(self._age_ms)
             scan_to_map = list(self._scan_to_map_ms)
             grid_rate = _rate(self._grid_times, now)
             scan_rate = _rate(self._scan_times, now)
             grids_in, scans_in = self.grids_in, self.scans_in
-        sf = self._fields(services.get("scanner"))
-        mf = self._fields(services.get("mapper"))
+        sc = self._typed(ScannerStatus)
+        mp = self._typed(MapperStatus)
         figures: dict[str, Any] = {
             "scan_rate_hz": round(scan_rate, 2),
             "map_rate_hz": round(grid_rate, 2),
             "scan_to_map_ms": round(statistics.median(scan_to_map), 1) if scan_to_map else None,
             "age_ms": round(statistics.median(ages), 1) if ages else None,
-            "build_ms_p50": _num(mf, "build_ms_p50"),
-            "build_ms_p99": _num(mf, "build_ms_p99"),
-            "scanner_dropped": _num(sf, "dropped"),
-            "mapper_dropped": _num(mf, "dropped"),
-            "rejected": _num(mf, "rejected_total"),
-            "checksum_errors": _num(sf, "checksum_errors"),
-            "reconnects": _num(sf, "reconnects"),
+            "build_ms_p50": mp.build_ms_p50 if mp else None,
+            "build_ms_p99": mp.build_ms_p99 if mp else None,
+            "scanner_dropped": sc.dropped if sc else None,
+            "mapper_dropped": mp.dropped if mp else None,
+            "rejected": mp.rejected_total if mp else None,
+            "checksum_errors": sc.checksum_errors if sc else None,
+            "reconnects": sc.reconnects if sc else None,
             "grids_in": grids_in,
             "scans_in": scans_in,
         }
@@ -191,7 +189,7 @@ class ViewerState:
                 "state": svc.status.state if svc and svc.status else None,
                 "age_s": None if age is None else round(age, 1),
                 "status_stale": age is not None and age > STATUS_STALE_S,
-                "figures": dict(key_figures(svc.status if svc else None)),
+                "figures": dict(key_figures(svc)),
             }
         grid_info = None
         if grid is not None:
