@@ -8,7 +8,6 @@ parameters; ``start()`` begins the MD stream; ``read_scan()`` returns one checke
 
 from __future__ import annotations
 
-import collections
 import contextlib
 import logging
 import time
@@ -20,8 +19,10 @@ import serial
 from scanner_service.clock import DeviceClock
 from scanner_service.errors import (
     ChecksumError,
+    DataError,
     FramingError,
     ProtocolError,
+    ScannerAbsent,
     ScannerDisconnected,
     ScannerTimeout,
     StatusError,
@@ -36,8 +37,31 @@ from scanner_service.scip import (
     TimeReply,
     commands,
 )
+from scanner_service.scip.replies import ScanParams
 
 log = logging.getLogger(__name__)
+
+# Timings. The URG spec gives no reply deadlines; a URG-04LX answers a command within a few ms
+# over USB, so these are generous bounds of our own (docs/scanner.md states them to users).
+READ_POLL_S = 0.05  # pyserial read timeout: how long one read waits for a first byte
+WRITE_TIMEOUT_S = 1.0  # a port that takes longer to accept 20 bytes is gone
+COMMAND_TIMEOUT_S = 0.5  # VV/PP/II/TM replies: ~100 bytes, several ms each
+START_TIMEOUT_S = 1.0  # MD's ack can wait behind a scan already in flight (scip.md §5)
+DRAIN_MAX_S = 0.5  # longest a start-up drain listens to a leftover stream
+# A quiet gap this long ends a drain: far longer than the gaps inside the ~2 ms burst that
+# carries a reply, shorter than the 100 ms scan period (scip.md §6).
+DRAIN_QUIET_S = 0.06
+# Stalls: one reply may be this many scan periods late (a period of jitter, a lost scan)
+# before the stream is restarted; never less than STALL_MIN_S, for fast emulated periods.
+STALL_PERIODS = 2.5
+STALL_MIN_S = 0.3
+# The device counts as gone after this many periods (or DISCONNECT_MIN_S) without a good
+# scan, even though restarts were tried: USB hubs re-enumerate in about a second.
+DISCONNECT_PERIODS = 4
+DISCONNECT_MIN_S = 1.0
+CALIBRATION_SAMPLES = 8  # TM1 round trips at start-up: the quickest one sets the offset
+STREAM_TAG = "lm"  # MD requests carry ";lm<N>", so replies to an older stream are told apart
+STREAM_IDS = 1000  # N runs 0..999: at most 16 tag characters (SCIP 2.0 string limit)
 
 
 @dataclass
@@ -45,16 +69,38 @@ class DriverStats:
     """Counters the service reports; every dropped reply is counted somewhere here."""
 
     scans: int = 0
+    """Checked scans handed out by :meth:`UrgDriver.read_scan`."""
     checksum_errors: int = 0
+    """Replies dropped because a line failed its check character."""
     framing_errors: int = 0
+    """Replies dropped for their shape: lost LF LF, a value count unlike the request's."""
+    data_errors: int = 0
+    """Replies dropped for a non-SCIP character on a line whose sum matched."""
     timeouts: int = 0
+    """Replies that did not complete in time (a stall)."""
     stream_errors: int = 0
+    """Error statuses inside the stream (e.g. 50, hardware trouble)."""
     stale_replies: int = 0
+    """Replies to some other command or an older stream, skipped."""
     stream_restarts: int = 0
+    """QT + MD after a stall or a stream error; the port stayed open."""
     last_error: str = ""
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
+
+    def dropped(self, counter: str, error: Exception) -> None:
+        """Count a reply dropped for ``error`` under ``counter``."""
+        setattr(self, counter, getattr(self, counter) + 1)
+        self.last_error = str(error)
+
+
+# Which counter each kind of spoilt reply goes to (the first match, most specific first).
+_DROPS: tuple[tuple[type[ProtocolError], str], ...] = (
+    (ChecksumError, "checksum_errors"),
+    (DataError, "data_errors"),
+    (ProtocolError, "framing_errors"),
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,51 +123,6 @@ class DeviceInfo:
     extra: dict[str, str] = field(default_factory=dict)
 
 
-class _ArrivalClock:
-    """Notes the host time at which each reply's third line (the timestamp) completed.
-
-    It follows the same framing as the parser (replies end on LF LF, stray LFs between replies
-    are skipped), so its queue holds one entry per block the parser will produce.
-    """
-
-    def __init__(self) -> None:
-        self.stamps: collections.deque[int | None] = collections.deque()
-        self._between = True
-        self._prev_lf = False
-        self._line = 0
-        self._stamp: int | None = None
-
-    def clear(self) -> None:
-        self.__init__()  # type: ignore[misc]
-
-    def feed(self, data: bytes, now_ns: int) -> None:
-        i, n = 0, len(data)
-        while i < n:
-            if self._between:
-                while i < n and data[i] == 0x0A:
-                    i += 1
-                if i == n:
-                    return
-                self._between, self._prev_lf, self._line, self._stamp = False, False, 0, None
-            j = data.find(b"\n", i)
-            if j < 0:
-                self._prev_lf = False
-                return
-            if j == i and self._prev_lf:
-                self.stamps.append(self._stamp)
-                self._between = True
-                i = j + 1
-                continue
-            self._line += 1
-            if self._line == 3:
-                self._stamp = now_ns
-            self._prev_lf = True
-            i = j + 1
-
-    def pop(self) -> int | None:
-        return self.stamps.popleft() if self.stamps else None
-
-
 class UrgDriver:
     """One URG scanner on one port URL."""
 
@@ -133,23 +134,16 @@ class UrgDriver:
         skip: int = 0,
         baudrate: int = 115200,
         reply_timeout: float | None = None,
-        calibration_samples: int = 8,
+        calibration_samples: int = CALIBRATION_SAMPLES,
     ) -> None:
-        if not 0 <= cluster <= 99:
-            msg = f"cluster {cluster} is not 0..99"
-            raise ValueError(msg)
-        if not 0 <= skip <= 9:
-            msg = f"skip {skip} is not 0..9"
-            raise ValueError(msg)
         self.url = url
-        self.cluster = max(1, cluster)
-        self.skip = skip
+        self.cluster = max(1, commands.check_range("cluster", cluster, commands.MAX_CLUSTER))
+        self.skip = commands.check_range("skip", skip, commands.MAX_INTERVAL)
         self.baudrate = baudrate
         self._reply_timeout = reply_timeout
         self._calibration_samples = calibration_samples
         self._port: serial.Serial | None = None
         self._parser = ReplyParser()
-        self._arrivals = _ArrivalClock()
         self.clock = DeviceClock()
         self.stats = DriverStats()
         self.geometry: Geometry | None = None
@@ -157,9 +151,8 @@ class UrgDriver:
         self.status: dict[str, str] = {}
         self._streaming = False
         self._stream_id = 0
-        self._md_echo = ""
+        self._stream: ScanParams | None = None  # what the running MD asked for
         self._last_good = 0.0
-        self._last_arrival: int | None = None
 
     # --- lifecycle -----------------------------------------------------------------------
 
@@ -171,11 +164,11 @@ class UrgDriver:
         """Open the port and bring the device to a known state, whatever it was doing."""
         try:
             self._port = serial.serial_for_url(
-                self.url, baudrate=self.baudrate, timeout=0.05, write_timeout=1.0
+                self.url, baudrate=self.baudrate, timeout=READ_POLL_S, write_timeout=WRITE_TIMEOUT_S
             )
         except (serial.SerialException, OSError, ValueError) as e:
             self._port = None
-            raise ScannerDisconnected(f"cannot open {self.url}: {e}") from e
+            raise ScannerAbsent(f"cannot open {self.url}: {e}") from e
         try:
             self._reset_device()
         except BaseException:
@@ -195,7 +188,6 @@ class UrgDriver:
         port, self._port = self._port, None
         self._streaming = False
         self._parser.clear()
-        self._arrivals.clear()
         if port is not None:
             try:
                 port.close()
@@ -258,17 +250,16 @@ class UrgDriver:
     def _drain(self) -> None:
         """Discard whatever the device is still sending (a leftover stream, half a reply)."""
         port = self._require_port()
-        deadline = time.monotonic() + 0.5
+        deadline = time.monotonic() + DRAIN_MAX_S
         quiet_since = time.monotonic()
         while time.monotonic() < deadline:
             data = self._read_some(port)
             now = time.monotonic()
             if data:
                 quiet_since = now
-            elif now - quiet_since >= 0.06:
+            elif now - quiet_since >= DRAIN_QUIET_S:
                 break
         self._parser.clear()
-        self._arrivals.clear()
 
     def _info(self, cmd: bytes, name: str) -> dict[str, str]:
         reply = self._command(cmd, name)
@@ -284,7 +275,7 @@ class UrgDriver:
         not answer at all is fine too: the command was only a precaution.
         """
         self._write(cmd)
-        deadline = time.monotonic() + self._timeout(0.5)
+        deadline = time.monotonic() + self._timeout(COMMAND_TIMEOUT_S)
         while True:
             try:
                 reply = self._next_reply(deadline)
@@ -297,7 +288,7 @@ class UrgDriver:
                     log.debug("no answer to %s; carrying on", name)
                     return None
                 raise
-            if reply.echo.split(";", 1)[0] != name:
+            if reply.parsed.body != name:
                 self.stats.stale_replies += 1
                 continue
             if not accept_any:
@@ -309,12 +300,10 @@ class UrgDriver:
     def start(self) -> None:
         """Start the MD stream over all valid steps; returns once the device acknowledged."""
         g = self._require_geometry()
-        self._stream_id = (self._stream_id + 1) % 1000
-        tag = f"lm{self._stream_id}"
-        cmd = commands.md(g.amin, g.amax, self.cluster, self.skip, 0, tag=tag)
-        self._md_echo = cmd.decode("ascii").strip().split(";", 1)[0]
-        self._write(cmd)
-        deadline = time.monotonic() + self._timeout(1.0)
+        self._stream_id = (self._stream_id + 1) % STREAM_IDS
+        self._stream = ScanParams(g.amin, g.amax, self.cluster, self.skip, 0)
+        self._write(commands.md(g.amin, g.amax, self.cluster, self.skip, 0, tag=self._tag))
+        deadline = time.monotonic() + self._timeout(START_TIMEOUT_S)
         while True:
             reply = self._next_reply(deadline)
             if isinstance(reply, StreamAck) and self._is_ours(reply):
@@ -334,39 +323,44 @@ class UrgDriver:
         self._drain()
         self.start()
 
+    @property
+    def _tag(self) -> str:
+        return f"{STREAM_TAG}{self._stream_id}"
+
     def _is_ours(self, reply: Reply) -> bool:
-        body = reply.echo.split(";", 1)[0]
-        if body[:13] != self._md_echo[:13]:
+        """Whether ``reply`` belongs to the running MD: same request, and our tag if any.
+
+        The count is not compared: the ack echoes the requested one, each scan the remaining.
+        """
+        scan, want = reply.parsed.scan, self._stream
+        if reply.command != "MD" or scan is None or want is None:
             return False
-        tag = reply.tag
-        return tag is None or tag == f"lm{self._stream_id}"
+        asked = (want.start, want.end, want.cluster, want.interval)
+        if (scan.start, scan.end, max(1, scan.cluster), scan.interval) != asked:
+            return False
+        return reply.tag is None or reply.tag == self._tag
 
     def read_scan(self) -> TimedScan:
         """The next checked scan from the stream.
 
-        Corrupt replies are counted and skipped; an in-stream error status or a stall restarts
-        the stream; no valid reply for ``disconnect_after`` seconds raises ScannerDisconnected.
+        A spoilt reply (bad checksum, shape or character) is counted and skipped; an in-stream
+        error status or a stall restarts the stream; no valid reply for a while raises
+        ScannerDisconnected.
         """
         if not self._streaming:
             self.start()
         g = self._require_geometry()
         period = g.scan_period * (self.skip + 1)
-        disconnect_after = max(1.0, 4 * period)
+        disconnect_after = max(DISCONNECT_MIN_S, DISCONNECT_PERIODS * period)
         while True:
-            deadline = time.monotonic() + self._timeout(max(0.3, 2.5 * period))
+            deadline = time.monotonic() + self._timeout(max(STALL_MIN_S, STALL_PERIODS * period))
             try:
                 reply = self._next_reply(deadline)
-            except ChecksumError as e:
-                self.stats.checksum_errors += 1
-                self.stats.last_error = str(e)
-                continue
-            except FramingError as e:
-                self.stats.framing_errors += 1
-                self.stats.last_error = str(e)
+            except ProtocolError as e:
+                self.stats.dropped(next(c for t, c in _DROPS if isinstance(e, t)), e)
                 continue
             except ScannerTimeout as e:
-                self.stats.timeouts += 1
-                self.stats.last_error = str(e)
+                self.stats.dropped("timeouts", e)
                 if time.monotonic() - self._last_good > disconnect_after:
                     msg = f"no reply from {self.url} for {disconnect_after:.1f} s"
                     raise ScannerDisconnected(msg) from e
@@ -376,29 +370,21 @@ class UrgDriver:
                 except (ScannerTimeout, ProtocolError, StatusError) as e2:
                     self.stats.last_error = str(e2)
                 continue
-            arrival = self._last_arrival
-            if (
-                not isinstance(reply, ScanReply)
-                or reply.command != "MD"
-                or not self._is_ours(reply)
-            ):
-                if reply.command == "MD" and self._is_ours(reply) and not reply.ok:
+            if not self._is_ours(reply):
+                self.stats.stale_replies += 1
+                continue
+            if not reply.ok or not isinstance(reply, ScanReply):
+                if not reply.ok:
                     self.stats.stream_errors += 1
                     self.stats.last_error = f"stream status {reply.status}: {reply.meaning}"
                     log.warning("scanner reported %s; restarting the stream", self.stats.last_error)
                     self.restart()
                 else:
-                    self.stats.stale_replies += 1
-                continue
-            if not reply.ok:
-                self.stats.stream_errors += 1
-                self.stats.last_error = f"stream status {reply.status}: {reply.meaning}"
-                self.restart()
+                    self.stats.stale_replies += 1  # e.g. a repeated ack
                 continue
             self._last_good = time.monotonic()
             device_ms = self.clock.unwrap(reply.timestamp_ms)
-            if arrival is None:
-                arrival = time.time_ns()
+            arrival = reply.arrival_ns if reply.arrival_ns is not None else time.time_ns()
             step0 = self.clock.observe(device_ms, arrival)
             self.stats.scans += 1
             return TimedScan(reply, arrival, device_ms, step0)
@@ -410,24 +396,15 @@ class UrgDriver:
 
     def _next_reply(self, deadline: float) -> Reply:
         port = self._require_port()
-        while True:
-            if self._parser.buffered:
-                try:
-                    reply = self._parser.next_reply()
-                except ProtocolError:
-                    self._last_arrival = self._arrivals.pop()
-                    raise
-                if reply is not None:
-                    self._last_arrival = self._arrivals.pop()
-                    return reply
+        while (reply := self._parser.next_reply()) is None:
             if time.monotonic() >= deadline:
                 tail = self._parser.buffered
                 msg = f"no complete reply from {self.url} in time ({tail} bytes pending)"
                 raise ScannerTimeout(msg)
             data = self._read_some(port)
             if data:
-                self._arrivals.feed(data, time.time_ns())
-                self._parser.feed(data)
+                self._parser.feed(data, time.time_ns())
+        return reply
 
     def _read_some(self, port: serial.Serial) -> bytes:
         try:

@@ -5,12 +5,19 @@
     ScipError                          base of everything the scanner raises
     ├── ProtocolError (ValueError)     the device sent bytes that are not valid SCIP 2.0
     │   ├── ChecksumError              a line's check character does not match
-    │   └── FramingError               a reply has the wrong shape (lines, counts, echo)
+    │   ├── FramingError               a reply has the wrong shape (lines, counts, echo)
+    │   └── DataError                  a line whose sum matches holds a character that is
+    │                                  not a SCIP data character (outside 0x30..0x6F)
+    ├── DeviceFault                    well-formed answers that describe an impossible device
+    │                                  (PP steps beyond the 4-digit encoding, DMIN ≥ DMAX, ...)
     ├── StatusError                    the device answered with an error status
     ├── ScannerTimeout (TimeoutError)  no complete reply in time (partial line or stall)
     └── ScannerDisconnected (ConnectionError)  the port went away (EIO, hang-up, node gone)
+        └── ScannerAbsent              the port cannot be opened at all (no such node yet)
 
-Bad arguments from the caller stay plain ``ValueError``.
+A ``ProtocolError`` spoils one reply: the driver counts it and reads on. A ``DeviceFault`` spoils
+the session: the service closes the port and tries again later. Bad arguments from the caller
+stay plain ``ValueError``.
 """
 
 from __future__ import annotations
@@ -32,6 +39,18 @@ class FramingError(ProtocolError):
     """A reply does not have the shape its command calls for."""
 
 
+class DataError(ProtocolError):
+    """A line passed its checksum but holds a byte no 6-bit value encodes to.
+
+    The sum covers only the low six bits of the byte total, so such a line is damage the
+    checksum cannot see (or a device bug); the reply is dropped like a checksum failure.
+    """
+
+
+class DeviceFault(ScipError):
+    """The device's answers parse, but what they describe cannot be scanned with."""
+
+
 class StatusError(ScipError):
     """The device refused a command; carries the device's code and what it means."""
 
@@ -48,3 +67,7 @@ class ScannerTimeout(ScipError, TimeoutError):
 
 class ScannerDisconnected(ScipError, ConnectionError):
     """The serial port is gone: unplugged, hung up, or its device node vanished."""
+
+
+class ScannerAbsent(ScannerDisconnected):
+    """The port could not be opened: the device is not there (yet)."""

@@ -10,7 +10,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from scanner_service.errors import ProtocolError
+from scanner_service.errors import DeviceFault
+from scanner_service.scip.commands import MAX_STEP
 
 
 @dataclass(frozen=True, slots=True)
@@ -26,6 +27,7 @@ class Geometry:
 
     @classmethod
     def from_pp(cls, fields: Mapping[str, str]) -> Geometry:
+        """The geometry a PP reply describes; :class:`DeviceFault` if no scanner could be it."""
         try:
             g = cls(
                 model=fields.get("MODL", ""),
@@ -37,11 +39,24 @@ class Geometry:
             )
         except (KeyError, ValueError) as e:
             msg = f"PP reply lacks a usable parameter: {e}"
-            raise ProtocolError(msg) from None
-        if not (0 <= g.amin <= g.amax and g.ares > 0 and g.rpm > 0 and 0 < g.dmin < g.dmax):
-            msg = f"PP parameters are inconsistent: {g}"
-            raise ProtocolError(msg)
+            raise DeviceFault(msg) from None
+        if (problem := g._impossible()) is not None:
+            msg = f"PP parameters are impossible: {problem}"
+            raise DeviceFault(msg)
         return g
+
+    def _impossible(self) -> str | None:
+        """Why no scan could be asked for or read with these parameters, or None."""
+        if not 0 <= self.amin <= self.amax <= MAX_STEP:
+            return f"steps AMIN {self.amin}..AMAX {self.amax} do not fit 0..{MAX_STEP}"
+        if self.ares <= 0 or self.rpm <= 0:
+            return f"ARES {self.ares} and SCAN {self.rpm} must be positive"
+        if self.amax - self.amin + 1 > self.ares:
+            steps = self.amax - self.amin + 1
+            return f"a scan of {steps} steps is longer than a turn of ARES {self.ares}"
+        if not 0 < self.dmin < self.dmax:
+            return f"DMIN {self.dmin} mm is not below DMAX {self.dmax} mm"
+        return None
 
     @property
     def scan_period(self) -> float:

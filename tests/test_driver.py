@@ -3,6 +3,7 @@ state, unplug/replug through a symlink. Synchronised on emulator counters, never
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 import os
@@ -15,8 +16,9 @@ import pytest
 
 from common.messages import DeviceInfo
 from scanner_service.driver import TimedScan, UrgDriver
-from scanner_service.emulator import DeviceConfig, Emulator, Faults
-from scanner_service.errors import ScannerDisconnected
+from scanner_service.emulator import DeviceConfig, Emulator, Faults, ScipDevice
+from scanner_service.errors import DeviceFault, ScannerAbsent, ScannerDisconnected
+from scanner_service.geometry import Geometry
 from scanner_service.scan import build_scan
 
 PERIOD = 0.02  # fast scans where the device's 100 ms does not matter
@@ -141,6 +143,80 @@ def test_checksum_corruption_is_dropped_and_counted() -> None:
     assert e.stats.corrupted_scans == 3
 
 
+@contextlib.contextmanager
+def _pattern_driver(faults: Faults) -> Iterator[tuple[Emulator, UrgDriver]]:
+    with Emulator(DeviceConfig(period=PERIOD, world=Pattern(), noise=False), faults=faults) as e:
+        with UrgDriver(e.path) as d:
+            yield e, d
+
+
+@pytest.mark.parametrize("line", ["data", "timestamp"])
+def test_bad_character_under_a_good_sum_drops_just_that_scan(line: str) -> None:
+    faults = Faults()
+    with _pattern_driver(faults) as (e, d):
+        k0 = _which(d.read_scan())
+        faults.bad_char_next(3, line=line)  # type: ignore[arg-type]
+        got = [_which(d.read_scan()) for _ in range(4)]
+        assert got == [k0 + 4, k0 + 5, k0 + 6, k0 + 7]  # exactly the three bad ones are gone
+        assert e.stats.bad_char_scans == 3
+        assert (d.stats.data_errors, d.stats.checksum_errors, d.stats.framing_errors) == (3, 0, 0)
+        assert d.stats.stream_restarts == 0 and d.stats.timeouts == 0
+        assert (
+            "outside the SCIP character range" in d.stats.last_error or "0x" in d.stats.last_error
+        )
+
+
+def test_value_count_unlike_the_request_drops_just_that_scan() -> None:
+    faults = Faults()
+    with _pattern_driver(faults) as (e, d):
+        k0 = _which(d.read_scan())
+        faults.short_scan_next(1)
+        assert [_which(d.read_scan()) for _ in range(2)] == [k0 + 2, k0 + 3]
+        assert e.stats.short_scans == 1
+        assert (d.stats.framing_errors, d.stats.data_errors, d.stats.stream_restarts) == (1, 0, 0)
+        assert "expected 2046" in d.stats.last_error
+
+
+@pytest.mark.parametrize(
+    ("fields", "why"),
+    [
+        ({"AMAX": "10000"}, "do not fit 0..9999"),
+        ({"DMIN": "5600"}, "DMIN 5600 mm is not below DMAX 5600 mm"),
+        ({"DMIN": "6000"}, "is not below DMAX"),
+        ({"AMIN": "0", "AMAX": "1100"}, "1101 steps is longer than a turn of ARES 1024"),
+        ({"SCAN": "fast"}, "lacks a usable parameter"),
+    ],
+)
+def test_impossible_pp_is_a_device_fault_and_the_next_open_works(
+    emu: Emulator, fields: dict[str, str], why: str
+) -> None:
+    emu.faults.bad_pp_next(1, **fields)
+    d = UrgDriver(emu.path, calibration_samples=0)
+    with pytest.raises(DeviceFault, match=why):
+        d.open()
+    assert not d.is_open  # the port was given back
+    with d:  # the device answers sanely now
+        assert d.read_scan().reply.values.size == 682
+    assert emu.stats.bad_pp_replies == 1
+
+
+def test_geometry_checks_what_pp_says() -> None:
+    pp = {"MODL": "x", "DMIN": "20", "DMAX": "5600", "ARES": "1024", "AMIN": "44"}
+    pp |= {"AMAX": "725", "AFRT": "384", "SCAN": "600"}
+    assert Geometry.from_pp(pp).amax == 725
+    assert Geometry.from_pp(pp | {"AMAX": "9999", "ARES": "10000"}).amax == 9999
+    for bad in ({"AMAX": "43"}, {"AMIN": "-1"}, {"ARES": "0"}, {"DMIN": "0"}, {"AMAX": "10000"}):
+        with pytest.raises(DeviceFault):
+            Geometry.from_pp(pp | bad)
+
+
+def test_arrival_comes_from_the_parser(emu: Emulator) -> None:
+    with UrgDriver(emu.path) as d:
+        s = d.read_scan()
+    assert s.arrival_ns == s.reply.arrival_ns
+    assert s.reply.arrival_ns is not None
+
+
 def test_random_corruption_publishes_only_clean_scans() -> None:
     faults = Faults(corrupt_rate=0.2, seed=3)
     with Emulator(DeviceConfig(period=PERIOD, noise=False), faults=faults) as e:
@@ -230,14 +306,14 @@ def test_close_stops_the_stream_and_leaks_nothing(emu: Emulator) -> None:
     assert _fds() == before
     # QT reached the device: it is no longer streaming and the laser is off
     dev = emu.device
-    assert dev is not None
+    assert isinstance(dev, ScipDevice)
     assert emu.wait_for(lambda c: not dev.streaming and not dev.laser_on)
 
 
 def test_constructor_is_cheap_and_validates() -> None:
     d = UrgDriver("/nonexistent/port")
     assert not d.is_open
-    with pytest.raises(ScannerDisconnected):
+    with pytest.raises(ScannerAbsent, match="cannot open"):
         d.open()
     with pytest.raises(ValueError):
         UrgDriver("x", cluster=100)

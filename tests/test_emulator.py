@@ -18,14 +18,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from scanner_service.emulator import (
-    Box,
-    Circle,
-    DeviceConfig,
-    Faults,
-    Mover,
-    Pose,
-    ScipDevice,
+from scanner_service.emulator import Box, Circle, DeviceConfig, Faults, Mover, Pose, ScipDevice
+from scanner_service.emulator.world import (
     Wall,
     World,
     default_world,
@@ -33,7 +27,7 @@ from scanner_service.emulator import (
     merge_clusters,
     world_from_dict,
 )
-from scanner_service.errors import ChecksumError, ProtocolError
+from scanner_service.errors import ChecksumError, DataError, FramingError
 from scanner_service.scip import (
     InfoReply,
     Reply,
@@ -44,8 +38,9 @@ from scanner_service.scip import (
     TimeReply,
     parse_reply,
 )
+from tests.conftest import FIXTURES
+from tests.scip_support import parse_all
 
-FIXTURES = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "scip"
 WRAP = 1 << 24
 
 
@@ -635,22 +630,6 @@ def stream_host(faults: Faults, n: int = 0, period: float = 0.01) -> Host:
     return h
 
 
-def parse_all(data: bytes) -> tuple[list[Reply], list[Exception]]:
-    p = ReplyParser()
-    p.feed(data)
-    good: list[Reply] = []
-    bad: list[Exception] = []
-    while True:
-        try:
-            r = p.next_reply()
-        except ProtocolError as e:
-            bad.append(e)
-            continue
-        if r is None:
-            return good, bad
-        good.append(r)
-
-
 def test_corrupt_next_scans_fail_their_checksum() -> None:
     faults = Faults()
     h = stream_host(faults, n=0)
@@ -733,3 +712,63 @@ def test_laser_fault() -> None:
     d = ScipDevice(DeviceConfig(), faults=Faults(laser_fault=True))
     assert d.receive(b"BM\n", 0.0) == b"BM\n01Q\n\n"
     assert d.receive(b"GD0044072501\n", 0.0) == b"GD0044072501\n10Q\n\n"
+
+
+def _sums_match(data: bytes) -> bool:
+    """Whether every line of every scan reply but the echo carries a right check character."""
+    lines = [ln for reply in data.split(b"\n\n") for ln in reply.split(b"\n")[1:]]
+    return all((sum(ln[:-1]) & 0x3F) + 0x30 == ln[-1] for ln in lines)
+
+
+@pytest.mark.parametrize("line", ["data", "timestamp"])
+def test_bad_char_keeps_every_sum_right(line: str) -> None:
+    faults = Faults()
+    h = stream_host(faults)
+    faults.bad_char_next(2, line=line)  # type: ignore[arg-type]
+    data = h.device.poll(0.055)  # 4 scans: 0.02 .. 0.05
+    assert _sums_match(data)
+    good, bad = parse_all(data)
+    assert len(good) == 2 and len(bad) == 2 and all(isinstance(e, DataError) for e in bad)
+    stamps = [reply.split(b"\n")[2][:-1] for reply in data.split(b"\n\n") if reply]
+    damaged = [any(not 0x30 <= c <= 0x6F for c in stamp) for stamp in stamps]
+    assert damaged.count(True) == (2 if line == "timestamp" else 0)
+    s = h.device.stats.snapshot()
+    assert (s.scans_sent, s.clean_scans_sent, s.bad_char_scans, s.corrupted_scans) == (4, 2, 2, 0)
+    with pytest.raises(ValueError):
+        faults.bad_char_next(1, line="echo")  # type: ignore[arg-type]
+
+
+def test_bad_char_scans_are_chosen_by_number() -> None:
+    h = stream_host(Faults(bad_char_scans=[2, 4]))
+    good, bad = parse_all(h.device.poll(0.065))  # scans 1..5
+    assert [r.timestamp_ms for r in good if isinstance(r, ScanReply)] == [10, 30, 50]
+    assert len(bad) == 2 and h.device.stats.snapshot().bad_char_scans == 2
+
+
+def test_short_scan_has_right_sums_and_a_wrong_count() -> None:
+    faults = Faults()
+    h = stream_host(faults)
+    faults.short_scan_next()
+    data = h.device.poll(0.035)  # 2 scans
+    assert _sums_match(data)
+    good, bad = parse_all(data)
+    assert len(good) == 1 and len(bad) == 1 and isinstance(bad[0], FramingError)
+    assert "2043 data characters, expected 2046" in str(bad[0])
+    assert h.device.stats.snapshot().short_scans == 1
+
+
+def test_bad_pp_for_the_first_k_requests_then_sane() -> None:
+    h = host()
+    h.device.faults.bad_pp_next(2)
+    replies = [h.one("PP") for _ in range(3)]
+    assert all(isinstance(r, InfoReply) and r.status == "00" for r in replies)
+    amax = [r.fields["AMAX"] for r in replies if isinstance(r, InfoReply)]
+    assert amax == ["10000", "10000", "725"]
+    assert b"AMAX:10000;" in h.raw  # a well-formed line: ParseReply checked its sum
+    assert h.device.stats.snapshot().bad_pp_replies == 2
+    d = ScipDevice(DeviceConfig(), faults=Faults(bad_pp=1))
+    d.faults.bad_pp_next(1, DMIN="6000")
+    first, second = (parse_reply(d.receive(b"PP\n", 0.0)[:-2]) for _ in range(2))
+    assert isinstance(first, InfoReply) and first.fields["AMAX"] == "10000"
+    assert isinstance(second, InfoReply) and second.fields["DMIN"] == "6000"
+    assert second.fields["AMAX"] == "725"

@@ -20,14 +20,14 @@ import serial
 
 from scanner_service.emulator import DeviceConfig, Emulator, Faults, ReplayDevice, ScipDevice
 from scanner_service.emulator.__main__ import main
-from scanner_service.errors import ProtocolError
+from scanner_service.errors import DataError, ProtocolError
 from scanner_service.scip import InfoReply, Reply, ReplyParser, ScanReply, StreamAck
+from tests.conftest import FIXTURES, ROOT
+from tests.scip_support import replies_of
 
 if TYPE_CHECKING:
     from tests.conftest import Service
 
-FIXTURES = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "scip"
-ROOT = Path(__file__).resolve().parents[1]
 FAST = DeviceConfig(period=0.02, noise=False, qt_inflight=0.0)
 
 
@@ -42,16 +42,6 @@ def read_until(
             pytest.fail(f"only {got} of {done} replies in {timeout} s: {bytes(buf)!r}")
         buf += port.read(max(1, port.in_waiting))
     return bytes(buf)
-
-
-def replies(data: bytes) -> list[Reply]:
-    p = ReplyParser()
-    p.feed(data)
-    out = []
-    while (r := p.next_reply()) is not None:
-        out.append(r)
-    assert p.buffered == 0
-    return out
 
 
 def next_reply(port: serial.Serial, parser: ReplyParser, timeout: float = 5.0) -> Reply:
@@ -75,7 +65,7 @@ def next_clean_reply(port: serial.Serial, parser: ReplyParser) -> Reply:
 
 def ask(port: serial.Serial, line: bytes, n: int = 1) -> list[Reply]:
     port.write(line)
-    return replies(read_until(port, n))
+    return replies_of(read_until(port, n))
 
 
 OpenPort = Callable[[str | Path], serial.Serial]
@@ -266,6 +256,25 @@ def test_cli_replay_and_sigterm(spawn: type[Service], open_port: OpenPort) -> No
     assert svc.stop(signal.SIGTERM) == 0
 
 
+def test_cli_bad_pp_and_bad_char_scans(spawn: type[Service], open_port: OpenPort) -> None:
+    argv = ["--period", "0.02", "--bad-pp", "1", "--bad-char-scans", "2,3", "--no-noise"]
+    svc = spawn(["-m", "scanner_service.emulator", *argv])
+    port = open_port(svc.wait_for(r"^emulator ready: (/dev/pts/\d+)$").group(1))
+    first, second = ask(port, b"PP\nPP\n", 2)
+    assert isinstance(first, InfoReply) and first.fields["AMAX"] == "10000"
+    assert isinstance(second, InfoReply) and second.fields["AMAX"] == "725"
+    port.write(b"MD0044072501004\n")  # the ack, then scans 1..4, of which 2 and 3 are bad
+    p = ReplyParser()
+    p.feed(read_until(port, 5))
+    assert isinstance(p.next_reply(), StreamAck) and isinstance(p.next_reply(), ScanReply)
+    for _ in range(2):
+        with pytest.raises(DataError):
+            p.next_reply()
+    last = p.next_reply()
+    assert isinstance(last, ScanReply) and last.remaining == 0
+    assert svc.stop(signal.SIGTERM) == 0
+
+
 def test_cli_bad_flag_is_one_line_on_stderr() -> None:
     proc = subprocess.run(
         [sys.executable, "-m", "scanner_service.emulator", "--period", "fast"],
@@ -286,6 +295,9 @@ def test_cli_bad_flag_is_one_line_on_stderr() -> None:
         (["--period", "0"], "must be positive"),
         (["--clock-start", str(1 << 24)], "24-bit"),
         (["--corrupt-rate", "2"], "probability"),
+        (["--bad-char-scans", "0"], "scan numbers start at 1"),
+        (["--bad-char-scans", "3,x"], "not a list of scan numbers"),
+        (["--bad-pp", "-1"], "negative"),
         (["--initial-state", "nap"], "invalid choice"),
         (["--world", "/nonexistent/room.json"], "cannot read world file"),
         (["--replay-host", "x.txt"], "needs --replay"),

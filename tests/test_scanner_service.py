@@ -3,6 +3,7 @@ and a subscriber checking what arrives on localmap/scan."""
 
 from __future__ import annotations
 
+import itertools
 import math
 import queue
 import threading
@@ -15,7 +16,7 @@ import zenoh
 
 from common.keys import Keys
 from common.messages import Scan, decode_scan, decode_status
-from scanner_service.emulator import DeviceConfig, Emulator, Faults
+from scanner_service.emulator import DeviceConfig, Emulator, Faults, ScipDevice
 from tests.conftest import Router, Service
 
 KEYS = Keys()
@@ -133,7 +134,7 @@ def test_corrupted_scans_never_published_and_counted(
         last = inbox.get()
     emu.faults.corrupt_next(4)
     assert emu.wait_for(lambda c: c.corrupted_scans >= 4, timeout=10)
-    st = status.wait(lambda s: s.fields["checksum_errors"] >= 4)  # type: ignore[attr-defined]
+    st = status.wait(lambda s: s.fields["checksum_errors"] >= 4)
     assert st.fields["dropped"] >= 4  # type: ignore[attr-defined]
     # seq shows the gap of the four lost scans
     assert isinstance(last, Scan)
@@ -170,7 +171,7 @@ def test_unplug_replug_resumes_within_3_s(
         if s.stamp_ns > time.time_ns() - 2_000_000_000 and time.monotonic() > t0:  # type: ignore[attr-defined]
             break
     assert time.monotonic() - t0 < 3.0
-    st = status.wait(lambda s: s.fields["reconnects"] >= 1 and s.state == "streaming")  # type: ignore[attr-defined]
+    st = status.wait(lambda s: s.fields["reconnects"] >= 1 and s.state == "streaming")
     assert st.fields["device"]["protocol"] == "SCIP 2.0"  # type: ignore[attr-defined]
 
 
@@ -182,11 +183,12 @@ def test_started_unplugged_waits_then_streams(
     status = Inbox(zsession, KEYS.status("scanner"), decode_status)
     svc = _start(spawn, router, str(link))
     svc.wait_for(r"waiting for the scanner")
-    st = status.wait(lambda s: s.state == "waiting")  # type: ignore[attr-defined]
+    st = status.wait(lambda s: s.state == "waiting")
     assert "cannot open" in st.fields["last_error"]  # type: ignore[attr-defined]
     with Emulator(DeviceConfig(period=0.05), link=link):
         s = inbox.get(timeout=10)
         assert isinstance(s, Scan)
+        assert svc.proc is not None
         assert svc.proc.poll() is None
 
 
@@ -208,7 +210,7 @@ def test_liveliness_token_and_clean_exit(
     assert "DELETE" in kind
     # QT was sent on the way out: the device stopped streaming
     dev = emu.device
-    assert dev is not None
+    assert isinstance(dev, ScipDevice)
     assert emu.wait_for(lambda c: not dev.streaming)
 
 
@@ -226,8 +228,58 @@ def test_bad_command_line_exits_with_one_line(
     spawn: type[Service], argv: list[str], reason: str
 ) -> None:
     svc = spawn(["-m", "scanner_service", *argv])
+    assert svc.proc is not None
     code = svc.proc.wait(timeout=20)
     svc.stop()
     assert code == 2
     assert len(svc.lines) == 1, svc.lines
     assert reason in svc.lines[0]
+
+
+def test_bad_characters_under_good_sums_drop_exactly_those_scans(
+    emu: Emulator, router: Router, zsession: zenoh.Session, spawn: type[Service]
+) -> None:
+    inbox = Inbox(zsession, KEYS.scan, decode_scan)
+    status = Inbox(zsession, KEYS.status("scanner"), decode_status)
+    _start(spawn, router, str(emu.link))
+    first = inbox.get()  # the stream is up; every scan from here on is accounted for
+    assert isinstance(first, Scan)
+    before = status.wait(lambda s: s.state == "streaming")
+    emu.faults.bad_char_next(3)
+    assert emu.wait_for(lambda c: c.bad_char_scans >= 3, timeout=10)
+    bad_stamp = emu.stats.last_scan_timestamp  # the third bad scan, or a later one
+    assert bad_stamp is not None
+    st = status.wait(lambda s: s.fields["data_errors"] >= 3)
+    last = inbox.wait(lambda s: s.device_stamp_ms > bad_stamp)
+    assert isinstance(last, Scan)
+    with inbox.lock:
+        got = [s.seq for s in inbox.items if isinstance(s, Scan)]
+    got = got[got.index(first.seq) : got.index(last.seq) + 1]
+    gaps = [b - a for a, b in itertools.pairwise(got)]
+    assert sorted(gaps) == [1] * (len(gaps) - 1) + [4]  # one gap: the three bad scans
+    assert len(got) == last.seq - first.seq + 1 - 3  # every other scan was published
+    f = st.fields  # type: ignore[attr-defined]
+    assert (f["data_errors"], f["dropped"]) == (3, 3)
+    assert (f["checksum_errors"], f["framing_errors"]) == (0, 0)
+    assert (f["reconnects"], f["disconnects"], f["device_faults"]) == (0, 0, 0)
+    assert f["stream_restarts"] == before.fields["stream_restarts"]  # type: ignore[attr-defined]
+    assert st.state == "streaming"  # type: ignore[attr-defined]
+
+
+def test_impossible_pp_at_first_contact_is_one_line_then_streams(
+    emu: Emulator, router: Router, zsession: zenoh.Session, spawn: type[Service]
+) -> None:
+    emu.faults.bad_pp_next(3)  # the first three PP replies say AMAX:10000
+    inbox = Inbox(zsession, KEYS.scan, decode_scan)
+    status = Inbox(zsession, KEYS.status("scanner"), decode_status)
+    svc = _start(spawn, router, str(emu.link))
+    assert isinstance(inbox.get(timeout=20), Scan)
+    svc.wait_for(r"streaming from")
+    assert svc.proc is not None
+    assert svc.proc.poll() is None
+    assert emu.stats.bad_pp_replies == 3
+    faults = [line for line in svc.lines if "AMAX 10000" in line]
+    assert len(faults) == 1, svc.lines
+    assert "device fault" in faults[0] and "Traceback" not in "\n".join(svc.lines)
+    st = status.wait(lambda s: s.state == "streaming" and s.fields["device_faults"] == 3)
+    assert st.fields["reconnects"] == 0  # type: ignore[attr-defined]

@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from scanner_service.errors import ChecksumError, FramingError, ProtocolError, StatusError
+from scanner_service.errors import (
+    ChecksumError,
+    DataError,
+    FramingError,
+    ProtocolError,
+    StatusError,
+)
 from scanner_service.scip import (
     InfoReply,
     ReplyParser,
@@ -29,24 +33,13 @@ from scanner_service.scip import (
     encode_time,
     parse_reply,
 )
+from scanner_service.scip.replies import Echo, ScanParams, parse_echo
 from tests.conftest import FIXTURES
-
-
-def _replies(data: bytes) -> list[object]:
-    p = ReplyParser()
-    p.feed(data)
-    out = []
-    while (r := p.next_reply()) is not None:
-        out.append(r)
-    assert p.buffered == 0
-    return out
+from tests.scip_support import parse_all, replies_of
 
 
 def _fixture(name: str) -> bytes:
-    path = FIXTURES / name
-    if not path.exists():
-        pytest.skip(f"fixture {name} not available")
-    return path.read_bytes()
+    return (FIXTURES / name).read_bytes()
 
 
 # --- encodings ---------------------------------------------------------------------------
@@ -89,7 +82,7 @@ def test_decode_rejects_out_of_range_chars() -> None:
 
 def test_urg04lx_pp_geometry_byte_exact() -> None:
     data = _fixture("urg04lx_aist_pp.bin")
-    (r,) = _replies(data)
+    (r,) = replies_of(data)
     assert isinstance(r, InfoReply)
     assert r.fields == {
         "MODL": "URG-04LX(Hokuyo Automatic Co.,Ltd.)",
@@ -106,13 +99,13 @@ def test_urg04lx_pp_geometry_byte_exact() -> None:
 
 
 def test_urg04lx_vv_and_ii() -> None:
-    (vv,) = _replies(_fixture("urg04lx_aist_vv.bin"))
+    (vv,) = replies_of(_fixture("urg04lx_aist_vv.bin"))
     assert isinstance(vv, InfoReply)
     assert vv.fields["FIRM"] == "3.1.04(02/Aug./2007)"
     assert vv.fields["SERI"] == "H0706400"
     for name, hex_time in (("ii_laser_on", "6A5404"), ("ii_second", "6A55F8")):
         data = _fixture(f"urg04lx_aist_{name}.bin")
-        (ii,) = _replies(data)
+        (ii,) = replies_of(data)
         assert isinstance(ii, InfoReply)
         assert ii.fields["LASR"] == "ON"
         assert ii.fields["TIME"] == hex_time
@@ -120,7 +113,7 @@ def test_urg04lx_vv_and_ii() -> None:
 
 
 def test_urg04lx_bm_and_cr_statuses() -> None:
-    (bm,) = _replies(_fixture("urg04lx_aist_bm_status02_already_on.bin"))
+    (bm,) = replies_of(_fixture("urg04lx_aist_bm_status02_already_on.bin"))
     assert isinstance(bm, StatusReply)
     assert (bm.command, bm.status, bm.ok) == ("BM", "02", False)
     assert bm.meaning == "laser already on"
@@ -128,7 +121,7 @@ def test_urg04lx_bm_and_cr_statuses() -> None:
         bm.raise_for_status()
     assert ei.value.code == "02"
     assert ei.value.command == "BM"
-    (cr,) = _replies(_fixture("urg04lx_aist_cr00_status03.bin"))
+    (cr,) = replies_of(_fixture("urg04lx_aist_cr00_status03.bin"))
     assert (cr.command, cr.status, cr.meaning) == ("CR", "03", "already at that speed")
     assert encode_status("BM", "02") == _fixture("urg04lx_aist_bm_status02_already_on.bin")
 
@@ -136,7 +129,7 @@ def test_urg04lx_bm_and_cr_statuses() -> None:
 def test_urg04lx_gd_scan_byte_exact() -> None:
     data = _fixture("urg04lx_aist_gd_0044_0725_01.bin")
     assert len(data) == 2134
-    (r,) = _replies(data)
+    (r,) = replies_of(data)
     assert isinstance(r, ScanReply)
     assert r.timestamp_ms == 6_968_830
     assert (r.start_step, r.end_step, r.cluster, r.remaining) == (44, 725, 1, None)
@@ -150,16 +143,16 @@ def test_urg04lx_gd_scan_byte_exact() -> None:
 
 def test_urg04lx_whole_session() -> None:
     kinds = [
-        type(r).__name__ for r in _replies(_fixture("urg04lx_aist_session_sensor_to_host.bin"))
+        type(r).__name__ for r in replies_of(_fixture("urg04lx_aist_session_sensor_to_host.bin"))
     ]
     assert kinds == ["InfoReply"] * 4 + ["StatusReply"] * 2 + ["InfoReply"] * 3 + ["ScanReply"]
 
 
 def test_utm30lx_me_ack_and_scan() -> None:
-    (ack,) = _replies(_fixture("utm30lx_aist_me_ack_status00.bin"))
+    (ack,) = replies_of(_fixture("utm30lx_aist_me_ack_status00.bin"))
     assert isinstance(ack, StreamAck)
     assert ack.scans_requested == 1
-    (scan,) = _replies(_fixture("utm30lx_aist_me_scan_status99.bin"))
+    (scan,) = replies_of(_fixture("utm30lx_aist_me_scan_status99.bin"))
     assert isinstance(scan, ScanReply)
     assert (scan.status, scan.ok, scan.remaining) == ("99", True, 0)
     assert scan.values.size == 1081
@@ -168,16 +161,16 @@ def test_utm30lx_me_ack_and_scan() -> None:
 
 
 def test_uxm_time_adjust_sequence() -> None:
-    replies = _replies(_fixture("uxm30lxe_aist_tm0_tm1x10_tm2.bin"))
-    assert [r.echo for r in replies] == ["TM0"] + ["TM1"] * 10 + ["TM2"]  # type: ignore[attr-defined]
-    times = [r.timestamp_ms for r in replies if isinstance(r, TimeReply)]
+    got = replies_of(_fixture("uxm30lxe_aist_tm0_tm1x10_tm2.bin"))
+    assert [r.echo for r in got] == ["TM0"] + ["TM1"] * 10 + ["TM2"]
+    times = [r.timestamp_ms for r in got if isinstance(r, TimeReply)]
     assert times[0] == 3_292_603
     assert times[-1] == 3_292_611
     assert times == sorted(times)
 
 
 @pytest.mark.parametrize("chunk", [1, 7, 64, 1000])
-def test_split_feeding_gives_same_replies(chunk: int) -> None:
+def test_split_feeding_gives_samereplies(chunk: int) -> None:
     data = _fixture("urg04lx_aist_session_sensor_to_host.bin")
     p = ReplyParser()
     got = []
@@ -185,7 +178,7 @@ def test_split_feeding_gives_same_replies(chunk: int) -> None:
         p.feed(data[i : i + chunk])
         while (r := p.next_reply()) is not None:
             got.append(r.echo)
-    assert got == [r.echo for r in _replies(data)]  # type: ignore[attr-defined]
+    assert got == [r.echo for r in replies_of(data)]
 
 
 # --- stream replies and faults -----------------------------------------------------------
@@ -194,7 +187,7 @@ def test_split_feeding_gives_same_replies(chunk: int) -> None:
 def test_md_scan_with_remaining_count_and_tag() -> None:
     values = np.arange(20, 20 + 682) % 4000
     data = encode_scan("MD0044072501002;lm3", "99", 1234, values)
-    (r,) = _replies(data)
+    (r,) = replies_of(data)
     assert isinstance(r, ScanReply)
     assert (r.remaining, r.tag, r.command, r.timestamp_ms) == (2, "lm3", "MD", 1234)
     assert r.values.tolist() == values.tolist()
@@ -214,7 +207,60 @@ def test_every_data_line_is_checked() -> None:
 def test_wrong_value_count_is_a_framing_error() -> None:
     data = encode_scan("GD0044072501", "00", 5, np.full(681, 1000))
     with pytest.raises(FramingError):
-        _replies(data)
+        replies_of(data)
+
+
+def _with_byte(reply: bytes, line: int, col: int, byte: int) -> bytes:
+    """``reply`` with ``byte`` at ``col`` of line ``line`` and that line's sum made to match."""
+    lines = reply.split(b"\n")
+    body = bytearray(lines[line][:-1])
+    body[col] = byte
+    lines[line] = bytes(body) + bytes((checksum(bytes(body)),))
+    return b"\n".join(lines)
+
+
+@pytest.mark.parametrize("byte", [0x2F, 0x70, 0x7E, 0x21])
+def test_non_scip_data_character_under_a_good_sum_is_a_data_error(byte: int) -> None:
+    good = encode_scan("MD0044072501000", "99", 99, np.full(682, 1000))
+    bad = _with_byte(good, 5, 10, byte)
+    p = ReplyParser()
+    p.feed(bad + good)
+    with pytest.raises(DataError, match=f"{byte:#04x}"):
+        p.next_reply()
+    assert isinstance(p.next_reply(), ScanReply)  # the next reply is untouched
+
+
+def test_non_scip_timestamp_character_under_a_good_sum_is_a_data_error() -> None:
+    good = encode_scan("MD0044072501000", "99", 99, np.full(682, 1000))
+    with pytest.raises(DataError):
+        parse_reply(_with_byte(good, 2, 1, 0x7B)[:-2])
+    with pytest.raises(DataError):
+        parse_reply(_with_byte(encode_time("TM1", "00", 5), 2, 0, 0x29)[:-2])
+
+
+def test_arrival_is_the_time_the_timestamp_line_completed() -> None:
+    data = encode_scan("MD0044072501000", "99", 7, np.full(682, 1000))
+    stamp_end = data.index(b"\n", data.index(b"\n", data.index(b"\n") + 1) + 1)
+    p = ReplyParser()
+    p.feed(data[:stamp_end], now_ns=100)  # the timestamp line is not complete yet
+    p.feed(data[stamp_end : stamp_end + 1], now_ns=200)  # its LF
+    p.feed(data[stamp_end + 1 : -1], now_ns=300)
+    assert p.next_reply() is None
+    p.feed(data[-1:] + b"\n" + data, now_ns=400)  # stray LF, then a whole second reply
+    first, second = p.next_reply(), p.next_reply()
+    assert isinstance(first, ScanReply) and isinstance(second, ScanReply)
+    assert (first.arrival_ns, second.arrival_ns) == (200, 400)
+    assert p.next_reply() is None and p.buffered == 0
+
+
+def test_the_echo_is_parsed_with_the_reply() -> None:
+    data = encode_scan("MD0044072503105;lm7", "99", 7, np.full(228, 1000))
+    (r,) = replies_of(data)
+    assert r.parsed == Echo("MD0044072503105", "MD", "lm7", ScanParams(44, 725, 3, 1, 5))
+    assert r.parsed.scan is not None and r.parsed.scan.values == 228
+    assert parse_echo("GD0044072501").scan == ScanParams(44, 725, 1)
+    assert parse_echo("MD00440725010").scan is None  # a stream echo needs interval and count
+    assert parse_echo("TM1;x").body == "TM1"
 
 
 def test_dropped_end_of_reply_merges_and_is_rejected() -> None:
@@ -232,20 +278,20 @@ def test_dropped_end_of_reply_merges_and_is_rejected() -> None:
 
 
 def test_stream_error_status_and_time_reply() -> None:
-    (err,) = _replies(encode_status("MD0044072501000", "50"))
+    (err,) = replies_of(encode_status("MD0044072501000", "50"))
     assert isinstance(err, StatusReply)
     assert not err.ok
     assert "hardware" in err.meaning
-    (t,) = _replies(encode_time("TM1", "00", (1 << 24) + 5))
+    (t,) = replies_of(encode_time("TM1", "00", (1 << 24) + 5))
     assert isinstance(t, TimeReply)
     assert t.timestamp_ms == 5
 
 
 def test_scip2_reply_variants() -> None:
-    (a,) = _replies(b"SCIP2.0\n0Ee\n\n")
-    assert (a.command, a.status) == ("SCIP2.0", "0E")  # type: ignore[attr-defined]
-    (b,) = _replies(b"SCIP2.0\n0\n\n")
-    assert b.status == "0"  # type: ignore[attr-defined]
+    (a,) = replies_of(b"SCIP2.0\n0Ee\n\n")
+    assert (a.command, a.status) == ("SCIP2.0", "0E")
+    (b,) = replies_of(b"SCIP2.0\n0\n\n")
+    assert b.status == "0"
 
 
 def test_unbounded_garbage_is_cut_off() -> None:
@@ -294,35 +340,21 @@ def test_fuzz_parse_or_protocol_error(parts: list[bytes], cuts: list[int]) -> No
                 chunks.append(data[i : i + n])
                 i, k = i + n, k + 1
         for c in chunks:
-            p.feed(c)
-            while True:
-                try:
-                    if p.next_reply() is None:
-                        break
-                except ProtocolError:
-                    continue
+            parse_all(c, p)  # anything but a ProtocolError fails the test
 
 
-def _real_fixture_bytes() -> bytes:
-    p = Path(FIXTURES)
-    return b"".join(f.read_bytes() for f in sorted(p.glob("*.bin"))) if p.exists() else b""
+_REAL = b"".join(f.read_bytes() for f in sorted(FIXTURES.glob("*.bin")))
+
+
+def test_the_real_transcripts_are_in_the_repository() -> None:
+    assert len(sorted(FIXTURES.glob("*.bin"))) == 14 and len(_REAL) > 20_000
 
 
 @settings(max_examples=300, deadline=None)
 @given(st.data())
 def test_fuzz_mutated_real_bytes(data: st.DataObject) -> None:
-    base = _real_fixture_bytes()
-    if not base:
-        pytest.skip("fixtures not available")
-    buf = bytearray(base[:4000])
+    buf = bytearray(_REAL[:4000])
     for _ in range(data.draw(st.integers(1, 8))):
         i = data.draw(st.integers(0, len(buf) - 1))
         buf[i] = data.draw(st.integers(0, 255))
-    p = ReplyParser()
-    p.feed(bytes(buf))
-    while True:
-        try:
-            if p.next_reply() is None:
-                break
-        except ProtocolError:
-            continue
+    parse_all(bytes(buf))

@@ -47,6 +47,20 @@ def _parser() -> argparse.ArgumentParser:
         "--corrupt-rate", type=float, default=0.0, metavar="P", help="chance a scan is corrupted"
     )
     p.add_argument(
+        "--bad-char-scans",
+        type=_scan_numbers,
+        default=(),
+        metavar="N[,N...]",
+        help="these scans (1 = the first sent) carry a non-SCIP character under a good checksum",
+    )
+    p.add_argument(
+        "--bad-pp",
+        type=int,
+        default=0,
+        metavar="K",
+        help="the first K PP replies say AMAX:10000 (beyond the 4-digit step encoding)",
+    )
+    p.add_argument(
         "--qt-inflight",
         type=float,
         default=0.25,
@@ -70,6 +84,16 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _scan_numbers(text: str) -> tuple[int, ...]:
+    try:
+        numbers = tuple(int(n) for n in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a list of scan numbers") from None
+    if min(numbers) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: scan numbers start at 1")
+    return numbers
+
+
 def _build(args: argparse.Namespace) -> Emulator:
     """The emulator the flags describe; ``ValueError`` with a one-line reason if they clash."""
     if args.replay is not None:
@@ -91,7 +115,12 @@ def _build(args: argparse.Namespace) -> Emulator:
         noise=not args.no_noise,
         qt_inflight=args.qt_inflight,
     )
-    faults = Faults(corrupt_rate=args.corrupt_rate, seed=args.seed)
+    faults = Faults(
+        corrupt_rate=args.corrupt_rate,
+        seed=args.seed,
+        bad_char_scans=args.bad_char_scans,
+        bad_pp=args.bad_pp,
+    )
     return Emulator(config, link=args.link, faults=faults)
 
 

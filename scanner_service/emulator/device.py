@@ -393,7 +393,7 @@ class ScipDevice:
         if self._frozen_until is not None:
             self._held += data
             return
-        stall = self.faults.take_stall()
+        stall: float | None = self.faults.take("stall")
         if stall is None:
             self._out += data
             return
@@ -416,7 +416,7 @@ class ScipDevice:
 
     def _scan_reply(self, echo: str, status: str, req: _Request, k: int, t: float) -> None:
         """Send scan ``k``, or an injected hardware error in its place (which ends a stream)."""
-        error = self.faults.take_hardware_error() or ("50" if self.faults.laser_fault else None)
+        error = self.faults.take("hardware_error") or ("50" if self.faults.laser_fault else None)
         if error is not None:
             with self.stats.update() as c:
                 c.errors_injected += 1
@@ -430,17 +430,27 @@ class ScipDevice:
             values = np.where(values > 0xFFF, 0, values)  # unverified: too far for 2 chars
         stamp = self.counter(self._scan_start(k))
         data = encode_scan(echo, status, stamp, values, req.width)
+        number = self.stats.snapshot().scans_sent + 1  # only this thread sends scans
         clean = not self._merge_next
         corrupt = self.faults.take_corrupt()
         if corrupt:
             data = self.faults.corrupt(data)
-        drop = self.faults.take_drop_terminator()
+        bad_line = self.faults.take_bad_char(number)
+        if bad_line is not None:
+            data = self.faults.bad_char(data, bad_line)
+        short = bool(self.faults.take("short_scan"))
+        if short:
+            data = self.faults.short(data, req.width)
+        drop = bool(self.faults.take("drop_terminator"))
         if drop:
             data = data[:-1]
+        damaged = corrupt or bad_line is not None or short or drop
         with self.stats.update() as c:
             c.scans_sent += 1
-            c.clean_scans_sent += int(clean and not corrupt and not drop)
+            c.clean_scans_sent += int(clean and not damaged)
             c.corrupted_scans += int(corrupt)
+            c.bad_char_scans += int(bad_line is not None)
+            c.short_scans += int(short)
             c.dropped_terminators += int(drop)
             c.last_scan_timestamp = stamp
         self._emit(data, t)
@@ -465,8 +475,13 @@ class ScipDevice:
             self._emit(encode_info(echo, "00", {**VERSION, "SERI": self.config.serial}), t)
 
     def _pp(self, params: str, echo: str, t: float) -> None:
-        if not self._arity(params, 0, echo, t):
-            self._emit(encode_info(echo, "00", PARAMETERS), t)
+        if self._arity(params, 0, echo, t):
+            return
+        bad = self.faults.bad_pp_fields(PARAMETERS)
+        if bad is not None:
+            with self.stats.update() as c:
+                c.bad_pp_replies += 1
+        self._emit(encode_info(echo, "00", PARAMETERS if bad is None else bad), t)
 
     def _ii(self, params: str, echo: str, t: float) -> None:
         if self._arity(params, 0, echo, t):
@@ -499,7 +514,7 @@ class ScipDevice:
             return
         st = self._stream
         if st is not None and (
-            self.faults.take_inflight() or self._rng.random() < self.config.qt_inflight
+            self.faults.take("inflight") or self._rng.random() < self.config.qt_inflight
         ):
             with self.stats.update() as c:
                 c.inflight_scans += 1

@@ -6,6 +6,20 @@ from __future__ import annotations
 import re
 
 _TAG = re.compile(r"[A-Za-z0-9 ._+@]{0,16}")
+# Field widths of the GD/MD requests (URG-04LX spec, GD/MD command formats; scip.md §5): steps
+# are 4 decimal digits, the cluster and the scan count 2, the scan interval 1.
+MAX_STEP = 9999
+MAX_CLUSTER = 99
+MAX_INTERVAL = 9
+MAX_SCANS = 99
+
+
+def check_range(what: str, value: int, high: int) -> int:
+    """``value`` if it is in 0..``high``; otherwise a ``ValueError`` naming ``what``."""
+    if not 0 <= value <= high:
+        msg = f"{what} {value} is not 0..{high}"
+        raise ValueError(msg)
+    return value
 
 
 def command(body: str, tag: str | None = None) -> bytes:
@@ -19,12 +33,10 @@ def command(body: str, tag: str | None = None) -> bytes:
 
 
 def scan_params(start: int, end: int, cluster: int) -> str:
-    if not (0 <= start <= end <= 9999):
+    if not (0 <= start <= end <= MAX_STEP):
         msg = f"steps {start}..{end} are not a valid range"
         raise ValueError(msg)
-    if not 0 <= cluster <= 99:
-        msg = f"cluster {cluster} is not 0..99"
-        raise ValueError(msg)
+    check_range("cluster", cluster, MAX_CLUSTER)
     return f"{start:04d}{end:04d}{cluster:02d}"
 
 
@@ -39,12 +51,8 @@ def md(
     tag: str | None = None,
 ) -> bytes:
     """MD (3-char) or MS (2-char) stream request; ``scans=0`` streams until QT."""
-    if not 0 <= interval <= 9:
-        msg = f"scan interval {interval} is not 0..9"
-        raise ValueError(msg)
-    if not 0 <= scans <= 99:
-        msg = f"scan count {scans} is not 0..99"
-        raise ValueError(msg)
+    check_range("scan interval", interval, MAX_INTERVAL)
+    check_range("scan count", scans, MAX_SCANS)
     name = "MS" if two_char else "MD"
     return command(f"{name}{scan_params(start, end, cluster)}{interval}{scans:02d}", tag)
 

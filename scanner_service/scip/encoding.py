@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from scanner_service.errors import ChecksumError, ProtocolError
+from scanner_service.errors import ChecksumError, DataError, FramingError
 
 _LOW = 0x30
 _HIGH = 0x6F  # the highest character a 6-bit value can produce
@@ -45,7 +45,7 @@ def decode_int(chars: bytes) -> int:
     for c in chars:
         if not _LOW <= c <= _HIGH:
             msg = f"byte {c:#04x} is not a SCIP data character"
-            raise ProtocolError(msg)
+            raise DataError(msg)
         value = (value << 6) | (c - _LOW)
     return value
 
@@ -67,11 +67,12 @@ def decode_chars(chars: npt.NDArray[np.uint8], width: int) -> npt.NDArray[np.uin
     """:func:`decode_array` on a uint8 array, saving a copy on the hot path."""
     if chars.size % width:
         msg = f"{chars.size} data characters is not a whole number of {width}-char values"
-        raise ProtocolError(msg)
+        raise FramingError(msg)
     six8 = chars - np.uint8(_LOW)  # bytes below 0x30 wrap round to > 63
     if six8.size and six8.max() > 0x3F:
-        msg = "data block holds bytes outside the SCIP character range"
-        raise ProtocolError(msg)
+        bad = int(chars[int(np.argmax(six8 > 0x3F))])
+        msg = f"data block holds byte {bad:#04x}, outside the SCIP character range"
+        raise DataError(msg)
     six = six8.reshape(-1, width).astype(np.uint32)
     out = six[:, 0].copy()
     for i in range(1, width):

@@ -1,33 +1,42 @@
-"""Sans-I/O SCIP 2.0 reply parser: feed it bytes, take typed replies out.
+"""Sans-I/O SCIP 2.0 reply parser: feed it bytes (and the time they came), take typed replies out.
 
 Replies end with an empty line (LF LF). The parser never reads or writes a port, so the driver,
-the emulator's tests and the fuzzer all drive the same object.
+the emulator's tests and the fuzzer all drive the same object. It is also the only framer: as it
+cuts the byte stream into replies it notes the host time at which each reply's timestamp line
+was complete, which is what the driver's clock filter needs.
 """
 
 from __future__ import annotations
 
+import collections
 import re
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
-from scanner_service.errors import ChecksumError, FramingError, ProtocolError
+from scanner_service.errors import ChecksumError, FramingError
+from scanner_service.scip import replies
 from scanner_service.scip.encoding import decode_chars, decode_int, verify
-from scanner_service.scip.replies import (
-    InfoReply,
-    Reply,
-    ScanReply,
-    StatusReply,
-    StreamAck,
-    TimeReply,
-)
+from scanner_service.scip.replies import Echo, Reply, ScanReply
 
 # Longest legal reply: a full 1081-step ME scan is ~6.7 kB; leave room for larger models.
 MAX_REPLY = 64 * 1024
+# The timestamp is a scan reply's third line: echo, status, timestamp, data (scip.md §5).
+STAMP_LINE = 3
+# Devices cut data into 64 characters plus a check character per line (scip.md §3).
+DATA_LINE = 64
+_FULL_LINE = DATA_LINE + 2  # with the check character and the LF
 _ECHO = re.compile(rb"[\x20-\x7e]+")
-_SCAN_ECHO = re.compile(rb"(G[DS]|M[DSE])(\d{4})(\d{4})(\d{2})(\d)?(\d{2})?(;.*)?")
 _INFO = frozenset({"VV", "PP", "II"})
 _WIDTH = {"GD": 3, "GS": 2, "MD": 3, "MS": 2, "ME": 3}
+
+
+@dataclass(frozen=True, slots=True)
+class _Block:
+    data: bytes  # the reply without its final LF LF
+    arrival_ns: int | None  # when its timestamp line was complete
+    error: str = ""  # framing failed before the block was complete
 
 
 class ReplyParser:
@@ -38,70 +47,116 @@ class ReplyParser:
     """
 
     def __init__(self) -> None:
-        self._buf = bytearray()
+        self._buf = bytearray()  # the reply being received
+        self._lines = 0  # complete lines in it
+        self._stamp: int | None = None
+        self._ready: collections.deque[_Block] = collections.deque()
 
-    def feed(self, data: bytes) -> None:
-        self._buf += data
+    def feed(self, data: bytes, now_ns: int | None = None) -> None:
+        """Take bytes that arrived at host time ``now_ns`` (any clock; None if unknown)."""
+        buf, i, n = self._buf, 0, len(data)
+        while i < n:
+            if not buf:  # between replies: skip stray blank lines
+                while i < n and data[i] == 0x0A:
+                    i += 1
+                if i == n:
+                    break
+            if buf[-1:] == b"\n" and data[i] == 0x0A:  # an empty line ends the reply
+                self._complete(bytes(buf[:-1]))
+                i += 1
+                continue
+            if self._lines >= STAMP_LINE:  # stamp noted: only the end of the reply matters
+                end = data.find(b"\n\n", i)
+                if end < 0:
+                    buf += data[i:]
+                    break
+                buf += data[i : end + 1]
+                self._complete(bytes(buf[:-1]))
+                i = end + 2
+                continue
+            j = data.find(b"\n", i)
+            if j < 0:
+                buf += data[i:]
+                break
+            buf += data[i : j + 1]
+            self._lines += 1
+            if self._lines == STAMP_LINE:
+                self._stamp = now_ns
+            i = j + 1
+        if len(buf) > MAX_REPLY:
+            self._complete(b"", f"no end of reply within {MAX_REPLY} bytes")
+
+    def _complete(self, block: bytes, error: str = "") -> None:
+        self._ready.append(_Block(block, self._stamp, error))
+        self._buf.clear()
+        self._lines = 0
+        self._stamp = None
 
     def clear(self) -> None:
         """Forget buffered bytes (after a reconnect or a drain)."""
         self._buf.clear()
+        self._lines = 0
+        self._stamp = None
+        self._ready.clear()
 
     @property
     def buffered(self) -> int:
-        return len(self._buf)
+        """Bytes held: complete replies not yet taken and the one being received."""
+        return len(self._buf) + sum(len(b.data) for b in self._ready)
 
     def next_reply(self) -> Reply | None:
         """The next complete reply, or None if more bytes are needed."""
-        while self._buf[:1] == b"\n":  # stray blank lines between replies
-            del self._buf[:1]
-        end = self._buf.find(b"\n\n")
-        if end < 0:
-            if len(self._buf) > MAX_REPLY:
-                self._buf.clear()
-                msg = f"no end of reply within {MAX_REPLY} bytes"
-                raise FramingError(msg)
+        if not self._ready:
             return None
-        block = bytes(self._buf[:end])
-        del self._buf[: end + 2]
-        return parse_reply(block)
+        block = self._ready.popleft()
+        if block.error:
+            raise FramingError(block.error)
+        return parse_reply(block.data, block.arrival_ns)
 
 
-def parse_reply(block: bytes) -> Reply:
-    """Parse one reply (without its final LF LF)."""
+def parse_reply(block: bytes, arrival_ns: int | None = None) -> Reply:
+    """Parse one reply (without its final LF LF); ``arrival_ns`` goes into a scan reply."""
     lines = block.split(b"\n")
     echo_b = lines[0]
     if not _ECHO.fullmatch(echo_b):
         msg = f"bad echo line {echo_b[:40]!r}"
         raise FramingError(msg)
     echo = echo_b.decode("ascii")
+    head = replies.parse_echo(echo)
     if len(lines) < 2:
         msg = f"{echo}: reply has no status line"
         raise FramingError(msg)
     status_line, payload = lines[1], lines[2:]
-    if echo.startswith("SCIP") and len(status_line) == 1:
-        return StatusReply(echo, status_line.decode("latin-1"))  # SCIP 1.1-style answer
+    if head.command.startswith("SCIP") and len(status_line) == 1:
+        old_status = status_line.decode("latin-1")  # a SCIP 1.1-style answer
+        return replies.StatusReply(echo, old_status, echo_parsed=head)
     if len(status_line) != 3:
         msg = f"{echo}: bad status line {status_line!r}"
         raise FramingError(msg)
     status = verify(status_line, "status").decode("latin-1")
-    head = echo[:2]
-    if head in _INFO and payload:
-        return InfoReply(echo, status, _parse_info(echo, payload))
-    if echo.startswith("TM1") and payload:
-        if len(payload) != 1 or len(payload[0]) != 5:
+    if head.command in _INFO and payload:
+        return replies.InfoReply(echo, status, _parse_info(echo, payload), echo_parsed=head)
+    if head.body == "TM1" and payload:
+        if len(payload) != 1:
             msg = f"{echo}: bad TM1 payload"
             raise FramingError(msg)
-        return TimeReply(echo, status, decode_int(verify(payload[0], "timestamp")))
-    scan = _SCAN_ECHO.fullmatch(echo_b)
-    if scan is not None and payload:
-        return _parse_scan(echo, status, scan, payload)
+        return replies.TimeReply(echo, status, _timestamp(echo, payload[0]), echo_parsed=head)
+    if head.scan is not None and payload:
+        return _parse_scan(echo, status, head, payload, arrival_ns)
     if payload:
         msg = f"{echo}: status {status} reply carries unexpected data"
         raise FramingError(msg)
-    if scan is not None and head[0] == "M" and status == "00":
-        return StreamAck(echo, status)
-    return StatusReply(echo, status)
+    if head.scan is not None and head.command[0] == "M" and status == "00":
+        return replies.StreamAck(echo, status, echo_parsed=head)
+    return replies.StatusReply(echo, status, echo_parsed=head)
+
+
+def _timestamp(echo: str, line: bytes) -> int:
+    """A 4-character timestamp and its check character (scip.md §8)."""
+    if len(line) != 5:
+        msg = f"{echo}: bad timestamp line {line!r}"
+        raise FramingError(msg)
+    return decode_int(verify(line, "timestamp"))
 
 
 def _parse_info(echo: str, payload: list[bytes]) -> dict[str, str]:
@@ -124,38 +179,39 @@ def _checked_data(echo: str, lines: bytes) -> npt.NDArray[np.uint8]:
     """Check every data line's sum and return the data characters, sums and LFs removed.
 
     Done with NumPy over the whole block: a 682-beam scan has 32 lines, and a per-line Python
-    loop would cost more than the decoding itself. Devices cut data into 64-character lines, so
-    the full lines are one (n, 66) view; anything else takes the general path.
+    loop would cost more than the decoding itself. Full lines are one (n, 66) view; anything
+    else takes the general path.
     """
     arr = np.frombuffer(lines, dtype=np.uint8)
-    nfull = arr.size // 66
-    tail = lines[nfull * 66 :]
+    nfull = arr.size // _FULL_LINE
+    tail = lines[nfull * _FULL_LINE :]
     if nfull and (not tail or (len(tail) >= 3 and tail.find(b"\n") == len(tail) - 1)):
-        full = arr[: nfull * 66].reshape(nfull, 66)
-        if (full[:, 65] == 0x0A).all():
-            sums = (full[:, :64].sum(axis=1, dtype=np.int64) & 0x3F) + 0x30
-            if not np.array_equal(sums, full[:, 64]):
-                i = int(np.flatnonzero(sums != full[:, 64])[0])
-                msg = f"data checksum mismatch in line {i + 1}: {lines[i * 66 : i * 66 + 65]!r}"
+        full = arr[: nfull * _FULL_LINE].reshape(nfull, _FULL_LINE)
+        if (full[:, -1] == 0x0A).all():
+            sums = (full[:, :DATA_LINE].sum(axis=1, dtype=np.int64) & 0x3F) + 0x30
+            if not np.array_equal(sums, full[:, DATA_LINE]):
+                i = int(np.flatnonzero(sums != full[:, DATA_LINE])[0])
+                bad = lines[i * _FULL_LINE : (i + 1) * _FULL_LINE - 1]
+                msg = f"data checksum mismatch in line {i + 1}: {bad!r}"
                 raise ChecksumError(msg)
             if not tail:
-                return full[:, :64].ravel()
+                return full[:, :DATA_LINE].ravel()
             body = verify(tail[:-1], "data")
-            return np.concatenate((full[:, :64].ravel(), np.frombuffer(body, dtype=np.uint8)))
+            return np.concatenate((full[:, :DATA_LINE].ravel(), np.frombuffer(body, np.uint8)))
     ends = np.flatnonzero(arr == 0x0A)
     starts = np.empty_like(ends)
     starts[0] = 0
     starts[1:] = ends[:-1] + 1
     lengths = ends - starts
-    if lengths.min() < 2 or lengths.max() > 65:
+    if lengths.min() < 2 or lengths.max() > DATA_LINE + 1:
         msg = f"{echo}: data line of {int(lengths.max())} bytes (lost end of reply?)"
         raise FramingError(msg)
     csum = np.zeros(arr.size + 1, dtype=np.int64)
     np.cumsum(arr, out=csum[1:])
     sums = ((csum[ends - 1] - csum[starts]) & 0x3F) + 0x30
-    bad = np.flatnonzero(sums != arr[ends - 1])
-    if bad.size:
-        i = int(bad[0])
+    bad_lines = np.flatnonzero(sums != arr[ends - 1])
+    if bad_lines.size:
+        i = int(bad_lines[0])
         msg = f"data checksum mismatch in line {i + 1}: {lines[starts[i] : ends[i]][:70]!r}"
         raise ChecksumError(msg)
     keep = np.ones(arr.size, dtype=bool)
@@ -164,30 +220,28 @@ def _checked_data(echo: str, lines: bytes) -> npt.NDArray[np.uint8]:
     return arr[keep]
 
 
-def _parse_scan(echo: str, status: str, m: re.Match[bytes], payload: list[bytes]) -> ScanReply:
-    head = echo[:2]
-    if (head[0] == "M") != (m.group(5) is not None and m.group(6) is not None):
-        msg = f"{echo}: malformed scan echo"
-        raise FramingError(msg)
-    if len(payload[0]) != 5:
-        msg = f"{echo}: bad timestamp line {payload[0]!r}"
-        raise FramingError(msg)
-    stamp = decode_int(verify(payload[0], "timestamp"))
+def _parse_scan(
+    echo: str,
+    status: str,
+    head: Echo,
+    payload: list[bytes],
+    arrival_ns: int | None,
+) -> ScanReply:
+    params = head.scan
+    assert params is not None
+    stamp = _timestamp(echo, payload[0])
     data = _checked_data(echo, b"\n".join(payload[1:]) + b"\n")
-    start, end, cluster = int(m.group(2)), int(m.group(3)), max(1, int(m.group(4)))
-    if end < start:
+    if params.end < params.start:
         msg = f"{echo}: end step before start step"
         raise FramingError(msg)
-    steps = -(-(end - start + 1) // cluster)
-    per_step = 2 if head == "ME" else 1
-    width = _WIDTH[head]
-    if data.size != steps * per_step * width:
-        msg = f"{echo}: {data.size} data characters, expected {steps * per_step * width}"
+    per_step = 2 if head.command == "ME" else 1  # ME: distance and intensity per step
+    width = _WIDTH[head.command]
+    want = params.values * per_step * width
+    if data.size != want:
+        msg = f"{echo}: {data.size} data characters, expected {want}"
         raise FramingError(msg)
     values = decode_chars(data, width)
-    if head == "ME":
-        return ScanReply(echo, status, stamp, np.ascontiguousarray(values[0::2]), values[1::2])
-    return ScanReply(echo, status, stamp, values)
-
-
-__all__ = ["ProtocolError", "ReplyParser", "parse_reply"]
+    if head.command == "ME":
+        distances = np.ascontiguousarray(values[0::2])
+        return ScanReply(echo, status, stamp, distances, values[1::2], arrival_ns, echo_parsed=head)
+    return ScanReply(echo, status, stamp, values, None, arrival_ns, echo_parsed=head)

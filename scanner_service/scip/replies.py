@@ -1,8 +1,9 @@
-"""Typed, frozen replies produced by the parser."""
+"""Typed, frozen replies produced by the parser, with their echo parsed once."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import re
+from dataclasses import InitVar, dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -10,24 +11,73 @@ import numpy.typing as npt
 from scanner_service.errors import StatusError
 from scanner_service.scip import status as _status
 
+# GD/GS echo start, end and cluster; MD/MS/ME add the scan interval and the scan count
+# (URG-04LX spec, GD/MD command formats; scip.md §5).
+_GET_ECHO = re.compile(r"(G[DS])(\d{4})(\d{4})(\d{2})")
+_STREAM_ECHO = re.compile(r"(M[DSE])(\d{4})(\d{4})(\d{2})(\d)(\d{2})")
+
+
+@dataclass(frozen=True, slots=True)
+class ScanParams:
+    """What a GD/GS/MD/MS/ME command asked for, as its echo states it."""
+
+    start: int
+    end: int
+    cluster: int  # as sent: 00 and 01 both mean one step per value
+    interval: int | None = None  # streams only
+    count: int | None = None  # streams only: requested in the ack, remaining in each scan
+
+    @property
+    def values(self) -> int:
+        """Values per scan: ceil((end − start + 1) / cluster)."""
+        return -(-(self.end - self.start + 1) // max(1, self.cluster))
+
+
+@dataclass(frozen=True, slots=True)
+class Echo:
+    """An echo line, split into command, scan parameters and the host's ``;tag``."""
+
+    body: str  # the echo without its tag
+    command: str  # "MD", "VV", "SCIP2.0"...
+    tag: str | None
+    scan: ScanParams | None  # for a well-formed scan command's echo
+
+
+def parse_echo(text: str) -> Echo:
+    body, sep, tag = text.partition(";")
+    command = body if body.startswith("SCIP") else body[:2]
+    scan: ScanParams | None = None
+    m = _STREAM_ECHO.fullmatch(body) or _GET_ECHO.fullmatch(body)
+    if m is not None:
+        scan = ScanParams(*(int(g) for g in m.groups()[1:]))
+    return Echo(body, command, tag if sep else None, scan)
+
 
 @dataclass(frozen=True, slots=True)
 class Reply:
-    """Any reply: the echoed command line and the two-character status."""
+    """Any reply: the echoed command line and the two-character status.
+
+    ``parsed`` is the echo taken apart, once: by the parser (which passes ``echo_parsed``), or
+    here for a reply built by hand.
+    """
 
     echo: str
     status: str
+    echo_parsed: InitVar[Echo | None] = field(default=None, kw_only=True)
+    parsed: Echo = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self, echo_parsed: Echo | None) -> None:
+        object.__setattr__(self, "parsed", echo_parsed or parse_echo(self.echo))
 
     @property
     def command(self) -> str:
         """The command this answers (``"MD"``, ``"VV"``, ``"SCIP2.0"``...)."""
-        body = self.echo.split(";", 1)[0]
-        return body if body.startswith("SCIP") else body[:2]
+        return self.parsed.command
 
     @property
     def tag(self) -> str | None:
         """The ``;string`` the host attached to its command, echoed back."""
-        return self.echo.split(";", 1)[1] if ";" in self.echo else None
+        return self.parsed.tag
 
     @property
     def ok(self) -> bool:
@@ -41,6 +91,12 @@ class Reply:
         """Raise :class:`StatusError` unless the status is a success for this command."""
         if not self.ok:
             raise StatusError(self.command, self.status, self.meaning)
+
+    def _scan(self) -> ScanParams:
+        if self.parsed.scan is None:
+            msg = f"{self.echo!r} is not a scan command's echo"
+            raise ValueError(msg)
+        return self.parsed.scan
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,34 +124,35 @@ class StreamAck(Reply):
 
     @property
     def scans_requested(self) -> int:
-        return _echo_int(self.echo, 13, 15)
+        return self._scan().count or 0
 
 
 @dataclass(frozen=True, slots=True, eq=False)
 class ScanReply(Reply):
-    """A distance scan: GD/GS (status 00) or one MD/MS/ME stream message (status 99)."""
+    """A distance scan: GD/GS (status 00) or one MD/MS/ME stream message (status 99).
+
+    ``arrival_ns`` is the host time, as given to :meth:`ReplyParser.feed`, of the bytes that
+    completed the timestamp line: the closest the host gets to when the device sent it.
+    """
 
     timestamp_ms: int = 0
     values: npt.NDArray[np.uint32] = field(default_factory=lambda: np.zeros(0, np.uint32))
     intensities: npt.NDArray[np.uint32] | None = None
+    arrival_ns: int | None = None
 
     @property
     def start_step(self) -> int:
-        return _echo_int(self.echo, 2, 6)
+        return self._scan().start
 
     @property
     def end_step(self) -> int:
-        return _echo_int(self.echo, 6, 10)
+        return self._scan().end
 
     @property
     def cluster(self) -> int:
-        return max(1, _echo_int(self.echo, 10, 12))
+        return max(1, self._scan().cluster)
 
     @property
     def remaining(self) -> int | None:
         """Scans still to come in this stream (None for GD/GS)."""
-        return _echo_int(self.echo, 13, 15) if self.command[:1] == "M" else None
-
-
-def _echo_int(echo: str, a: int, b: int) -> int:
-    return int(echo.split(";", 1)[0][a:b])
+        return self._scan().count
