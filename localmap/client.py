@@ -19,7 +19,8 @@ latest-wins) and :attr:`Subscription.dropped` counts what it missed. A payload t
 decode is never raised into the iterator: it is counted by kind in
 :attr:`Subscription.malformed` (kinds are :class:`~common.messages.MessageError`'s).
 
-Timeouts raise the builtin :class:`TimeoutError` with one line naming the key. Closing a
+Timeouts raise the builtin :class:`TimeoutError` with one line naming the key and where the
+session went; a client that reaches no router is a :class:`ConnectionError`. Closing a
 subscription or the client ends every iterator over it (a blocked one wakes up and stops).
 """
 
@@ -190,6 +191,11 @@ class Client:
 
     # --- session ---------------------------------------------------------------------------
 
+    @property
+    def where(self) -> str:
+        """Where the session goes, for messages: e.g. ``client of tcp/127.0.0.1:7447``."""
+        return self.options.describe()
+
     def open(self) -> Client:
         """Open the Zenoh session (once); a session that cannot open is a ConnectionError."""
         if self._session is None:
@@ -229,7 +235,7 @@ class Client:
     ) -> Subscription[Scan]:
         """Subscribe to ``<prefix>/scan``: decoded :class:`~common.messages.Scan` messages."""
         return self._subscribe(
-            self.keys.scan, decode_scan, depth, timeout, "is the scanner running?"
+            self.keys.scan, decode_scan, depth, timeout, f"is the scanner running? ({self.where})"
         )
 
     def grids(
@@ -238,7 +244,7 @@ class Client:
         """Subscribe to ``<prefix>/grid``: decoded :class:`~common.messages.Grid` messages,
         the all-unknown ``stale`` grid included."""
         return self._subscribe(
-            self.keys.grid, decode_grid, depth, timeout, "is the mapper running?"
+            self.keys.grid, decode_grid, depth, timeout, f"is the mapper running? ({self.where})"
         )
 
     def _subscribe(
@@ -282,7 +288,8 @@ class Client:
                 return published.next(max(0.0, deadline - time.monotonic()))
             except TimeoutError:
                 pass
-        msg = f"no grid on {self.keys.grid} within {timeout:g} s: is the mapper running?"
+        msg = f"no grid on {self.keys.grid} within {timeout:g} s: is the mapper running? "
+        msg += f"({self.where})"
         raise TimeoutError(msg)
 
     @property

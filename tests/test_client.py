@@ -17,7 +17,7 @@ import zenoh
 from common.messages import Grid, Scan, decode_scan, encode_scan
 from common.zenoh_setup import ZenohConfigError, ZenohOptions
 from localmap.client import Client, Subscription
-from tests.conftest import Router, Service
+from tests.conftest import Router, Service, free_port
 
 _prefixes = itertools.count()
 ANGLES = ((np.arange(44, 726) - 384) * (2 * np.pi / 1024)).astype(np.float32)
@@ -127,8 +127,10 @@ def test_latest_grid_comes_from_the_mappers_queryable(
 
 
 def test_latest_grid_without_a_mapper_times_out_naming_the_key(client: Client) -> None:
-    with pytest.raises(TimeoutError, match=rf"no grid on {client.keys.grid} within 0.3 s"):
+    with pytest.raises(TimeoutError, match=rf"no grid on {client.keys.grid} within 0.3 s") as e:
         client.latest_grid(timeout=0.3)
+    assert "is the mapper running?" in str(e.value)
+    assert client.options.connect[0] in str(e.value)  # names where it looked
 
 
 # --- malformed payloads, the queue, timeouts, close -------------------------------------------
@@ -169,8 +171,9 @@ def test_latest_wins_with_depth_one() -> None:
 
 def test_iteration_times_out_with_a_hint(client: Client) -> None:
     scans = client.scans(timeout=0.2)
-    with pytest.raises(TimeoutError, match=r"nothing on .*/scan within 0.2 s: is the scanner"):
+    with pytest.raises(TimeoutError, match=r"nothing on .*/scan within 0.2 s: is the scanner") as e:
         next(iter(scans))
+    assert client.options.connect[0] in str(e.value)
 
 
 def test_close_ends_a_blocked_iterator(client: Client) -> None:
@@ -207,3 +210,11 @@ def test_options_and_errors(router: Router) -> None:
         Client(prefix="bad prefix")
     with pytest.raises(RuntimeError, match="not open"):
         c.scans()
+
+
+def test_no_router_is_a_connection_error_naming_the_endpoint() -> None:
+    port = free_port()  # nobody listens there
+    c = Client(mode="client", connect=[f"tcp/127.0.0.1:{port}"], multicast_scouting=False)
+    with pytest.raises(ConnectionError, match=str(port)):
+        c.open()
+    c.close()  # nothing was opened: closing is still fine
