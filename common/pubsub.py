@@ -12,6 +12,8 @@ from typing import Any
 import zenoh
 import zenoh.ext
 
+from common.ratelimit import RateLimitedLog
+
 log = logging.getLogger("localmap")
 
 RATE_WINDOW = 50  # events kept by a RateMeter: five seconds at 10 Hz
@@ -82,3 +84,31 @@ class RateMeter:
 
     def clear(self) -> None:
         self._times.clear()
+
+
+class CopyPublisher:
+    """A second form of each message on its own key (the ROS 2 CDR copy beside the msgpack
+    one). It is encoded only when put; a message it cannot encode (a stamp beyond int32
+    seconds, say) is counted and logged, rate-limited, and never stops the primary copy, which
+    has already gone out."""
+
+    def __init__(self, publisher: Any, what: str, rate_limited: RateLimitedLog) -> None:
+        self._pub = publisher
+        self.what = what
+        self._rl = rate_limited
+        self.failed = 0
+
+    def put(self, encode: Callable[[], bytes], ident: int) -> bool:
+        try:
+            payload = encode()
+        except ValueError as e:  # CdrError and friends: the value does not fit the type
+            self.failed += 1
+            self._rl.log(
+                "copy:" + self.what, logging.WARNING, "no %s for %d: %s", self.what, ident, e
+            )
+            return False
+        self._pub.put(payload)
+        return True
+
+    def undeclare(self) -> None:
+        undeclare_all(self._pub)

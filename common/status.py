@@ -45,6 +45,12 @@ class ViewerState(enum.StrEnum):
     SERVING = "serving"
 
 
+def figure(default: Any, label: str, fmt: str = "{}") -> Any:
+    """A status field that ``localmap status``, the viewer and the log line show as
+    ``label`` (formatted with ``fmt``), in the order the fields are declared."""
+    return field(default=default, metadata={"figure": (label, fmt)})
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class GridShape:
     width: int = 0
@@ -95,9 +101,14 @@ class RoleStatus:
         values = _read(cls, status.fields, hints)
         return cls(state=state, **values)
 
-    # What the terminal and the page show; each role says what matters for it.
     def figures(self) -> list[tuple[str, str]]:
-        return []
+        """What the terminal and the page show: the fields declared with :func:`figure`."""
+        out = []
+        for f in _fields(type(self)):
+            if "figure" in f.metadata:
+                label, fmt = f.metadata["figure"]
+                out.append((label, fmt.format(getattr(self, f.name))))
+        return out
 
     def problem(self) -> str:
         """Why this service needs attention, or ``""``."""
@@ -113,33 +124,23 @@ class ScannerStatus(RoleStatus):
     ROLE: ClassVar[str] = "scanner"
     state: ScannerState = ScannerState.STARTING
     port: str = ""
-    rate_hz: float = 0.0
-    scans: int = 0
-    dropped: int = 0  # scans lost to a defect in the reply (checksum, framing, data)
-    checksum_errors: int = 0
-    framing_errors: int = 0
+    rate_hz: float = figure(0.0, "rate", "{:.1f} Hz")
+    scans: int = figure(0, "scans")
+    # scans lost to a defect in the reply (checksum, framing, data)
+    dropped: int = figure(0, "dropped")
+    checksum_errors: int = figure(0, "checksum")
+    framing_errors: int = figure(0, "framing")
     data_errors: int = 0
-    timeouts: int = 0
+    timeouts: int = figure(0, "timeouts")
     stream_errors: int = 0
     stream_restarts: int = 0
     stale_replies: int = 0
     device_faults: int = 0
-    reconnects: int = 0
+    reconnects: int = figure(0, "reconnects")
     disconnects: int = 0
     last_error: str = ""
     device: DeviceInfo = field(default_factory=DeviceInfo)
     latency_s: float = 0.0
-
-    def figures(self) -> list[tuple[str, str]]:
-        return [
-            ("rate", f"{self.rate_hz:.1f} Hz"),
-            ("scans", str(self.scans)),
-            ("dropped", str(self.dropped)),
-            ("checksum", str(self.checksum_errors)),
-            ("framing", str(self.framing_errors)),
-            ("timeouts", str(self.timeouts)),
-            ("reconnects", str(self.reconnects)),
-        ]
 
     def problem(self) -> str:
         if self.state is ScannerState.STREAMING:
@@ -151,18 +152,19 @@ class ScannerStatus(RoleStatus):
 class MapperStatus(RoleStatus):
     ROLE: ClassVar[str] = "mapper"
     state: MapperState = MapperState.WAITING
+    rate_hz: float = figure(0.0, "rate", "{:.1f} Hz")
     received: int = 0
-    scans_in: int = 0
-    grids_out: int = 0
-    dropped: int = 0  # scans replaced in the mailbox by a newer one before they were mapped
+    scans_in: int = figure(0, "scans")
+    grids_out: int = figure(0, "grids")
+    # scans replaced in the mailbox by a newer one before they were mapped
+    dropped: int = figure(0, "dropped")
     rejected: dict[str, int] = field(default_factory=dict)
-    rejected_total: int = 0
+    rejected_total: int = figure(0, "rejected")
     errors: int = 0
     build_ms_p50: float | None = None
     build_ms_p99: float | None = None
     map_ms_p50: float | None = None
     map_ms_p99: float | None = None
-    rate_hz: float = 0.0
     stale: bool = False
     stale_reason: str = ""
     scanner_alive: bool | None = None
@@ -174,14 +176,7 @@ class MapperStatus(RoleStatus):
     def figures(self) -> list[tuple[str, str]]:
         p50, p99 = self.build_ms_p50, self.build_ms_p99
         build = "-" if p50 is None else f"{p50:.2f}/{'-' if p99 is None else f'{p99:.2f}'} ms"
-        return [
-            ("rate", f"{self.rate_hz:.1f} Hz"),
-            ("scans", str(self.scans_in)),
-            ("grids", str(self.grids_out)),
-            ("dropped", str(self.dropped)),
-            ("rejected", str(self.rejected_total)),
-            ("build p50/p99", build),
-        ]
+        return [*super().figures(), ("build p50/p99", build)]
 
     def problem(self) -> str:
         if not self.stale:
@@ -194,19 +189,11 @@ class ViewerStatus(RoleStatus):
     ROLE: ClassVar[str] = "viewer"
     state: ViewerState = ViewerState.IDLE
     url: str = ""
-    clients: int = 0
-    grids_in: int = 0
+    clients: int = figure(0, "clients")
+    grids_in: int = figure(0, "grids")
     scans_in: int = 0
-    frames_sent: int = 0
-    frames_skipped: int = 0
-
-    def figures(self) -> list[tuple[str, str]]:
-        return [
-            ("clients", str(self.clients)),
-            ("grids", str(self.grids_in)),
-            ("sent", str(self.frames_sent)),
-            ("skipped", str(self.frames_skipped)),
-        ]
+    frames_sent: int = figure(0, "sent")
+    frames_skipped: int = figure(0, "skipped")
 
     def summary(self) -> str:
         return f"{self.state} | {self.url} | " + " | ".join(f"{k} {v}" for k, v in self.figures())

@@ -37,9 +37,9 @@ import zenoh.ext
 from common.health import Heartbeat
 from common.keys import Keys
 from common.messages import Grid, MessageError, Scan, decode_scan, encode_grid
-from common.pubsub import RateMeter, latched_publisher, undeclare_all
+from common.pubsub import CopyPublisher, RateMeter, latched_publisher, undeclare_all
 from common.ratelimit import RateLimitedLog
-from common.ros2.cdr import CdrError, encode_occupancy_grid
+from common.ros2.cdr import encode_occupancy_grid
 from common.ros2.conversions import occupancy_grid_from_grid
 from common.ros2.keys import CDR, Ros2Keys
 from common.ros2.messages import OCCUPANCY_GRID
@@ -103,7 +103,7 @@ class MapperService:
         self._rate = RateMeter()
         self._latest: bytes | None = None  # the last grid, encoded, for the queryable
         self._pub: Any = None
-        self._ros_pub: Any = None
+        self._ros_copy: CopyPublisher | None = None
         self.ros2_key = Ros2Keys(settings.ros2_namespace).local_map if settings.ros2 else None
         self._frame_id = settings.frame_id or "laser"
         ox, oy = self.spec.origin
@@ -187,8 +187,12 @@ class MapperService:
         )
         queryable = s.declare_queryable(self.keys.grid, self._on_query, complete=True)
         if self.ros2_key is not None:
-            self._ros_pub = latched_publisher(
-                s, self.ros2_key, zenoh.Encoding(CDR).with_schema(OCCUPANCY_GRID)
+            self._ros_copy = CopyPublisher(
+                latched_publisher(
+                    s, self.ros2_key, zenoh.Encoding(CDR).with_schema(OCCUPANCY_GRID)
+                ),
+                "OccupancyGrid",
+                self._rl,
             )
         token_sub = s.liveliness().declare_subscriber(
             self.keys.alive("scanner"), self._on_scanner_token, history=True
@@ -217,7 +221,7 @@ class MapperService:
             undeclare_all(sub, token_sub, queryable)
             heartbeat.close()
             tf.close()
-            undeclare_all(self._pub, self._ros_pub)
+            undeclare_all(self._pub, self._ros_copy)
 
     def _loop(self, stop: threading.Event) -> None:
         mail = self._mail
@@ -305,11 +309,10 @@ class MapperService:
         payload = encode_grid(grid)
         self._latest = payload
         self._pub.put(payload)
-        if self._ros_pub is not None:
-            try:
-                self._ros_pub.put(encode_occupancy_grid(occupancy_grid_from_grid(grid)))
-            except CdrError as e:  # e.g. a stamp beyond int32 seconds: the msgpack grid went out
-                self._rl.log("cdr", logging.WARNING, "no OccupancyGrid of grid %d: %s", grid.seq, e)
+        if self._ros_copy is not None:
+            self._ros_copy.put(
+                lambda: encode_occupancy_grid(occupancy_grid_from_grid(grid)), grid.seq
+            )
         with self._lock:
             self.grids_out += 1
             self._rate.tick()

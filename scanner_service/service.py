@@ -17,9 +17,9 @@ import zenoh
 from common.health import Heartbeat
 from common.keys import Keys
 from common.messages import DeviceInfo, Scan, encode_scan
-from common.pubsub import RateMeter, undeclare_all
+from common.pubsub import CopyPublisher, RateMeter, undeclare_all
 from common.ratelimit import RateLimitedLog
-from common.ros2.cdr import CdrError, encode_laser_scan
+from common.ros2.cdr import encode_laser_scan
 from common.ros2.conversions import laser_scan_from_scan
 from common.ros2.keys import CDR, Ros2Keys
 from common.ros2.messages import LASER_SCAN
@@ -78,7 +78,7 @@ class ScannerService:
         self._rate = RateMeter()
         self._device = DeviceInfo()
         self._pub: Any = None
-        self._ros_pub: Any = None
+        self._ros_copy: CopyPublisher | None = None
         self.ros2_key = Ros2Keys(settings.ros2_namespace).scan if settings.ros2 else None
 
     # --- status --------------------------------------------------------------------------
@@ -114,11 +114,12 @@ class ScannerService:
             self.keys.scan, encoding=zenoh.Encoding(Scan.ENCODING), express=True
         )
         if self.ros2_key is not None:
-            self._ros_pub = self._session.declare_publisher(
+            publisher = self._session.declare_publisher(
                 self.ros2_key,
                 encoding=zenoh.Encoding(CDR).with_schema(LASER_SCAN),
                 express=True,
             )
+            self._ros_copy = CopyPublisher(publisher, "LaserScan", self._rl)
         heartbeat = Heartbeat(
             self._session,
             self.keys,
@@ -134,7 +135,7 @@ class ScannerService:
         finally:
             self._driver.close()
             heartbeat.close()
-            undeclare_all(self._pub, self._ros_pub)
+            undeclare_all(self._pub, self._ros_copy)
 
     def _loop(self, stop: threading.Event) -> None:
         backoff = BACKOFF_START
@@ -242,11 +243,8 @@ class ScannerService:
             no_echo_codes=self.settings.no_echo_codes,
         )
         self._pub.put(encode_scan(scan))
-        if self._ros_pub is not None:
-            try:
-                self._ros_pub.put(encode_laser_scan(laser_scan_from_scan(scan)))
-            except CdrError as e:  # e.g. a stamp beyond int32 seconds: the msgpack scan went out
-                self._rl.log("cdr", logging.WARNING, "no LaserScan for scan %d: %s", scan.seq, e)
+        if self._ros_copy is not None:
+            self._ros_copy.put(lambda: encode_laser_scan(laser_scan_from_scan(scan)), scan.seq)
         with self._lock:
             self.published += 1
             self._rate.tick()

@@ -140,6 +140,11 @@ def hokuyo(tmp_path: Path) -> Iterator[Path]:
         emulator.stop()
 
 
+def _scanner(hokuyo: Path, config: str, *extra: str) -> list[str]:
+    """The scanner service on the emulated Hokuyo, with one of the shipped config files."""
+    return ["-m", "scanner_service", "--port", str(hokuyo), "-c", str(CONFIG / config), *extra]
+
+
 FRESH = r"grid seq=\d+ scan_seq=\d+ stale=False known=[1-9]"
 
 
@@ -152,17 +157,7 @@ def test_router_on_board_a_mapper_on_board_b(
     )
     router.wait_for(r"router ready")
     # The scanner's file dials the router beside it (tcp/127.0.0.1:7447) unchanged.
-    scanner = run_in(
-        boards.a,
-        [
-            "-m",
-            "scanner_service",
-            "--port",
-            str(hokuyo),
-            "-c",
-            str(CONFIG / "client/scanner.json5"),
-        ],
-    )
+    scanner = run_in(boards.a, _scanner(hokuyo, "client/scanner.json5"))
     router_ep = f"tcp/{boards.addr_a}:{PORT}"
     mapper = run_in(
         boards.b,
@@ -179,18 +174,7 @@ def test_router_on_board_a_mapper_on_board_b(
 def test_lan_peers_on_two_boards(boards: Boards, run_in: type[NsProc], hokuyo: Path) -> None:
     """Set-up (b), with the peer files; the mapper is told board A's address (multicast
     scouting, which the files turn on, is kept off here)."""
-    scanner = run_in(
-        boards.a,
-        [
-            "-m",
-            "scanner_service",
-            "--port",
-            str(hokuyo),
-            "-c",
-            str(CONFIG / "peer/scanner.json5"),
-            "--no-multicast-scouting",
-        ],
-    )
+    scanner = run_in(boards.a, _scanner(hokuyo, "peer/scanner.json5", "--no-multicast-scouting"))
     mapper = run_in(
         boards.b,
         [

@@ -197,15 +197,21 @@ def test_router_restart_under_running_services(stack: Stack) -> None:
     stack.grids.wait(lambda h: fresh(h) and h.scan_seq > g.scan_seq, after=t, timeout=3)
 
 
+def _started_and_mapping(stack: Stack, start: Callable[[], Service], name: str) -> Service:
+    """Start a service again and wait for a map it took part in: fresh, and not all unknown."""
+    svc = start()
+    svc.wait_for(rf"{name} ready")
+    back = time.monotonic()
+    _, g = stack.grids.wait(fresh, after=back, timeout=10)
+    assert not is_unknown(g)
+    return svc
+
+
 def test_mapper_killed_and_restarted_resumes(stack: Stack) -> None:
     stack.grids.wait(fresh)
     stack.mapper.stop(signal.SIGKILL)
-    stack.mapper = stack.start_mapper()
-    stack.mapper.wait_for(r"mapper ready")
-    started = time.monotonic()
-    # Only the new mapper can have sent this one: the old one was dead before it started.
-    _, g = stack.grids.wait(fresh, after=started, timeout=10)
-    assert not is_unknown(g)
+    # Only the new mapper can send the next fresh grid: the old one was dead before it started.
+    stack.mapper = _started_and_mapping(stack, stack.start_mapper, "mapper")
     _alive(stack.scanner, stack.router)
 
 
@@ -218,11 +224,7 @@ def test_scanner_stopped_makes_the_map_stale_until_it_returns(stack: Stack) -> N
     _, stale = stack.grids.wait(lambda g: g.stale, after=gone, timeout=5)
     assert is_unknown(stale), "a stale grid must be all unknown"
 
-    stack.scanner = stack.start_scanner()
-    stack.scanner.wait_for(r"scanner ready")
-    back = time.monotonic()
-    _, again = stack.grids.wait(fresh, after=back, timeout=10)
-    assert not is_unknown(again)
+    stack.scanner = _started_and_mapping(stack, stack.start_scanner, "scanner")
     _alive(stack.mapper, stack.router)
 
 

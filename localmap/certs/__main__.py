@@ -12,6 +12,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from common.cli import Command, Failed, Invocation, run
+from common.settings import int_in
 from localmap.certs import (
     CA_DAYS,
     LEAF_DAYS,
@@ -27,20 +29,10 @@ PROG = "localmap certs"
 DEFAULT_DIR = Path("certs")
 
 
-def _days(text: str) -> int:
-    v = int(text)
-    if not 1 <= v <= 36500:
-        msg = f"{text}: use 1 to 36500 days"
-        raise argparse.ArgumentTypeError(msg)
-    return v
+_days = int_in(1, 36500, "days")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog=PROG,
-        description="Make the robot's certificate authority and one TLS certificate per "
-        "service, for the secured Zenoh profile (mutual TLS, access control by common name).",
-    )
+def _arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     def folder(sp: argparse.ArgumentParser) -> None:
@@ -92,7 +84,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     show = sub.add_parser("show", help="list the certificates and check them against the CA")
     folder(show)
-    return p
+
+
+COMMAND = Command(
+    prog=PROG,
+    description="Make the robot's certificate authority and one TLS certificate per "
+    "service, for the secured Zenoh profile (mutual TLS, access control by common name).",
+    section="certs",
+    zenoh=False,
+    arguments=_arguments,
+)
 
 
 def _made(pairs: Sequence[Pair]) -> None:
@@ -100,9 +101,8 @@ def _made(pairs: Sequence[Pair]) -> None:
         print(f"wrote {p.cert} and {p.key}")
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    ns = parser.parse_args(argv)
+def _certs(inv: Invocation) -> int:
+    ns = inv.args
     try:
         if ns.command == "init":
             _made(
@@ -153,8 +153,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                 )
             return 1 if bad else 0
     except (CertError, OSError) as e:
-        parser.exit(1, f"{PROG}: error: {e}\n")
+        raise Failed(str(e)) from None
     return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run(COMMAND, argv, _certs)
 
 
 if __name__ == "__main__":
