@@ -16,17 +16,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import numpy as np
-
+from bench.bench_scip import fast_decode, sample_reply
 from bench.common import machine, median_us, report
 from bench.pipeline import Pipeline, percentile
 from bench.soak import run_soak
-from common.messages import DeviceInfo, Grid, decode_scan, encode_grid, encode_scan
+from common.messages import Grid, Scan, decode_scan, encode_grid, encode_scan
 from mapper_service.grid import GridSpec, TraversalCache, build_grid
-from scanner_service.geometry import Geometry
-from scanner_service.scan import build_scan
-from scanner_service.scip import ReplyParser, ScanReply
-from scanner_service.scip import encode_scan as encode_reply
 
 TOP_PERIOD = 0.004  # 250 Hz: as fast as the emulator + two services keep up on 2 cores
 
@@ -63,30 +58,13 @@ def latency_run(router: bool, period: float, grids: int) -> dict[str, float]:
 
 
 def stage_breakdown() -> list[tuple[str, float]]:
-    g = Geometry("URG-04LX-UG01", 20, 5600, 1024, 44, 725, 384, 600)
-    rng = np.random.default_rng(0)
-    values = rng.integers(300, 5000, 682)
-    values[rng.random(682) < 0.1] = 0
-    reply_bytes = encode_reply("MD0044072501000", "99", 1000, values)
+    reply_bytes = sample_reply(low=300, high=5000, no_echo=0.1, stamp=1000)
 
-    def decode() -> object:
-        p = ReplyParser()
-        p.feed(reply_bytes)
-        r = p.next_reply()
-        assert isinstance(r, ScanReply)
-        return build_scan(
-            r,
-            geometry=g,
-            seq=1,
-            stamp_ns=1,
-            device_ms=1,
-            frame_id="laser",
-            skip=0,
-            device=DeviceInfo(),
-        )
+    def decode() -> Scan:
+        return fast_decode(reply_bytes, stamp_ns=1, device_ms=1)
 
     scan = decode()
-    payload = encode_scan(scan)  # type: ignore[arg-type]
+    payload = encode_scan(scan)
     spec = GridSpec()
     cache = TraversalCache()
     s = decode_scan(payload)
@@ -108,7 +86,7 @@ def stage_breakdown() -> list[tuple[str, float]]:
     )  # type: ignore[arg-type]
     return [
         ("scanner: frame + check + decode a 682-beam MD reply into Scan arrays", median_us(decode)),
-        ("scanner: encode Scan v1 (msgpack)", median_us(lambda: encode_scan(scan))),  # type: ignore[arg-type]
+        ("scanner: encode Scan v1 (msgpack)", median_us(lambda: encode_scan(scan))),
         ("mapper: decode and validate Scan v1", median_us(lambda: decode_scan(payload))),
         ("mapper: build the 300 × 300 grid (cached traversal)", median_us(build, repeat=500)),
         ("mapper: encode Grid v1 (msgpack, 90 kB)", median_us(lambda: encode_grid(grid))),

@@ -16,7 +16,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.common import DOC, machine, median_us, write_section
-from common.messages import DeviceInfo, encode_scan
+from common.messages import DeviceInfo, Scan, encode_scan
 from scanner_service.geometry import Geometry
 from scanner_service.scan import build_scan
 from scanner_service.scip import ReplyParser, ScanReply
@@ -25,11 +25,14 @@ from scanner_service.scip import encode_scan as encode_reply
 GEOMETRY = Geometry("URG-04LX-UG01", 20, 5600, 1024, 44, 725, 384, 600)
 
 
-def sample_reply() -> bytes:
+def sample_reply(
+    *, low: int = 20, high: int = 5600, no_echo: float = 0.15, stamp: int = 123_456
+) -> bytes:
+    """A seeded 682-beam MD scan message: distances in low..high mm, a ``no_echo`` share of 0s."""
     rng = np.random.default_rng(0)
-    values = rng.integers(20, 5600, 682)
-    values[rng.random(682) < 0.15] = 0
-    return encode_reply("MD0044072501000", "99", 123_456, values)
+    values = rng.integers(low, high, 682)
+    values[rng.random(682) < no_echo] = 0
+    return encode_reply("MD0044072501000", "99", stamp, values)
 
 
 def naive_decode(data: bytes) -> list[float]:
@@ -51,7 +54,8 @@ def naive_decode(data: bytes) -> list[float]:
     return out
 
 
-def fast_decode(data: bytes) -> object:
+def fast_decode(data: bytes, *, stamp_ns: int = 0, device_ms: int = 0) -> Scan:
+    """The scanner's work per scan: frame, check and decode one reply into Scan arrays."""
     p = ReplyParser()
     p.feed(data)
     r = p.next_reply()
@@ -60,8 +64,8 @@ def fast_decode(data: bytes) -> object:
         r,
         geometry=GEOMETRY,
         seq=1,
-        stamp_ns=0,
-        device_ms=0,
+        stamp_ns=stamp_ns,
+        device_ms=device_ms,
         frame_id="laser",
         skip=0,
         device=DeviceInfo(),
@@ -83,7 +87,7 @@ def main() -> None:
     naive = median_us(lambda: naive_decode(data), repeat=500)
     parse = median_us(lambda: parse_only(data))
     full = median_us(lambda: fast_decode(data))
-    enc = median_us(lambda: encode_scan(scan))  # type: ignore[arg-type]
+    enc = median_us(lambda: encode_scan(scan))
     rows = [
         ("naive pure-Python decode (baseline)", naive, 1.0),
         ("codec: frame + checksums + decode", parse, naive / parse),

@@ -18,15 +18,19 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from scanner_service.emulator import Box, Circle, DeviceConfig, Faults, Mover, Pose, ScipDevice
-from scanner_service.emulator.world import (
+from scanner_service.emulator import (
+    Box,
+    Circle,
+    DeviceConfig,
+    Faults,
+    Mover,
+    Pose,
+    ScipDevice,
     Wall,
     World,
-    default_world,
     load_world,
-    merge_clusters,
-    world_from_dict,
 )
+from scanner_service.emulator.world import default_world, merge_clusters, world_from_dict
 from scanner_service.errors import ChecksumError, DataError, FramingError
 from scanner_service.scip import (
     InfoReply,

@@ -67,6 +67,13 @@ def emu(tmp_path: Path) -> Iterator[Emulator]:
         e.stop()
 
 
+def _inboxes(session: zenoh.Session) -> tuple[Inbox, Inbox]:
+    """Inboxes for the scans and for the scanner's status."""
+    return Inbox(session, KEYS.scan, decode_scan), Inbox(
+        session, KEYS.status("scanner"), decode_status
+    )
+
+
 def _start(spawn: type[Service], router: Router, port: str, *extra: str) -> Service:
     svc = spawn(
         [
@@ -127,8 +134,7 @@ def test_no_echo_codes_narrow_the_inf_set(
 def test_corrupted_scans_never_published_and_counted(
     emu: Emulator, router: Router, zsession: zenoh.Session, spawn: type[Service]
 ) -> None:
-    inbox = Inbox(zsession, KEYS.scan, decode_scan)
-    status = Inbox(zsession, KEYS.status("scanner"), decode_status)
+    inbox, status = _inboxes(zsession)
     _start(spawn, router, str(emu.link))
     for _ in range(3):  # a few clean scans first, so the service has seen the scan period
         last = inbox.get()
@@ -158,8 +164,7 @@ def test_unplug_replug_resumes_within_3_s(
 ) -> None:
     import time
 
-    inbox = Inbox(zsession, KEYS.scan, decode_scan)
-    status = Inbox(zsession, KEYS.status("scanner"), decode_status)
+    inbox, status = _inboxes(zsession)
     svc = _start(spawn, router, str(emu.link))
     inbox.get()
     emu.unplug()
@@ -179,8 +184,7 @@ def test_started_unplugged_waits_then_streams(
     tmp_path: Path, router: Router, zsession: zenoh.Session, spawn: type[Service]
 ) -> None:
     link = tmp_path / "hokuyo"
-    inbox = Inbox(zsession, KEYS.scan, decode_scan)
-    status = Inbox(zsession, KEYS.status("scanner"), decode_status)
+    inbox, status = _inboxes(zsession)
     svc = _start(spawn, router, str(link))
     svc.wait_for(r"waiting for the scanner")
     st = status.wait(lambda s: s.state == "waiting")
@@ -239,8 +243,7 @@ def test_bad_command_line_exits_with_one_line(
 def test_bad_characters_under_good_sums_drop_exactly_those_scans(
     emu: Emulator, router: Router, zsession: zenoh.Session, spawn: type[Service]
 ) -> None:
-    inbox = Inbox(zsession, KEYS.scan, decode_scan)
-    status = Inbox(zsession, KEYS.status("scanner"), decode_status)
+    inbox, status = _inboxes(zsession)
     _start(spawn, router, str(emu.link))
     first = inbox.get()  # the stream is up; every scan from here on is accounted for
     assert isinstance(first, Scan)
@@ -270,8 +273,7 @@ def test_impossible_pp_at_first_contact_is_one_line_then_streams(
     emu: Emulator, router: Router, zsession: zenoh.Session, spawn: type[Service]
 ) -> None:
     emu.faults.bad_pp_next(3)  # the first three PP replies say AMAX:10000
-    inbox = Inbox(zsession, KEYS.scan, decode_scan)
-    status = Inbox(zsession, KEYS.status("scanner"), decode_status)
+    inbox, status = _inboxes(zsession)
     svc = _start(spawn, router, str(emu.link))
     assert isinstance(inbox.get(timeout=20), Scan)
     svc.wait_for(r"streaming from")
