@@ -39,7 +39,7 @@ from common.messages import Grid, MessageError, Scan, decode_grid, decode_scan
 from common.pubsub import undeclare_all
 from common.zenoh_setup import ZenohConfigError, ZenohOptions, open_session
 
-__all__ = ["DEFAULT_DEPTH", "Client", "Subscription"]
+__all__ = ["DEFAULT_DEPTH", "Client", "Grid", "Scan", "Subscription"]  # Grid, Scan: for hints
 
 DEFAULT_DEPTH = 8  # messages a subscription keeps for a slow consumer: 0.8 s at 10 Hz
 DEFAULT_GET_TIMEOUT = 3.0  # s latest_grid waits, as `localmap snapshot`
