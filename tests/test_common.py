@@ -158,3 +158,20 @@ def test_positive_values_for_flags_and_settings() -> None:
     add_options(p, opts)
     with pytest.raises(SettingsError, match="LOCALMAP_PERIOD: -2 is not a positive number"):
         resolve(p.parse_args([]), opts, section="s", env={"LOCALMAP_PERIOD": "-2"})
+
+
+def test_log_lines_are_capped_and_escaped() -> None:
+    import logging
+
+    from common.lifecycle import LOG_LINE_MAX, OneLineFormatter
+
+    fmt = OneLineFormatter("%(levelname)s %(message)s")
+    rec = logging.LogRecord(
+        "x", logging.WARNING, __file__, 1, "bad: %s", ("\x1b]52;c;x\x07" + "A" * 1_000_000,), None
+    )
+    line = fmt.format(rec)
+    assert len(line) <= LOG_LINE_MAX
+    assert "\x1b" not in line and "\x07" not in line and "\\x1b]52" in line
+    assert line.endswith("more characters)")
+    short = logging.LogRecord("x", logging.INFO, __file__, 1, "fine %d", (3,), None)
+    assert fmt.format(short) == "INFO fine 3"
