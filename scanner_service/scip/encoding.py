@@ -12,13 +12,17 @@ import numpy.typing as npt
 
 from scanner_service.errors import ChecksumError, DataError, FramingError
 
-_LOW = 0x30
-_HIGH = 0x6F  # the highest character a 6-bit value can produce
+# Each character is a 6-bit value plus 0x30, so data characters run 0x30..0x6F; a check
+# character is the low six bits of its line's byte sum, encoded the same way (scip.md §3, §4).
+CHAR_BASE = 0x30
+SIX_BITS = 0x3F
+_LOW = CHAR_BASE
+_HIGH = CHAR_BASE + SIX_BITS  # 0x6F, the highest character a 6-bit value can produce
 
 
 def checksum(data: bytes) -> int:
     """The check character for ``data``: the low six bits of the byte sum, plus 0x30."""
-    return (sum(data) & 0x3F) + _LOW
+    return (sum(data) & SIX_BITS) + _LOW
 
 
 def with_checksum(data: bytes) -> bytes:
@@ -55,7 +59,7 @@ def encode_int(value: int, width: int) -> bytes:
     if not 0 <= value < (1 << (6 * width)):
         msg = f"{value} does not fit in {width} SCIP characters"
         raise ValueError(msg)
-    return bytes(((value >> (6 * (width - 1 - i))) & 0x3F) + _LOW for i in range(width))
+    return bytes(((value >> (6 * (width - 1 - i))) & SIX_BITS) + _LOW for i in range(width))
 
 
 def decode_array(data: bytes, width: int) -> npt.NDArray[np.uint32]:
@@ -69,8 +73,8 @@ def decode_chars(chars: npt.NDArray[np.uint8], width: int) -> npt.NDArray[np.uin
         msg = f"{chars.size} data characters is not a whole number of {width}-char values"
         raise FramingError(msg)
     six8 = chars - np.uint8(_LOW)  # bytes below 0x30 wrap round to > 63
-    if six8.size and six8.max() > 0x3F:
-        bad = int(chars[int(np.argmax(six8 > 0x3F))])
+    if six8.size and six8.max() > SIX_BITS:
+        bad = int(chars[int(np.argmax(six8 > SIX_BITS))])
         msg = f"data block holds byte {bad:#04x}, outside the SCIP character range"
         raise DataError(msg)
     six = six8.reshape(-1, width).astype(np.uint32)
@@ -88,5 +92,5 @@ def encode_array(values: npt.ArrayLike, width: int) -> bytes:
         msg = f"values do not fit in {width} SCIP characters"
         raise ValueError(msg)
     shifts = np.arange(width - 1, -1, -1, dtype=np.int64) * 6
-    chars = ((v[:, None] >> shifts) & 0x3F) + _LOW
+    chars = ((v[:, None] >> shifts) & SIX_BITS) + _LOW
     return chars.astype(np.uint8).tobytes()

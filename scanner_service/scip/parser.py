@@ -17,16 +17,17 @@ import numpy.typing as npt
 
 from scanner_service.errors import ChecksumError, FramingError
 from scanner_service.scip import replies
-from scanner_service.scip.encoding import decode_chars, decode_int, verify
+from scanner_service.scip.encoding import CHAR_BASE, SIX_BITS, decode_chars, decode_int, verify
 from scanner_service.scip.replies import Echo, Reply, ScanReply
 
 # Longest legal reply: a full 1081-step ME scan is ~6.7 kB; leave room for larger models.
 MAX_REPLY = 64 * 1024
-# The timestamp is a scan reply's third line: echo, status, timestamp, data (scip.md §5).
+# The timestamp is a scan reply's third line: echo, status, timestamp, data (scip.md §2).
 STAMP_LINE = 3
-# Devices cut data into 64 characters plus a check character per line (scip.md §3).
+# Devices cut data into 64 characters plus a check character per line (scip.md §2).
 DATA_LINE = 64
 _FULL_LINE = DATA_LINE + 2  # with the check character and the LF
+_LF = 0x0A
 _ECHO = re.compile(rb"[\x20-\x7e]+")
 _INFO = frozenset({"VV", "PP", "II"})
 _WIDTH = {"GD": 3, "GS": 2, "MD": 3, "MS": 2, "ME": 3}
@@ -57,11 +58,11 @@ class ReplyParser:
         buf, i, n = self._buf, 0, len(data)
         while i < n:
             if not buf:  # between replies: skip stray blank lines
-                while i < n and data[i] == 0x0A:
+                while i < n and data[i] == _LF:
                     i += 1
                 if i == n:
                     break
-            if buf[-1:] == b"\n" and data[i] == 0x0A:  # an empty line ends the reply
+            if buf[-1:] == b"\n" and data[i] == _LF:  # an empty line ends the reply
                 self._complete(bytes(buf[:-1]))
                 i += 1
                 continue
@@ -187,8 +188,8 @@ def _checked_data(echo: str, lines: bytes) -> npt.NDArray[np.uint8]:
     tail = lines[nfull * _FULL_LINE :]
     if nfull and (not tail or (len(tail) >= 3 and tail.find(b"\n") == len(tail) - 1)):
         full = arr[: nfull * _FULL_LINE].reshape(nfull, _FULL_LINE)
-        if (full[:, -1] == 0x0A).all():
-            sums = (full[:, :DATA_LINE].sum(axis=1, dtype=np.int64) & 0x3F) + 0x30
+        if (full[:, -1] == _LF).all():
+            sums = (full[:, :DATA_LINE].sum(axis=1, dtype=np.int64) & SIX_BITS) + CHAR_BASE
             if not np.array_equal(sums, full[:, DATA_LINE]):
                 i = int(np.flatnonzero(sums != full[:, DATA_LINE])[0])
                 bad = lines[i * _FULL_LINE : (i + 1) * _FULL_LINE - 1]
@@ -198,7 +199,7 @@ def _checked_data(echo: str, lines: bytes) -> npt.NDArray[np.uint8]:
                 return full[:, :DATA_LINE].ravel()
             body = verify(tail[:-1], "data")
             return np.concatenate((full[:, :DATA_LINE].ravel(), np.frombuffer(body, np.uint8)))
-    ends = np.flatnonzero(arr == 0x0A)
+    ends = np.flatnonzero(arr == _LF)
     starts = np.empty_like(ends)
     starts[0] = 0
     starts[1:] = ends[:-1] + 1
@@ -208,7 +209,7 @@ def _checked_data(echo: str, lines: bytes) -> npt.NDArray[np.uint8]:
         raise FramingError(msg)
     csum = np.zeros(arr.size + 1, dtype=np.int64)
     np.cumsum(arr, out=csum[1:])
-    sums = ((csum[ends - 1] - csum[starts]) & 0x3F) + 0x30
+    sums = ((csum[ends - 1] - csum[starts]) & SIX_BITS) + CHAR_BASE
     bad_lines = np.flatnonzero(sums != arr[ends - 1])
     if bad_lines.size:
         i = int(bad_lines[0])
