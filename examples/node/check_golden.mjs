@@ -68,8 +68,10 @@ function check(name, decode, summary) {
   return true;
 }
 
+const scanSummary = (s) => `seq ${s.seq}, stamp_ns ${s.stamp_ns}, ${s.ranges.length} beams`;
+const gridSummary = (g) => `seq ${g.seq}, stamp_ns ${g.stamp_ns}, ${g.width} x ${g.height} cells`;
 const results = [
-  check("scan_v1", decodeScan, (s) => `seq ${s.seq}, stamp_ns ${s.stamp_ns}, ${s.ranges.length} beams`),
-  check("grid_v1", decodeGrid, (g) => `seq ${g.seq}, stamp_ns ${g.stamp_ns}, ${g.width} x ${g.height} cells`),
+  check("scan_v1", decodeScan, scanSummary),
+  check("grid_v1", decodeGrid, gridSummary),
 ];
 process.exitCode = results.every(Boolean) ? 0 : 1;
