@@ -41,8 +41,8 @@ from scanner_service.scip.replies import ScanParams
 
 log = logging.getLogger(__name__)
 
-# Timings. The URG spec gives no reply deadlines; a URG-04LX answers a command within a few ms
-# over USB, so these are generous bounds of our own (docs/scanner.md states them to users).
+# Timings. The URG spec gives no reply deadlines, so these are generous bounds of our own,
+# well above what the emulator and the recorded sessions show (docs/scanner.md states them).
 READ_POLL_S = 0.05  # pyserial read timeout: how long one read waits for a first byte
 WRITE_TIMEOUT_S = 1.0  # a port that takes longer to accept 20 bytes is gone
 COMMAND_TIMEOUT_S = 0.5  # VV/PP/II/TM replies: ~100 bytes, several ms each
@@ -55,13 +55,13 @@ DRAIN_QUIET_S = 0.06
 # before the stream is restarted; never less than STALL_MIN_S, for fast emulated periods.
 STALL_PERIODS = 2.5
 STALL_MIN_S = 0.3
-# The device counts as gone after this many periods (or DISCONNECT_MIN_S) without a good
-# scan, even though restarts were tried: USB hubs re-enumerate in about a second.
+# The device counts as gone after this many periods (at least DISCONNECT_MIN_S) without a good
+# scan: long enough for a stall restart (QT, drain, MD) to have had its chance.
 DISCONNECT_PERIODS = 4
 DISCONNECT_MIN_S = 1.0
 CALIBRATION_SAMPLES = 8  # TM1 round trips at start-up: the quickest one sets the offset
 STREAM_TAG = "lm"  # MD requests carry ";lm<N>", so replies to an older stream are told apart
-STREAM_IDS = 1000  # N runs 0..999: at most 16 tag characters (SCIP 2.0 string limit)
+STREAM_IDS = 1000  # N runs 0..999 and wraps; SCIP 2.0 tags take at most 16 characters
 
 
 @dataclass
