@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import collections
 import logging
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -88,27 +89,89 @@ class RateMeter:
 
 class CopyPublisher:
     """A second form of each message on its own key (the ROS 2 CDR copy beside the msgpack
-    one). It is encoded only when put; a message it cannot encode (a stamp beyond int32
-    seconds, say) is counted and logged, rate-limited, and never stops the primary copy, which
-    has already gone out."""
+    one), paid for only while someone listens.
 
-    def __init__(self, publisher: Any, what: str, rate_limited: RateLimitedLog) -> None:
-        self._pub = publisher
+    It is encoded only when put and only while a subscriber matches the key (Zenoh's matching
+    status), so a robot without a bridge spends neither the encoding nor the bytes. A latched
+    copy remembers what it skipped and publishes the newest the moment a subscriber appears, so
+    a late joiner still gets the current map. A message it cannot encode (a stamp beyond int32
+    seconds, say) is counted and logged, rate-limited, and never stops the primary copy, which
+    has already gone out.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key: str,
+        encoding: zenoh.Encoding,
+        what: str,
+        rate_limited: RateLimitedLog,
+        *,
+        latched: bool = False,
+        on_demand: bool = True,
+    ) -> None:
+        self.key = key
         self.what = what
         self._rl = rate_limited
+        self._latched = latched
+        self._lock = threading.Lock()
+        self._pending: Callable[[], bytes] | None = None
+        self._pending_id = -1
+        self.sent = 0
+        self.skipped = 0  # puts while nobody listened (not encoded)
         self.failed = 0
+        if latched:
+            self._pub = latched_publisher(session, key, encoding)
+            # An AdvancedPublisher has no matching status: a plain publisher on the same key,
+            # never put to, tells whether anything subscribes.
+            self._probe: Any = session.declare_publisher(key, encoding=encoding)
+        else:
+            self._pub = session.declare_publisher(key, encoding=encoding, express=True)
+            self._probe = self._pub
+        self._on_demand = on_demand
+        self._matched = not on_demand or bool(self._probe.matching_status.matching)
+        self._listener = (
+            self._probe.declare_matching_listener(self._on_matching) if on_demand else None
+        )
+
+    @property
+    def matched(self) -> bool:
+        with self._lock:
+            return self._matched
+
+    def _on_matching(self, status: Any) -> None:
+        with self._lock:
+            self._matched = bool(status.matching)
+            pending, ident = (self._pending, self._pending_id) if self._matched else (None, -1)
+            self._pending = None
+        if pending is not None:
+            self._publish(pending, ident)
 
     def put(self, encode: Callable[[], bytes], ident: int) -> bool:
+        """Encode and publish if anyone listens; True if it went out."""
+        with self._lock:
+            if not self._matched:
+                self.skipped += 1
+                if self._latched:
+                    self._pending, self._pending_id = encode, ident
+                return False
+        return self._publish(encode, ident)
+
+    def _publish(self, encode: Callable[[], bytes], ident: int) -> bool:
         try:
             payload = encode()
         except ValueError as e:  # CdrError and friends: the value does not fit the type
-            self.failed += 1
+            with self._lock:
+                self.failed += 1
             self._rl.log(
                 "copy:" + self.what, logging.WARNING, "no %s for %d: %s", self.what, ident, e
             )
             return False
         self._pub.put(payload)
+        with self._lock:
+            self.sent += 1
         return True
 
     def undeclare(self) -> None:
-        undeclare_all(self._pub)
+        probe = self._probe if self._probe is not self._pub else None
+        undeclare_all(self._listener, probe, self._pub)

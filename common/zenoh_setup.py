@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -192,6 +193,10 @@ def open_session(opts: ZenohOptions) -> zenoh.Session:
         raise ZenohConfigError(msg) from None
 
 
+_RUST_LOCATION = re.compile(r"\s+at \S+\.rs:\d+\.?$")
+
+
 def _one_line(e: BaseException) -> str:
+    """The first line of an error, without the Rust source location zenoh appends."""
     text = str(e).strip().splitlines()
-    return text[0] if text else type(e).__name__
+    return _RUST_LOCATION.sub("", text[0]) if text else type(e).__name__

@@ -37,7 +37,7 @@ import zenoh.ext
 from common.health import Heartbeat
 from common.keys import Keys
 from common.messages import Grid, MessageError, Scan, decode_scan, encode_grid
-from common.pubsub import CopyPublisher, RateMeter, latched_publisher, undeclare_all
+from common.pubsub import CopyPublisher, RateMeter, undeclare_all
 from common.ratelimit import RateLimitedLog
 from common.ros2.cdr import encode_occupancy_grid
 from common.ros2.conversions import occupancy_grid_from_grid
@@ -187,12 +187,9 @@ class MapperService:
         )
         queryable = s.declare_queryable(self.keys.grid, self._on_query, complete=True)
         if self.ros2_key is not None:
+            encoding = zenoh.Encoding(CDR).with_schema(OCCUPANCY_GRID)
             self._ros_copy = CopyPublisher(
-                latched_publisher(
-                    s, self.ros2_key, zenoh.Encoding(CDR).with_schema(OCCUPANCY_GRID)
-                ),
-                "OccupancyGrid",
-                self._rl,
+                s, self.ros2_key, encoding, "OccupancyGrid", self._rl, latched=True
             )
         token_sub = s.liveliness().declare_subscriber(
             self.keys.alive("scanner"), self._on_scanner_token, history=True

@@ -114,12 +114,10 @@ class ScannerService:
             self.keys.scan, encoding=zenoh.Encoding(Scan.ENCODING), express=True
         )
         if self.ros2_key is not None:
-            publisher = self._session.declare_publisher(
-                self.ros2_key,
-                encoding=zenoh.Encoding(CDR).with_schema(LASER_SCAN),
-                express=True,
+            encoding = zenoh.Encoding(CDR).with_schema(LASER_SCAN)
+            self._ros_copy = CopyPublisher(
+                self._session, self.ros2_key, encoding, "LaserScan", self._rl
             )
-            self._ros_copy = CopyPublisher(publisher, "LaserScan", self._rl)
         heartbeat = Heartbeat(
             self._session,
             self.keys,

@@ -6,8 +6,16 @@ only decides what goes in it:
 - header profile ``ros2``; one schema per message type, encoding ``ros2msg``, holding the
   ``.msg`` text (:func:`common.ros2.schema.msgdef`); one channel per topic, message
   encoding ``cdr``;
-- topics ``/scan`` (``sensor_msgs/msg/LaserScan``) and ``/local_map``
-  (``nav_msgs/msg/OccupancyGrid``);
+- topics ``/scan`` (``sensor_msgs/msg/LaserScan``), ``/local_map``
+  (``nav_msgs/msg/OccupancyGrid``) and ``/tf_static`` (``tf2_msgs/msg/TFMessage``);
+- each channel's metadata as rosbag2's MCAP storage plugin writes it: ``offered_qos_profiles``
+  (the topic's QoS in rosbag2's YAML, :mod:`common.ros2.qos`) and ``topic_type_hash`` (the
+  type's RIHS01 hash, :mod:`common.ros2.typehash`), so ``ros2 bag play`` offers the recorded
+  QoS (a TRANSIENT_LOCAL map) and matches types by hash;
+- on close, a ``rosbag2`` metadata record: ``ROS_DISTRO`` and ``serialized_metadata``, the bag's
+  metadata (version 8: storage ``mcap``, duration, starting time, message counts, each topic with
+  its type, serialization format, QoS and type hash) in the YAML of rosbag2's
+  ``metadata.yaml``;
 - each message's ``log_time`` is when the recorder received it and its ``publish_time`` is the
   message's own stamp;
 - zstd-compressed chunks, closed at least once a second (:meth:`BagWriter.flush`), so a
@@ -21,9 +29,12 @@ yields every message before it.
 from __future__ import annotations
 
 import importlib.metadata
+import json
+import struct
 from collections import Counter
 from collections.abc import Collection, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import IO
 
 from mcap.exceptions import EndOfFile, InvalidMagic
@@ -31,15 +42,35 @@ from mcap.records import Channel, Header, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
-from common.ros2.messages import LaserScan, OccupancyGrid
+from common.ros2.messages import LaserScan, OccupancyGrid, TFMessage
+from common.ros2.qos import MAP_QOS, SCAN_QOS, TF_STATIC_QOS, QoS, rosbag2_yaml
 from common.ros2.schema import msgdef
+from common.ros2.typehash import type_hash
 
 PROFILE = "ros2"
 SCAN_TOPIC = "/scan"
 GRID_TOPIC = "/local_map"
+TF_STATIC_TOPIC = "/tf_static"
+ROS_DISTRO = "kilted"  # the distribution whose type hashes and formats the file follows
+METADATA_VERSION = 8  # rosbag2's bag metadata version (offered_qos_profiles as a string)
+
+
+@dataclass(frozen=True, slots=True)
+class Topic:
+    """A recorded topic: its message class and the QoS it is offered with."""
+
+    message: type[LaserScan | OccupancyGrid | TFMessage]
+    qos: QoS
+
+    @property
+    def type_name(self) -> str:
+        return self.message.TYPE
+
+
 TOPICS = {
-    SCAN_TOPIC: (LaserScan.TYPE, msgdef(LaserScan)),
-    GRID_TOPIC: (OccupancyGrid.TYPE, msgdef(OccupancyGrid)),
+    SCAN_TOPIC: Topic(LaserScan, SCAN_QOS),
+    GRID_TOPIC: Topic(OccupancyGrid, MAP_QOS),
+    TF_STATIC_TOPIC: Topic(TFMessage, TF_STATIC_QOS),
 }
 RECORD_LIMIT = 1 << 30  # no record of ours comes near 1 GiB; a larger length is damage
 
@@ -56,15 +87,21 @@ class BagWriter:
     """Writes CDR messages on :data:`TOPICS` into an MCAP stream; :meth:`close` finishes it
     (summary and footer) but leaves the stream open."""
 
-    def __init__(self, stream: IO[bytes], *, chunk_size: int = 1 << 20) -> None:
+    def __init__(self, stream: IO[bytes], *, chunk_size: int = 1 << 20, name: str = "") -> None:
         self._stream = stream
+        # the file name the rosbag2 metadata lists
+        self.name = name or Path(str(getattr(stream, "name", "recording.mcap"))).name
         self._w = Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._w.start(profile=PROFILE, library=_library())
         self._channels: dict[str, int] = {}
-        for topic, (type_name, text) in TOPICS.items():
-            schema = self._w.register_schema(type_name, "ros2msg", text.encode())
-            self._channels[topic] = self._w.register_channel(topic, "cdr", schema)
+        for topic, t in TOPICS.items():
+            schema = self._w.register_schema(t.type_name, "ros2msg", msgdef(t.message).encode())
+            self._channels[topic] = self._w.register_channel(
+                topic, "cdr", schema, metadata=channel_metadata(t)
+            )
         self.counts: Counter[str] = Counter()
+        self.first_log_ns: int | None = None
+        self.last_log_ns: int | None = None
         self.data_bytes = 0
         self.closed = False
 
@@ -78,6 +115,10 @@ class BagWriter:
         )
         self.counts[topic] += 1
         self.data_bytes += len(payload)
+        if self.first_log_ns is None or log_time_ns < self.first_log_ns:
+            self.first_log_ns = log_time_ns
+        if self.last_log_ns is None or log_time_ns > self.last_log_ns:
+            self.last_log_ns = log_time_ns
 
     def flush(self) -> None:
         """Close the chunk in progress and hand everything to the OS."""
@@ -91,8 +132,48 @@ class BagWriter:
     def close(self) -> None:
         if not self.closed:
             self.closed = True
+            self._w.add_metadata(
+                "rosbag2",
+                {"ROS_DISTRO": ROS_DISTRO, "serialized_metadata": self.serialized_metadata()},
+            )
             self._w.finish()  # type: ignore[no-untyped-call]
             self._stream.flush()
+
+    def serialized_metadata(self) -> str:
+        """The bag's metadata as rosbag2 serializes it (``metadata.yaml``'s YAML)."""
+        start = self.first_log_ns or 0
+        duration = (self.last_log_ns or start) - start
+        total = sum(self.counts.values())
+        topics = "".join(
+            f"    - topic_metadata:\n        name: {topic}\n        type: {t.type_name}\n"
+            "        serialization_format: cdr\n"
+            f"        offered_qos_profiles: {json.dumps(rosbag2_yaml([t.qos]))}\n"
+            f"        type_description_hash: {type_hash(t.message)}\n"
+            f"      message_count: {self.counts[topic]}\n"
+            for topic, t in TOPICS.items()
+        )
+        name = json.dumps(self.name)
+        return (
+            "rosbag2_bagfile_information:\n"
+            f"  version: {METADATA_VERSION}\n  storage_identifier: mcap\n"
+            f"  duration:\n    nanoseconds: {duration}\n"
+            f"  starting_time:\n    nanoseconds_since_epoch: {start}\n"
+            f"  message_count: {total}\n  topics_with_message_count:\n{topics}"
+            '  compression_format: ""\n  compression_mode: ""\n'
+            f"  relative_file_paths:\n    - {name}\n"
+            f"  files:\n    - path: {name}\n      starting_time:\n"
+            f"        nanoseconds_since_epoch: {start}\n"
+            f"      duration:\n        nanoseconds: {duration}\n      message_count: {total}\n"
+            f"  custom_data: ~\n  ros_distro: {ROS_DISTRO}\n"
+        )
+
+
+def channel_metadata(topic: Topic) -> dict[str, str]:
+    """The MCAP channel metadata rosbag2 writes for a topic."""
+    return {
+        "offered_qos_profiles": rosbag2_yaml([topic.qos]),
+        "topic_type_hash": type_hash(topic.message),
+    }
 
 
 class BagError(Exception):
@@ -155,9 +236,13 @@ def read_bag(stream: IO[bytes], topics: Collection[str] | None = None) -> Iterat
                 )
     except BagError:
         raise
-    except InvalidMagic as e:
-        raise BagError(f"not an MCAP file ({e})", messages=count, not_mcap=count == 0) from None
-    except EndOfFile:
+    except InvalidMagic:
+        reason = "not an MCAP file (it does not start with the MCAP magic)"
+        raise BagError(reason, messages=count, not_mcap=count == 0) from None
+    except (EndOfFile, struct.error):  # the library's fixed-size reads of a cut-short file
+        if first:
+            reason = "not an MCAP file (it ends before an MCAP header)"
+            raise BagError(reason, messages=0, not_mcap=True) from None
         reason = "the file ends in the middle of a record (truncated?)"
         raise BagError(reason, messages=count, not_mcap=first) from None
     except Exception as e:  # the library and its decompressors raise many unrelated types

@@ -1,0 +1,143 @@
+"""The shared Zenoh building blocks: the ROS 2 copy that costs nothing while nobody listens,
+the latched publisher's late joiners, undeclaring everything, the rate meter."""
+
+from __future__ import annotations
+
+import logging
+import threading
+
+import zenoh
+import zenoh.ext
+
+from common.pubsub import CopyPublisher, RateMeter, undeclare_all
+from common.ratelimit import RateLimitedLog
+from tests.conftest import Router
+
+KEY = "test/copy"
+ENC = zenoh.Encoding("application/cdr")
+
+
+class Encoder:
+    """Counts how often a copy was actually encoded."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def __call__(self, n: int) -> bytes:
+        self.calls += 1
+        return str(n).encode()
+
+
+def _copy(session: zenoh.Session, *, latched: bool) -> CopyPublisher:
+    return CopyPublisher(
+        session, KEY, ENC, "Test", RateLimitedLog(logging.getLogger("t")), latched=latched
+    )
+
+
+def test_nothing_is_encoded_or_sent_while_nobody_listens(router: Router) -> None:
+    a, b = router.client(), router.client()
+    try:
+        enc = Encoder()
+        copy = _copy(a, latched=False)
+        for n in range(5):
+            assert copy.put(lambda n=n: enc(n), n) is False
+        assert (enc.calls, copy.skipped, copy.sent) == (0, 5, 0)
+        got: list[bytes] = []
+        arrived = threading.Event()
+
+        def on_sample(s: zenoh.Sample) -> None:
+            got.append(s.payload.to_bytes())
+            arrived.set()
+
+        sub = b.declare_subscriber(KEY, on_sample)
+        # Matching is an event from the router: put until it has reached us.
+        n = 5
+        while not arrived.wait(0.05):
+            copy.put(lambda n=n: enc(n), n)
+            n += 1
+        assert copy.sent >= 1 and enc.calls == copy.sent
+        sub.undeclare()
+        while copy.matched:
+            threading.Event().wait(0.02)
+        before = enc.calls
+        copy.put(lambda: enc(99), 99)
+        assert enc.calls == before, "encoded again after the subscriber left"
+        copy.undeclare()
+    finally:
+        a.close()
+        b.close()
+
+
+def test_a_late_latched_subscriber_gets_the_newest_skipped_message(router: Router) -> None:
+    a, b = router.client(), router.client()
+    try:
+        enc = Encoder()
+        copy = _copy(a, latched=True)
+        for n in range(3):
+            copy.put(lambda n=n: enc(n), n)
+        assert enc.calls == 0
+        got: list[bytes] = []
+        arrived = threading.Event()
+
+        def on_sample(s: zenoh.Sample) -> None:
+            got.append(s.payload.to_bytes())
+            arrived.set()
+
+        late = zenoh.ext.declare_advanced_subscriber(
+            b,
+            KEY,
+            on_sample,
+            history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+            subscriber_detection=True,
+        )
+        assert arrived.wait(10), "the late subscriber got nothing"
+        assert got[-1] == b"2" and enc.calls == 1  # only the newest, encoded once
+        late.undeclare()
+        copy.undeclare()
+    finally:
+        a.close()
+        b.close()
+
+
+def test_a_copy_that_cannot_be_encoded_is_counted_not_raised(router: Router) -> None:
+    a = router.client()
+    try:
+        copy = CopyPublisher(
+            a, KEY, ENC, "Test", RateLimitedLog(logging.getLogger("t")), on_demand=False
+        )
+
+        def bad() -> bytes:
+            raise ValueError("stamp beyond int32 seconds")
+
+        assert copy.put(bad, 1) is False and copy.failed == 1
+        assert copy.put(lambda: b"ok", 2) is True and copy.sent == 1
+        copy.undeclare()
+    finally:
+        a.close()
+
+
+def test_undeclare_all_releases_everything_even_when_one_fails() -> None:
+    released: list[str] = []
+
+    class Handle:
+        def __init__(self, name: str, fail: bool = False) -> None:
+            self.name, self.fail = name, fail
+
+        def undeclare(self) -> None:
+            released.append(self.name)
+            if self.fail:
+                raise RuntimeError("closed session")
+
+    undeclare_all(Handle("a"), None, Handle("b", fail=True), Handle("c"))
+    assert released == ["a", "b", "c"]
+
+
+def test_rate_meter() -> None:
+    now = [0.0]
+    m = RateMeter(window=11, clock=lambda: now[0])
+    assert m.rate() == 0.0
+    for _ in range(11):
+        m.tick()
+        now[0] += 0.1
+    assert abs(m.rate(now[0] - 0.1) - 10.0) < 1e-9
+    assert m.rate(now[0] + 5.0) == 0.0  # stopped: reads as 0 Hz
