@@ -59,6 +59,14 @@ class Pose:
     y: float = 0.0
     heading: float = 0.0
 
+    def to_dict(self) -> dict[str, float]:
+        """The world file's ``scanner`` object: the heading in degrees."""
+        return {"x": self.x, "y": self.y, "heading_deg": math.degrees(self.heading)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Pose:
+        return cls(float(d.get("x", 0.0)), float(d.get("y", 0.0)), _rad(d.get("heading_deg", 0.0)))
+
 
 @dataclass(frozen=True, slots=True)
 class Wall:
@@ -279,11 +287,7 @@ class World:
     def to_dict(self) -> dict[str, Any]:
         """The JSON world-file form (see docs/emulator.md); angles in degrees."""
         out: dict[str, Any] = {
-            "scanner": {
-                "x": self.pose.x,
-                "y": self.pose.y,
-                "heading_deg": math.degrees(self.pose.heading),
-            },
+            "scanner": self.pose.to_dict(),
             "walls": [
                 {"points": [list(p) for p in w.points], "closed": w.closed, "dark": w.dark}
                 for w in self.walls
@@ -327,10 +331,7 @@ def world_from_dict(data: Mapping[str, Any]) -> World:
     if extra:
         raise ValueError(f"unknown world keys: {', '.join(sorted(extra))}")
     try:
-        sc = data.get("scanner", {})
-        pose = Pose(
-            float(sc.get("x", 0.0)), float(sc.get("y", 0.0)), _rad(sc.get("heading_deg", 0.0))
-        )
+        pose = Pose.from_dict(data.get("scanner", {}))
         walls = tuple(
             Wall(_points(w["points"], 2), bool(w.get("closed", False)), bool(w.get("dark", False)))
             for w in _items(data, "walls")
