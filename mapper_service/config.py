@@ -14,6 +14,7 @@ from common.messages import MAX_CELLS, PRESETS, CellValues
 from common.ros2.options import ros2_options
 from common.settings import Option, SettingsError, finite, int_in, non_negative, positive
 from mapper_service.grid import GridSpec
+from mapper_service.tf import TF_OPTIONS
 
 _cells = int_in(1, MAX_CELLS, "cells")
 _int8 = int_in(-128, 127, "(an int8)")
@@ -137,6 +138,7 @@ OPTIONS = (
     ),
     Option("status_every", positive, 10.0, "seconds between one-line status logs", metavar="S"),
     *ros2_options("local_map"),
+    *TF_OPTIONS,
     Option("log_level", str, "info", "debug, info, warning or error"),
 )
 
@@ -150,6 +152,8 @@ class MapperSettings:
     status_every: float = 10.0
     ros2: bool = True  # also publish nav_msgs/msg/OccupancyGrid (CDR) on the bridge key
     ros2_namespace: str = ""
+    mount_z: float = 0.0  # for the static transform (mapper_service.tf)
+    scanner_frame_id: str = "laser"
 
 
 def settings_from(v: Mapping[str, Any]) -> MapperSettings:
@@ -189,4 +193,6 @@ def settings_from(v: Mapping[str, Any]) -> MapperSettings:
         status_every=float(v["status_every"]),
         ros2=not v["no_ros2"],
         ros2_namespace=str(v["ros2_namespace"]),
+        mount_z=float(v["mount_z"]),
+        scanner_frame_id=str(v["scanner_frame_id"]),
     )

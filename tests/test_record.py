@@ -1,9 +1,11 @@
 """``localmap record`` and ``localmap replay`` on a live emulated session.
 
-One recording is made per module: a private router, the emulator, the scanner and the mapper
-(subprocesses), and ``localmap record`` until it has enough, then Ctrl-C. The tests read it back
-with rosbags (an independent MCAP + CDR reader), replay it into a fresh mapper, and damage it.
-Every wait is on a log line, a sample or a process exit; every process is stopped.
+One 5 s recording is made per module: a private router, the emulator, the scanner and the
+mapper (subprocesses, the mapper with a robot mount so that it publishes ``/tf_static``), and
+``localmap record`` until it has five seconds, then Ctrl-C. The tests read it back with rosbags
+(an independent MCAP + CDR reader), mcap_ros2 and ROS 2's own rclpy, check the rosbag2 channel
+metadata and metadata record, replay it into a fresh mapper, and damage it. Every wait is on a
+log line, a sample or a process exit; every process is stopped.
 """
 
 from __future__ import annotations
@@ -22,16 +24,31 @@ from rosbags.typesys import Stores, get_typestore
 
 from common.messages import Grid, Scan, decode_grid, decode_scan
 from common.ros2.messages import LASER_SCAN, OCCUPANCY_GRID
-from localmap.record.bag import GRID_TOPIC, SCAN_TOPIC, BagError, BagMessage, BagWriter, read_bag
+from common.ros2.messages import TF_MESSAGE as TF
+from localmap.record.bag import (
+    GRID_TOPIC,
+    SCAN_TOPIC,
+    TF_STATIC_TOPIC,
+    BagError,
+    BagMessage,
+    BagWriter,
+    read_bag,
+)
 from scanner_service.emulator import DeviceConfig, Emulator
 from tests.conftest import Router, Service
-from tests.ros2_support import check_laser_scan, check_occupancy_grid
-from tests.test_ros2_services import Tap
+from tests.rclpy_support import rclpy_serialization, share_json
+from tests.ros2_support import (
+    check_laser_scan,
+    check_occupancy_grid,
+    check_tf_message,
+    rclpy_class,
+)
+from tests.test_ros2_services import MOUNT_ARGS, MOUNT_POSE, Tap
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 
-# "recording: N scans, M grids, ..." with N ≥ 40 and M ≥ 30
-ENOUGH = r"recording: (?:[4-9]\d|\d{3,}) scans, (?:[3-9]\d|\d{3,}) grids"
+# "recording: N scans, M grids, SIZE, T s" five seconds in, with N ≥ 40 and M ≥ 30
+ENOUGH = r"recording: (?:[4-9]\d|\d{3,}) scans, (?:[3-9]\d|\d{3,}) grids, .*, (?:[5-9]|\d\d+)\.\d s"
 SUMMARY = r"wrote .*: (\d+) scans, (\d+) grids"
 
 
@@ -57,7 +74,7 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
         scans, grids = Tap(session, "localmap/scan"), Tap(session, "localmap/grid")
         for args, ready in (
             (["-m", "scanner_service", "--port", str(emu.link)], "scanner ready"),
-            (["-m", "mapper_service"], "mapper ready"),
+            (["-m", "mapper_service", *MOUNT_ARGS], "mapper ready"),
         ):
             procs.append(Service([*args, *router.client_args]))
             procs[-1].wait_for(ready)
@@ -95,12 +112,16 @@ def recorded(path: Path, topic: str) -> list[BagMessage]:
 
 
 def test_recording_opens_with_rosbags(live: Live) -> None:
-    counts = {SCAN_TOPIC: 0, GRID_TOPIC: 0}
+    counts = {SCAN_TOPIC: 0, GRID_TOPIC: 0, TF_STATIC_TOPIC: 0}
     with AnyReader([live.path], default_typestore=TS) as reader:
         types = {c.topic: c.msgtype for c in reader.connections}
-        assert types == {SCAN_TOPIC: LASER_SCAN, GRID_TOPIC: OCCUPANCY_GRID}
+        assert types == {SCAN_TOPIC: LASER_SCAN, GRID_TOPIC: OCCUPANCY_GRID, TF_STATIC_TOPIC: TF}
         for conn, log_time, raw in reader.messages():
             msg: Any = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == TF_STATIC_TOPIC:
+                check_tf_message(msg, "base_link", "laser", MOUNT_POSE)
+                counts[conn.topic] += 1
+                continue
             stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
             if conn.topic == SCAN_TOPIC:
                 check_laser_scan(msg, live.msgpack_scans[stamp])
@@ -110,7 +131,7 @@ def test_recording_opens_with_rosbags(live: Live) -> None:
                 assert (msg.info.width, msg.info.height) == (300, 300)
             assert abs(log_time - stamp) < 5e9  # received within seconds of its stamp
             counts[conn.topic] += 1
-    assert counts == {SCAN_TOPIC: live.scans, GRID_TOPIC: live.grids}
+    assert counts == {SCAN_TOPIC: live.scans, GRID_TOPIC: live.grids, TF_STATIC_TOPIC: 1}
     assert live.scans >= 40 and live.grids >= 30
 
 
@@ -125,6 +146,7 @@ def test_file_is_ros2_profile_with_publish_time_the_stamp(live: Live) -> None:
         assert {s.name: s.encoding for s in summary.schemas.values()} == {
             LASER_SCAN: "ros2msg",
             OCCUPANCY_GRID: "ros2msg",
+            TF: "ros2msg",
         }
         assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
         assert summary.statistics is not None and summary.statistics.chunk_count >= 2
@@ -142,6 +164,9 @@ def test_mcap_ros2_decodes_it_too(live: Live) -> None:
     with live.path.open("rb") as f:
         reader = make_reader(f, decoder_factories=[decoder.DecoderFactory()])
         for _, channel, _, msg in reader.iter_decoded_messages():
+            if channel.topic == TF_STATIC_TOPIC:
+                check_tf_message(msg, "base_link", "laser", MOUNT_POSE)
+                continue
             stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
             if channel.topic == SCAN_TOPIC:
                 got = np.asarray(msg.ranges, np.float32).tobytes()
@@ -150,6 +175,80 @@ def test_mcap_ros2_decodes_it_too(live: Live) -> None:
                 assert bytes(np.asarray(msg.data, np.int8)) == bytes(live.msgpack_grids[stamp].data)
             counts[channel.topic] += 1
     assert counts == {SCAN_TOPIC: live.scans, GRID_TOPIC: live.grids}
+
+
+def test_rclpy_decodes_every_recorded_message(live: Live) -> None:
+    """ROS 2's own type support reads the file's scans and maps as the msgpack messages were
+    (TFMessage has no wheel: rosbags and mcap_ros2 read it above)."""
+    rclpy = rclpy_serialization()
+    counts = {SCAN_TOPIC: 0, GRID_TOPIC: 0}
+    tables: dict[str, Any] = {SCAN_TOPIC: live.msgpack_scans, GRID_TOPIC: live.msgpack_grids}
+    checks: dict[str, Any] = {SCAN_TOPIC: check_laser_scan, GRID_TOPIC: check_occupancy_grid}
+    with live.path.open("rb") as f:
+        for m in read_bag(f, {SCAN_TOPIC, GRID_TOPIC}):
+            msg = rclpy.deserialize_message(m.data, rclpy_class(m.type_name))
+            checks[m.topic](msg, tables[m.topic][_stamp(m)])
+            counts[m.topic] += 1
+    assert counts == {SCAN_TOPIC: live.scans, GRID_TOPIC: live.grids}
+
+
+def test_channels_carry_rosbag2_qos_and_type_hashes(live: Live) -> None:
+    import yaml
+    from mcap.reader import make_reader
+
+    with live.path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    channels = {c.topic: c for c in summary.channels.values()}
+    assert set(channels) == {SCAN_TOPIC, GRID_TOPIC, TF_STATIC_TOPIC}
+    qos = {t: yaml.safe_load(c.metadata["offered_qos_profiles"]) for t, c in channels.items()}
+
+    def policies(topic: str) -> list[tuple[int, ...]]:
+        # rmw enums: reliability 1 reliable; durability 1 transient local, 2 volatile; history
+        # 1 keep last
+        return [(q["reliability"], q["durability"], q["history"], q["depth"]) for q in qos[topic]]
+
+    assert policies(GRID_TOPIC) == [(1, 1, 1, 1)]
+    assert policies(TF_STATIC_TOPIC) == [(1, 1, 1, 1)]
+    assert policies(SCAN_TOPIC) == [(1, 2, 1, 20)]
+    for q in qos[GRID_TOPIC] + qos[SCAN_TOPIC]:
+        assert q["deadline"] == {"sec": 9_223_372_036, "nsec": 854_775_807}
+        assert q["liveliness"] == 1 and q["avoid_ros_namespace_conventions"] is False
+    for topic in (SCAN_TOPIC, GRID_TOPIC):  # the hashes the ROS 2 packages ship
+        type_name = summary.schemas[channels[topic].schema_id].name
+        shipped = share_json(type_name)["type_hashes"][0]["hash_string"]
+        assert channels[topic].metadata["topic_type_hash"] == shipped
+    assert channels[TF_STATIC_TOPIC].metadata["topic_type_hash"] == TS.hash_rihs01(TF)
+
+
+def test_rosbag2_metadata_record_matches_the_file(live: Live) -> None:
+    import yaml
+    from mcap.reader import make_reader
+
+    with live.path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        records = [m for m in reader.iter_metadata() if m.name == "rosbag2"]
+    assert summary is not None and summary.statistics is not None and len(records) == 1
+    assert records[0].metadata["ROS_DISTRO"] == "kilted"
+    doc = yaml.safe_load(records[0].metadata["serialized_metadata"])
+    info = doc["rosbag2_bagfile_information"]
+    stats = summary.statistics
+    assert info["version"] == 8 and info["storage_identifier"] == "mcap"
+    assert info["message_count"] == stats.message_count
+    assert info["starting_time"]["nanoseconds_since_epoch"] == stats.message_start_time
+    assert info["duration"]["nanoseconds"] == stats.message_end_time - stats.message_start_time
+    assert info["relative_file_paths"] == [live.path.name] and info["ros_distro"] == "kilted"
+    channels = {c.id: c for c in summary.channels.values()}
+    in_file = {channels[i].topic: n for i, n in stats.channel_message_counts.items()}
+    topics = {t["topic_metadata"]["name"]: t for t in info["topics_with_message_count"]}
+    assert {name: t["message_count"] for name, t in topics.items()} == in_file
+    for c in channels.values():
+        meta = topics[c.topic]["topic_metadata"]
+        assert meta["type"] == summary.schemas[c.schema_id].name
+        assert meta["serialization_format"] == "cdr"
+        assert meta["offered_qos_profiles"] == c.metadata["offered_qos_profiles"]
+        assert meta["type_description_hash"] == c.metadata["topic_type_hash"]
 
 
 def _stamp_of(data: bytes) -> int:
@@ -177,15 +276,19 @@ def test_replay_into_a_fresh_mapper_gives_the_recorded_grids(live: Live) -> None
     try:
         grids = Tap(session, "again/grid")
         cdr = Tap(session, "scan")
-        mapper = Service(["-m", "mapper_service", "--prefix", "again", *live.router.client_args])
+        mapper = Service(
+            ["-m", "mapper_service", "--prefix", "again", *MOUNT_ARGS, *live.router.client_args]
+        )
         procs.append(mapper)
         mapper.wait_for("mapper ready")
         scans_in = recorded(live.path, SCAN_TOPIC)
         last = _stamp(scans_in[-1])
         span = (scans_in[-1].log_time_ns - scans_in[0].log_time_ns) / 1e9
-        player = replay(live, str(live.path), "--prefix", "again", "--wait", "--rate", "2")
+        player = replay(
+            live, str(live.path), "--prefix", "again", "--wait", "--rate", "2", "--ros2"
+        )
         procs.append(player)
-        player.wait_for(r"^replay ready: .* -> again/scan, scan at 2x")
+        player.wait_for(r"^replay ready: .* -> again/scan, scan, tf_static at 2x")
         t0 = time.monotonic()
         assert player.proc.wait(30) == 0
         took = time.monotonic() - t0
@@ -222,9 +325,9 @@ def test_replay_with_grids(live: Live) -> None:
             Tap(session, "local_map"),
             Tap(session, "g/scan"),
         )
-        player = replay(live, str(live.path), "--prefix", "g", "--grids", "--rate", "4")
+        player = replay(live, str(live.path), "--prefix", "g", "--grids", "--rate", "4", "--ros2")
         try:
-            player.wait_for("replay ready: .* -> g/scan, scan, g/grid, local_map at 4x")
+            player.wait_for("replay ready: .* -> g/scan, scan, g/grid, local_map, tf_static at 4x")
             assert player.proc.wait(30) == 0
         finally:
             player.stop()
@@ -284,14 +387,14 @@ def test_truncated_file_replays_its_readable_part(live: Live, tmp_path: Path) ->
     assert readable == messages[: len(readable)]  # a prefix, in order, nothing invented
 
     n_scans = sum(m.topic == SCAN_TOPIC for m in readable)
-    player = replay(live, str(path), "--prefix", "cut", "--rate", "8", "--no-ros2")
+    player = replay(live, str(path), "--prefix", "cut", "--rate", "8")
     try:
         assert player.proc.wait(30) == 1
     finally:
         player.stop()
     assert player.wait_for(r"^replayed (\d+) scans in").group(1) == str(n_scans)
     player.wait_for(
-        rf"warning: .*cut\.mcap is damaged after {n_scans} messages \(the file ends in the "
+        rf"error: .*cut\.mcap is damaged after {n_scans} messages \(the file ends in the "
         r"middle of a record \(truncated\?\)\); replayed the readable part"
     )
 
@@ -312,7 +415,7 @@ def test_corrupt_chunk_and_not_mcap_files(live: Live, tmp_path: Path) -> None:
     junk.write_bytes(b"not a recording at all\n")
     empty = tmp_path / "empty.mcap"
     empty.write_bytes(b"")
-    for bad, reason in ((junk, "not an MCAP file"), (empty, "truncated")):
+    for bad, reason in ((junk, "not an MCAP file"), (empty, "ends before an MCAP header")):
         player = replay(live, str(bad))
         try:
             assert player.proc.wait(30) == 1
@@ -336,16 +439,17 @@ def test_existing_file_needs_force(live: Live, tmp_path: Path) -> None:
     assert path.read_bytes() == b"keep me"
     assert len(rec.lines) == 1 and "already exists (use --force" in rec.lines[0], rec.lines
 
-    # --force overwrites; SIGTERM closes the file cleanly, and rosbags opens it.
+    # --force overwrites; SIGTERM closes the file cleanly, and rosbags opens it. Nothing runs
+    # now, so the recording is empty, which the recorder reports as a failure (exit 1).
     rec = Service(["-m", "localmap.record", str(path), "--force", *live.router.client_args])
     try:
         rec.wait_for("^recording ")
-        assert rec.stop(signal.SIGTERM) == 0, rec.lines
+        assert rec.stop(signal.SIGTERM) == 1, rec.lines
     finally:
         rec.stop()
-    rec.wait_for(r"wrote .*exists\.mcap: 0 scans, 0 grids")
+    rec.wait_for(r"recorded nothing: .*exists\.mcap holds an empty recording")
     with AnyReader([path], default_typestore=TS) as reader:
-        assert {c.topic for c in reader.connections} == {SCAN_TOPIC, GRID_TOPIC}
+        assert {c.topic for c in reader.connections} == {SCAN_TOPIC, GRID_TOPIC, TF_STATIC_TOPIC}
         assert reader.message_count == 0
 
 
@@ -355,9 +459,10 @@ def test_duration_stops_by_itself(live: Live, tmp_path: Path) -> None:
         ["-m", "localmap.record", str(path), "--duration", "0.2", *live.router.client_args]
     )
     try:
-        assert rec.proc.wait(30) == 0
+        assert rec.proc.wait(30) == 1  # it stopped by itself, with nothing recorded
     finally:
         rec.stop()
+    rec.wait_for("holds an empty recording")
     with path.open("rb") as f:
         assert list(read_bag(f)) == []  # a complete, empty recording (nothing is running)
 

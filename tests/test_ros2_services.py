@@ -10,6 +10,7 @@ message of the same stamp. Waits are on samples and log lines, never on fixed sl
 from __future__ import annotations
 
 import argparse
+import math
 import queue
 import threading
 import time
@@ -24,13 +25,20 @@ import zenoh.ext
 from rosbags.typesys import Stores, get_typestore
 
 from common.messages import decode_grid, decode_scan
+from common.ros2.cdr import decode_tf_message
 from common.ros2.keys import Ros2Keys, ros2_namespace
-from common.ros2.messages import LASER_SCAN, OCCUPANCY_GRID
+from common.ros2.messages import LASER_SCAN, OCCUPANCY_GRID, TF_MESSAGE
 from common.settings import resolve
 from scanner_service.emulator import DeviceConfig, Emulator
 from scanner_service.scip.parser import parse_reply
 from tests.conftest import FIXTURES, Router, Service
-from tests.ros2_support import check_laser_scan, check_occupancy_grid
+from tests.rclpy_support import rclpy_serialization
+from tests.ros2_support import (
+    check_laser_scan,
+    check_occupancy_grid,
+    check_tf_message,
+    rclpy_class,
+)
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 
@@ -102,6 +110,7 @@ def start_mapper(spawn: type[Service], router: Router, *extra: str) -> Service:
 def test_bridge_keys_carry_cdr_equal_to_the_msgpack_messages(
     router: Router, zsession: zenoh.Session, spawn: type[Service], capture_emu: Emulator
 ) -> None:
+    rclpy = rclpy_serialization()
     taps = {k: Tap(zsession, k) for k in ("localmap/scan", "localmap/grid", "scan", "local_map")}
     scanner = start_scanner(spawn, router, str(capture_emu.link))
     mapper = start_mapper(spawn, router)
@@ -124,10 +133,12 @@ def test_bridge_keys_carry_cdr_equal_to_the_msgpack_messages(
         for payload, enc in samples:
             assert enc == f"application/cdr;{type_name}"
             assert payload[:4] == b"\x00\x01\x00\x00"
-            ros: Any = TS.deserialize_cdr(payload, type_name)  # every sample decodes
+            ros: Any = TS.deserialize_cdr(payload, type_name)  # every sample decodes, with
+            native = rclpy.deserialize_message(payload, rclpy_class(type_name))  # ROS's own too
             stamp = ros.header.stamp.sec * 1_000_000_000 + ros.header.stamp.nanosec
             if stamp in table:
-                check(ros, table[stamp])  # type: ignore[arg-type]
+                check(ros, table[stamp])  # type: ignore[operator]
+                check(native, table[stamp])  # type: ignore[operator]
                 matched[key] += 1
         # Both publishers drop rather than queue when a link is congested (the services' policy:
         # stay current), each on its own, so a loaded machine may lose the twin of a sample.
@@ -166,6 +177,52 @@ def test_late_transient_local_subscriber_gets_the_current_map_at_once(
     assert (ros.data == last.values.unknown).all()
 
 
+# The mount of a scanner on a robot, as mapper flags and as the pose the transform must carry.
+MOUNT_ARGS = ["--frame-id", "base_link", "--mount-x", "0.2", "--mount-y", "-0.05"]
+MOUNT_ARGS += ["--mount-z", "0.1", "--mount-yaw", "0.5", "--upside-down"]
+MOUNT_POSE = (0.2, -0.05, 0.1, 0.5, math.pi)  # x, y, z, yaw, roll
+
+
+def late_sample(session: zenoh.Session, key: str) -> zenoh.Sample:
+    """The cached sample a TRANSIENT_LOCAL reader gets through the bridge (declared late)."""
+    got: queue.Queue[zenoh.Sample] = queue.Queue()
+    late = zenoh.ext.declare_advanced_subscriber(
+        session,
+        key,
+        got.put,
+        history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+    )
+    try:
+        return got.get(timeout=10)
+    finally:
+        late.undeclare()
+
+
+def test_mapper_publishes_the_static_transform_of_its_mount(
+    router: Router, zsession: zenoh.Session, spawn: type[Service]
+) -> None:
+    mapper = start_mapper(spawn, router, *MOUNT_ARGS, "--scanner-frame-id", "laser_front")
+    mapper.wait_for(r"static transform base_link -> laser_front on tf_static")
+    sample = late_sample(zsession, "tf_static")  # joined after it was published: the cache
+    mapper.stop()
+    assert str(sample.encoding) == f"application/cdr;{TF_MESSAGE}"
+    payload = sample.payload.to_bytes()
+    check_tf_message(
+        TS.deserialize_cdr(payload, TF_MESSAGE), "base_link", "laser_front", MOUNT_POSE
+    )
+    check_tf_message(decode_tf_message(payload), "base_link", "laser_front", MOUNT_POSE)
+
+
+def test_no_transform_without_a_base_frame(
+    router: Router, zsession: zenoh.Session, spawn: type[Service]
+) -> None:
+    tf = Tap(zsession, "**/tf_static")
+    mapper = start_mapper(spawn, router, "--mount-x", "0.2")  # grids in the scan's frame
+    mapper.stop()
+    assert not any("static transform" in line for line in mapper.lines)
+    assert tf.snapshot() == []
+
+
 def test_namespace_and_no_ros2(
     router: Router, zsession: zenoh.Session, spawn: type[Service], capture_emu: Emulator
 ) -> None:
@@ -191,14 +248,16 @@ def test_namespace_and_no_ros2(
 
 
 def _resolve_scanner(argv: list[str], env: dict[str, str]) -> dict[str, Any]:
-    from scanner_service.__main__ import OPTIONS, build_parser
+    from scanner_service.__main__ import COMMAND
 
-    ns: argparse.Namespace = build_parser().parse_args(["--port", "x", *argv])
-    return resolve(ns, OPTIONS, section="scanner", env=env)
+    ns: argparse.Namespace = COMMAND.parser().parse_args(["--port", "x", *argv])
+    return resolve(ns, COMMAND.options, section="scanner", env=env)
 
 
 def test_options_precedence(tmp_path: Path) -> None:
-    from mapper_service.__main__ import build_parser as mapper_parser
+    from mapper_service.__main__ import COMMAND
+
+    mapper_parser = COMMAND.parser
     from mapper_service.config import OPTIONS as MAPPER_OPTIONS
     from mapper_service.config import settings_from
 

@@ -3,7 +3,10 @@ play``, Foxglove and rosbags open (see :mod:`localmap.record.bag` for the format
 
 The recorder subscribes to the msgpack keys (``<prefix>/scan``, ``<prefix>/grid``), so it works
 whether or not the services publish their ROS 2 copies, and converts each message with our own
-CDR encoder (:mod:`common.ros2.cdr`): the file holds exactly what the bridge keys carry.
+CDR encoder (:mod:`common.ros2.cdr`): the file holds exactly what the bridge keys carry. The
+static transform has no msgpack twin: it is recorded from the bridge key ``tf_static`` (or
+``NS/tf_static``) as it is, through a subscriber that also fetches the mapper's cached one, so a
+recording started after the mapper still has it.
 
 Threads: Zenoh's callbacks only stamp the receive time and queue the payload; the caller of
 :meth:`Recorder.pump` decodes, converts and writes, so the file is touched by one thread only.
@@ -16,15 +19,23 @@ import queue
 import time
 from collections import Counter
 from collections.abc import Callable
+from typing import Any
 
 import zenoh
+import zenoh.ext
 
 from common.keys import Keys
 from common.messages import MessageError, decode_grid, decode_scan
 from common.ratelimit import RateLimitedLog
-from common.ros2.cdr import CdrError, encode_laser_scan, encode_occupancy_grid
+from common.ros2.cdr import (
+    CdrError,
+    decode_tf_message,
+    encode_laser_scan,
+    encode_occupancy_grid,
+)
 from common.ros2.conversions import laser_scan_from_scan, occupancy_grid_from_grid
-from localmap.record.bag import GRID_TOPIC, SCAN_TOPIC, BagWriter
+from common.ros2.keys import Ros2Keys
+from localmap.record.bag import GRID_TOPIC, SCAN_TOPIC, TF_STATIC_TOPIC, BagWriter
 
 __all__ = ["Recorder"]
 
@@ -34,18 +45,29 @@ log = logging.getLogger("localmap.record")
 class Recorder:
     """Subscribes to one prefix's scans and grids and writes them into a :class:`BagWriter`."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys, writer: BagWriter) -> None:
+    def __init__(
+        self, session: zenoh.Session, keys: Keys, writer: BagWriter, *, ros2_namespace: str = ""
+    ) -> None:
         self.keys = keys
+        self.tf_static_key = Ros2Keys(ros2_namespace).tf_static
         self.writer = writer
         self._session = session
         self._q: queue.SimpleQueue[tuple[str, bytes, int]] = queue.SimpleQueue()
-        self._subs: list[zenoh.Subscriber[None]] = []
+        self._subs: list[Any] = []
         self._rl = RateLimitedLog(log)
         self.rejected: Counter[str] = Counter()
 
     def open(self) -> None:
         for key, topic in ((self.keys.scan, SCAN_TOPIC), (self.keys.grid, GRID_TOPIC)):
             self._subs.append(self._session.declare_subscriber(key, self._callback(topic)))
+        self._subs.append(
+            zenoh.ext.declare_advanced_subscriber(
+                self._session,
+                self.tf_static_key,
+                self._callback(TF_STATIC_TOPIC),
+                history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+            )
+        )
 
     def _callback(self, topic: str) -> Callable[[zenoh.Sample], None]:
         q = self._q
@@ -82,6 +104,10 @@ class Recorder:
             if topic == SCAN_TOPIC:
                 scan = decode_scan(payload)
                 cdr, stamp = encode_laser_scan(laser_scan_from_scan(scan)), scan.stamp_ns
+            elif topic == TF_STATIC_TOPIC:
+                tf = decode_tf_message(payload)  # recorded as it came, once it is known good
+                stamps = [t.header.stamp.ns for t in tf.transforms]
+                cdr, stamp = payload, min(stamps, default=received_ns)
             else:
                 grid = decode_grid(payload)
                 cdr, stamp = encode_occupancy_grid(occupancy_grid_from_grid(grid)), grid.stamp_ns

@@ -8,7 +8,8 @@ raw device values, so the Scan's ``angles`` are rebuilt as ``angle_min + i · an
 empty; its seq counts the replayed scans. With grids on, each ``nav_msgs/msg/OccupancyGrid``
 goes out as a Grid v1 on ``<prefix>/grid`` and on ``local_map`` (cached for late joiners, as
 the mapper does); an OccupancyGrid does not say which cell value means what, so the cell values
-are a preset.
+are a preset. A recorded ``/tf_static`` goes out as it is on ``tf_static`` (latched), unless
+ROS 2 output is off.
 
 Timing follows the messages' ``log_time`` (when the recorder received them), divided by
 ``rate``.
@@ -31,11 +32,11 @@ from common.keys import Keys
 from common.messages import CellValues, Grid, Scan, encode_grid, encode_scan
 from common.pubsub import latched_publisher
 from common.ratelimit import RateLimitedLog
-from common.ros2.cdr import CdrError, decode_laser_scan, decode_occupancy_grid
+from common.ros2.cdr import CdrError, decode_laser_scan, decode_occupancy_grid, decode_tf_message
 from common.ros2.conversions import grid_from_occupancy_grid, scan_from_laser_scan
 from common.ros2.keys import CDR, Ros2Keys
-from common.ros2.messages import LASER_SCAN, OCCUPANCY_GRID
-from localmap.record.bag import GRID_TOPIC, SCAN_TOPIC, BagMessage
+from common.ros2.messages import LASER_SCAN, OCCUPANCY_GRID, TF_MESSAGE
+from localmap.record.bag import GRID_TOPIC, SCAN_TOPIC, TF_STATIC_TOPIC, BagMessage
 
 __all__ = ["PlayOptions", "Player"]
 
@@ -74,7 +75,8 @@ class Player:
     @property
     def topics(self) -> tuple[str, ...]:
         o = self.options
-        return (o.scan_topic, o.grid_topic) if o.grids else (o.scan_topic,)
+        tf = (TF_STATIC_TOPIC,) if self.ros2 is not None else ()
+        return (o.scan_topic, o.grid_topic, *tf) if o.grids else (o.scan_topic, *tf)
 
     @property
     def keys_out(self) -> list[str]:
@@ -86,6 +88,8 @@ class Player:
             out.append(self.keys.grid)
             if self.ros2 is not None:
                 out.append(self.ros2.local_map)
+        if self.ros2 is not None:
+            out.append(self.ros2.tf_static)
         return out
 
     def open(self) -> None:
@@ -113,6 +117,24 @@ class Player:
                     zenoh.Encoding(CDR).with_schema(OCCUPANCY_GRID),
                     congestion_control=block,
                 )
+
+    def _publish_tf(self, m: BagMessage) -> int:
+        """A recorded static transform, as it is, on the bridge key (latched, like the
+        mapper's)."""
+        try:
+            decode_tf_message(m.data)
+        except CdrError as e:
+            self.skipped["tf_static"] += 1
+            self._rl.log("tf", logging.WARNING, "skipped a recorded transform: %s", e)
+            return 0
+        if "tf_cdr" not in self._pubs:
+            assert self.ros2 is not None
+            self._pubs["tf_cdr"] = latched_publisher(
+                self._session, self.ros2.tf_static, zenoh.Encoding(CDR).with_schema(TF_MESSAGE)
+            )
+        self._pubs["tf_cdr"].put(m.data)
+        self.sent["tf_static"] += 1
+        return 1
 
     def wait_for_subscriber(self, stop: threading.Event) -> bool:
         """Block until something subscribes to ``<prefix>/scan`` (True), or ``stop`` is set."""
@@ -163,6 +185,8 @@ class Player:
         return sent
 
     def _publish(self, m: BagMessage) -> int:
+        if m.topic == TF_STATIC_TOPIC:
+            return self._publish_tf(m)
         is_scan = m.topic == self.options.scan_topic
         want = LASER_SCAN if is_scan else OCCUPANCY_GRID
         kind = "scan" if is_scan else "grid"
