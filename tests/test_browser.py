@@ -7,7 +7,9 @@ Skipped when no Chromium binary is installed (Debian: ``apt-get install chromium
 from __future__ import annotations
 
 import contextlib
+import http.client
 import json
+import math
 import os
 import re
 import shutil
@@ -20,10 +22,13 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 import pytest
+import zenoh
 from websockets.sync.client import connect
 
+from common.keys import Keys
+from common.messages import CellValues, Grid, encode_grid
 from localmap.render import BLACK, GREY, LIGHT_GREY, WHITE, decode_png
-from tests.conftest import Service
+from tests.conftest import Router, Service
 from tests.test_demo import Demo
 
 NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable", "chrome")
@@ -233,3 +238,108 @@ def test_hover_readout_zoom_and_pan(spawn: type[Service], tmp_path: Path) -> Non
     finally:
         dt.close()
     assert demo.proc.stop() == 0
+
+
+# --- hostile grids ------------------------------------------------------------------------
+
+
+def _plain_grid(seq: int, value: int, **kw: Any) -> Grid:
+    args: dict[str, Any] = {
+        "seq": seq,
+        "stamp_ns": 0,
+        "frame_id": "laser",
+        "resolution": 0.04,
+        "width": 40,
+        "height": 30,
+        "position": (-0.8, -0.6, 0.0),
+        "scan_seq": seq,
+        **kw,
+    }
+    args.setdefault("data", np.full(args["width"] * args["height"], value, np.int8))
+    return Grid(**args)
+
+
+HOSTILE_GRIDS: dict[str, dict[str, Any]] = {
+    "resolution inf": {"resolution": math.inf},
+    "resolution 1e6": {"resolution": 1e6},
+    "resolution 1e-300": {"resolution": 1e-300},
+    "origin inf": {"position": (math.inf, 0.0, 0.0)},
+    "origin 1e300": {"position": (1e300, -1e300, 0.0)},
+    "origin 1e300, resolution 1e-300": {"position": (1e300, 1e300, 0.0), "resolution": 1e-300},
+    "orientation nan": {"orientation": (0.0, 0.0, math.nan, 1.0)},
+    "cell values outside int8": {"values": CellValues(free=1000)},
+    "seq beyond int64": {"seq": 2**63},
+    "2048 x 2048 cells": {"width": 2048, "height": 2048},
+    "4000 x 4000 cells": {"width": 4000, "height": 4000},
+}
+
+
+def test_after_each_hostile_grid_a_good_one_is_drawn_at_once(
+    spawn: type[Service], router: Router, zsession: zenoh.Session, tmp_path: Path
+) -> None:
+    keys = Keys("hostilepage")
+    viewer = spawn(
+        ["-m", "localmap.viewer", *router.client_args, "--prefix", keys.prefix, "--http-port", "0"]
+    )
+    url = viewer.wait_for(r"viewer ready: (http://\S+)").group(1)
+    pub = zsession.declare_publisher(keys.grid, congestion_control=zenoh.CongestionControl.BLOCK)
+    pub.put(encode_grid(_plain_grid(1, 0)))
+    dt = DevTools(url, tmp_path / "profile", (1000, 700))
+    try:
+        dt.wait_js("document.body.dataset.gridSeq === '1'")
+        w, h = dt.js(
+            "[document.getElementById('map').width, document.getElementById('map').height]"
+        )
+        zoom = max(z for z in (1, 2, 3, 4, 5, 6, 8, 10, 12, 16, 20) if z <= min(w / 40, h / 30))
+        # the centre of cell (3, 3), away from the metre lines and the scanner's arrow
+        px = round((w - 40 * zoom) / 2) + int(3.5 * zoom)
+        py = round((h - 30 * zoom) / 2) + int((30 - 3.5) * zoom)
+        pixel = (
+            "Array.from(document.getElementById('map').getContext('2d')"
+            f".getImageData({px}, {py}, 1, 1).data.slice(0, 3))"
+        )
+
+        def answers_ms() -> float:
+            t0 = time.monotonic()
+            dt.js("1")
+            return (time.monotonic() - t0) * 1e3
+
+        seq = 1
+        for name, change in HOSTILE_GRIDS.items():
+            seq += 1
+            bad = dict(change)
+            if "width" in bad:
+                bad["data"] = np.zeros(bad["width"] * bad["height"], np.int8)
+            pub.put(encode_grid(_plain_grid(bad.pop("seq", seq), 100, **bad)))
+            dt.mouse("mouseMoved", px, py)  # a redraw with whatever the page has now
+            assert answers_ms() < 100, name
+            seq += 1
+            frames = int(dt.js("Number(document.body.dataset.infoFrames || 0)"))
+            colour = 0 if seq % 4 == 1 else 100  # alternate black and white maps
+            t0 = time.monotonic()
+            pub.put(encode_grid(_plain_grid(seq, colour)))
+            dt.wait_js(f"document.body.dataset.gridSeq === '{seq}'", timeout=5)
+            assert time.monotonic() - t0 < 2.0, f"{name}: the good grid took too long"
+            assert answers_ms() < 100, name
+            want = [WHITE] * 3 if colour == 0 else [BLACK] * 3
+            assert dt.js(pixel) == want, name
+            dt.wait_js(f"Number(document.body.dataset.infoFrames) > {frames}", timeout=5)
+        dt.js("1")
+        assert [e for e in dt.errors() if "skipped a frame" not in str(e)] == []
+    finally:
+        dt.close()
+    status, _, body = _get(url, "/info.json")
+    assert status == 200 and json.loads(body)["type"] == "info"
+    assert viewer.stop() == 0
+
+
+def _get(url: str, path: str) -> tuple[int, str, bytes]:
+    m = re.match(r"http://([^/]+)/", url)
+    assert m is not None
+    conn = http.client.HTTPConnection(m.group(1), timeout=5)
+    try:
+        conn.request("GET", path)
+        r = conn.getresponse()
+        return r.status, r.getheader("Content-Type") or "", r.read()
+    finally:
+        conn.close()

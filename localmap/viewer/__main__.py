@@ -8,6 +8,7 @@ from collections.abc import Sequence
 
 from common.cli import LOG_LEVEL, PREFIX, Command, Failed, Invocation, run
 from common.settings import Option, tcp_port
+from localmap.viewer.hosts import host_names
 from localmap.viewer.server import Viewer
 from localmap.viewer.server import run as serve
 
@@ -21,6 +22,14 @@ OPTIONS = (
         metavar="ADDR",
     ),
     Option("http_port", tcp_port, 8765, "HTTP port (0 = any free port)", metavar="PORT"),
+    Option(
+        "allow_host",
+        host_names,
+        "",
+        "host names the page may be opened by, besides loopback names, the bound address and "
+        "IP addresses (comma-separated, e.g. robot.local)",
+        metavar="NAME",
+    ),
     LOG_LEVEL,
 )
 

@@ -9,13 +9,18 @@ Frames are little-endian binary, never JSON number arrays:
 - scan frame: ``b"LMS1"``, :data:`SCAN_HEAD` (with the scanner pose used), then ``n`` float32 x
   followed by ``n`` float32 y: the echoes in the map frame, in metres.
 
-The figures and banners travel as small JSON text frames (``{"type": "info", ...}``).
+The figures and banners travel as small JSON text frames (``{"type": "info", ...}``), made by
+:func:`info_text` so that no status a service sends can make one that is not JSON.
 """
 
 from __future__ import annotations
 
+import json
+import math
 import struct
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -151,3 +156,19 @@ def decode_scan_frame(frame: bytes) -> ScanFrame:
     x = np.frombuffer(frame, "<f4", n, SCAN_HEAD.size)
     y = np.frombuffer(frame, "<f4", n, SCAN_HEAD.size + 4 * n)
     return ScanFrame(seq=seq, stamp_ns=stamp, pose=(px, py, pyaw), x=x, y=y)
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, Mapping):
+        return {str(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    return v
+
+
+def info_text(info: Mapping[str, Any]) -> str:
+    """An info frame: JSON with NaN and infinities as null and every key a string (strict JSON,
+    which the page's ``JSON.parse`` needs), anything else not JSON as its text."""
+    return json.dumps(_plain(info), allow_nan=False, default=str)

@@ -17,12 +17,10 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import http
-import ipaddress
-import json
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from importlib import resources
 from typing import Any, TypeVar
 
@@ -39,7 +37,9 @@ from common.ratelimit import RateLimitedLog
 from common.status import StatusError, ViewerStatus, receive_status
 from common.status import ViewerState as ViewerRunState
 from localmap.render import encode_png, grey_image
-from localmap.viewer.frames import encode_grid_frame, encode_scan_frame
+from localmap.viewer.faults import Faults
+from localmap.viewer.frames import encode_grid_frame, encode_scan_frame, info_text
+from localmap.viewer.hosts import HostPolicy
 from localmap.viewer.hub import Hub
 from localmap.viewer.state import ViewerState
 
@@ -58,24 +58,20 @@ STATIC = {
 }
 CSP = (
     "default-src 'self'; img-src 'self' data:; style-src 'self'; script-src 'self'; "
-    "connect-src 'self' ws: wss:; frame-ancestors 'none'"
+    "connect-src 'self'; frame-ancestors 'none'"
 )
 INFO_PERIOD = 0.5  # s between info frames (figures and banners)
 FIRST_GRID_WAIT = 5.0  # s a GET /grid.bin waits for a first grid
-LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1", "[::1]")
+# The most cells a grid may have for the viewer to show it (2048 x 2048: 82 m at 4 cm): what
+# a page redraws ten times a second, and /map.png encodes, without making either crawl. A
+# larger grid is rejected (``grid:too_large``) and the page keeps the last one it could show.
+MAX_VIEW_CELLS = 2048 * 2048
 
 
 def load_static() -> dict[str, tuple[bytes, str]]:
     """The page's files, read once from the package."""
     root = resources.files("localmap.viewer") / "static"
     return {path: ((root / name).read_bytes(), ctype) for path, (name, ctype) in STATIC.items()}
-
-
-def _is_loopback(host: str) -> bool:
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return host == "localhost"
 
 
 def _response(status: http.HTTPStatus, body: bytes, ctype: str) -> Response:
@@ -86,6 +82,7 @@ def _response(status: http.HTTPStatus, body: bytes, ctype: str) -> Response:
             "Cache-Control": "no-store",
             "X-Content-Type-Options": "nosniff",
             "Content-Security-Policy": CSP,
+            "Referrer-Policy": "no-referrer",
             "Connection": "close",
         }
     )
@@ -106,6 +103,7 @@ class Viewer:
         port: int = 8765,
         state: ViewerState | None = None,
         get_timeout: float = 2.0,
+        allow_hosts: Sequence[str] = (),
     ) -> None:
         self._session = session
         self.keys = keys
@@ -115,6 +113,8 @@ class Viewer:
         self._get_timeout = get_timeout
         self._static = load_static()
         self._rl = RateLimitedLog(log)
+        self.faults = Faults(log)
+        self.hosts = HostPolicy(bind, allow_hosts)
         self._hub: Hub | None = None
         self._png_lock = threading.Lock()
         self._png: tuple[int, bytes] | None = None  # (grids_in when encoded, PNG)
@@ -126,16 +126,29 @@ class Viewer:
         if self._hub is not None:
             self._hub.publish_threadsafe(kind, frame)
 
-    def _take_grid(self, grid: Grid) -> None:
+    def _take_grid(self, grid: Grid) -> bool:
+        """Show ``grid``, unless it is too large to show or to frame (rejected, counted)."""
+        if grid.width * grid.height > MAX_VIEW_CELLS:
+            cells = (
+                f"{grid.width} x {grid.height} cells (the viewer shows at most {MAX_VIEW_CELLS})"
+            )
+            self.faults.reject("grid:too_large", cells)
+            return False
+        try:
+            frame = encode_grid_frame(grid)
+        except (ValueError, OverflowError) as e:  # struct.error is a ValueError
+            self.faults.reject("grid:unframeable", f"grid {grid.seq}: {e}")
+            return False
         self.state.on_grid(grid)
-        self._publish("grid", encode_grid_frame(grid))
+        self._publish("grid", frame)
+        return True
 
     def _decoded(self, what: str, decode: Callable[[bytes], _M], sample: zenoh.Sample) -> _M | None:
-        """The sample's message, or None for a bad one (logged once per kind, rate-limited)."""
+        """The sample's message, or None for a bad one (counted and logged by kind)."""
         try:
             return decode(sample.payload.to_bytes())
         except MessageError as e:
-            self._rl.log(f"{what}:{e.kind}", logging.WARNING, "ignored a bad %s: %s", what, e)
+            self.faults.reject(f"{what}:{e.kind}", e.detail)
             return None
 
     def _on_grid(self, sample: zenoh.Sample) -> None:
@@ -169,12 +182,11 @@ class Viewer:
                 if reply.ok is None:
                     continue
                 grid = decode_grid(reply.ok.payload.to_bytes())
-                if self.state.grid is None:
-                    self._take_grid(grid)
+                if self.state.grid is None and self._take_grid(grid):
                     log.info("got grid %d from the %s queryable", grid.seq, self.keys.grid)
                 return
         except MessageError as e:
-            log.warning("the grid queryable answered a bad grid: %s", e)
+            self.faults.reject(f"grid:{e.kind}", f"from the {self.keys.grid} queryable: {e}")
         except Exception as e:  # a closing session; the subscription still delivers
             log.debug("grid query failed: %s", e)
 
@@ -196,16 +208,8 @@ class Viewer:
 
     # --- HTTP ----------------------------------------------------------------------------
 
-    def _host_ok(self, host: str | None) -> bool:
-        """Bound to loopback, only loopback host names are served (no DNS rebinding)."""
-        if not _is_loopback(self.bind):
-            return True
-        if host is None:
-            return False
-        name = host.rsplit(":", 1)[0] if not host.endswith("]") else host
-        return name in LOOPBACK_NAMES
-
     def _map_png(self) -> bytes | None:
+        """The latest grid as a PNG (encoded once per grid; run off the event loop)."""
         grid = self.state.grid
         if grid is None:
             return None
@@ -216,13 +220,22 @@ class Viewer:
             return self._png[1]
 
     async def _http(self, conn: ServerConnection, request: Request) -> Response | None:
-        host = request.headers.get("Host")
-        if not self._host_ok(host):
+        try:
+            return await self._route(request)
+        except Exception as e:  # one request's failure is counted; the server goes on
+            self.faults.error("http", e)
+            return _text(http.HTTPStatus.INTERNAL_SERVER_ERROR, "internal error\n")
+
+    async def _route(self, request: Request) -> Response | None:
+        hosts, origins = request.headers.get_all("Host"), request.headers.get_all("Origin")
+        if len(hosts) != 1 or len(origins) > 1:
+            return _text(http.HTTPStatus.BAD_REQUEST, "one Host header, at most one Origin\n")
+        host = hosts[0]
+        if not self.hosts.host_ok(host):
             return _text(http.HTTPStatus.MISDIRECTED_REQUEST, "unknown host\n")
         path = request.path.split("?", 1)[0]
         if path == "/ws":
-            origin = request.headers.get("Origin")
-            if origin is not None and origin not in (f"http://{host}", f"https://{host}"):
+            if not self.hosts.origin_ok(origins[0] if origins else None, host):
                 return _text(http.HTTPStatus.FORBIDDEN, "cross-origin WebSocket refused\n")
             return None  # the WebSocket handshake goes ahead
         if path in self._static:
@@ -237,7 +250,7 @@ class Viewer:
                 return _text(http.HTTPStatus.SERVICE_UNAVAILABLE, "no map yet\n")
             return _response(http.HTTPStatus.OK, frame, "application/octet-stream")
         if path == "/map.png":
-            png = self._map_png()
+            png = await asyncio.get_running_loop().run_in_executor(None, self._map_png)
             if png is None:
                 return _text(http.HTTPStatus.SERVICE_UNAVAILABLE, "no map yet\n")
             return _response(http.HTTPStatus.OK, png, "image/png")
@@ -247,8 +260,24 @@ class Viewer:
         return _text(http.HTTPStatus.NOT_FOUND, "not found\n")
 
     def _info_json(self) -> str:
+        """The info frame; if the figures cannot be made, one that says so (the error counted),
+        so the page and /info.json never go silent."""
         clients = len(self._hub.clients) if self._hub else 0
-        return json.dumps(self.state.info(clients), allow_nan=False)
+        try:
+            return info_text(self.state.info(clients))
+        except Exception as e:
+            self.faults.error("info", e)
+            banner = {"level": "error", "text": "the viewer cannot show its figures (see its log)"}
+            return info_text(
+                {
+                    "type": "info",
+                    "figures": {},
+                    "services": {},
+                    "grid": None,
+                    "banners": [banner],
+                    "clients": clients,
+                }
+            )
 
     async def _client(self, ws: ServerConnection) -> None:
         assert self._hub is not None
@@ -271,6 +300,8 @@ class Viewer:
                     c.sent += 1
         except ConnectionClosed:
             pass
+        except Exception as e:  # this page's connection ends; the others carry on
+            self.faults.error("ws", e)
         finally:
             for fut in (take, closed):
                 if fut is not None and not fut.done():
@@ -282,24 +313,41 @@ class Viewer:
         assert self._hub is not None
         while True:
             await asyncio.sleep(INFO_PERIOD)
-            if self._hub.clients:
-                self._hub.publish("info", self._info_json())
+            try:
+                if self._hub.clients:
+                    self._hub.publish("info", self._info_json())
+            except Exception as e:
+                self.faults.error("info", e)
 
     # --- main ----------------------------------------------------------------------------
+
+    def _loop_error(self, loop: asyncio.AbstractEventLoop, context: dict[str, Any]) -> None:
+        """What escaped a callback or task on the loop: counted and logged once per kind."""
+        exc = context.get("exception")
+        self.faults.error(
+            "loop",
+            exc
+            if isinstance(exc, BaseException)
+            else RuntimeError(str(context.get("message", "?"))),
+        )
 
     async def serve(
         self, stop: asyncio.Event, on_ready: Callable[[str], None] | None = None
     ) -> None:
         """Serve until ``stop`` is set. Raises OSError if the port cannot be bound."""
         loop = asyncio.get_running_loop()
+        loop.set_exception_handler(self._loop_error)
         self._hub = Hub(loop)
         s = self._session
         k = self.keys
+        guard = self.faults.guard
         declared: list[Any] = [
-            s.liveliness().declare_subscriber(k.alive_all, self._on_alive, history=True),
-            s.declare_subscriber(k.status_all, self._on_status),
-            s.declare_subscriber(k.grid, self._on_grid),
-            s.declare_subscriber(k.scan, self._on_scan),
+            s.liveliness().declare_subscriber(
+                k.alive_all, guard("alive", self._on_alive), history=True
+            ),
+            s.declare_subscriber(k.status_all, guard("status", self._on_status)),
+            s.declare_subscriber(k.grid, guard("grid", self._on_grid)),
+            s.declare_subscriber(k.scan, guard("scan", self._on_scan)),
         ]
         heartbeat = Heartbeat(s, k, self.snapshot, logger=log)
         try:

@@ -162,28 +162,50 @@
 
   // --- drawing -----------------------------------------------------------------------
 
-  // Metres between grid lines, and the scale bar's length: the first round step that is at
-  // least 40 CSS pixels on screen.
+  // Metres between grid lines, and the scale bar's length: the first round step (1, 2 or 5
+  // times a power of ten) that is at least `minPixels` on screen; null when the grid's scale is
+  // not a usable number.
   function niceStep(metresPerPixel, minPixels) {
-    for (const m of [0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100]) {
-      if (m / metresPerPixel >= minPixels) return m;
+    const want = metresPerPixel * minPixels;
+    if (!(want > 0 && Number.isFinite(want))) return null;
+    let p = 10 ** Math.floor(Math.log10(want));
+    for (let i = 0; i < 4; i++, p *= 10) {
+      for (const m of [p, 2 * p, 5 * p]) if (m >= want && Number.isFinite(m)) return m;
     }
-    return 100;
+    return null;
   }
 
+  // The lines k * step (k whole) within [lo, hi] metres, as k values: at most `max` of them,
+  // however large or odd the numbers (a loop over the data could run for ever).
+  function lineSpan(lo, hi, step, max) {
+    const first = Math.ceil(lo / step);
+    const last = Math.floor(hi / step);
+    if (!Number.isSafeInteger(first) || !Number.isSafeInteger(last) || last - first > max) return [];
+    const ks = [];
+    for (let k = first; k <= last; k++) ks.push(k);
+    return ks;
+  }
+
+  // Metre lines over the part of the grid on the canvas: their number is bounded by the
+  // canvas (one every 40 CSS pixels at least), never by the grid's size or resolution.
   function drawLines(g) {
-    const step = niceStep(g.res / view.zoom, 40 * dpr);
-    const x0 = view.x;
-    const y0 = view.y;
-    const x1 = view.x + g.width * view.zoom;
-    const y1 = view.y + g.height * view.zoom;
     if (Math.abs(g.yaw) > 1e-9) return; // metre lines only for an unrotated grid
+    const step = niceStep(g.res / view.zoom, 40 * dpr);
+    if (step === null) return;
+    const x0 = Math.max(0, view.x);
+    const y0 = Math.max(0, view.y);
+    const x1 = Math.min(canvas.width, view.x + g.width * view.zoom);
+    const y1 = Math.min(canvas.height, view.y + g.height * view.zoom);
+    if (!(x1 > x0 && y1 > y0)) return;
+    // the visible stretch in metres (screen x grows with +x, screen y shrinks with +y)
+    const mpp = g.res / view.zoom;
+    const xmin = g.ox + (x0 - view.x) * mpp;
+    const xmax = g.ox + (x1 - view.x) * mpp;
+    const ymin = g.oy + (view.y + g.height * view.zoom - y1) * mpp;
+    const ymax = g.oy + (view.y + g.height * view.zoom - y0) * mpp;
+    const max = Math.ceil(Math.max(canvas.width, canvas.height) / (40 * dpr)) + 2;
     ctx.lineWidth = 1;
-    const xmin = g.ox;
-    const xmax = g.ox + g.width * g.res;
-    const ymin = g.oy;
-    const ymax = g.oy + g.height * g.res;
-    for (let k = Math.ceil(xmin / step); k * step <= xmax; k++) {
+    for (const k of lineSpan(xmin, xmax, step, max)) {
       const sx = Math.round(toScreen(g, k * step, 0)[0]) + 0.5;
       ctx.strokeStyle = k === 0 ? AXIS : LINE;
       ctx.beginPath();
@@ -191,7 +213,7 @@
       ctx.lineTo(sx, y1);
       ctx.stroke();
     }
-    for (let k = Math.ceil(ymin / step); k * step <= ymax; k++) {
+    for (const k of lineSpan(ymin, ymax, step, max)) {
       const sy = Math.round(toScreen(g, 0, k * step)[1]) + 0.5;
       ctx.strokeStyle = k === 0 ? AXIS : LINE;
       ctx.beginPath();
@@ -249,11 +271,12 @@
   function drawScaleBar(g) {
     const metresPerPixel = g.res / view.zoom;
     const m = niceStep(metresPerPixel, 40 * dpr);
-    const len = Math.round(m / metresPerPixel);
+    if (m === null) return;
+    const len = Math.min(canvas.width, Math.round(m / metresPerPixel));
     const pad = 12 * dpr;
     const x = pad;
     const y = canvas.height - pad;
-    const label = m >= 1 ? `${m} m` : `${Math.round(m * 100)} cm`;
+    const label = m >= 1000 ? `${m / 1000} km` : m >= 1 ? `${m} m` : m >= 0.01 ? `${Math.round(m * 100)} cm` : `${m.toPrecision(1)} m`;
     ctx.font = `${12 * dpr}px system-ui, sans-serif`;
     ctx.fillStyle = "rgba(26, 29, 34, 0.85)";
     ctx.fillRect(x - 6 * dpr, y - 26 * dpr, len + 12 * dpr, 32 * dpr);
@@ -348,7 +371,10 @@
     );
   }
 
+  let infoFrames = 0;
   function showInfo() {
+    infoFrames += 1;
+    document.body.dataset.infoFrames = String(infoFrames);
     const f = info.figures;
     setFigure("f-scan-rate", fmt(f.scan_rate_hz, " Hz", 1), f.scan_rate_hz === 0);
     setFigure("f-map-rate", fmt(f.map_rate_hz, " Hz", 1), f.map_rate_hz === 0);
@@ -389,13 +415,21 @@
 
   // --- WebSocket ---------------------------------------------------------------------
 
+  // A frame the page cannot read is counted and skipped: the next one is drawn as usual.
+  let badFrames = 0;
   function onFrame(ev) {
-    if (typeof ev.data === "string") {
-      info = JSON.parse(ev.data);
-      showInfo();
-      return;
+    try {
+      if (typeof ev.data === "string") {
+        info = JSON.parse(ev.data);
+        showInfo();
+      } else {
+        onBinary(ev.data);
+      }
+    } catch (err) {
+      badFrames += 1;
+      document.body.dataset.badFrames = String(badFrames);
+      if (badFrames === 1) console.warn("localmap: skipped a frame", err);
     }
-    onBinary(ev.data);
   }
 
   function onBinary(buf) {
