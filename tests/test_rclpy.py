@@ -21,22 +21,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from rosbags.typesys import Stores, get_typestore
 
+from common.ros2 import messages as msgs
 from common.ros2.cdr import deserialize, serialize
-from common.ros2.messages import (
-    Header,
-    LaserScan,
-    MapMetaData,
-    OccupancyGrid,
-    Point,
-    Pose,
-    TFMessage,
-    Time,
-)
 from common.ros2.typehash import dds_type_name, type_description, type_hash
 from tests.rclpy_support import rclpy_serialization, share_json
 from tests.ros2_support import assert_same, messages, rclpy_class, to_rclpy
 
-WITH_WHEELS = (LaserScan, OccupancyGrid)
+WITH_WHEELS = (msgs.LaserScan, msgs.OccupancyGrid)
 FRAMES = ["", "l", "ab", "map", "base", "laser", "laser_", "laser_l", "laser_li"]  # len % 8
 
 
@@ -53,12 +44,14 @@ def we_decode_rclpys(m: Any) -> None:
     assert_same(ours, m)
 
 
-def edge_scan(frame_id: str, ranges: list[float]) -> LaserScan:
-    return LaserScan(
-        header=Header(Time(1_765_000_000, 123), frame_id),
+def edge_scan(frame_id: str, ranges: list[float]) -> msgs.LaserScan:
+    return msgs.LaserScan(
+        header=msgs.Header(msgs.Time(1_765_000_000, 123), frame_id),
         angle_min=-2.08,
         angle_max=2.09,
         angle_increment=0.00613,
+        time_increment=0.1 / 1024,
+        scan_time=0.1,
         range_min=0.02,
         range_max=5.6,
         ranges=np.array(ranges, np.float32),
@@ -66,11 +59,11 @@ def edge_scan(frame_id: str, ranges: list[float]) -> LaserScan:
     )
 
 
-def edge_grid(frame_id: str, width: int, height: int) -> OccupancyGrid:
-    stamp = Time(2**31 - 1, 999_999_999)
-    return OccupancyGrid(
-        header=Header(stamp, frame_id),
-        info=MapMetaData(stamp, 0.04, width, height, Pose(Point(-6.0, -6.0, 0.1))),
+def edge_grid(frame_id: str, width: int, height: int) -> msgs.OccupancyGrid:
+    stamp = msgs.Time(2**31 - 1, 999_999_999)
+    return msgs.OccupancyGrid(
+        header=msgs.Header(stamp, frame_id),
+        info=msgs.MapMetaData(stamp, 0.04, width, height, msgs.Pose(msgs.Point(-6.0, -6.0, 0.1))),
         data=(np.arange(width * height) % 256 - 128).astype(np.int8),
     )
 
@@ -133,10 +126,10 @@ def test_type_hashes_and_descriptions_are_the_packages_own(cls: type[Any]) -> No
 def test_tf_message_hash_equals_rosbags() -> None:
     """tf2_msgs has no wheel: rosbags' own RIHS01 (same for every store since Iron)."""
     for store in ("ROS2_JAZZY", "ROS2_KILTED"):
-        assert get_typestore(getattr(Stores, store)).hash_rihs01(TFMessage.TYPE) == type_hash(
-            TFMessage
+        assert get_typestore(getattr(Stores, store)).hash_rihs01(msgs.TFMessage.TYPE) == type_hash(
+            msgs.TFMessage
         )
 
 
 def test_dds_type_name() -> None:
-    assert dds_type_name(LaserScan.TYPE) == "sensor_msgs::msg::dds_::LaserScan_"
+    assert dds_type_name(msgs.LaserScan.TYPE) == "sensor_msgs::msg::dds_::LaserScan_"

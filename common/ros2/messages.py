@@ -2,18 +2,28 @@
 
 The classes mirror the ROS definitions field for field, nesting included, so that a message
 here, one decoded by rosbags and one decoded by rclpy have the same attribute paths
-(``msg.header.stamp.sec``, ``msg.info.origin.position.x``). Defaults are ROS's (zeros, empty,
-the identity quaternion).
+(``msg.header.stamp.sec``, ``msg.info.origin.position.x``). Nested messages default to ROS's
+defaults (zero time, empty frame id, the identity pose); the geometry and scan values are always
+given.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import ClassVar
+from dataclasses import field
 
 import numpy as np
 
-from common.ros2.schema import Float32, Float32Seq, Float64, Int8Seq, Int32, String, UInt32
+from common.ros2.schema import (
+    Float32,
+    Float32Seq,
+    Float64,
+    Int8Seq,
+    Int32,
+    Message,
+    String,
+    UInt32,
+    message,
+)
 
 __all__ = [
     "LASER_SCAN",
@@ -41,16 +51,11 @@ def _f32() -> Float32Seq:
     return np.zeros(0, np.float32)
 
 
-def _i8() -> Int8Seq:
-    return np.zeros(0, np.int8)
+@message("builtin_interfaces/msg/Time")
+class Time(Message):
+    """Seconds and nanoseconds (0 ≤ nanosec < 10⁹ when normalised; a decoded message keeps
+    what it carried)."""
 
-
-@dataclass(frozen=True, slots=True)
-class Time:
-    """``builtin_interfaces/msg/Time``: seconds and nanoseconds (0 ≤ nanosec < 10⁹ when
-    normalised; a decoded message keeps what it carried)."""
-
-    TYPE: ClassVar[str] = "builtin_interfaces/msg/Time"
     sec: Int32 = 0
     nanosec: UInt32 = 0
 
@@ -64,95 +69,88 @@ class Time:
         return self.sec * _NS + self.nanosec
 
 
-@dataclass(frozen=True, slots=True)
-class Header:
-    TYPE: ClassVar[str] = "std_msgs/msg/Header"
+@message("std_msgs/msg/Header")
+class Header(Message):
     stamp: Time = Time()
     frame_id: String = ""
 
 
-@dataclass(frozen=True, slots=True, eq=False, kw_only=True)
-class LaserScan:
-    TYPE: ClassVar[str] = "sensor_msgs/msg/LaserScan"
+@message("sensor_msgs/msg/LaserScan", eq=False, kw_only=True)
+class LaserScan(Message):
     header: Header = Header()
-    angle_min: Float32 = 0.0
-    angle_max: Float32 = 0.0
-    angle_increment: Float32 = 0.0
-    time_increment: Float32 = 0.0
-    scan_time: Float32 = 0.0
-    range_min: Float32 = 0.0
-    range_max: Float32 = 0.0
-    ranges: Float32Seq = field(default_factory=_f32)
-    intensities: Float32Seq = field(default_factory=_f32)
+    angle_min: Float32
+    angle_max: Float32
+    angle_increment: Float32
+    time_increment: Float32
+    scan_time: Float32
+    range_min: Float32
+    range_max: Float32
+    ranges: Float32Seq
+    intensities: Float32Seq = field(default_factory=_f32)  # the URG-04LX measures none
 
 
-# The x, y, z that Point, Vector3 and Quaternion share (not a message itself).
-@dataclass(frozen=True, slots=True)
-class _Xyz:
-    x: Float64 = 0.0
-    y: Float64 = 0.0
-    z: Float64 = 0.0
+@message("geometry_msgs/msg/Point")
+class Point(Message):
+    x: Float64
+    y: Float64
+    z: Float64
 
 
-@dataclass(frozen=True, slots=True)
-class Point(_Xyz):
-    TYPE: ClassVar[str] = "geometry_msgs/msg/Point"
+@message("geometry_msgs/msg/Vector3")
+class Vector3(Message):
+    x: Float64
+    y: Float64
+    z: Float64
 
 
-@dataclass(frozen=True, slots=True)
-class Vector3(_Xyz):
-    TYPE: ClassVar[str] = "geometry_msgs/msg/Vector3"
+@message("geometry_msgs/msg/Quaternion")
+class Quaternion(Message):
+    x: Float64
+    y: Float64
+    z: Float64
+    w: Float64
 
 
-@dataclass(frozen=True, slots=True)
-class Quaternion(_Xyz):
-    TYPE: ClassVar[str] = "geometry_msgs/msg/Quaternion"
-    w: Float64 = 1.0
+IDENTITY = Quaternion(0.0, 0.0, 0.0, 1.0)
 
 
-@dataclass(frozen=True, slots=True)
-class Transform:
-    TYPE: ClassVar[str] = "geometry_msgs/msg/Transform"
-    translation: Vector3 = Vector3()
-    rotation: Quaternion = Quaternion()
+@message("geometry_msgs/msg/Transform")
+class Transform(Message):
+    translation: Vector3
+    rotation: Quaternion = IDENTITY
 
 
-@dataclass(frozen=True, slots=True)
-class Pose:
-    TYPE: ClassVar[str] = "geometry_msgs/msg/Pose"
-    position: Point = Point()
-    orientation: Quaternion = Quaternion()
+@message("geometry_msgs/msg/Pose")
+class Pose(Message):
+    position: Point
+    orientation: Quaternion = IDENTITY
 
 
-@dataclass(frozen=True, slots=True)
-class MapMetaData:
-    TYPE: ClassVar[str] = "nav_msgs/msg/MapMetaData"
-    map_load_time: Time = Time()
-    resolution: Float32 = 0.0
-    width: UInt32 = 0
-    height: UInt32 = 0
-    origin: Pose = Pose()
+@message("nav_msgs/msg/MapMetaData")
+class MapMetaData(Message):
+    map_load_time: Time
+    resolution: Float32
+    width: UInt32
+    height: UInt32
+    origin: Pose
 
 
-@dataclass(frozen=True, slots=True, eq=False, kw_only=True)
-class OccupancyGrid:
-    TYPE: ClassVar[str] = "nav_msgs/msg/OccupancyGrid"
+@message("nav_msgs/msg/OccupancyGrid", eq=False, kw_only=True)
+class OccupancyGrid(Message):
     header: Header = Header()
-    info: MapMetaData = MapMetaData()
-    data: Int8Seq = field(default_factory=_i8)
+    info: MapMetaData
+    data: Int8Seq
 
 
-@dataclass(frozen=True, slots=True)
-class TransformStamped:
-    TYPE: ClassVar[str] = "geometry_msgs/msg/TransformStamped"
-    header: Header = Header()
-    child_frame_id: String = ""
-    transform: Transform = Transform()
+@message("geometry_msgs/msg/TransformStamped")
+class TransformStamped(Message):
+    header: Header
+    child_frame_id: String
+    transform: Transform
 
 
-@dataclass(frozen=True, slots=True)
-class TFMessage:
-    TYPE: ClassVar[str] = "tf2_msgs/msg/TFMessage"
+@message("tf2_msgs/msg/TFMessage")
+class TFMessage(Message):
     transforms: tuple[TransformStamped, ...] = ()
 
 

@@ -1,7 +1,8 @@
 """How a ROS 2 message type is declared here, once, and what is derived from the declaration.
 
-A message type is a frozen dataclass with a ``TYPE`` class variable (its ROS name, e.g.
-``sensor_msgs/msg/LaserScan``) and one annotated attribute per ROS field, in ROS order:
+A message type is a class declared with ``@message("sensor_msgs/msg/LaserScan")`` (a frozen,
+slotted dataclass whose ``TYPE`` is its ROS name) with one annotated attribute per ROS field, in
+ROS order:
 
 - a primitive field is annotated with one of the aliases below (:data:`Float32`, :data:`Int32`,
   :data:`String`, ...), each an ``Annotated`` Python type carrying its :class:`Primitive`;
@@ -16,9 +17,11 @@ type hash (:mod:`common.ros2.typehash`) are all built from, and the tests compar
 
 from __future__ import annotations
 
+import dataclasses
 import typing
+from collections.abc import Callable
 from dataclasses import dataclass, fields, is_dataclass
-from typing import Annotated, Any, ClassVar, Protocol
+from typing import Annotated, Any, ClassVar, TypeVar, dataclass_transform
 
 import numpy as np
 import numpy.typing as npt
@@ -35,6 +38,7 @@ __all__ = [
     "String",
     "UInt32",
     "fields_of",
+    "message",
     "msgdef",
     "short_name",
 ]
@@ -70,10 +74,25 @@ Float32Seq = Annotated[npt.NDArray[np.float32], FLOAT32, "sequence"]
 Int8Seq = Annotated[npt.NDArray[np.int8], INT8, "sequence"]
 
 
-class Message(Protocol):
-    """What every message class has: its ROS type name (and dataclass fields)."""
+class Message:
+    """The base of every message class: its ROS type name, set by :func:`message`."""
 
-    TYPE: ClassVar[str]
+    __slots__ = ()
+    TYPE: ClassVar[str] = ""
+
+
+_C = TypeVar("_C", bound=type[Message])
+
+
+@dataclass_transform(frozen_default=True, field_specifiers=(dataclasses.field,))
+def message(type_name: str, *, eq: bool = True, kw_only: bool = False) -> Callable[[_C], _C]:
+    """Declare a message class (a frozen, slotted dataclass) of ROS type ``type_name``."""
+
+    def declare(cls: _C) -> _C:
+        cls.TYPE = type_name
+        return typing.cast("_C", dataclass(frozen=True, slots=True, eq=eq, kw_only=kw_only)(cls))
+
+    return declare
 
 
 @dataclass(frozen=True, slots=True)
@@ -102,7 +121,7 @@ def fields_of(cls: type[Any]) -> tuple[Field, ...]:
     known = _FIELDS.get(cls)
     if known is not None:
         return known
-    if not is_dataclass(cls) or not isinstance(getattr(cls, "TYPE", None), str):
+    if not is_dataclass(cls) or not getattr(cls, "TYPE", ""):
         msg = f"{cls!r} is not a message class"
         raise TypeError(msg)
     hints = typing.get_type_hints(cls, include_extras=True)
