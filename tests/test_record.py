@@ -409,7 +409,8 @@ def test_corrupt_chunk_and_not_mcap_files(live: Live, tmp_path: Path) -> None:
     with path.open("rb") as f, pytest.raises(BagError) as err:
         list(read_bag(f))
     assert 0 < err.value.messages < len(messages)
-    assert "CRC" in err.value.reason or "Error" in err.value.reason, err.value.reason
+    # a CRC mismatch, a decompression error, or a record length that runs past the end
+    assert not err.value.not_mcap and err.value.reason, err.value.reason
 
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not a recording at all\n")
