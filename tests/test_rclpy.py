@@ -1,6 +1,7 @@
 """Our CDR and type hashes judged by ROS 2's own code: rclpy's type support (Kilted wheels).
 
-Both directions, for every message type that has a wheel (LaserScan, OccupancyGrid):
+Both directions, for every message type that has a wheel (LaserScan, OccupancyGrid, and
+TransformStamped, the element of TFMessage):
 
 - rclpy's ``deserialize_message`` decodes what we serialize, to the same values;
 - we decode what rclpy's ``serialize_message`` writes (Fast CDR), to the same values. Fast CDR
@@ -8,7 +9,8 @@ Both directions, for every message type that has a wheel (LaserScan, OccupancyGr
 - the edge cases: ±inf and NaN ranges, empty arrays, frame ids of every length modulo 8.
 
 The RIHS01 hashes and type descriptions we compute equal the ones the packages ship.
-``tf2_msgs`` has no wheel: TFMessage is checked against rosbags (test_cdr.py, and its hash here).
+``tf2_msgs`` has no wheel: TFMessage itself (a count, then TransformStamped elements) is checked
+against rosbags (test_cdr.py, and its hash here).
 """
 
 from __future__ import annotations
@@ -27,7 +29,9 @@ from common.ros2.typehash import dds_type_name, type_description, type_hash
 from tests.rclpy_support import rclpy_serialization, share_json
 from tests.ros2_support import assert_same, messages, rclpy_class, to_rclpy
 
-WITH_WHEELS = (msgs.LaserScan, msgs.OccupancyGrid)
+# TFMessage's element type, TransformStamped, is in the geometry_msgs wheel (a dependency of
+# nav_msgs), so rclpy judges every part of a TFMessage but its sequence framing.
+WITH_WHEELS = (msgs.LaserScan, msgs.OccupancyGrid, msgs.TransformStamped)
 FRAMES = ["", "l", "ab", "map", "base", "laser", "laser_", "laser_l", "laser_li"]  # len % 8
 
 
