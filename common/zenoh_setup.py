@@ -18,6 +18,7 @@ MODES = ("peer", "client", "router")
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 # Where a peer or router listens when no -l flag or file says: this machine only.
 LOOPBACK_LISTEN = "tcp/127.0.0.1:0"
+COMPRESSION = "transport/unicast/compression/enabled"
 
 
 class ZenohConfigError(ValueError):
@@ -147,6 +148,9 @@ def zenoh_config(opts: ZenohOptions, env: Mapping[str, str] = os.environ) -> zen
             items.append(("scouting/multicast/enabled", "false"))
         if opts.mode in ("peer", "router") and not opts.listen:
             items.append(("listen/endpoints", json.dumps([LOOPBACK_LISTEN])))
+        # LZ4 on the links this end opens, as in every shipped profile: a grid across boards
+        # costs ~6 kB instead of 90 (used only where the other end enables it too).
+        items.append((COMPRESSION, "true"))
     for name, eps in (("connect", opts.connect), ("listen", opts.listen)):
         for ep in eps:
             if "/" not in ep:

@@ -88,6 +88,9 @@ class MapperService:
         self._session = session
         self._mail = _Mailbox()
         self._cache = TraversalCache()
+        # When a scan last went through with its table cached (see _affordable).
+        self._last_cached_at = -float("inf")
+        self._refused = 0  # scans refused as too costly since the last one mapped
         self._rl = RateLimitedLog(log)
         self._lock = threading.Lock()  # guards the counters below for snapshot()
         self.scans_in = 0
@@ -130,6 +133,8 @@ class MapperService:
                 rejected=dict(self.rejected),
                 rejected_total=sum(self.rejected.values()),
                 errors=self.errors,
+                ros2_sent=self._ros_copy.sent if self._ros_copy else 0,
+                ros2_skipped=self._ros_copy.skipped if self._ros_copy else 0,
                 build_ms_p50=_percentile_ms(self._build_ns, 50),
                 build_ms_p99=_percentile_ms(self._build_ns, 99),
                 map_ms_p50=_percentile_ms(self._map_ns, 50),
@@ -237,16 +242,20 @@ class MapperService:
             if gone:
                 self._go_stale("the scanner's liveliness token went away")
             elif not self.stale and time.monotonic() - last_valid >= timeout:
-                self._go_stale(f"no valid scan for {timeout:g} s")
+                refused = f" ({self._refused} refused as too costly)" if self._refused else ""
+                self._go_stale(f"no valid scan for {timeout:g} s{refused}")
 
     def _map(self, payload: bytes, arrived_ns: int) -> bool:
         """Decode, map and publish one payload; True if it was a valid scan."""
         try:
             scan = decode_scan(payload)
         except MessageError as e:
-            with self._lock:
-                self.rejected[e.kind] = self.rejected.get(e.kind, 0) + 1
-            self._rl.log(e.kind, logging.WARNING, "rejected scan (kind=%s): %s", e.kind, e.detail)
+            self._reject(e.kind, e.detail)
+            return False
+        cached = self._cache.cached(scan.angles, scan.range_min, scan.range_max, self.spec)
+        if (why := self._affordable(scan, cached)) is not None:
+            self._refused += 1
+            self._reject(*why)
             return False
         try:
             t0 = time.perf_counter_ns()
@@ -262,6 +271,8 @@ class MapperService:
             t1 = time.perf_counter_ns()
             if self._cache.misses != misses:
                 _release_memory()  # tracing a table peaks at ~3x its size; give that back
+            if cached:
+                self._last_cached_at = time.monotonic()
             self._publish(scan, data)
         except Exception as e:  # a bug must not stop the map: count it and carry on
             with self._lock:
@@ -270,6 +281,7 @@ class MapperService:
             log.debug("mapping failed", exc_info=True)
             return False
         t2 = time.perf_counter_ns()
+        self._refused = 0
         with self._lock:
             self.scans_in += 1
             self._build_ns.append(t1 - t0)
@@ -282,6 +294,35 @@ class MapperService:
                 "resumed", logging.INFO, "resumed: mapping scans again (scan %d)", scan.seq
             )
         return True
+
+    def _reject(self, kind: str, detail: str) -> None:
+        with self._lock:
+            self.rejected[kind] = self.rejected.get(kind, 0) + 1
+        self._rl.log(kind, logging.WARNING, "rejected scan (kind=%s): %s", kind, detail)
+
+    def _affordable(self, scan: Scan, cached: bool) -> tuple[str, str] | None:
+        """Why this scan is not worth its cost now (a rejection kind and detail), or None.
+
+        A scan with more than ``max_beams`` beams is refused. A scan whose traversal table is
+        cached costs a millisecond or so; one that needs tracing (a new angle set, new limits,
+        or a table too large to keep) costs up to seconds, and while it is traced the scans
+        arriving meanwhile are replaced in the mailbox. So it is mapped only when no scan with a
+        cached table went through within the stale timeout: a scanner that changes its angles
+        (or the first scan) waits at most that long, while a flood of costly scans from another
+        source never starves the usual one.
+        """
+        n, limit = int(scan.ranges.size), self.settings.max_beams
+        if n > limit:
+            return "too_many_beams", f"{n} beams (limit {limit}: --max-beams)"
+        if cached:
+            return None
+        if time.monotonic() - self._last_cached_at < self.settings.stale_timeout:
+            why = (
+                f"scan {scan.seq}: {n} beams whose traversal is not cached, while scans with a "
+                "cached one keep arriving"
+            )
+            return "too_costly", why
+        return None
 
     def _publish(self, scan: Scan | None, data: npt.NDArray[np.int8]) -> None:
         """Publish the grid of ``scan``, or (None) an all-unknown stale grid."""

@@ -102,6 +102,8 @@ class ScannerService:
                 stale_replies=d.stale_replies,
                 reconnects=self.reconnects,
                 disconnects=self.disconnects,
+                ros2_sent=self._ros_copy.sent if self._ros_copy else 0,
+                ros2_skipped=self._ros_copy.skipped if self._ros_copy else 0,
                 last_error=self.last_error or d.last_error,
                 device=self._device,
                 latency_s=round(self._driver.clock.latency_s, 4),

@@ -10,16 +10,14 @@ elsewhere.
 
 from __future__ import annotations
 
-import itertools
 import os
 import shutil
-import subprocess
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
+from bench.netns import Boards, NetnsUnavailable
 from scanner_service.emulator import DeviceConfig, Emulator
 from tests.conftest import ROOT, Service
 from tests.test_resilience import ROUTER_SCRIPT
@@ -59,51 +57,18 @@ session.close()
 os._exit(0)
 """
 
-_names = itertools.count()
-
-
-@dataclass(frozen=True)
-class Boards:
-    a: str
-    b: str
-    addr_a: str
-    addr_b: str
-
-
-def _ip(*args: str) -> None:
-    subprocess.run(["ip", *args], check=True, capture_output=True, text=True, timeout=10)
-
 
 @pytest.fixture
 def boards() -> Iterator[Boards]:
-    tag = f"lm{os.getpid() % 100000}{next(_names)}"
-    net = f"10.200.{os.getpid() % 250}"
-    b = Boards(f"{tag}a", f"{tag}b", f"{net}.1", f"{net}.2")
-    made: list[str] = []
     try:
-        for ns in (b.a, b.b):
-            _ip("netns", "add", ns)
-            made.append(ns)
-        # Both ends of the pair are created inside the namespaces: nothing in the host's.
-        _ip("link", "add", f"{tag}va", "netns", b.a, "type", "veth", "peer", "name", f"{tag}vb",
-            "netns", b.b)  # fmt: skip
-        for ns, dev, addr in ((b.a, f"{tag}va", b.addr_a), (b.b, f"{tag}vb", b.addr_b)):
-            _ip("-n", ns, "addr", "add", f"{addr}/30", "dev", dev)
-            _ip("-n", ns, "link", "set", dev, "up")
-            _ip("-n", ns, "link", "set", "lo", "up")
-    except subprocess.CalledProcessError as e:
-        for ns in made:
-            subprocess.run(["ip", "netns", "del", ns], capture_output=True, check=False)
-        pytest.skip(f"cannot make network namespaces here: {e.stderr.strip()}")
+        b = Boards.make()
+    except NetnsUnavailable as e:
+        pytest.skip(str(e))
     try:
         yield b
     finally:
-        for ns in made:
-            subprocess.run(["ip", "netns", "del", ns], capture_output=True, check=False)
-        left = subprocess.run(
-            ["ip", "netns", "list"], capture_output=True, text=True, check=False
-        ).stdout
-        assert not any(ns in left for ns in made), f"namespaces left behind: {left}"
+        left = b.delete()
+        assert not left, f"namespaces left behind: {left}"
 
 
 class NsProc(Service):
