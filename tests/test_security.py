@@ -361,10 +361,10 @@ def test_certs_refuse_to_overwrite_and_flag_strangers(
     d = tmp_path / "certs"
     make_robot_pki(d)
     before = (d / "ca.key").read_bytes()
-    with pytest.raises(SystemExit) as e:
-        localmap_main(["certs", "init", "--dir", str(d)])
-    assert e.value.code == 1 and (d / "ca.key").read_bytes() == before
-    assert "exists" in capsys.readouterr().err
+    assert localmap_main(["certs", "init", "--dir", str(d)]) == 1
+    assert (d / "ca.key").read_bytes() == before
+    err = capsys.readouterr().err
+    assert "exists" in err and err.count("\n") == 1  # one line
     # A second viewer: another file, the same role for the ACL.
     assert localmap_main(["certs", "issue", "laptop", "--cn", "viewer", "--dir", str(d)]) == 0
     assert {i.path.stem: i.common_name for i in inspect(d)}["laptop"] == "viewer"
@@ -402,3 +402,14 @@ def test_the_acl_is_default_deny_by_common_name() -> None:
         for k in by_id[rid]["key_exprs"]
     }
     assert puts == {KEYS.scan, "scan", KEYS.status("scanner")}
+
+
+def test_the_certs_folder_is_private_whatever_the_umask(tmp_path: Path) -> None:
+    d = tmp_path / "certs"
+    old = os.umask(0)
+    try:
+        assert localmap_main(["certs", "init", "--dir", str(d)]) == 0
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(d.stat().st_mode) == 0o700
+    assert stat.S_IMODE((d / "ca.key").stat().st_mode) == 0o600
