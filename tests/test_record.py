@@ -103,6 +103,11 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
         router.close()
 
 
+def exit_code(svc: Service, timeout: float) -> int:
+    assert svc.proc is not None
+    return svc.proc.wait(timeout)
+
+
 def recorded(path: Path, topic: str) -> list[BagMessage]:
     with path.open("rb") as f:
         return list(read_bag(f, {topic}))
@@ -290,7 +295,7 @@ def test_replay_into_a_fresh_mapper_gives_the_recorded_grids(live: Live) -> None
         procs.append(player)
         player.wait_for(r"^replay ready: .* -> again/scan, scan, tf_static at 2x")
         t0 = time.monotonic()
-        assert player.proc.wait(30) == 0
+        assert exit_code(player, 30) == 0
         took = time.monotonic() - t0
         player.stop()
         assert player.wait_for(r"^replayed (\d+) scans in").group(1) == str(live.scans)
@@ -328,7 +333,7 @@ def test_replay_with_grids(live: Live) -> None:
         player = replay(live, str(live.path), "--prefix", "g", "--grids", "--rate", "4", "--ros2")
         try:
             player.wait_for("replay ready: .* -> g/scan, scan, g/grid, local_map, tf_static at 4x")
-            assert player.proc.wait(30) == 0
+            assert exit_code(player, 30) == 0
         finally:
             player.stop()
         assert player.wait_for(r"^replayed (\d+) scans, (\d+) grids in").groups() == (
@@ -389,7 +394,7 @@ def test_truncated_file_replays_its_readable_part(live: Live, tmp_path: Path) ->
     n_scans = sum(m.topic == SCAN_TOPIC for m in readable)
     player = replay(live, str(path), "--prefix", "cut", "--rate", "8")
     try:
-        assert player.proc.wait(30) == 1
+        assert exit_code(player, 30) == 1
     finally:
         player.stop()
     assert player.wait_for(r"^replayed (\d+) scans in").group(1) == str(n_scans)
@@ -419,7 +424,7 @@ def test_corrupt_chunk_and_not_mcap_files(live: Live, tmp_path: Path) -> None:
     for bad, reason in ((junk, "not an MCAP file"), (empty, "ends before an MCAP header")):
         player = replay(live, str(bad))
         try:
-            assert player.proc.wait(30) == 1
+            assert exit_code(player, 30) == 1
         finally:
             player.stop()
         assert len(player.lines) == 1 and reason in player.lines[0], player.lines
@@ -434,7 +439,7 @@ def test_existing_file_needs_force(live: Live, tmp_path: Path) -> None:
     path.write_bytes(b"keep me")
     rec = Service(["-m", "localmap.record", str(path), *live.router.client_args])
     try:
-        assert rec.proc.wait(30) == 1
+        assert exit_code(rec, 30) == 1
     finally:
         rec.stop()
     assert path.read_bytes() == b"keep me"
@@ -460,7 +465,7 @@ def test_duration_stops_by_itself(live: Live, tmp_path: Path) -> None:
         ["-m", "localmap.record", str(path), "--duration", "0.2", *live.router.client_args]
     )
     try:
-        assert rec.proc.wait(30) == 1  # it stopped by itself, with nothing recorded
+        assert exit_code(rec, 30) == 1  # it stopped by itself, with nothing recorded
     finally:
         rec.stop()
     rec.wait_for("holds an empty recording")

@@ -124,10 +124,11 @@ def test_bridge_keys_carry_cdr_equal_to_the_msgpack_messages(
     scans = {s.stamp_ns: s for s in (decode_scan(p) for p, _ in taps["localmap/scan"].snapshot())}
     grids = {g.stamp_ns: g for g in (decode_grid(p) for p, _ in taps["localmap/grid"].snapshot())}
     matched = {"scan": 0, "local_map": 0}
-    for key, type_name, table, check in (
+    cases: tuple[tuple[str, str, dict[int, Any], Callable[[Any, Any], None]], ...] = (
         ("scan", LASER_SCAN, scans, check_laser_scan),
         ("local_map", OCCUPANCY_GRID, grids, check_occupancy_grid),
-    ):
+    )
+    for key, type_name, table, check in cases:
         samples = taps[key].snapshot()
         assert samples
         for payload, enc in samples:
@@ -137,8 +138,8 @@ def test_bridge_keys_carry_cdr_equal_to_the_msgpack_messages(
             native = rclpy.deserialize_message(payload, rclpy_class(type_name))  # ROS's own too
             stamp = ros.header.stamp.sec * 1_000_000_000 + ros.header.stamp.nanosec
             if stamp in table:
-                check(ros, table[stamp])  # type: ignore[operator]
-                check(native, table[stamp])  # type: ignore[operator]
+                check(ros, table[stamp])
+                check(native, table[stamp])
                 matched[key] += 1
         # Both publishers drop rather than queue when a link is congested (the services' policy:
         # stay current), each on its own, so a loaded machine may lose the twin of a sample.
@@ -287,7 +288,7 @@ def test_bad_namespace_is_refused(bad: str) -> None:
 
 def test_bad_namespace_exits_with_one_line(spawn: type[Service]) -> None:
     svc = spawn(["-m", "mapper_service", "--ros2-namespace", "1bot"])
-    assert svc.proc.wait(15) == 2
+    assert svc.proc is not None and svc.proc.wait(15) == 2
     svc.stop()  # collects the output
     assert len(svc.lines) == 1 and "ros2-namespace" in svc.lines[0], svc.lines
 
