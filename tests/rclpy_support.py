@@ -23,13 +23,22 @@ _SUPPORTED = (
 )
 
 
+UNSUPPORTED = (
+    f"the {WHEELS} are built for CPython 3.11 on x86-64 Linux only; this is Python "
+    f"{platform.python_version()} on {sys.platform}/{platform.machine()}"
+)
+
+
+def rclpy_or_none() -> Any:
+    """``rclpy.serialization`` where the wheels can be had, else None (a test that checks more
+    than rclpy runs its other checks, then skips with :data:`UNSUPPORTED`)."""
+    return rclpy_serialization() if _SUPPORTED else None
+
+
 def rclpy_serialization() -> Any:
     """``rclpy.serialization``, or a skip that says why it cannot be had here."""
     if not _SUPPORTED:
-        pytest.skip(
-            f"the {WHEELS} are built for CPython 3.11 on x86-64 Linux only; this is Python "
-            f"{platform.python_version()} on {sys.platform}/{platform.machine()}"
-        )
+        pytest.skip(UNSUPPORTED)
     try:
         import rclpy.serialization
     except ImportError as e:  # a supported platform must have them: ./dev test installs them

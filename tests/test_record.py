@@ -219,11 +219,12 @@ def test_channels_carry_rosbag2_qos_and_type_hashes(live: Live) -> None:
     for q in qos[GRID_TOPIC] + qos[SCAN_TOPIC]:
         assert q["deadline"] == {"sec": 9_223_372_036, "nsec": 854_775_807}
         assert q["liveliness"] == 1 and q["avoid_ros_namespace_conventions"] is False
-    for topic in (SCAN_TOPIC, GRID_TOPIC):  # the hashes the ROS 2 packages ship
+    for c in channels.values():  # rosbags' hashes, then those the ROS 2 packages ship
+        assert c.metadata["topic_type_hash"] == TS.hash_rihs01(summary.schemas[c.schema_id].name)
+    for topic in (SCAN_TOPIC, GRID_TOPIC):  # tf2_msgs has no wheel
         type_name = summary.schemas[channels[topic].schema_id].name
         shipped = share_json(type_name)["type_hashes"][0]["hash_string"]
         assert channels[topic].metadata["topic_type_hash"] == shipped
-    assert channels[TF_STATIC_TOPIC].metadata["topic_type_hash"] == TS.hash_rihs01(TF)
 
 
 def test_rosbag2_metadata_record_matches_the_file(live: Live) -> None:

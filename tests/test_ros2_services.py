@@ -32,7 +32,7 @@ from common.settings import resolve
 from scanner_service.emulator import DeviceConfig, Emulator
 from scanner_service.scip.parser import parse_reply
 from tests.conftest import FIXTURES, Router, Service
-from tests.rclpy_support import rclpy_serialization
+from tests.rclpy_support import UNSUPPORTED, rclpy_or_none
 from tests.ros2_support import (
     check_laser_scan,
     check_occupancy_grid,
@@ -110,7 +110,7 @@ def start_mapper(spawn: type[Service], router: Router, *extra: str) -> Service:
 def test_bridge_keys_carry_cdr_equal_to_the_msgpack_messages(
     router: Router, zsession: zenoh.Session, spawn: type[Service], capture_emu: Emulator
 ) -> None:
-    rclpy = rclpy_serialization()
+    rclpy = rclpy_or_none()
     taps = {k: Tap(zsession, k) for k in ("localmap/scan", "localmap/grid", "scan", "local_map")}
     scanner = start_scanner(spawn, router, str(capture_emu.link))
     mapper = start_mapper(spawn, router)
@@ -135,11 +135,13 @@ def test_bridge_keys_carry_cdr_equal_to_the_msgpack_messages(
             assert enc == f"application/cdr;{type_name}"
             assert payload[:4] == b"\x00\x01\x00\x00"
             ros: Any = TS.deserialize_cdr(payload, type_name)  # every sample decodes, with
-            native = rclpy.deserialize_message(payload, rclpy_class(type_name))  # ROS's own too
+            # rosbags and with ROS 2's own type support
+            native = rclpy.deserialize_message(payload, rclpy_class(type_name)) if rclpy else None
             stamp = ros.header.stamp.sec * 1_000_000_000 + ros.header.stamp.nanosec
             if stamp in table:
                 check(ros, table[stamp])
-                check(native, table[stamp])
+                if native is not None:
+                    check(native, table[stamp])
                 matched[key] += 1
         # Both publishers drop rather than queue when a link is congested (the services' policy:
         # stay current), each on its own, so a loaded machine may lose the twin of a sample.
@@ -148,6 +150,8 @@ def test_bridge_keys_carry_cdr_equal_to_the_msgpack_messages(
     # the real capture: 682 beams, and its error codes became +inf (no echo), REP 117
     some = next(iter(scans.values()))
     assert some.ranges.size == 682 and np.isinf(some.ranges).sum() == 101
+    if rclpy is None:
+        pytest.skip(f"the rosbags checks passed; rclpy's not run: {UNSUPPORTED}")
 
 
 def test_late_transient_local_subscriber_gets_the_current_map_at_once(
