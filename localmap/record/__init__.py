@@ -34,10 +34,22 @@ from common.ros2.cdr import (
     encode_occupancy_grid,
 )
 from common.ros2.conversions import laser_scan_from_scan, occupancy_grid_from_grid
-from common.ros2.keys import Ros2Keys
+from common.ros2.keys import Ros2Keys, ros2_namespace
+from common.settings import Option
 from localmap.record.bag import GRID_TOPIC, SCAN_TOPIC, TF_STATIC_TOPIC, BagWriter
 
-__all__ = ["Recorder"]
+__all__ = ["NAMESPACE_OPTION", "Recorder"]
+
+# For ``localmap record --ros2-namespace NS`` (the services' setting of the same name): where the
+# static transform is read from. Pass its value as Recorder(..., ros2_namespace=...).
+NAMESPACE_OPTION = Option(
+    "ros2_namespace",
+    ros2_namespace,
+    "",
+    "ROS 2 namespace of the bridge keys, as the services': the static transform is recorded "
+    "from NS/tf_static instead of tf_static",
+    metavar="NS",
+)
 
 log = logging.getLogger("localmap.record")
 
