@@ -45,10 +45,10 @@ class ViewerState(enum.StrEnum):
     SERVING = "serving"
 
 
-def figure(default: Any, label: str, fmt: str = "{}") -> Any:
+def figure(default: Any, label: str, fmt: str = "{}", *, rank: int = 50) -> Any:
     """A status field that ``localmap status``, the viewer and the log line show as
-    ``label`` (formatted with ``fmt``), in the order the fields are declared."""
-    return field(default=default, metadata={"figure": (label, fmt)})
+    ``label`` (formatted with ``fmt``): by ``rank``, then in the order declared."""
+    return field(default=default, metadata={"figure": (rank, label, fmt)})
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -68,7 +68,7 @@ class Mount:
     upside_down: bool = False
 
 
-@dataclass(frozen=True, kw_only=True)
+@dataclass(kw_only=True)
 class RoleStatus:
     """Base of the per-role definitions: encoding to and parsing from Status v1 ``fields``."""
 
@@ -103,12 +103,11 @@ class RoleStatus:
 
     def figures(self) -> list[tuple[str, str]]:
         """What the terminal and the page show: the fields declared with :func:`figure`."""
-        out = []
-        for f in _fields(type(self)):
-            if "figure" in f.metadata:
-                label, fmt = f.metadata["figure"]
-                out.append((label, fmt.format(getattr(self, f.name))))
-        return out
+        shown = [
+            (f.metadata["figure"], f.name) for f in _fields(type(self)) if "figure" in f.metadata
+        ]
+        shown.sort(key=lambda x: x[0][0])  # stable: declaration order within a rank
+        return [(label, fmt.format(getattr(self, name))) for (_, label, fmt), name in shown]
 
     def problem(self) -> str:
         """Why this service needs attention, or ``""``."""
@@ -119,8 +118,32 @@ class RoleStatus:
         return " | ".join([str(self.state), *(f"{k} {v}" for k, v in self.figures())])
 
 
-@dataclass(frozen=True, kw_only=True)
-class ScannerStatus(RoleStatus):
+@dataclass(kw_only=True)
+class StreamCounters:
+    """What a scanner driver counts about its stream. The driver keeps them (its stats derive
+    from this) and the scanner's status reports them: one declaration for both."""
+
+    checksum_errors: int = figure(0, "checksum", rank=60)
+    """Replies dropped because a line failed its check character."""
+    framing_errors: int = figure(0, "framing", rank=60)
+    """Replies dropped for their shape: lost LF LF, a value count unlike the request's."""
+    data_errors: int = 0
+    """Replies dropped for a non-SCIP character on a line whose sum matched."""
+    timeouts: int = figure(0, "timeouts", rank=60)
+    """Replies that did not complete in time (a stall)."""
+    stream_errors: int = 0
+    """Error statuses inside the stream (e.g. 50, hardware trouble)."""
+    stale_replies: int = 0
+    """Replies to some other command or an older stream, skipped."""
+    stream_restarts: int = 0
+    """QT + MD after a stall or a stream error; the port stayed open."""
+
+    def counters(self) -> dict[str, int]:
+        return {f.name: getattr(self, f.name) for f in _fields(StreamCounters)}
+
+
+@dataclass(kw_only=True)
+class ScannerStatus(RoleStatus, StreamCounters):
     ROLE: ClassVar[str] = "scanner"
     state: ScannerState = ScannerState.STARTING
     port: str = ""
@@ -128,15 +151,8 @@ class ScannerStatus(RoleStatus):
     scans: int = figure(0, "scans")
     # scans lost to a defect in the reply (checksum, framing, data)
     dropped: int = figure(0, "dropped")
-    checksum_errors: int = figure(0, "checksum")
-    framing_errors: int = figure(0, "framing")
-    data_errors: int = 0
-    timeouts: int = figure(0, "timeouts")
-    stream_errors: int = 0
-    stream_restarts: int = 0
-    stale_replies: int = 0
     device_faults: int = 0
-    reconnects: int = figure(0, "reconnects")
+    reconnects: int = figure(0, "reconnects", rank=70)
     disconnects: int = 0
     ros2_sent: int = 0  # LaserScan copies published (only while a ROS 2 subscriber listens)
     ros2_skipped: int = 0  # scans with no LaserScan copy: nobody listened on the bridge key
@@ -150,7 +166,7 @@ class ScannerStatus(RoleStatus):
         return f"{self.state}: {self.last_error}" if self.last_error else ""
 
 
-@dataclass(frozen=True, kw_only=True)
+@dataclass(kw_only=True)
 class MapperStatus(RoleStatus):
     ROLE: ClassVar[str] = "mapper"
     state: MapperState = MapperState.WAITING
@@ -188,7 +204,7 @@ class MapperStatus(RoleStatus):
         return f"map stale: {self.stale_reason}" if self.stale_reason else "map stale"
 
 
-@dataclass(frozen=True, kw_only=True)
+@dataclass(kw_only=True)
 class ViewerStatus(RoleStatus):
     ROLE: ClassVar[str] = "viewer"
     state: ViewerState = ViewerState.IDLE

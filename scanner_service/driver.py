@@ -16,6 +16,7 @@ from typing import Any
 
 import serial
 
+from common.status import StreamCounters
 from scanner_service.clock import DeviceClock
 from scanner_service.errors import (
     ChecksumError,
@@ -64,26 +65,12 @@ STREAM_TAG = "lm"  # MD requests carry ";lm<N>", so replies to an older stream a
 STREAM_IDS = 1000  # N runs 0..999 and wraps; SCIP 2.0 tags take at most 16 characters
 
 
-@dataclass
-class DriverStats:
+@dataclass(kw_only=True)
+class DriverStats(StreamCounters):
     """Counters the service reports; every dropped reply is counted somewhere here."""
 
     scans: int = 0
     """Checked scans handed out by :meth:`UrgDriver.read_scan`."""
-    checksum_errors: int = 0
-    """Replies dropped because a line failed its check character."""
-    framing_errors: int = 0
-    """Replies dropped for their shape: lost LF LF, a value count unlike the request's."""
-    data_errors: int = 0
-    """Replies dropped for a non-SCIP character on a line whose sum matched."""
-    timeouts: int = 0
-    """Replies that did not complete in time (a stall)."""
-    stream_errors: int = 0
-    """Error statuses inside the stream (e.g. 50, hardware trouble)."""
-    stale_replies: int = 0
-    """Replies to some other command or an older stream, skipped."""
-    stream_restarts: int = 0
-    """QT + MD after a stall or a stream error; the port stayed open."""
     last_error: str = ""
 
     def as_dict(self) -> dict[str, Any]:
