@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "certs": ("localmap.certs.__main__", "the robot CA and TLS certificates (secured profile)"),
     "record": ("localmap.record.__main__", "record scans and grids into an MCAP file (ros2)"),
     "replay": ("localmap.replay.__main__", "republish a recording's scans at the recorded pace"),
+    "foxglove": ("localmap.foxglove.__main__", "serve scan, map and frames to the Foxglove app"),
 }
 
 

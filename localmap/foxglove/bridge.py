@@ -1,0 +1,463 @@
+"""The Foxglove bridge: localmap's Zenoh keys in, the Foxglove WebSocket protocol out.
+
+Threads, and who owns what:
+
+- Zenoh's callback threads decode each grid, scan and mapper status (a bad one is counted by
+  kind and logged once, then at most every 10 s) and drop it into :class:`Latest`, one slot
+  per kind: a newer message replaces one not yet sent (counted as replaced), so a slow
+  conversion never queues up.
+- The ``foxglove`` worker thread takes the slots, converts (:mod:`localmap.foxglove.convert`)
+  and logs to the SDK's channels, only while a client is subscribed to the channel.
+- The SDK's server (its own Rust threads) sends each client what was logged, from a queue of
+  :data:`BACKLOG` messages per client: when a client reads too slowly the oldest is dropped,
+  so a slow client gets the newest messages and the memory it can hold is bounded.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+import foxglove
+import zenoh
+from foxglove.channels import FrameTransformsChannel, GridChannel, LaserScanChannel
+from foxglove.messages import FrameTransforms
+from foxglove.websocket import ChannelView, Client, ServerListener, StatusLevel, WebSocketServer
+
+from common.keys import Keys
+from common.messages import Grid, MessageError, Scan, decode_grid, decode_scan
+from common.pubsub import undeclare_all
+from common.ratelimit import RateLimitedLog
+from common.status import MapperStatus, Mount, StatusError, receive_status
+from localmap.foxglove.convert import frame_transform, to_foxglove_grid, to_laser_scan
+
+__all__ = [
+    "BACKLOG",
+    "GRID_TOPIC",
+    "MAX_GRID_CELLS",
+    "SCAN_TOPIC",
+    "TF_TOPIC",
+    "FoxgloveBridge",
+    "Latest",
+    "start_server",
+]
+
+log = logging.getLogger("localmap.foxglove")
+
+# The topics: the ROS 2 output's names (docs/ros2.md), carrying Foxglove's own schemas.
+GRID_TOPIC = "/local_map"
+SCAN_TOPIC = "/scan"
+TF_TOPIC = "/tf"
+# Messages queued per client before the oldest is dropped. A period's worth is three (scan,
+# grid, transform); eight leave room for a hiccup and bound a slow client's memory to eight
+# messages (3.6 MB for the default 300 x 300 grid, 170 MB at MAX_GRID_CELLS). The SDK's
+# control queue (advertisements, status) is the same size.
+BACKLOG = 8
+# The most cells a grid may have to be served (2048 x 2048: 82 m at 4 cm, as the web viewer):
+# 21 MB a message at five bytes a cell. A larger grid is refused (grid:too_large).
+MAX_GRID_CELLS = 2048 * 2048
+STATUS_ID = "localmap-rejected"  # the id of the app's banner that counts refused messages
+STATUS_EVERY = 1.0  # s, at most one banner update
+SUMMARY_EVERY = 30.0  # s between summary log lines
+WAKE_S = 0.5  # the worker's longest sleep (so it sees the banner and summary clocks)
+
+_M = TypeVar("_M")
+
+
+def start_server(
+    *,
+    bind: str,
+    port: int,
+    name: str,
+    context: foxglove.Context,
+    listener: ServerListener | None = None,
+    backlog: int = BACKLOG,
+) -> WebSocketServer:
+    """The SDK's WebSocket server on ``bind:port`` (0: a free port), read-only: no capability
+    is advertised, so a client can subscribe and nothing else (no publishing, parameters or
+    services). Raises RuntimeError when it cannot bind."""
+    return foxglove.start_server(
+        name=name,
+        host=bind,
+        port=port,
+        capabilities=[],
+        server_listener=listener,
+        context=context,
+        message_backlog_size=backlog,
+    )
+
+
+class Latest:
+    """The newest message of each kind, not yet sent: a put replaces, a take empties."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._items: dict[str, Any] = {}
+        self.replaced: dict[str, int] = {}
+        self.ready = threading.Event()
+
+    def put(self, kind: str, item: Any) -> None:
+        with self._lock:
+            if kind in self._items:
+                self.replaced[kind] = self.replaced.get(kind, 0) + 1
+            self._items[kind] = item
+        self.ready.set()
+
+    def take(self) -> dict[str, Any]:
+        with self._lock:
+            items, self._items = self._items, {}
+            self.ready.clear()
+        return items
+
+
+@dataclass
+class Counts:
+    """What the bridge did, by kind (``grid``, ``scan``, ``tf``)."""
+
+    received: dict[str, int] = field(default_factory=dict)
+    sent: dict[str, int] = field(default_factory=dict)
+    unwatched: dict[str, int] = field(default_factory=dict)  # not converted: no subscriber
+    rejected: dict[str, int] = field(default_factory=dict)  # by kind, e.g. grid:array_size
+    errors: dict[str, int] = field(default_factory=dict)  # our failures, by where:exception
+
+    @staticmethod
+    def add(table: dict[str, int], kind: str) -> None:
+        table[kind] = table.get(kind, 0) + 1
+
+
+class _Listener(ServerListener):
+    """Counts subscriptions, and asks the worker to resend the latest grid and transform to
+    a new subscriber (the SDK sends only what is logged after a subscription)."""
+
+    def __init__(self, on_subscribe: Callable[[str], None]) -> None:
+        self._on_subscribe = on_subscribe
+        self._lock = threading.Lock()
+        self.subscriptions: dict[int, set[str]] = {}
+
+    def on_subscribe(self, client: Client, channel: ChannelView) -> None:
+        with self._lock:
+            self.subscriptions.setdefault(client.id, set()).add(channel.topic)
+        log.info("client %d subscribed to %s", client.id, channel.topic)
+        self._on_subscribe(channel.topic)
+
+    def on_unsubscribe(self, client: Client, channel: ChannelView) -> None:
+        with self._lock:
+            topics = self.subscriptions.get(client.id, set())
+            topics.discard(channel.topic)
+            if not topics:
+                self.subscriptions.pop(client.id, None)
+        log.info("client %d unsubscribed from %s", client.id, channel.topic)
+
+    def clients(self) -> int:
+        with self._lock:
+            return len(self.subscriptions)
+
+
+class FoxgloveBridge:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: Keys,
+        *,
+        bind: str = "127.0.0.1",
+        port: int = 8766,
+        backlog: int = BACKLOG,
+        max_cells: int = MAX_GRID_CELLS,
+        get_timeout: float = 2.0,
+    ) -> None:
+        self._session = session
+        self.keys = keys
+        self.bind = bind
+        self.port = port
+        self._backlog = backlog
+        self._max_cells = max_cells
+        self._get_timeout = get_timeout
+        self._rl = RateLimitedLog(log)
+        self._lock = threading.Lock()  # guards counts and the latest-known state below
+        self.counts = Counts()
+        self.latest = Latest()
+        self._resend: set[str] = set()
+        self._grid: Grid | None = None  # the last grid sent (for a new subscriber)
+        self._grid_frame = ""
+        self._mount: Mount | None = None
+        self._tf: tuple[str, str, Mount] | None = None  # the last transform's frames and pose
+        self._tf_stamp = 0
+        self._stop = threading.Event()
+        self._worker: threading.Thread | None = None
+        self._handles: list[Any] = []
+        self._listener = _Listener(self._want_resend)
+        self.context = foxglove.Context()
+        self.server: WebSocketServer | None = None
+        self.url = ""
+        self._grids = GridChannel(GRID_TOPIC, context=self.context)
+        self._scans = LaserScanChannel(SCAN_TOPIC, context=self.context)
+        self._tfs = FrameTransformsChannel(TF_TOPIC, context=self.context)
+        self._banner = (0, 0.0)  # (rejected total shown, when)
+
+    # --- Zenoh callbacks (Zenoh's threads) -------------------------------------------------
+
+    def _reject(self, kind: str, detail: str) -> None:
+        with self._lock:
+            Counts.add(self.counts.rejected, kind)
+        self._rl.log(kind, logging.WARNING, "ignored (%s): %s", kind, detail[:200])
+        self.latest.ready.set()  # the worker updates the app's banner
+
+    def _decoded(self, what: str, decode: Callable[[bytes], _M], sample: zenoh.Sample) -> _M | None:
+        try:
+            return decode(sample.payload.to_bytes())
+        except MessageError as e:
+            self._reject(f"{what}:{e.kind}", e.detail)
+            return None
+
+    def _take_grid(self, grid: Grid) -> None:
+        if grid.width * grid.height > self._max_cells:
+            self._reject(
+                "grid:too_large",
+                f"{grid.width} x {grid.height} cells (at most {self._max_cells} are served)",
+            )
+            return
+        with self._lock:
+            Counts.add(self.counts.received, "grid")
+        self.latest.put("grid", grid)
+
+    def _on_grid(self, sample: zenoh.Sample) -> None:
+        if (grid := self._decoded("grid", decode_grid, sample)) is not None:
+            self._take_grid(grid)
+
+    def _on_scan(self, sample: zenoh.Sample) -> None:
+        if (scan := self._decoded("scan", decode_scan, sample)) is not None:
+            with self._lock:
+                Counts.add(self.counts.received, "scan")
+            self.latest.put("scan", scan)
+
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        try:
+            _, status = receive_status(str(sample.key_expr), sample.payload.to_bytes())
+        except MessageError as e:
+            self._reject(f"status:{e.kind}", e.detail)
+            return
+        except StatusError as e:
+            self._reject("status:role", str(e))
+            return
+        if isinstance(status, MapperStatus):
+            with self._lock:
+                self._mount = status.mount
+
+    def _fetch_latest(self) -> None:
+        """Ask the mapper's queryable for its latest grid, so a first client gets a map at
+        once even while the mapper has nothing new to publish."""
+        try:
+            for reply in self._session.get(self.keys.grid, timeout=self._get_timeout):
+                if reply.ok is None:
+                    continue
+                self._take_grid(decode_grid(reply.ok.payload.to_bytes()))
+                return
+        except MessageError as e:
+            self._reject(f"grid:{e.kind}", f"from the {self.keys.grid} queryable: {e.detail}")
+        except Exception as e:  # a closing session; the subscription still delivers
+            log.debug("grid query failed: %s", e)
+
+    # --- the SDK's thread ------------------------------------------------------------------
+
+    def _want_resend(self, topic: str) -> None:
+        with self._lock:
+            self._resend.add(topic)
+        self.latest.ready.set()
+
+    # --- the worker ------------------------------------------------------------------------
+
+    def _error(self, where: str, exc: BaseException) -> None:
+        kind = f"{where}:{type(exc).__name__}"
+        with self._lock:
+            first = kind not in self.counts.errors
+            Counts.add(self.counts.errors, kind)
+        self._rl.log(kind, logging.ERROR, "%s failed, carrying on: %r", where, exc)
+        if first:
+            log.debug("the first %s", kind, exc_info=exc)
+
+    def _send_grid(self, grid: Grid) -> None:
+        with self._lock:
+            self._grid, self._grid_frame = grid, grid.frame_id
+        if not self._grids.has_sinks():
+            with self._lock:
+                Counts.add(self.counts.unwatched, "grid")
+            return
+        try:
+            msg = to_foxglove_grid(grid)
+        except (OverflowError, ValueError) as e:  # a stamp Foxglove cannot hold
+            self._reject("grid:unconvertible", f"grid {grid.seq}: {e}")
+            return
+        self._grids.log(msg)
+        with self._lock:
+            Counts.add(self.counts.sent, "grid")
+
+    def _send_transform(self, stamp_ns: int) -> None:
+        with self._lock:
+            tf = self._tf
+        if tf is None:
+            return
+        if not self._tfs.has_sinks():
+            with self._lock:
+                Counts.add(self.counts.unwatched, "tf")
+            return
+        parent, child, mount = tf
+        try:
+            msg = FrameTransforms(transforms=[frame_transform(parent, child, mount, stamp_ns)])
+        except (OverflowError, ValueError) as e:
+            self._reject("tf:unconvertible", f"stamp {stamp_ns}: {e}")
+            return
+        self._tfs.log(msg)
+        with self._lock:
+            Counts.add(self.counts.sent, "tf")
+
+    def _send_scan(self, scan: Scan) -> None:
+        # The scanner frame in the grid frame, once a grid and the mapper's mount are known
+        # and the two frames differ (the default, both "laser", needs no transform).
+        with self._lock:
+            parent, mount = self._grid_frame, self._mount
+            if parent and mount is not None and parent != scan.frame_id:
+                self._tf = (parent, scan.frame_id, mount)
+            else:
+                self._tf = None
+            self._tf_stamp = scan.stamp_ns
+        self._send_transform(scan.stamp_ns)
+        if not self._scans.has_sinks():
+            with self._lock:
+                Counts.add(self.counts.unwatched, "scan")
+            return
+        try:
+            msg = to_laser_scan(scan)
+        except (OverflowError, ValueError) as e:
+            self._reject("scan:unconvertible", f"scan {scan.seq}: {e}")
+            return
+        self._scans.log(msg)
+        with self._lock:
+            Counts.add(self.counts.sent, "scan")
+
+    def _resend_latest(self) -> None:
+        with self._lock:
+            topics, self._resend = self._resend, set()
+            grid, stamp = self._grid, self._tf_stamp
+        if GRID_TOPIC in topics and grid is not None:
+            self._send_grid(grid)
+        if TF_TOPIC in topics:
+            self._send_transform(stamp)
+
+    def _update_banner(self, now: float) -> None:
+        """Tell the app's users, in its problems list, how many messages were refused."""
+        with self._lock:
+            rejected = dict(self.counts.rejected)
+        total = sum(rejected.values())
+        shown, when = self._banner
+        if self.server is None or total == shown or now - when < STATUS_EVERY:
+            return
+        kinds = ", ".join(f"{k} {n}" for k, n in sorted(rejected.items()))
+        self.server.publish_status(
+            f"localmap foxglove ignored {total} bad message(s): {kinds} (see its log)",
+            StatusLevel.Warning,
+            id=STATUS_ID,
+        )
+        self._banner = (total, now)
+
+    def summary(self) -> str:
+        with self._lock:
+            c = self.counts
+            sent, rejected = dict(c.sent), sum(c.rejected.values())
+        replaced = sum(self.latest.replaced.values())
+        return (
+            f"clients {self._listener.clients()} | grids {sent.get('grid', 0)} | "
+            f"scans {sent.get('scan', 0)} | transforms {sent.get('tf', 0)} | "
+            f"replaced {replaced} | rejected {rejected}"
+        )
+
+    def _work(self) -> None:
+        last_summary = time.monotonic()
+        while not self._stop.is_set():
+            self.latest.ready.wait(WAKE_S)
+            items = self.latest.take()
+            for kind, send in (("grid", self._send_grid), ("scan", self._send_scan)):
+                if kind in items:
+                    try:
+                        send(items[kind])
+                    except Exception as e:  # one message's failure; the next one goes out
+                        self._error(kind, e)
+            try:
+                self._resend_latest()
+                now = time.monotonic()
+                self._update_banner(now)
+                if now - last_summary >= SUMMARY_EVERY:
+                    last_summary = now
+                    log.info("foxglove: %s", self.summary())
+            except Exception as e:
+                self._error("worker", e)
+
+    # --- life ------------------------------------------------------------------------------
+
+    def open(self) -> str:
+        """Start the server and the subscriptions; the ``ws://`` address clients connect to.
+        Raises RuntimeError (from the SDK) when the address cannot be bound."""
+        self.server = start_server(
+            bind=self.bind,
+            port=self.port,
+            name=f"localmap ({self.keys.prefix})",
+            context=self.context,
+            listener=self._listener,
+            backlog=self._backlog,
+        )
+        self.port = self.server.port
+        host = f"[{self.bind}]" if ":" in self.bind else self.bind
+        self.url = f"ws://{host}:{self.port}"
+        try:
+            self._worker = threading.Thread(target=self._work, name="foxglove", daemon=True)
+            self._worker.start()
+            s = self._session
+            self._handles = [
+                s.declare_subscriber(self.keys.grid, self._guard("grid", self._on_grid)),
+                s.declare_subscriber(self.keys.scan, self._guard("scan", self._on_scan)),
+                s.declare_subscriber(
+                    self.keys.status("mapper"), self._guard("status", self._on_status)
+                ),
+            ]
+            self._fetch_latest()
+        except BaseException:
+            self.close()
+            raise
+        return self.url
+
+    def _guard(
+        self, where: str, fn: Callable[[zenoh.Sample], None]
+    ) -> Callable[[zenoh.Sample], None]:
+        def guarded(sample: zenoh.Sample) -> None:
+            try:
+                fn(sample)
+            except Exception as e:  # a callback never raises into Zenoh
+                self._error(where, e)
+
+        return guarded
+
+    def close(self) -> None:
+        undeclare_all(*self._handles)
+        self._handles = []
+        self._stop.set()
+        self.latest.ready.set()
+        if self._worker is not None:
+            self._worker.join(5)
+            self._worker = None
+        if self.server is not None:
+            self.server.stop()
+            self.server = None
+
+    def run(self, stop: threading.Event) -> None:
+        """Serve until ``stop`` is set."""
+        self.open()
+        try:
+            topics = ", ".join((GRID_TOPIC, SCAN_TOPIC, TF_TOPIC))
+            log.info("foxglove ready: %s (topics %s)", self.url, topics)
+            stop.wait()
+        finally:
+            self.close()
+            log.info("foxglove: stopped; %s", self.summary())

@@ -1,0 +1,518 @@
+"""``localmap foxglove`` judged by a Foxglove WebSocket client written here from the protocol's
+specification (foxglove/ws-protocol docs/spec.md), not by the SDK that serves it: JSON text
+frames (serverInfo, advertise, status, subscribe), binary Message Data frames (opcode 0x01,
+uint32 subscription id, uint64 receive time, little-endian, then the payload), and protobuf
+payloads decoded with the google.protobuf runtime from the FileDescriptorSet each channel
+advertises. The SDK speaks subprotocol ``foxglove.sdk.v1`` (it answers the older
+``foxglove.websocket.v1`` with HTTP 400, checked below).
+
+The services run as in the other end-to-end tests: the emulator, the scanner and the mapper
+on a loopback router with scouting off; every wait is on an event (a ready line, a frame, a
+sample), with a deadline.
+"""
+
+from __future__ import annotations
+
+import base64
+import contextlib
+import itertools
+import json
+import math
+import struct
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from websockets.exceptions import InvalidStatus
+from websockets.sync.client import ClientConnection, connect
+from websockets.typing import Subprotocol
+
+from common.keys import Keys
+from common.messages import Grid, Scan, decode_grid, decode_scan, encode_grid
+from tests.conftest import Router, Service
+
+SUBPROTOCOL = "foxglove.sdk.v1"
+MESSAGE_DATA = 0x01
+HEADER = struct.Struct("<BIQ")  # opcode, subscription id, receive time (ns)
+NS = 1_000_000_000
+WAIT = 20.0  # s, the longest any one event may take
+
+_prefixes = itertools.count()
+
+
+def _prefix() -> str:
+    return f"fox{next(_prefixes)}x{time.monotonic_ns() % 100000}"
+
+
+# --- the client, from the specification ---------------------------------------------------------
+
+
+def message_class(schema_name: str, schema_b64: str) -> Any:
+    """The protobuf class of ``schema_name`` from an advertised base64 FileDescriptorSet."""
+    fds = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(schema_b64))
+    pool = descriptor_pool.DescriptorPool()
+    pending, added = list(fds.file), set()
+    while pending:  # add each file after the files it imports
+        ready = [f for f in pending if set(f.dependency) <= added]
+        assert ready, f"unresolvable imports in the schema of {schema_name}"
+        for f in ready:
+            pool.Add(f)
+            added.add(f.name)
+            pending.remove(f)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
+
+
+@dataclass
+class Channel:
+    id: int
+    topic: str
+    encoding: str
+    schema_name: str
+    schema_encoding: str
+    cls: Any
+
+
+@dataclass
+class Received:
+    topic: str
+    log_time: int
+    message: Any
+    size: int  # bytes of the payload
+
+
+class FoxgloveClient:
+    """A client of the protocol, from its specification: connect with the subprotocol, take
+    in serverInfo, advertise and status, subscribe, decode Message Data frames."""
+
+    def __init__(self, url: str) -> None:
+        self._stack = contextlib.ExitStack()
+        self.ws: ClientConnection = self._stack.enter_context(
+            connect(url, subprotocols=[Subprotocol(SUBPROTOCOL)], max_size=None, open_timeout=WAIT)
+        )
+        self.server_info: dict[str, Any] | None = None
+        self.channels: dict[str, Channel] = {}
+        self.statuses: list[dict[str, Any]] = []
+        self._subs: dict[int, Channel] = {}
+        self._ids = itertools.count(1)
+
+    def close(self) -> None:
+        self._stack.close()
+
+    def __enter__(self) -> FoxgloveClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _text(self, text: str) -> None:
+        m = json.loads(text)
+        op = m["op"]
+        if op == "serverInfo":
+            self.server_info = m
+        elif op == "advertise":
+            for c in m["channels"]:
+                assert c["encoding"] == "protobuf", c
+                assert c.get("schemaEncoding", "protobuf") == "protobuf", c
+                self.channels[c["topic"]] = Channel(
+                    c["id"],
+                    c["topic"],
+                    c["encoding"],
+                    c["schemaName"],
+                    c.get("schemaEncoding", ""),
+                    message_class(c["schemaName"], c["schema"]),
+                )
+        elif op == "status":
+            self.statuses.append(m)
+
+    def _binary(self, frame: bytes) -> Received | None:
+        if frame[0] != MESSAGE_DATA:
+            return None
+        _, sub, log_time = HEADER.unpack_from(frame)
+        ch = self._subs[sub]
+        payload = frame[HEADER.size :]
+        return Received(ch.topic, log_time, ch.cls.FromString(payload), len(payload))
+
+    def _next(self, deadline: float) -> Received | None:
+        """One frame: text is taken in (None returned), a data frame is decoded."""
+        left = deadline - time.monotonic()
+        if left <= 0:
+            raise TimeoutError
+        frame = self.ws.recv(timeout=left)
+        if isinstance(frame, str):
+            self._text(frame)
+            return None
+        return self._binary(frame)
+
+    def until(self, done: Callable[[], bool], what: str, timeout: float = WAIT) -> None:
+        deadline = time.monotonic() + timeout
+        try:
+            while not done():
+                self._next(deadline)
+        except TimeoutError:
+            pytest.fail(f"no {what} within {timeout:.0f} s")
+
+    def subscribe(self, *topics: str) -> None:
+        self.until(lambda: all(t in self.channels for t in topics), f"advertisement of {topics}")
+        subs = []
+        for t in topics:
+            sid = next(self._ids)
+            self._subs[sid] = self.channels[t]
+            subs.append({"id": sid, "channelId": self.channels[t].id})
+        self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+
+    def messages(self, timeout: float = WAIT) -> Iterator[Received]:
+        deadline = time.monotonic() + timeout
+        try:
+            while True:
+                if (r := self._next(deadline)) is not None:
+                    yield r
+        except TimeoutError:
+            return
+
+
+def stamp_ns(t: Any) -> int:
+    return int(t.seconds) * NS + int(t.nanos)
+
+
+class Collector:
+    """The msgpack messages of one key, by stamp, as a Zenoh subscriber receives them."""
+
+    def __init__(self, session: zenoh.Session, key: str, decode: Callable[[bytes], Any]) -> None:
+        self._cond = threading.Condition()
+        self.by_stamp: dict[int, Any] = {}
+        self._decode = decode
+        self._sub = session.declare_subscriber(key, self._on)
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        m = self._decode(sample.payload.to_bytes())
+        with self._cond:
+            self.by_stamp[m.stamp_ns] = m
+            self._cond.notify_all()
+
+    def get(self, stamp: int, timeout: float = 2.0) -> Any | None:
+        with self._cond:
+            self._cond.wait_for(lambda: stamp in self.by_stamp, timeout)
+            return self.by_stamp.get(stamp)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+def _same_stamp(
+    client: FoxgloveClient,
+    topic: str,
+    collector: Collector,
+    accept: Callable[[Any], bool] = lambda m: True,
+) -> tuple[Received, Any]:
+    """The first Foxglove message on ``topic`` whose msgpack twin (same stamp) the collector
+    has and ``accept``s. The first may predate the collector (a new subscriber gets the latest
+    grid at once): its twin never comes, and the next message is tried."""
+    for r in client.messages():
+        if r.topic != topic:
+            continue
+        twin = collector.get(stamp_ns(r.message.timestamp))
+        if twin is not None and accept(twin):
+            return r, twin
+    pytest.fail(f"no message on {topic} with a msgpack twin")
+
+
+def _foxglove(
+    spawn: type[Service], router: Router, prefix: str, *extra: str
+) -> tuple[Service, str]:
+    fox = spawn(["-m", "localmap.foxglove", *router.client_args, "--prefix", prefix, *extra])
+    url = fox.wait_for(r"foxglove ready: (ws://\S+)").group(1)
+    return fox, url
+
+
+def _exit_code(child: Service) -> int:
+    assert child.proc is not None
+    return child.proc.wait(WAIT)
+
+
+def _listening(port: int) -> set[str]:
+    """The IPv4 addresses a socket listens on at ``port`` (this network namespace)."""
+    out = set()
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+        local, state = line.split()[1], line.split()[3]
+        addr, p = local.split(":")
+        if state == "0A" and int(p, 16) == port:  # TCP_LISTEN
+            out.add(".".join(str(b) for b in reversed(bytes.fromhex(addr))))
+    return out
+
+
+# --- against the running services ---------------------------------------------------------------
+
+
+def test_a_foxglove_client_gets_the_grid_scan_and_frames(
+    tmp_path: Path, router: Router, spawn: type[Service], zsession: zenoh.Session
+) -> None:
+    prefix = _prefix()
+    keys = Keys(prefix)
+    link = tmp_path / "hokuyo"
+    spawn(
+        ["-m", "scanner_service.emulator", "--link", str(link), "--period", "0.05", "--no-noise"]
+    ).wait_for(r"emulator ready")
+    zen = [*router.client_args, "--prefix", prefix]
+    mount = ["--frame-id", "base_link", "--mount-x", "0.2", "--mount-y", "-0.1"]
+    spawn(["-m", "mapper_service", *zen, *mount, "--mount-yaw", "0.3"]).wait_for("mapper ready")
+    spawn(["-m", "scanner_service", "--port", str(link), *zen]).wait_for(r"scanner ready")
+    _, url = _foxglove(spawn, router, prefix, "--port", "0")
+    assert url.startswith("ws://127.0.0.1:")
+
+    grids = Collector(zsession, keys.grid, decode_grid)
+    scans = Collector(zsession, keys.scan, decode_scan)
+    try:
+        with FoxgloveClient(url) as c:
+            c.subscribe("/local_map", "/scan", "/tf")
+            assert c.server_info is not None
+            assert c.server_info["capabilities"] == []  # read-only: subscribe, nothing else
+            names = {t: ch.schema_name for t, ch in c.channels.items()}
+            assert names == {
+                "/local_map": "foxglove.Grid",
+                "/scan": "foxglove.LaserScan",
+                "/tf": "foxglove.FrameTransforms",
+            }
+
+            r, local = _same_stamp(c, "/local_map", grids, lambda g: not g.stale)
+            _check_grid(r.message, local)
+            assert r.size > local.width * local.height * 5
+
+            r, scan = _same_stamp(c, "/scan", scans)
+            _check_scan(r.message, scan)
+
+            tf = next(m for m in c.messages() if m.topic == "/tf").message
+            (t,) = tf.transforms
+            assert (t.parent_frame_id, t.child_frame_id) == ("base_link", "laser")
+            assert (t.translation.x, t.translation.y, t.translation.z) == (0.2, -0.1, 0.0)
+            q = (t.rotation.x, t.rotation.y, t.rotation.z, t.rotation.w)
+            assert q == pytest.approx((0.0, 0.0, math.sin(0.15), math.cos(0.15)), abs=1e-12)
+            assert stamp_ns(t.timestamp) in scans.by_stamp  # one per scan, at its stamp
+    finally:
+        grids.close()
+        scans.close()
+
+
+def _check_grid(msg: Any, local: Grid) -> None:
+    w, h = local.width, local.height
+    assert msg.frame_id == local.frame_id == "base_link"
+    assert stamp_ns(msg.timestamp) == local.stamp_ns
+    assert msg.column_count == w
+    assert (msg.cell_size.x, msg.cell_size.y) == (local.resolution, local.resolution)
+    p, o = msg.pose.position, msg.pose.orientation
+    assert (p.x, p.y, p.z) == local.position
+    assert (o.x, o.y, o.z, o.w) == local.orientation
+    numeric = type(msg.fields[0]).NumericType
+    fields = {f.name: (f.offset, numeric.Name(f.type)) for f in msg.fields}
+    assert fields == {
+        "value": (0, "INT8"),
+        "red": (1, "UINT8"),
+        "green": (2, "UINT8"),
+        "blue": (3, "UINT8"),
+        "alpha": (4, "UINT8"),
+    }
+    assert (msg.cell_stride, msg.row_stride) == (5, 5 * w)
+    assert len(msg.data) == 5 * w * h
+    cells = np.frombuffer(msg.data, np.uint8).reshape(h * w, 5)
+    values = cells[:, 0].view(np.int8)
+    np.testing.assert_array_equal(values, local.data)  # the cells, equal to the msgpack grid's
+    # The article's palette: white free, black occupied, grey unknown, light grey probably free.
+    v = local.values
+    article = {v.free: 255, v.occupied: 0, v.unknown: 128, v.probably_free: 192}
+    assert {v.free, v.occupied, v.unknown} <= set(np.unique(values).tolist())
+    for value, grey in article.items():
+        rgba = cells[values == value, 1:]
+        assert (rgba == (grey, grey, grey, 255)).all(), value
+
+
+def _check_scan(msg: Any, scan: Scan) -> None:
+    assert msg.frame_id == scan.frame_id == "laser"
+    assert stamp_ns(msg.timestamp) == scan.stamp_ns
+    assert (msg.start_angle, msg.end_angle) == (scan.angle_min, scan.angle_max)
+    ranges = np.asarray(msg.ranges, np.float64)
+    np.testing.assert_array_equal(ranges, scan.ranges.astype(np.float64))  # +inf, NaN alike
+    assert len(msg.intensities) == 0
+
+
+# --- exposure -----------------------------------------------------------------------------------
+
+
+def test_serves_on_loopback_only_by_default_and_binds_where_told(
+    router: Router, spawn: type[Service]
+) -> None:
+    fox, url = _foxglove(spawn, router, _prefix(), "--port", "0")
+    port = int(url.rsplit(":", 1)[1])
+    assert url == f"ws://127.0.0.1:{port}"
+    assert _listening(port) == {"127.0.0.1"}
+    with FoxgloveClient(url) as c:
+        c.until(lambda: c.server_info is not None, "serverInfo")
+    old = [Subprotocol("foxglove.websocket.v1")]
+    with pytest.raises(InvalidStatus) as e, connect(url, subprotocols=old, open_timeout=WAIT):
+        pass  # the protocol's old name is refused
+    assert e.value.response.status_code == 400
+    fox.stop()
+
+    _, url = _foxglove(spawn, router, _prefix(), "--port", "0", "--bind", "127.0.0.2")
+    port = int(url.rsplit(":", 1)[1])
+    assert url == f"ws://127.0.0.2:{port}"
+    assert _listening(port) == {"127.0.0.2"}
+    with pytest.raises(OSError), connect(f"ws://127.0.0.1:{port}", open_timeout=WAIT):
+        pass  # nothing listens there
+
+
+def test_a_busy_port_is_one_line_and_exit_1(router: Router, spawn: type[Service]) -> None:
+    _, url = _foxglove(spawn, router, _prefix(), "--port", "0")
+    port = url.rsplit(":", 1)[1]
+    second = spawn(["-m", "localmap.foxglove", *router.client_args, "--port", port])
+    second.wait_for(r"error: cannot serve on 127\.0\.0\.1:\d+: the port is in use")
+    assert _exit_code(second) == 1
+
+
+def test_without_the_sdk_it_says_how_to_install_it_and_exits_2(
+    router: Router, spawn: type[Service]
+) -> None:
+    code = (
+        "import sys; sys.modules['foxglove'] = None; "  # as if foxglove-sdk were not installed
+        "from localmap.foxglove.__main__ import main; sys.exit(main(sys.argv[1:]))"
+    )
+    child = spawn(["-c", code, *router.client_args])
+    child.wait_for(r"localmap foxglove: error: .*pip install 'localmap\[foxglove\]'")
+    assert _exit_code(child) == 2
+
+
+# --- hostile input ------------------------------------------------------------------------------
+
+
+def _grid(seq: int) -> Grid:
+    data = np.full(40 * 30, 50, np.int8)
+    data[:600] = 0
+    data[::7] = 100
+    return Grid(
+        seq=seq,
+        stamp_ns=1_700_000_000_000_000_000 + seq,
+        frame_id="laser",
+        resolution=0.05,
+        width=40,
+        height=30,
+        position=(-1.0, -0.75, 0.0),
+        data=data,
+        scan_seq=seq,
+    )
+
+
+def _matched_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher on ``key`` that returns once a subscriber (the bridge's) matches it."""
+    pub = session.declare_publisher(key)
+    matched = threading.Event()
+    listener = pub.declare_matching_listener(lambda s: s.matching and matched.set())
+    if not getattr(pub.matching_status, "matching", False):
+        assert matched.wait(WAIT), f"no subscriber on {key} matched"
+    listener.undeclare()
+    return pub
+
+
+def test_bad_grids_are_counted_logged_once_and_the_server_keeps_serving(
+    router: Router, spawn: type[Service], zsession: zenoh.Session
+) -> None:
+    prefix = _prefix()
+    fox, url = _foxglove(spawn, router, prefix, "--port", "0")
+    pub = _matched_publisher(zsession, Keys(prefix).grid)
+    short = msgpack.unpackb(encode_grid(_grid(1)))
+    short["data"] = short["data"][:-1]  # one cell missing: array_size
+    with FoxgloveClient(url) as c:
+        c.subscribe("/local_map")
+        fox.wait_for(r"client \d+ subscribed to /local_map")
+        for _ in range(3):
+            pub.put(msgpack.packb(short))
+        pub.put(b"\xc1 not msgpack")
+        good = _grid(2)
+        pub.put(encode_grid(good))
+
+        got = next(r for r in c.messages() if r.topic == "/local_map").message
+        assert stamp_ns(got.timestamp) == good.stamp_ns  # the bad ones never reached the client
+        cells = np.frombuffer(got.data, np.uint8).reshape(-1, 5)[:, 0].view(np.int8)
+        np.testing.assert_array_equal(cells, good.data)
+
+        c.until(
+            lambda: any("grid:array_size 3" in s["message"] for s in c.statuses),
+            "status banner counting the bad grids",
+        )
+        (status,) = [s for s in c.statuses if "grid:array_size 3" in s["message"]]
+        assert status["level"] == 1  # warning
+        assert "4 bad message" in status["message"]
+
+        pub.put(encode_grid(_grid(3)))  # still serving
+        got = next(r for r in c.messages() if r.topic == "/local_map").message
+        assert stamp_ns(got.timestamp) == _grid(3).stamp_ns
+    pub.undeclare()
+    lines = [x for x in fox.lines if "ignored (grid:array_size)" in x]
+    assert len(lines) == 1, fox.output()  # logged once, then rate-limited
+    assert not fox.exited()
+
+
+def test_a_grid_beyond_the_cell_cap_is_refused(
+    router: Router, spawn: type[Service], zsession: zenoh.Session
+) -> None:
+    prefix = _prefix()
+    fox, url = _foxglove(spawn, router, prefix, "--port", "0")
+    pub = _matched_publisher(zsession, Keys(prefix).grid)
+    big = replace(_grid(5), width=2049, height=2048, data=np.zeros(2049 * 2048, np.int8))
+    with FoxgloveClient(url) as c:
+        c.subscribe("/local_map")
+        fox.wait_for(r"client \d+ subscribed to /local_map")
+        pub.put(encode_grid(big))
+        pub.put(encode_grid(_grid(6)))
+        got = next(r for r in c.messages() if r.topic == "/local_map").message
+        assert stamp_ns(got.timestamp) == _grid(6).stamp_ns
+    fox.wait_for(r"ignored \(grid:too_large\): 2049 x 2048 cells")
+    pub.undeclare()
+
+
+# --- latest-only to a slow client ---------------------------------------------------------------
+
+
+def test_a_client_that_reads_slowly_gets_the_newest_messages_and_a_bounded_queue() -> None:
+    """The bridge's server (its backlog setting) against a client that stops reading: 300
+    grids of 300 x 300 cells (450 kB each) logged while it reads nothing. It then gets a few
+    (what the sockets held plus the backlog), the newest among them, not all 300."""
+    import foxglove
+    from foxglove.channels import GridChannel
+
+    from localmap.foxglove.bridge import BACKLOG, start_server
+    from localmap.foxglove.convert import to_foxglove_grid
+
+    ctx = foxglove.Context()
+    server = start_server(bind="127.0.0.1", port=0, name="slow", context=ctx)
+    channel = GridChannel("/local_map", context=ctx)
+    base = _grid(0)
+    try:
+        with FoxgloveClient(f"ws://127.0.0.1:{server.port}") as c:
+            c.subscribe("/local_map")
+            deadline = time.monotonic() + WAIT
+            while not channel.has_sinks():
+                assert time.monotonic() < deadline, "the subscription never arrived"
+                time.sleep(0.01)
+            n = 300
+            cells = np.zeros(300 * 300, np.int8)
+            for i in range(n):
+                g = replace(base, stamp_ns=base.stamp_ns + i, width=300, height=300, data=cells)
+                channel.log(to_foxglove_grid(g))
+            got = []
+            for r in c.messages():
+                got.append(stamp_ns(r.message.timestamp) - base.stamp_ns)
+                if got[-1] == n - 1:
+                    break
+    finally:
+        server.stop()
+    assert got, "nothing arrived"
+    assert got[-1] == n - 1  # the newest always arrives
+    assert len(got) < n // 4, got  # most were dropped: the queue is bounded
+    assert got == sorted(got)
+    assert BACKLOG <= 16
