@@ -257,6 +257,40 @@ def test_rosbag2_metadata_record_matches_the_file(live: Live) -> None:
         assert meta["type_description_hash"] == c.metadata["topic_type_hash"]
 
 
+def test_rosbags_reads_the_metadata_record_as_a_bags_metadata_yaml(
+    live: Live, tmp_path: Path
+) -> None:
+    """An independent parser of rosbag2's metadata (rosbags' rosbag2 reader): the record's
+    YAML, written as the ``metadata.yaml`` of a bag directory beside the file, opens it with
+    every topic's type, count, QoS and type hash."""
+    import shutil
+
+    from mcap.reader import make_reader
+    from rosbags.rosbag2 import Reader
+
+    with live.path.open("rb") as f:
+        record = next(m for m in make_reader(f).iter_metadata() if m.name == "rosbag2")
+    bag = tmp_path / "bag"
+    bag.mkdir()
+    shutil.copy(live.path, bag / live.path.name)
+    (bag / "metadata.yaml").write_text(record.metadata["serialized_metadata"])
+    with Reader(bag) as reader:
+        got = {c.topic: (c.msgtype, c.msgcount, c.digest) for c in reader.connections}
+        qos = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}  # type: ignore[union-attr]
+        assert sum(1 for _ in reader.messages()) == live.scans + live.grids + 1
+    assert got == {
+        SCAN_TOPIC: (LASER_SCAN, live.scans, TS.hash_rihs01(LASER_SCAN)),
+        GRID_TOPIC: (OCCUPANCY_GRID, live.grids, TS.hash_rihs01(OCCUPANCY_GRID)),
+        TF_STATIC_TOPIC: (TF, 1, TS.hash_rihs01(TF)),
+    }
+    durability = {t: [q.durability.name for q in profiles] for t, profiles in qos.items()}
+    assert durability == {
+        SCAN_TOPIC: ["VOLATILE"],
+        GRID_TOPIC: ["TRANSIENT_LOCAL"],
+        TF_STATIC_TOPIC: ["TRANSIENT_LOCAL"],
+    }
+
+
 def _stamp_of(data: bytes) -> int:
     """The header stamp of a little-endian CDR LaserScan or OccupancyGrid, in ns."""
     sec = int.from_bytes(data[4:8], "little", signed=True)
