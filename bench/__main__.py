@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from bench import netns
+
 HERE = Path(__file__).resolve().parent
 
 
@@ -22,6 +24,10 @@ def main() -> int:
         ("bench_grid.py", ["--write"]),
         ("bench_e2e.py", ["--write", *quick_e2e]),
     ]
+    if netns.available():  # two boards on one machine need root and iproute2
+        plan.append(("bench_link.py", ["--write", *(["--seconds", "3"] if args.quick else [])]))
+    else:
+        print("== bench_link.py skipped: it needs root and iproute2 (network namespaces)")
     for script, extra in plan:
         print(f"== {script}", flush=True)
         code = subprocess.call([sys.executable, str(HERE / script), *extra], cwd=HERE.parent)

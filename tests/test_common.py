@@ -175,3 +175,53 @@ def test_log_lines_are_capped_and_escaped() -> None:
     assert line.endswith("more characters)")
     short = logging.LogRecord("x", logging.INFO, __file__, 1, "fine %d", (3,), None)
     assert fmt.format(short) == "INFO fine 3"
+
+
+@pytest.mark.parametrize(
+    ("toml", "words"),
+    [
+        ("mapper = 5\n", ["mapper must be a table"]),
+        ('mapper = "x"\n', ["mapper must be a table"]),
+        ("[mapper]\nwidth = [1, 2]\n", ["width", "expected one value"]),
+        ("[mapper]\nwidth = 0\n", ["width", "0"]),
+    ],
+)
+def test_settings_file_mistakes_name_the_file_and_key(
+    tmp_path: Path, toml: str, words: list[str]
+) -> None:
+    from mapper_service.config import OPTIONS
+
+    f = tmp_path / "s.toml"
+    f.write_text(toml)
+    ns = argparse.Namespace(settings=str(f))
+    with pytest.raises(SettingsError) as e:
+        resolve(ns, OPTIONS, section="mapper", env={})
+    assert str(f) in str(e.value) and all(w in str(e.value) for w in words), str(e.value)
+
+
+def test_a_settings_file_that_is_not_utf8_is_named(tmp_path: Path) -> None:
+    f = tmp_path / "latin1.toml"
+    f.write_bytes(b"prefix = '\xe9'\n")
+    with pytest.raises(SettingsError, match="not UTF-8"):
+        resolve(argparse.Namespace(settings=str(f)), (), section="mapper", env={})
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["-m", "scanner_service", "--port", "x", "--baudrate", "-5"],
+        ["-m", "mapper_service", "--stale-timeout", "inf"],
+        ["-m", "mapper_service", "--stale-timeout", "nan"],
+        ["-m", "mapper_service", "--resolution", "0"],
+        ["-m", "localmap", "view", "--http-port", "70000"],
+    ],
+)
+def test_numeric_flags_are_range_checked(argv: list[str]) -> None:
+    import subprocess
+    import sys
+
+    p = subprocess.run(
+        [sys.executable, *argv], capture_output=True, text=True, timeout=60, check=False
+    )
+    assert p.returncode == 2, p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1 and "error:" in p.stderr, p.stderr

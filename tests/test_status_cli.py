@@ -186,3 +186,19 @@ def test_status_with_nothing_on_the_network(spawn: type[Proc], router: Router) -
     assert p.proc.wait(20) == 1
     p.stop()
     assert p.lines == ["no localmap service found under prefix 'stat'"]
+
+
+def test_roles_are_capped_and_forgotten_when_quiet() -> None:
+    from localmap.status import MAX_ROLES, ROLE_EXPIRY_S, admit, expire
+
+    services: dict[str, Service] = {}
+    for i in range(MAX_ROLES + 50):
+        svc = admit(services, f"evil{i}")
+        if svc is not None:
+            svc.alive, svc.seen = False, 0.0
+    assert len(services) == MAX_ROLES  # 10,000 roles cannot make every info frame megabytes
+    live = services["evil0"]
+    live.alive = True
+    assert expire(services, ROLE_EXPIRY_S - 1) == []
+    gone = expire(services, ROLE_EXPIRY_S + 1)
+    assert len(gone) == MAX_ROLES - 1 and list(services) == ["evil0"]

@@ -30,6 +30,7 @@ class Service:
     status: Status | None = None
     received: float | None = None  # time.monotonic() when the status arrived
     typed: RoleStatus | None = None  # the status read with its role's definition, if known
+    seen: float | None = None  # time.monotonic() of the last status or liveliness change
 
     def age(self, now: float) -> float | None:
         return None if self.received is None else max(0.0, now - self.received)
@@ -104,6 +105,33 @@ def render(services: Iterable[Service], now: float, *, prefix: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+# Bounds on what a network can make a consumer remember: roles under one prefix (scanners,
+# mapper, viewers, recorders: a robot has a handful), and how long one that went quiet stays.
+MAX_ROLES = 32
+ROLE_EXPIRY_S = 30.0
+
+
+def admit(services: dict[str, Service], role: str) -> Service | None:
+    """The entry for ``role``, made if there is room; ``None`` past :data:`MAX_ROLES`."""
+    svc = services.get(role)
+    if svc is None and len(services) < MAX_ROLES:
+        svc = services[role] = Service(role)
+    return svc
+
+
+def expire(services: dict[str, Service], now: float) -> list[str]:
+    """Forget roles not known to be alive that have said nothing (no status, no liveliness
+    change) for :data:`ROLE_EXPIRY_S`; the roles forgotten."""
+    old = [
+        r
+        for r, s in services.items()
+        if s.alive is not True and s.seen is not None and now - s.seen > ROLE_EXPIRY_S
+    ]
+    for r in old:
+        del services[r]
+    return old
+
+
 @dataclass(slots=True)
 class Collector:
     """Thread-safe accumulator of liveliness and status samples (Zenoh callback threads)."""
@@ -117,15 +145,12 @@ class Collector:
     def _role(self, key: str) -> str:
         return key.rsplit("/", 1)[-1]
 
-    def _svc(self, role: str) -> Service:
-        if role not in self.services:
-            self.services[role] = Service(role)
-        return self.services[role]
-
     def on_alive(self, sample: zenoh.Sample) -> None:
         role = self._role(str(sample.key_expr))
         with self.lock:
-            self._svc(role).alive = sample.kind != zenoh.SampleKind.DELETE
+            if (svc := admit(self.services, role)) is not None:
+                svc.alive = sample.kind != zenoh.SampleKind.DELETE
+                svc.seen = self.clock()
 
     def on_status(self, sample: zenoh.Sample) -> None:
         try:
@@ -135,15 +160,19 @@ class Collector:
                 self.rejected += 1
             return
         with self.lock:
-            svc = self._svc(status.role)
+            svc = admit(self.services, status.role)
+            if svc is None:
+                self.rejected += 1
+                return
             svc.status = status
             svc.typed = typed
-            svc.received = self.clock()
+            svc.received = svc.seen = self.clock()
 
     def snapshot(self) -> list[Service]:
         with self.lock:
+            expire(self.services, self.clock())
             return [
-                Service(s.role, s.alive, s.status, s.received, s.typed)
+                Service(s.role, s.alive, s.status, s.received, s.typed, s.seen)
                 for s in self.services.values()
             ]
 

@@ -13,8 +13,14 @@ from collections.abc import Callable, Iterable
 from typing import Any, TypeVar
 
 from common.messages import Grid, Scan, Status
-from common.status import STATUS_STALE_S, MapperStatus, ScannerStatus, parse_status
-from localmap.status import Service, key_figures, problem
+from common.status import (
+    STATUS_STALE_S,
+    MapperStatus,
+    ScannerStatus,
+    StatusError,
+    parse_status,
+)
+from localmap.status import MAX_ROLES, Service, admit, expire, key_figures, problem
 from localmap.viewer.frames import Mount
 
 EXPECTED = ("scanner", "mapper")
@@ -85,15 +91,20 @@ class ViewerState:
         :class:`~common.status.StatusError` too, if it does not fit its role)."""
         typed = parse_status(status)
         with self._lock:
-            svc = self._services.setdefault(status.role, Service(status.role))
+            svc = admit(self._services, status.role)
+            if svc is None:
+                raise StatusError(f"more than {MAX_ROLES} roles: {status.role!r} not admitted")
             svc.status = status
             svc.typed = typed
-            svc.received = self._clock()
+            svc.received = svc.seen = self._clock()
 
     def on_alive(self, role: str, alive: bool) -> None:
         with self._lock:
-            svc = self._services.setdefault(role, Service(role))
+            svc = admit(self._services, role)
+            if svc is None:
+                return
             svc.alive = alive
+            svc.seen = self._clock()
             if alive:
                 self._gone_at.pop(role, None)
             else:
@@ -121,6 +132,8 @@ class ViewerState:
         now = self._clock()
         out: list[dict[str, str]] = []
         with self._lock:
+            for role in expire(self._services, now):
+                self._gone_at.pop(role, None)
             grid, grid_at = self.grid, self._grid_at
             services = dict(self._services)
             gone = dict(self._gone_at)
@@ -155,7 +168,7 @@ class ViewerState:
         with self._lock:
             grid = self.grid
             services = {
-                r: Service(s.role, s.alive, s.status, s.received, s.typed)
+                r: Service(s.role, s.alive, s.status, s.received, s.typed, s.seen)
                 for r, s in self._services.items()
             }
             ages = list(self._age_ms)
