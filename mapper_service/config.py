@@ -10,11 +10,15 @@ from dataclasses import dataclass
 from typing import Any
 
 from common.keys import DEFAULT_PREFIX, Keys
-from common.messages import MAX_CELLS, PRESETS, CellValues
+from common.messages import MAX_BEAMS, MAX_CELLS, PRESETS, CellValues
 from common.ros2.options import ros2_options
 from common.settings import Option, SettingsError, finite, int_in, non_negative, positive
 from mapper_service.grid import GridSpec
 from mapper_service.tf import TF_OPTIONS
+
+# Beams a scan may have by default: every 2-D scanner we know of has fewer (URG-04LX 682,
+# UTM-30LX 1081, a 0.1° 360° scanner 3600); up to MAX_BEAMS with --max-beams.
+DEFAULT_MAX_BEAMS = 8192
 
 _cells = int_in(1, MAX_CELLS, "cells")
 _int8 = int_in(-128, 127, "(an int8)")
@@ -137,6 +141,13 @@ OPTIONS = (
         metavar="S",
     ),
     Option("status_every", positive, 10.0, "seconds between one-line status logs", metavar="S"),
+    Option(
+        "max_beams",
+        int_in(1, MAX_BEAMS, "beams"),
+        DEFAULT_MAX_BEAMS,
+        "scans with more beams are rejected (too_many_beams)",
+        metavar="N",
+    ),
     *ros2_options("local_map"),
     *TF_OPTIONS,
     Option("log_level", str, "info", "debug, info, warning or error"),
@@ -150,6 +161,7 @@ class MapperSettings:
     frame_id: str = ""
     stale_timeout: float = 0.5
     status_every: float = 10.0
+    max_beams: int = DEFAULT_MAX_BEAMS
     ros2: bool = True  # also publish nav_msgs/msg/OccupancyGrid (CDR) on the bridge key
     ros2_namespace: str = ""
     mount_z: float = 0.0  # for the static transform (mapper_service.tf)
@@ -191,6 +203,7 @@ def settings_from(v: Mapping[str, Any]) -> MapperSettings:
         frame_id=str(v["frame_id"]),
         stale_timeout=float(v["stale_timeout"]),
         status_every=float(v["status_every"]),
+        max_beams=int(v["max_beams"]),
         ros2=not v["no_ros2"],
         ros2_namespace=str(v["ros2_namespace"]),
         mount_z=float(v["mount_z"]),

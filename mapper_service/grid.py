@@ -506,17 +506,20 @@ def _table_bytes(phi: F64, depth: float, spec: GridSpec) -> float:
 
 
 class TraversalCache:
-    """Traversal tables per (angle set, geometry, depth), the least recently used dropped first.
+    """Traversal tables per (angle set, geometry, depth), under a memory budget.
 
-    A table over ``max_bytes`` is not built: such scans are traced per scan instead (slower, but
-    memory stays bounded). Not thread-safe: each mapping thread keeps its own.
+    The tables (and their keys, which hold the angles) never take more than ``max_bytes``
+    together, nor more than ``maxsize`` entries: the least recently used go first. A table that
+    alone would exceed the budget is not built: such scans are traced per scan instead (slower,
+    but memory stays bounded). Not thread-safe: each mapping thread keeps its own.
     """
 
-    def __init__(self, maxsize: int = 4, max_bytes: float = 256e6) -> None:
+    def __init__(self, maxsize: int = 16, max_bytes: float = 128e6) -> None:
         self.maxsize = maxsize
         self.max_bytes = max_bytes
         self._tables: OrderedDict[tuple[object, ...], _Table | None] = OrderedDict()
         self._last: tuple[GridSpec, tuple[object, ...], _Table | None] | None = None
+        self.nbytes = 0
         self.hits = 0
         self.misses = 0
 
@@ -526,6 +529,24 @@ class TraversalCache:
     def clear(self) -> None:
         self._tables.clear()
         self._last = None
+        self.nbytes = 0
+
+    @staticmethod
+    def _cost(key: tuple[object, ...], table: _Table | None) -> int:
+        raw = key[-1]
+        return (table.nbytes if table is not None else 0) + (
+            len(raw) if isinstance(raw, bytes) else 0
+        )
+
+    def cached(
+        self, angles: npt.NDArray[np.floating], range_min: float, range_max: float, spec: GridSpec
+    ) -> bool:
+        """Whether a scan with these angles and limits has its table here, so that mapping it
+        traces nothing (builds nothing: a service decides first whether a scan is worth it)."""
+        _, rmax, reach = effective_limits(range_min, range_max, spec)
+        a = np.ascontiguousarray(angles)
+        key = (spec, max(rmax, reach), reach, a.dtype.str, a.tobytes())
+        return self._tables.get(key) is not None
 
     def table(
         self, angles: npt.NDArray[np.floating], spec: GridSpec, depth: float, reach: float
@@ -548,14 +569,22 @@ class TraversalCache:
             beams = _kept_beams(a, spec)
             phi = spec.beam_angles(a[beams])
             table = None
-            if beams.size and _table_bytes(phi, depth, spec) <= self.max_bytes:
+            if beams.size and _table_bytes(phi, depth, spec) + len(raw) <= self.max_bytes:
                 table = _build_table(beams, phi, depth, reach, spec)
                 if beams.size == a.size:
                     table = dataclasses.replace(table, all_kept=True)
             self._tables[key] = table
-            while len(self._tables) > self.maxsize:
-                self._tables.popitem(last=False)
-        self._last = (spec, (depth, reach, a.dtype.str, raw), table)
+            self.nbytes += self._cost(key, table)
+            while len(self._tables) > 1 and (
+                len(self._tables) > self.maxsize or self.nbytes > self.max_bytes
+            ):
+                old_key, old = self._tables.popitem(last=False)
+                self.nbytes -= self._cost(old_key, old)
+            if self.nbytes > self.max_bytes:  # the estimate was short: do not keep this one
+                self._tables[key] = None
+                self.nbytes = self._cost(key, None)
+        # (the newest entry is never the one dropped, so what _last holds is in the budget)
+        self._last = (spec, (depth, reach, a.dtype.str, raw), self._tables[key])
         return table
 
 

@@ -3,9 +3,10 @@
 Threads, and who owns what:
 
 - Zenoh's callback thread runs :meth:`MapperService._on_scan`. It only copies the payload into a
-  one-slot mailbox and wakes the mapper: a payload still waiting there is replaced (counted as
-  dropped), so when scans come faster than they are mapped the newest one wins and no queue
-  grows.
+  two-slot mailbox and wakes the mapper: when both slots are taken the older payload is
+  dropped (counted), so when scans come faster than they are mapped the newest ones win and no
+  queue grows. Two slots, not one: a payload that arrives right after a scan (another source's,
+  say) does not displace it before the mapper has woken.
 - The mapping thread (the caller of :meth:`MapperService.run`) takes the payload, decodes it
   (a malformed one is counted by its ``MessageError`` kind and logged once per kind, rate
   limited), builds the grid with the pure kernel and publishes it. It also keeps time: after
@@ -53,6 +54,7 @@ log = logging.getLogger("mapper_service")
 # Longest the mapping thread sleeps between looks at the stop flag.
 _POLL = 0.1
 _WINDOW = 1000  # timings kept for the percentiles
+_SLOTS = 2  # scan payloads waiting at most (see the module docstring)
 
 
 def _release_memory() -> None:
@@ -69,11 +71,13 @@ def _percentile_ms(samples: collections.deque[int], q: float) -> float | None:
 
 @dataclass(slots=True)
 class _Mailbox:
-    """One slot for the newest scan payload, plus the scanner-gone flag; guarded by ``cond``."""
+    """The newest scan payloads (with their arrival times), plus the scanner-gone flag; guarded
+    by ``cond``."""
 
     cond: threading.Condition = field(default_factory=threading.Condition)
-    payload: bytes | None = None
-    arrived_ns: int = 0
+    payloads: collections.deque[tuple[bytes, int]] = field(
+        default_factory=lambda: collections.deque(maxlen=_SLOTS)
+    )
     received: int = 0
     dropped: int = 0
     scanner_gone: bool = False
@@ -157,10 +161,9 @@ class MapperService:
         payload = sample.payload.to_bytes()
         mail = self._mail
         with mail.cond:
-            if mail.payload is not None:
-                mail.dropped += 1
-            mail.payload = payload
-            mail.arrived_ns = time.perf_counter_ns()
+            if len(mail.payloads) == _SLOTS:
+                mail.dropped += 1  # the oldest goes
+            mail.payloads.append((payload, time.perf_counter_ns()))
             mail.received += 1
             mail.cond.notify()
 
@@ -231,13 +234,12 @@ class MapperService:
         last_valid = time.monotonic()
         while not stop.is_set():
             with mail.cond:
-                if mail.payload is None and not mail.scanner_gone:
+                if not mail.payloads and not mail.scanner_gone:
                     wait = _POLL if self.stale else last_valid + timeout - time.monotonic()
                     mail.cond.wait(min(max(wait, 0.0), _POLL))
-                payload, arrived = mail.payload, mail.arrived_ns
-                mail.payload = None
+                taken = mail.payloads.popleft() if mail.payloads else None
                 gone, mail.scanner_gone = mail.scanner_gone, False
-            if payload is not None and self._map(payload, arrived):
+            if taken is not None and self._map(*taken):
                 last_valid = time.monotonic()
             if gone:
                 self._go_stale("the scanner's liveliness token went away")
@@ -271,6 +273,8 @@ class MapperService:
             t1 = time.perf_counter_ns()
             if self._cache.misses != misses:
                 _release_memory()  # tracing a table peaks at ~3x its size; give that back
+                # traced now, and kept: the next scans of these angles will be cheap
+                cached = self._cache.cached(scan.angles, scan.range_min, scan.range_max, self.spec)
             if cached:
                 self._last_cached_at = time.monotonic()
             self._publish(scan, data)

@@ -277,6 +277,26 @@ def test_cache_reuses_tables_and_too_large_tables_fall_back() -> None:
     assert cache.misses == 2 and len(cache) == 2
 
 
+def test_cache_stays_under_its_byte_budget_least_recently_used_first() -> None:
+    spec = GridSpec()
+    rng = np.random.default_rng(5)
+    base = ((np.arange(44, 726) - 384) * (2 * np.pi / 1024)).astype(np.float32)
+    ranges = np.full(base.size, 3.0, np.float32)
+    one = TraversalCache()
+    build_grid(ranges, base, 0.02, 5.6, spec, cache=one)
+    budget = 2.5 * one.nbytes  # room for two URG tables, not three
+    cache = TraversalCache(max_bytes=budget)
+    assert not cache.cached(base, 0.02, 5.6, spec)
+    build_grid(ranges, base, 0.02, 5.6, spec, cache=cache)
+    assert cache.cached(base, 0.02, 5.6, spec) and not cache.cached(base, 0.02, 4.0, spec)
+    for _ in range(6):  # random angle sets, each a new table
+        angles = np.sort(rng.uniform(-2.0, 2.0, base.size)).astype(np.float32)
+        got = build_grid(ranges, angles, 0.02, 5.6, spec, cache=cache)
+        np.testing.assert_array_equal(got, build_grid(ranges, angles, 0.02, 5.6, spec))
+        assert cache.nbytes <= budget and len(cache) <= 2
+    assert not cache.cached(base, 0.02, 5.6, spec)  # the oldest went first
+
+
 def test_shape_mismatch_is_a_value_error() -> None:
     with pytest.raises(ValueError):
         build_grid(np.ones(3, np.float32), np.ones(2, np.float32), 0.0, 1.0, SMALL)

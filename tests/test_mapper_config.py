@@ -88,9 +88,21 @@ def test_flag_beats_env_beats_file(tmp_path: Path) -> None:
         (["--prefix", "a b"], "prefix"),
         (["--min-range", "3", "--max-range", "2"], "max_range"),
         (["--no-echo-range", "-1"], "negative"),
+        (["--stale-timeout", "inf"], "positive"),  # would turn staleness off
+        (["--max-beams", "65537"], "1..65536"),
+        (["--max-beams", "0"], "1..65536"),
+        (["--mount-x", "nan"], "finite"),
     ],
 )
 def test_bad_values_are_one_line_settings_errors(argv: list[str], needle: str) -> None:
     with pytest.raises(SettingsError, match=needle) as e:
         settings(argv)
     assert "\n" not in str(e.value)
+
+
+def test_typed_at_their_defaults_and_unbounded_where_infinity_means_no_limit() -> None:
+    s = settings([])
+    assert s.max_beams == 8192 and s.spec.max_range == math.inf
+    assert settings(["--max-beams", "65536"]).max_beams == 65536
+    crop = settings(["--angle-min=-inf", "--angle-max", "inf", "--no-echo-range", "inf"]).spec
+    assert (crop.angle_min, crop.angle_max, crop.no_echo_range) == (-math.inf, math.inf, math.inf)

@@ -1,0 +1,158 @@
+"""The mapper's cost bound: a flood of valid but expensive scans never starves the usual ones.
+Beams beyond ``--max-beams`` are refused; a scan that would need tracing is mapped only when no
+scan with a cached table went through within the stale timeout; tables stay under a byte
+budget."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import queue
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+
+from common.messages import Grid, Scan, encode_scan
+from tests.test_mapper_service import ANGLES, Rig, make_scan
+
+# The issue's figure is 20 s; the suite runs a shorter flood (LOCALMAP_FLOOD_S to change it).
+FLOOD_S = float(os.environ.get("LOCALMAP_FLOOD_S", "6"))
+WIDE = np.linspace(-math.pi, math.pi, 65_536, endpoint=False).astype(np.float32)
+
+
+@pytest.fixture
+def mapper(spawn: Any, router: Any, zsession: zenoh.Session) -> Callable[..., Rig]:
+    """``mapper(*flags)``: a mapper subprocess with the test's publisher and watchers."""
+    return lambda *args: Rig(spawn, router, zsession, *args)
+
+
+def _expensive(seq: int, angles: np.ndarray = WIDE) -> bytes:
+    """A valid scan of many beams, each a hit 5 m away: seconds to trace, never cached."""
+    return encode_scan(make_scan(seq, np.full(angles.size, 5.0, np.float32), angles=angles))
+
+
+def _rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return math.nan
+
+
+class Arrivals:
+    """When each scan's grid arrived (non-stale grids), and the stale grids' count."""
+
+    def __init__(self, session: zenoh.Session, key: str) -> None:
+        self.at: dict[int, float] = {}
+        self.stale: list[float] = []
+        self._sub = session.declare_subscriber(key, self._on)
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        now = time.perf_counter()
+        m = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
+        if m["stale"]:
+            self.stale.append(now)
+        else:
+            self.at.setdefault(int(m["scan_seq"]), now)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+def _paced(period: float, seconds: float, send: Callable[[int], None]) -> threading.Thread:
+    def run() -> None:
+        t0 = time.perf_counter()
+        i = 0
+        while (due := t0 + i * period) < t0 + seconds:
+            while (left := due - time.perf_counter()) > 0:
+                time.sleep(min(left, 0.005))
+            send(i)
+            i += 1
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    return t
+
+
+def test_expensive_scans_at_2_hz_do_not_starve_the_usual_10_hz_ones(
+    mapper: Callable[..., Rig], zsession: zenoh.Session
+) -> None:
+    r = mapper("--max-beams", "65536", "--stale-timeout", "0.5")
+    r.send_scan(make_scan(1))  # the usual source: its table is traced once, then cached
+    arrivals = Arrivals(zsession, r.keys.grid)
+    flood: Any = zsession.declare_publisher(r.keys.scan, encoding=zenoh.Encoding(Scan.ENCODING))
+    sent: dict[int, float] = {}
+    lock = threading.Lock()
+    good_payloads = {i: encode_scan(make_scan(10_000 + i)) for i in range(int(FLOOD_S * 10) + 1)}
+    bad = _expensive(0)
+
+    def good(i: int) -> None:
+        with lock:
+            sent[10_000 + i] = time.perf_counter()
+        r.send(good_payloads[i])
+
+    rss: list[float] = []
+
+    def hostile(i: int) -> None:
+        flood.put(bad)
+        rss.append(_rss_mb(r.proc.proc.pid))
+
+    threads = [_paced(0.1, FLOOD_S, good), _paced(0.5, FLOOD_S, hostile)]
+    for t in threads:
+        t.join(FLOOD_S + 30)
+    last = max(sent)
+    r.grids.next(lambda g: g.scan_seq == last, timeout=10)  # the last good one is through
+    arrivals.close()
+    mapped = [s for s in sent if s in arrivals.at]
+    latency = sorted((arrivals.at[s] - sent[s]) * 1e3 for s in mapped)
+    p99 = latency[min(len(latency) - 1, int(0.99 * len(latency)))]
+    missing = sorted(set(sent) - set(mapped))
+    status = r.wait_status(lambda s: s.fields["rejected"].get("too_costly", 0) >= 2)
+    assert len(mapped) >= 0.95 * len(sent), (len(mapped), len(sent), missing, status.fields)
+    assert p99 <= 50, f"p99 scan → grid {p99:.1f} ms"
+    assert not arrivals.stale
+    status = r.wait_status(lambda s: s.fields["rejected"].get("too_costly", 0) >= 2)
+    assert status.fields["errors"] == 0
+    rss.append(_rss_mb(r.proc.proc.pid))
+    assert max(rss) < 200, f"mapper resident memory {max(rss):.0f} MB"
+    assert r.proc.stop() == 0
+
+
+def test_beams_beyond_the_default_cap_are_refused(mapper: Callable[..., Rig]) -> None:
+    r = mapper("--stale-timeout", "30")
+    over = np.linspace(-math.pi, math.pi, 8193, endpoint=False).astype(np.float32)
+    r.send(encode_scan(make_scan(1, np.full(over.size, 2.0, np.float32), angles=over)))
+    r.wait_status(lambda s: s.fields["rejected"].get("too_many_beams", 0) == 1)
+    scan = make_scan(2, np.full(8192, 2.0, np.float32), angles=WIDE[::8])  # at the cap: mapped
+    assert r.send_scan(scan).scan_seq == 2
+    assert r.proc.stop() == 0
+
+
+def test_a_scanner_that_changes_its_angles_is_mapped_after_the_stale_timeout(
+    mapper: Callable[..., Rig],
+) -> None:
+    r = mapper("--stale-timeout", "0.5")
+    for seq in range(1, 4):
+        r.send_scan(make_scan(seq))
+    flipped = -ANGLES[::-1].copy()  # another angle set: its table is not cached yet
+    first = seq = 10
+    deadline = time.monotonic() + 5
+    mapped: Grid | None = None
+    while mapped is None:  # at 20 Hz: refused at first, mapped within the stale timeout
+        assert time.monotonic() < deadline, "the new angle set was never mapped"
+        seq += 1
+        r.send(encode_scan(make_scan(seq, angles=flipped)))
+        with contextlib.suppress(queue.Empty):
+            g = r.grids.items.get(timeout=0.05)
+            mapped = g if g.scan_seq > first and not g.stale else None
+    r.wait_status(lambda s: s.fields["rejected"].get("too_costly", 0) >= 1)
+    assert any(g.stale for g in r.grids.seen), "no stale grid while the new angles were refused"
+    r.proc.wait_for(r"stale: no valid scan for 0.5 s \(\d+ refused as too costly\)")
+    assert r.proc.stop() == 0
