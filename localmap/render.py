@@ -27,6 +27,10 @@ BLACK = 0  # occupied
 GREY = 128  # unknown
 LIGHT_GREY = 192  # probably free (25 on the 0..100 scale: 255 - 25 * 2.55 ≈ 191)
 
+# The most pixels a picture of a grid may have (8000 x 8000, 64 MB of grey): a 4000 x 4000 grid
+# at 2 pixels per cell, and what every tool can afford to allocate.
+MAX_PIXELS = 64_000_000
+
 # map_saver's trinary picture and its thresholds (percent occupancy).
 PGM_FREE = 254
 PGM_OCCUPIED = 0

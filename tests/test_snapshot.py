@@ -13,7 +13,7 @@ import zenoh
 from common.keys import Keys
 from common.messages import Grid, encode_grid
 from localmap.render import decode_png, encode_pgm, grey_image, map_saver_image
-from localmap.snapshot import NoGrid, fetch_grid, map_yaml, write_map_saver
+from localmap.snapshot import NoGrid, fetch_grid, map_yaml, write_map_saver, write_png
 from tests.conftest import Router, Service
 from tests.test_viewer_frames import _grid
 
@@ -97,3 +97,11 @@ def test_fetch_falls_back_to_the_published_grids(router: Router, zsession: zenoh
         stop.set()
         t.join()
         client.close()
+
+
+def test_a_picture_beyond_the_pixel_cap_is_refused_before_it_is_drawn(tmp_path: Path) -> None:
+    g = _grid(4000, 4000, data=np.zeros(16_000_000, np.int8))
+    with pytest.raises(OSError, match="lower --scale") as e:
+        write_png(g, tmp_path / "map.png", 64)  # 61 GiB of pixels
+    assert e.value.filename == str(tmp_path / "map.png") and not (tmp_path / "map.png").exists()
+    assert write_png(g, tmp_path / "map.png", 2).stat().st_size > 0  # 8000 x 8000: the cap

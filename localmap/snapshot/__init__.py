@@ -10,6 +10,7 @@ from the next grid published there. It is written either as a PNG in the viewer'
 
 from __future__ import annotations
 
+import errno
 import threading
 from pathlib import Path
 
@@ -18,6 +19,7 @@ import zenoh
 from common.keys import Keys
 from common.messages import Grid, MessageError, decode_grid
 from localmap.render import (
+    MAX_PIXELS,
     OCCUPIED_PERCENT,
     encode_pgm,
     encode_png,
@@ -77,6 +79,12 @@ def map_yaml(grid: Grid, image: str) -> str:
 
 
 def write_png(grid: Grid, out: Path, scale: int = 1) -> Path:
+    """The PNG, ``scale`` pixels per cell; an OSError (nothing allocated) if that would be more
+    than :data:`~localmap.render.MAX_PIXELS`."""
+    w, h = grid.width * scale, grid.height * scale
+    if w * h > MAX_PIXELS:
+        why = f"{w} x {h} pixels is more than a snapshot draws ({MAX_PIXELS}); lower --scale"
+        raise OSError(errno.EFBIG, why, str(out))
     out.write_bytes(encode_png(grey_image(grid, scale)))
     return out
 
