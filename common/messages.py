@@ -7,6 +7,7 @@ same schemas in language-neutral terms.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -197,15 +198,8 @@ def encode_grid(grid: Grid) -> bytes:
 
 
 def encode_status(status: Status) -> bytes:
-    return _pack(
-        status,
-        {
-            "role": status.role,
-            "stamp_ns": status.stamp_ns,
-            "state": status.state,
-            "fields": status.fields,
-        },
-    )
+    """Its map is the dataclass itself: ``role``, ``stamp_ns``, ``state``, ``fields``."""
+    return _pack(status, {f.name: getattr(status, f.name) for f in dataclasses.fields(status)})
 
 
 def _pack(message: _Message, fields: dict[str, Any]) -> bytes:
