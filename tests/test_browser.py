@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import msgpack
 import numpy as np
 import numpy.typing as npt
 import pytest
@@ -324,13 +325,45 @@ def test_after_each_hostile_grid_a_good_one_is_drawn_at_once(
             want = [WHITE] * 3 if colour == 0 else [BLACK] * 3
             assert dt.js(pixel) == want, name
             dt.wait_js(f"Number(document.body.dataset.infoFrames) > {frames}", timeout=5)
+        for name, (role, status) in HOSTILE_STATUS.items():
+            zsession.put(keys.status(role), _status_payload(status))
+            seq += 1
+            frames = int(dt.js("Number(document.body.dataset.infoFrames || 0)"))
+            pub.put(encode_grid(_plain_grid(seq, 0)))
+            dt.wait_js(f"document.body.dataset.gridSeq === '{seq}'", timeout=5)
+            assert answers_ms() < 100, name
+            assert dt.js(pixel) == [WHITE] * 3, name
+            dt.wait_js(f"Number(document.body.dataset.infoFrames) > {frames + 1}", timeout=5)
+            code, _, body = _get(url, "/info.json")
+            assert code == 200 and json.loads(body)["type"] == "info", name
         dt.js("1")
         assert [e for e in dt.errors() if "skipped a frame" not in str(e)] == []
     finally:
         dt.close()
-    status, _, body = _get(url, "/info.json")
-    assert status == 200 and json.loads(body)["type"] == "info"
     assert viewer.stop() == 0
+
+
+HOSTILE_STATUS: dict[str, tuple[str, dict[str, Any]]] = {
+    "build_ms_p50 inf": ("mapper", {"build_ms_p50": math.inf}),
+    "rejected_total nan": ("mapper", {"rejected_total": math.nan}),
+    "a non-string field key": ("evil", {7: "x", "nested": {(1, 2): math.inf}}),
+    "a role the key does not name": ("scanner", {"role": "mapper"}),
+    "a state of a megabyte": ("mapper", {"state": "x" * 1_000_000}),
+}
+
+
+def _status_payload(change: dict[str, Any]) -> bytes:
+    """A Status v1 map as a hostile peer writes it (msgpack by hand: any key, any value)."""
+    head = {"schema": "localmap.Status", "version": 1, "role": "mapper", "stamp_ns": 0}
+    m: dict[Any, Any] = {**head, "state": "mapping", "fields": {}}
+    for k, v in change.items():
+        if k in ("role", "state"):
+            m[k] = v
+        else:
+            m["fields"][k] = v
+    out = msgpack.packb(m, use_bin_type=True, strict_types=False)
+    assert isinstance(out, bytes)
+    return out
 
 
 def _get(url: str, path: str) -> tuple[int, str, bytes]:
