@@ -343,7 +343,7 @@ def test_after_each_hostile_grid_a_good_one_is_drawn_at_once(
     assert viewer.stop() == 0
 
 
-HOSTILE_STATUS: dict[str, tuple[str, dict[str, Any]]] = {
+HOSTILE_STATUS: dict[str, tuple[str, dict[Any, Any]]] = {
     "build_ms_p50 inf": ("mapper", {"build_ms_p50": math.inf}),
     "rejected_total nan": ("mapper", {"rejected_total": math.nan}),
     "a non-string field key": ("evil", {7: "x", "nested": {(1, 2): math.inf}}),
@@ -352,7 +352,7 @@ HOSTILE_STATUS: dict[str, tuple[str, dict[str, Any]]] = {
 }
 
 
-def _status_payload(change: dict[str, Any]) -> bytes:
+def _status_payload(change: dict[Any, Any]) -> bytes:
     """A Status v1 map as a hostile peer writes it (msgpack by hand: any key, any value)."""
     head = {"schema": "localmap.Status", "version": 1, "role": "mapper", "stamp_ns": 0}
     m: dict[Any, Any] = {**head, "state": "mapping", "fields": {}}
