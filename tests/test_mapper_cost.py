@@ -81,9 +81,23 @@ def _paced(period: float, seconds: float, send: Callable[[int], None]) -> thread
     return t
 
 
-def test_expensive_scans_at_2_hz_do_not_starve_the_usual_10_hz_ones(
-    mapper: Callable[..., Rig], zsession: zenoh.Session
+def _random_angles(i: int) -> bytes:
+    angles = np.sort(np.random.default_rng(i).uniform(-3.0, 3.0, 6000)).astype(np.float32)
+    return _expensive(i, angles)
+
+
+# name: (the hostile payload for the i-th send, its period)
+FLOODS: dict[str, tuple[Callable[[int], bytes], float]] = {
+    "65536 beams at 2 Hz": (_expensive, 0.5),
+    "random angles, 6000 beams, at 20 Hz": (_random_angles, 0.05),
+}
+
+
+@pytest.mark.parametrize("flood_name", FLOODS)
+def test_expensive_scans_do_not_starve_the_usual_10_hz_ones(
+    mapper: Callable[..., Rig], zsession: zenoh.Session, flood_name: str
 ) -> None:
+    make_bad, period = FLOODS[flood_name]
     r = mapper("--max-beams", "65536", "--stale-timeout", "0.5")
     r.send_scan(make_scan(1))  # the usual source: its table is traced once, then cached
     arrivals = Arrivals(zsession, r.keys.grid)
@@ -91,7 +105,7 @@ def test_expensive_scans_at_2_hz_do_not_starve_the_usual_10_hz_ones(
     sent: dict[int, float] = {}
     lock = threading.Lock()
     good_payloads = {i: encode_scan(make_scan(10_000 + i)) for i in range(int(FLOOD_S * 10) + 1)}
-    bad = _expensive(0)
+    bad = [make_bad(i) for i in range(min(int(FLOOD_S / period) + 1, 200))]
 
     def good(i: int) -> None:
         with lock:
@@ -101,10 +115,11 @@ def test_expensive_scans_at_2_hz_do_not_starve_the_usual_10_hz_ones(
     rss: list[float] = []
 
     def hostile(i: int) -> None:
-        flood.put(bad)
-        rss.append(_rss_mb(r.proc.proc.pid))
+        flood.put(bad[i % len(bad)])
+        if i % 10 == 0:
+            rss.append(_rss_mb(r.proc.proc.pid))
 
-    threads = [_paced(0.1, FLOOD_S, good), _paced(0.5, FLOOD_S, hostile)]
+    threads = [_paced(0.1, FLOOD_S, good), _paced(period, FLOOD_S, hostile)]
     for t in threads:
         t.join(FLOOD_S + 30)
     last = max(sent)
@@ -113,12 +128,11 @@ def test_expensive_scans_at_2_hz_do_not_starve_the_usual_10_hz_ones(
     mapped = [s for s in sent if s in arrivals.at]
     latency = sorted((arrivals.at[s] - sent[s]) * 1e3 for s in mapped)
     p99 = latency[min(len(latency) - 1, int(0.99 * len(latency)))]
-    missing = sorted(set(sent) - set(mapped))
     status = r.wait_status(lambda s: s.fields["rejected"].get("too_costly", 0) >= 2)
+    missing = sorted(set(sent) - set(mapped))
     assert len(mapped) >= 0.95 * len(sent), (len(mapped), len(sent), missing, status.fields)
     assert p99 <= 50, f"p99 scan → grid {p99:.1f} ms"
     assert not arrivals.stale
-    status = r.wait_status(lambda s: s.fields["rejected"].get("too_costly", 0) >= 2)
     assert status.fields["errors"] == 0
     rss.append(_rss_mb(r.proc.proc.pid))
     assert max(rss) < 200, f"mapper resident memory {max(rss):.0f} MB"
