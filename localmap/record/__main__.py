@@ -18,7 +18,7 @@ from typing import IO
 
 from common.cli import PREFIX, Command, Failed, Invocation, run
 from common.settings import positive
-from localmap.record import Recorder
+from localmap.record import NAMESPACE_OPTION, Recorder
 from localmap.record.bag import GRID_TOPIC, SCAN_TOPIC, BagWriter
 
 FLUSH_EVERY = 1.0  # s between closed chunks: what a killed recorder can lose at most
@@ -38,7 +38,7 @@ COMMAND = Command(
     f"profile: {SCAN_TOPIC} sensor_msgs/msg/LaserScan, {GRID_TOPIC} "
     "nav_msgs/msg/OccupancyGrid) until Ctrl-C. ros2 bag play, Foxglove and rosbags open it.",
     section="record",
-    options=(PREFIX,),
+    options=(PREFIX, NAMESPACE_OPTION),
     arguments=_arguments,
 )
 
@@ -81,7 +81,8 @@ def _record(inv: Invocation) -> int:
     try:
         session = inv.session
         writer = BagWriter(stream)
-        recorder = Recorder(session, keys, writer)
+        ns_ros = str(inv.settings["ros2_namespace"])
+        recorder = Recorder(session, keys, writer, ros2_namespace=ns_ros)
         try:
             recorder.open()
             print(
