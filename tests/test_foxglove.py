@@ -37,7 +37,7 @@ from websockets.typing import Subprotocol
 
 from common.keys import Keys
 from common.messages import Grid, Scan, decode_grid, decode_scan, encode_grid
-from tests.conftest import Router, Service
+from tests.conftest import ROOT, Router, Service
 
 SUBPROTOCOL = "foxglove.sdk.v1"
 MESSAGE_DATA = 0x01
@@ -230,6 +230,14 @@ def _foxglove(
     fox = spawn(["-m", "localmap.foxglove", *router.client_args, "--prefix", prefix, *extra])
     url = fox.wait_for(r"foxglove ready: (ws://\S+)").group(1)
     return fox, url
+
+
+def _eventually(condition: Callable[[], bool], what: str) -> None:
+    """Poll a condition no event announces (the SDK's subscription state) until it holds."""
+    deadline = time.monotonic() + WAIT
+    while not condition():
+        assert time.monotonic() < deadline, f"no {what} within {WAIT:.0f} s"
+        time.sleep(0.01)
 
 
 def _exit_code(child: Service) -> int:
@@ -495,10 +503,7 @@ def test_a_client_that_reads_slowly_gets_the_newest_messages_and_a_bounded_queue
     try:
         with FoxgloveClient(f"ws://127.0.0.1:{server.port}") as c:
             c.subscribe("/local_map")
-            deadline = time.monotonic() + WAIT
-            while not channel.has_sinks():
-                assert time.monotonic() < deadline, "the subscription never arrived"
-                time.sleep(0.01)
+            _eventually(channel.has_sinks, "the subscription")
             n = 300
             cells = np.zeros(300 * 300, np.int8)
             for i in range(n):
@@ -516,3 +521,46 @@ def test_a_client_that_reads_slowly_gets_the_newest_messages_and_a_bounded_queue
     assert len(got) < n // 4, got  # most were dropped: the queue is bounded
     assert got == sorted(got)
     assert BACKLOG <= 16
+
+
+def test_grid_rate_sends_the_newest_grid_at_most_that_often(router: Router) -> None:
+    from localmap.foxglove.bridge import FoxgloveBridge
+
+    session = router.client()
+    bridge = FoxgloveBridge(session, Keys(_prefix()), port=0, grid_rate=1.0)
+    try:
+        url = bridge.open()
+        with FoxgloveClient(url) as c:
+            c.subscribe("/local_map")
+            _eventually(bridge._grids.has_sinks, "the subscription")
+            bridge._take_grid(_grid(0))  # the first goes at once
+            first = next(r for r in c.messages() if r.topic == "/local_map")
+            assert stamp_ns(first.message.timestamp) == _grid(0).stamp_ns
+            for seq in range(1, 10):  # nine more at once: only the newest goes, a second on
+                bridge._take_grid(_grid(seq))
+            second = next(r for r in c.messages() if r.topic == "/local_map")
+            assert stamp_ns(second.message.timestamp) == _grid(9).stamp_ns
+            assert second.log_time - first.log_time >= 0.9 * NS
+            assert sum(bridge.latest.replaced.values()) == 8
+    finally:
+        bridge.close()
+        session.close()
+
+
+def test_the_layout_shows_what_the_bridge_serves() -> None:
+    from localmap.foxglove.bridge import GRID_TOPIC, SCAN_TOPIC, TF_TOPIC
+
+    layout = json.loads((ROOT / "config" / "foxglove" / "localmap-layout.json").read_text())
+    panels = layout["configById"]
+
+    def leaves(node: Any) -> list[str]:
+        return (
+            [node] if isinstance(node, str) else [*leaves(node["first"]), *leaves(node["second"])]
+        )
+
+    assert sorted(leaves(layout["layout"])) == sorted(panels)
+    three_d = panels["3D!localmap"]
+    assert set(three_d["topics"]) == {GRID_TOPIC, SCAN_TOPIC}
+    assert three_d["topics"][GRID_TOPIC]["colorMode"] == "rgba-fields"  # the article's palette
+    raw = {p["topicPath"] for k, p in panels.items() if k.startswith("RawMessages!")}
+    assert raw == {GRID_TOPIC, TF_TOPIC}

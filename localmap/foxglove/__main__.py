@@ -6,7 +6,7 @@ import sys
 from collections.abc import Sequence
 
 from common.cli import LOG_LEVEL, PREFIX, Command, Failed, Invocation, run
-from common.settings import Option, SettingsError, tcp_port
+from common.settings import Option, SettingsError, non_negative, tcp_port
 
 # Not the web viewer's 8765 (also Foxglove's habitual port): both run on one robot.
 DEFAULT_PORT = 8766
@@ -30,6 +30,14 @@ OPTIONS = (
         flags=("--port", "--foxglove-port"),
         metavar="PORT",
     ),
+    Option(
+        "grid_rate",
+        non_negative,
+        0.0,
+        "send at most this many grids a second, the newest each time (0 = every grid: "
+        "10 Hz, 450 kB each for the default 300 x 300 grid)",
+        metavar="HZ",
+    ),
     LOG_LEVEL,
 )
 
@@ -50,7 +58,8 @@ def _serve(inv: Invocation) -> int:
             raise SettingsError(NO_SDK) from None
         raise
     bind, port = str(inv.settings["bind"]), int(inv.settings["foxglove_port"])
-    bridge = FoxgloveBridge(inv.session, inv.keys, bind=bind, port=port)
+    rate = float(inv.settings["grid_rate"])
+    bridge = FoxgloveBridge(inv.session, inv.keys, bind=bind, port=port, grid_rate=rate)
     try:
         bridge.run(inv.stop)
     except RuntimeError as e:  # the SDK's "Failed to bind port: ..."

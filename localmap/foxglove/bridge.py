@@ -107,6 +107,11 @@ class Latest:
             self._items[kind] = item
         self.ready.set()
 
+    def count_replaced(self, kind: str) -> None:
+        """A message of ``kind`` taken but replaced before it could be sent."""
+        with self._lock:
+            self.replaced[kind] = self.replaced.get(kind, 0) + 1
+
     def take(self) -> dict[str, Any]:
         with self._lock:
             items, self._items = self._items, {}
@@ -167,6 +172,7 @@ class FoxgloveBridge:
         port: int = 8766,
         backlog: int = BACKLOG,
         max_cells: int = MAX_GRID_CELLS,
+        grid_rate: float = 0.0,
         get_timeout: float = 2.0,
     ) -> None:
         self._session = session
@@ -175,6 +181,9 @@ class FoxgloveBridge:
         self.port = port
         self._backlog = backlog
         self._max_cells = max_cells
+        # At most grid_rate grids a second (0: every grid); a held-back grid is replaced by a
+        # newer one, so the client still gets the newest map, only less often.
+        self._grid_period = 1.0 / grid_rate if grid_rate > 0 else 0.0
         self._get_timeout = get_timeout
         self._rl = RateLimitedLog(log)
         self._lock = threading.Lock()  # guards counts and the latest-known state below
@@ -374,20 +383,32 @@ class FoxgloveBridge:
             f"replaced {replaced} | rejected {rejected}"
         )
 
+    def _send(self, kind: str, send: Callable[[Any], None], item: Any) -> None:
+        try:
+            send(item)
+        except Exception as e:  # one message's failure; the next one goes out
+            self._error(kind, e)
+
     def _work(self) -> None:
         last_summary = time.monotonic()
+        pending: Grid | None = None  # a grid held back by --grid-rate
+        due = 0.0  # when the next grid may go out
         while not self._stop.is_set():
-            self.latest.ready.wait(WAKE_S)
+            wait = WAKE_S if pending is None else min(WAKE_S, due - time.monotonic())
+            self.latest.ready.wait(max(0.0, wait))
             items = self.latest.take()
-            for kind, send in (("grid", self._send_grid), ("scan", self._send_scan)):
-                if kind in items:
-                    try:
-                        send(items[kind])
-                    except Exception as e:  # one message's failure; the next one goes out
-                        self._error(kind, e)
+            if "grid" in items:
+                if pending is not None:
+                    self.latest.count_replaced("grid")
+                pending = items["grid"]
+            now = time.monotonic()
+            if pending is not None and now >= due:
+                self._send("grid", self._send_grid, pending)
+                pending, due = None, now + self._grid_period
+            if "scan" in items:
+                self._send("scan", self._send_scan, items["scan"])
             try:
                 self._resend_latest()
-                now = time.monotonic()
                 self._update_banner(now)
                 if now - last_summary >= SUMMARY_EVERY:
                     last_summary = now
