@@ -37,7 +37,7 @@ class Heartbeat:
         self._session = session
         self._keys = keys
         self._snapshot = snapshot
-        self._role = snapshot().ROLE
+        self._role = snapshot().member  # the role, or role.name for a named scanner
         self._logger = logger
         self._period = period
         self._log_every = log_every

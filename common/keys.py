@@ -1,4 +1,12 @@
-"""Zenoh key expressions, declared once for every service and tool."""
+"""Zenoh key expressions, declared once for every service and tool.
+
+Several scanners on one robot each take a name (``scanner --name front``). A named scanner
+publishes on ``<prefix>/scan/<name>`` and reports as the *member* ``scanner.<name>``: status on
+``<prefix>/status/scanner.<name>``, liveliness on ``<prefix>/alive/scanner.<name>``. A member
+is one key chunk, so ``<prefix>/status/*`` and ``<prefix>/alive/*`` still see every service,
+and the part before the first ``.`` is the role (:func:`role_of`). An unnamed scanner keeps
+``<prefix>/scan`` and the member ``scanner``.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +16,25 @@ from dataclasses import dataclass
 DEFAULT_PREFIX = "localmap"
 ROLES = ("scanner", "mapper", "viewer")
 _PREFIX = re.compile(r"[A-Za-z0-9_\-.]+(/[A-Za-z0-9_\-.]+)*")
+_NAME = re.compile(r"[A-Za-z0-9_\-]{1,64}")
+
+
+def scanner_name(text: str) -> str:
+    """A scanner's name as a key chunk allows it: 1-64 letters, digits, '_' or '-'."""
+    if not _NAME.fullmatch(text):
+        msg = f"scanner name {text!r}: use 1-64 letters, digits, '_' or '-'"
+        raise ValueError(msg)
+    return text
+
+
+def member(role: str, name: str = "") -> str:
+    """The last key chunk a service reports under: ``role``, or ``role.name`` when named."""
+    return f"{role}.{scanner_name(name)}" if name else role
+
+
+def role_of(member_or_key: str) -> str:
+    """The role of a member (``scanner.front`` → ``scanner``), or of a status/alive key."""
+    return member_or_key.rsplit("/", 1)[-1].split(".", 1)[0]
 
 
 @dataclass(frozen=True, slots=True)
@@ -25,11 +52,16 @@ class Keys:
     def scan(self) -> str:
         return f"{self.prefix}/scan"
 
+    def scan_of(self, name: str = "") -> str:
+        """The scan key of scanner ``name``: ``<prefix>/scan/<name>``; unnamed, ``scan``."""
+        return f"{self.scan}/{scanner_name(name)}" if name else self.scan
+
     @property
     def grid(self) -> str:
         return f"{self.prefix}/grid"
 
     def status(self, role: str) -> str:
+        """``role`` is a role or a member (``scanner.front``)."""
         return f"{self.prefix}/status/{role}"
 
     @property

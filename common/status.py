@@ -17,6 +17,7 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Self
 
+from common.keys import member, role_of
 from common.messages import DeviceInfo, Status, decode_status
 
 # A status older than this (the services publish once a second) is shown as stale.
@@ -81,15 +82,21 @@ class RoleStatus:
             f.name: _plain(getattr(self, f.name)) for f in _fields(type(self)) if f.name != "state"
         }
 
+    @property
+    def member(self) -> str:
+        """The key chunk this service reports under (common.keys): its role, or
+        ``role.name`` for a named one."""
+        return self.ROLE
+
     def to_status(self, stamp_ns: int) -> Status:
         return Status(
-            role=self.ROLE, stamp_ns=stamp_ns, state=str(self.state), fields=self.fields()
+            role=self.member, stamp_ns=stamp_ns, state=str(self.state), fields=self.fields()
         )
 
     @classmethod
     def parse(cls, status: Status) -> Self:
         """Read a received status; raise :class:`StatusError` if it is not this role's."""
-        if status.role != cls.ROLE:
+        if role_of(status.role) != cls.ROLE:
             msg = f"role {status.role!r} is not {cls.ROLE!r}"
             raise StatusError(msg)
         hints = _hints(cls)
@@ -146,6 +153,7 @@ class StreamCounters:
 class ScannerStatus(RoleStatus, StreamCounters):
     ROLE: ClassVar[str] = "scanner"
     state: ScannerState = ScannerState.STARTING
+    name: str = ""  # --name: one of several scanners (member scanner.<name>)
     port: str = ""
     rate_hz: float = figure(0.0, "rate", "{:.1f} Hz")
     scans: int = figure(0, "scans")
@@ -159,6 +167,10 @@ class ScannerStatus(RoleStatus, StreamCounters):
     last_error: str = ""
     device: DeviceInfo = field(default_factory=DeviceInfo)
     latency_s: float = 0.0
+
+    @property
+    def member(self) -> str:
+        return member(self.ROLE, self.name)
 
     def problem(self) -> str:
         if self.state is ScannerState.STREAMING:
@@ -192,6 +204,10 @@ class MapperStatus(RoleStatus):
     grid_seq: int = -1
     grid: GridShape = field(default_factory=GridShape)
     mount: Mount = field(default_factory=Mount)
+    # Several scanners (--scanner): each one's pose, and whether the last grid holds its scan
+    # ("fresh") or not ("missing"); empty with one unnamed scanner.
+    mounts: dict[str, Mount] = field(default_factory=dict)
+    sources: dict[str, str] = field(default_factory=dict)
 
     def figures(self) -> list[tuple[str, str]]:
         p50, p99 = self.build_ms_p50, self.build_ms_p99
@@ -226,14 +242,15 @@ ROLES: dict[str, type[RoleStatus]] = {
 
 def parse_status(status: Status) -> RoleStatus | None:
     """The typed status of a known role; ``None`` for a role this version does not know."""
-    cls = ROLES.get(status.role)
+    cls = ROLES.get(role_of(status.role))
     return None if cls is None else cls.parse(status)
 
 
 def receive_status(key: str, payload: bytes) -> tuple[Status, RoleStatus | None]:
-    """A status sample as a consumer must read it: the role is the key's last chunk, and a
-    payload that claims another role is refused (a scanner's credentials must not be able to
-    speak for the mapper). Raises MessageError or StatusError."""
+    """A status sample as a consumer must read it: the role is the key's last chunk (a member
+    such as ``scanner.front`` for a named scanner), and a payload that claims another is
+    refused (a scanner's credentials must not be able to speak for the mapper, nor the front
+    scanner for the rear one). Raises MessageError or StatusError."""
     status = decode_status(payload)
     role = key.rsplit("/", 1)[-1]
     if status.role != role:

@@ -6,10 +6,16 @@ import sys
 from collections.abc import Sequence
 
 from common.cli import LOG_LEVEL, PREFIX, Command, Invocation, run
+from common.keys import scanner_name
 from common.ros2.options import ros2_options
 from common.settings import Option, SettingsError, int_in, positive
 from scanner_service.scan import parse_codes
 from scanner_service.service import ScannerService, ScannerSettings
+
+
+def _name(text: str) -> str:
+    return scanner_name(text) if text else ""
+
 
 OPTIONS = (
     Option(
@@ -21,7 +27,13 @@ OPTIONS = (
         metavar="URL",
     ),
     PREFIX,
-    Option("frame_id", str, "laser", "frame id of the scans"),
+    Option(
+        "name",
+        _name,
+        "",
+        "one of several scanners: publish on PREFIX/scan/NAME, report as scanner.NAME",
+    ),
+    Option("frame_id", str, "", "frame id of the scans: laser, or NAME_laser with --name"),
     Option(
         "no_echo_codes",
         parse_codes,
@@ -52,10 +64,12 @@ def _serve(inv: Invocation) -> int:
     s = inv.settings
     if not s["port"]:
         raise SettingsError("no scanner port: give --port (or LOCALMAP_PORT)")
+    name = s["name"]
     settings = ScannerSettings(
         port=s["port"],
         prefix=inv.keys.prefix,
-        frame_id=s["frame_id"],
+        name=name,
+        frame_id=s["frame_id"] or (f"{name}_laser" if name else "laser"),
         no_echo_codes=s["no_echo_codes"],
         cluster=s["cluster"],
         skip=s["skip"],

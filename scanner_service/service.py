@@ -40,6 +40,7 @@ _RETRY = f" (retrying every {BACKOFF_START:.1f}-{BACKOFF_MAX:.1f} s)"
 class ScannerSettings:
     port: str
     prefix: str = "localmap"
+    name: str = ""  # one of several scanners: PREFIX/scan/NAME, member scanner.NAME
     frame_id: str = "laser"
     no_echo_codes: frozenset[int] = ALL_CODES
     cluster: int = 1
@@ -79,7 +80,10 @@ class ScannerService:
         self._device = DeviceInfo()
         self._pub: Any = None
         self._ros_copy: CopyPublisher | None = None
-        self.ros2_key = Ros2Keys(settings.ros2_namespace).scan if settings.ros2 else None
+        self.scan_key = self.keys.scan_of(settings.name)
+        ros2 = Ros2Keys(settings.ros2_namespace)
+        topic = ros2.key(f"scan/{settings.name}") if settings.name else ros2.scan
+        self.ros2_key = topic if settings.ros2 else None
 
     # --- status --------------------------------------------------------------------------
 
@@ -88,6 +92,7 @@ class ScannerService:
             d = self._driver.stats
             return ScannerStatus(
                 state=ScannerState(self.state),
+                name=self.settings.name,
                 port=self.settings.port,
                 rate_hz=round(self._rate.rate(), 2),
                 scans=self.published,
@@ -107,7 +112,7 @@ class ScannerService:
 
     def run(self, stop: threading.Event) -> None:
         self._pub = self._session.declare_publisher(
-            self.keys.scan, encoding=zenoh.Encoding(Scan.ENCODING), express=True
+            self.scan_key, encoding=zenoh.Encoding(Scan.ENCODING), express=True
         )
         if self.ros2_key is not None:
             encoding = zenoh.Encoding(CDR).with_schema(LASER_SCAN)
@@ -123,7 +128,7 @@ class ScannerService:
         )
         heartbeat.open()
         ros = f" and {self.ros2_key} ({LASER_SCAN})" if self.ros2_key is not None else ""
-        log.info("scanner ready: publishing %s%s from %s", self.keys.scan, ros, self.settings.port)
+        log.info("scanner ready: publishing %s%s from %s", self.scan_key, ros, self.settings.port)
         try:
             self._loop(stop)
         finally:

@@ -7,7 +7,9 @@ open, so scripts and tests can wait for it. Bad flags exit 2 with a one-line rea
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
+import math
 import signal
 import sys
 import threading
@@ -19,7 +21,7 @@ from typing import NoReturn
 from scanner_service.emulator.device import INITIAL_STATES, DeviceConfig
 from scanner_service.emulator.faults import Faults
 from scanner_service.emulator.server import Emulator
-from scanner_service.emulator.world import load_world
+from scanner_service.emulator.world import Pose, default_world, load_world
 
 PROG = "localmap-emulator"
 
@@ -33,6 +35,12 @@ def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog=PROG, description="Emulate a Hokuyo URG-04LX-UG01 (SCIP 2.0) on a pty.")
     p.add_argument("--link", type=Path, metavar="PATH", help="keep this symlink at the pty")
     p.add_argument("--world", type=Path, metavar="FILE", help="JSON world (default: built-in)")
+    p.add_argument(
+        "--pose",
+        type=_pose,
+        metavar="X,Y,HEADING_DEG",
+        help="the scanner's pose in the world (m, m, degrees), instead of the world's own",
+    )
     p.add_argument("--replay", type=Path, metavar="BIN", help="serve this sensor-to-host file")
     p.add_argument(
         "--replay-host", type=Path, metavar="TXT", help="host-to-sensor lines for --replay"
@@ -84,6 +92,17 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _pose(text: str) -> Pose:
+    parts = text.split(",")
+    try:
+        x, y, heading = (float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not X,Y,HEADING_DEG") from None
+    if not all(math.isfinite(v) for v in (x, y, heading)):
+        raise argparse.ArgumentTypeError(f"{text!r}: the pose must be finite")
+    return Pose.from_dict({"x": x, "y": y, "heading_deg": heading})
+
+
 def _scan_numbers(text: str) -> tuple[int, ...]:
     try:
         numbers = tuple(int(n) for n in text.split(","))
@@ -97,8 +116,8 @@ def _scan_numbers(text: str) -> tuple[int, ...]:
 def _build(args: argparse.Namespace) -> Emulator:
     """The emulator the flags describe; ``ValueError`` with a one-line reason if they clash."""
     if args.replay is not None:
-        if args.world is not None:
-            raise ValueError("--world and --replay cannot be combined")
+        if args.world is not None or args.pose is not None:
+            raise ValueError("--world and --pose cannot be combined with --replay")
         try:
             return Emulator.replay(args.replay, args.replay_host, link=args.link)
         except OSError as e:
@@ -106,6 +125,8 @@ def _build(args: argparse.Namespace) -> Emulator:
     if args.replay_host is not None:
         raise ValueError("--replay-host needs --replay")
     world = load_world(args.world) if args.world is not None else None
+    if args.pose is not None:
+        world = dataclasses.replace(world or default_world(), pose=args.pose)
     config = DeviceConfig(
         world=world,
         period=args.period,

@@ -1,0 +1,131 @@
+"""Several scanners, one grid: the fused grid equals, cell for cell, the priority-rule union of
+each scanner's own grid computed with the exact reference, for any mounts and scans."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from common.messages import PRESETS, CellValues
+from mapper_service.fusion import Fusion, ScanInput, ScannerMount, _Order, build_fused, source_spec
+from mapper_service.grid import GridSpec
+from tests.reference_grid import reference_grid
+from tests.test_grid_properties import scans, specs
+
+Cells = np.ndarray
+
+
+def _rank(grid: Cells, values: CellValues) -> Cells:
+    order = (values.unknown, values.probably_free, values.free, values.occupied)
+    rank = np.full(grid.shape, -1)
+    for r, v in enumerate(order):
+        rank[grid == v] = r
+    assert (rank >= 0).all()
+    return rank
+
+
+def _union(grids: list[Cells], values: CellValues) -> Cells:
+    """The priority rule across grids, from their values (the values must be distinct)."""
+    order = np.array([values.unknown, values.probably_free, values.free, values.occupied])
+    if not grids:
+        return np.full(0, values.unknown, dtype=np.int8)
+    best = np.maximum.reduce([_rank(g, values) for g in grids])
+    return order[best].astype(np.int8)
+
+
+@st.composite
+def mounts(draw: st.DrawFn, spec: GridSpec, name: str) -> ScannerMount:
+    half_w, half_h = spec.width * spec.resolution / 2, spec.height * spec.resolution / 2
+    res = spec.resolution
+
+    def inside(half: float) -> st.SearchStrategy[float]:
+        return st.one_of(
+            st.just(0.0), st.just(res / 2), st.floats(-0.95 * half, 0.95 * half, allow_nan=False)
+        )
+
+    return ScannerMount(
+        name,
+        x=draw(inside(half_w)),
+        y=draw(inside(half_h)),
+        yaw=draw(st.one_of(st.just(math.pi), st.floats(-math.pi, math.pi))),
+        upside_down=draw(st.booleans()),
+    )
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.data())
+def test_fused_grid_is_the_priority_union_of_the_exact_single_scanner_grids(
+    data: st.DataObject,
+) -> None:
+    base = data.draw(specs())
+    values = data.draw(st.sampled_from([CellValues(), PRESETS["ros"], CellValues(7, -3, 90, 12)]))
+    base = dataclasses.replace(base, values=values)
+    n = data.draw(st.integers(2, 3))
+    ms = [data.draw(mounts(base, f"s{i}")) for i in range(n)]
+    inputs = [ScanInput(*data.draw(scans(base))) for _ in ms]
+    singles = [
+        reference_grid(s.ranges, s.angles, s.range_min, s.range_max, source_spec(base, m))
+        for m, s in zip(ms, inputs, strict=True)
+    ]
+    expected = _union(singles, values)
+    got = build_fused(base, list(zip(ms, inputs, strict=True)))
+    np.testing.assert_array_equal(got, expected)
+    # The service's way: one scanner's scan at a time, the others' outputs kept.
+    fusion = Fusion(base, ms)
+    for m, s in zip(ms, inputs, strict=True):
+        fusion.update(m.name, s)
+    fusion.update(ms[0].name, inputs[0])  # a newer scan replaces the older one
+    np.testing.assert_array_equal(fusion.grid(), expected)
+    fusion.drop(ms[-1].name)
+    np.testing.assert_array_equal(fusion.grid(), _union(singles[:-1], values))
+
+
+def test_a_scanner_left_out_is_not_in_the_grid() -> None:
+    spec = GridSpec(width=40, height=40, resolution=0.1)
+    front, rear = ScannerMount("front", x=0.5), ScannerMount("rear", x=-0.5, yaw=math.pi)
+    angles = np.linspace(-1.0, 1.0, 50, dtype=np.float32)
+    scan = ScanInput(np.full(50, 1.0, np.float32), angles, 0.02, 5.6)
+    fusion = Fusion(spec, [front, rear])
+    assert fusion.held == ()
+    assert (fusion.grid() == spec.values.unknown).all()
+    fusion.update("rear", scan)
+    fusion.update("front", scan)
+    held: tuple[str, ...] = fusion.held
+    assert held == ("front", "rear")  # declaration order
+    both = fusion.grid()
+    fusion.drop("rear")
+    front_only = fusion.grid()
+    alone = reference_grid(scan.ranges, angles, 0.02, 5.6, source_spec(spec, front))
+    np.testing.assert_array_equal(front_only, alone)
+    assert (both != front_only).any()  # the rear scanner's cells are gone
+    assert (both == spec.values.occupied).sum() > (front_only == spec.values.occupied).sum()
+
+
+@pytest.mark.parametrize(
+    ("values", "affine"),
+    [(CellValues(), True), (PRESETS["ros"], False), (CellValues(0, 0, 50, 25), False)],
+)
+def test_order_preserving_codes(values: CellValues, affine: bool) -> None:
+    order = _Order.of(values)
+    assert (order.sign != 0) == affine
+    k = order.kernel
+    codes = [np.int8(c).view(np.uint8) for c in (k.unknown, k.probably_free, k.free, k.occupied)]
+    assert codes == sorted(codes) and len(set(codes)) == 4
+    b = np.array(codes, dtype=np.uint8)
+    got = order.decode(b.copy()).tolist()
+    assert got == [values.unknown, values.probably_free, values.free, values.occupied]
+
+
+def test_mount_names_and_poses_are_checked() -> None:
+    with pytest.raises(ValueError, match="name"):
+        ScannerMount("front.left")
+    with pytest.raises(ValueError, match="finite"):
+        ScannerMount("front", x=math.inf)
+    with pytest.raises(ValueError, match="not inside"):
+        Fusion(GridSpec(), [ScannerMount("far", x=7.0)])
+    assert ScannerMount("rear").frame == "rear_laser"
