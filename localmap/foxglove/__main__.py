@@ -52,7 +52,7 @@ COMMAND = Command(
 
 def _serve(inv: Invocation) -> int:
     try:  # the SDK is an optional extra: imported only when the command runs
-        from localmap.foxglove.bridge import FoxgloveBridge  # noqa: PLC0415
+        from localmap.foxglove.bridge import CannotServe, FoxgloveBridge  # noqa: PLC0415
     except ImportError as e:
         if (e.name or "").split(".")[0] == "foxglove":
             raise SettingsError(NO_SDK) from None
@@ -62,8 +62,8 @@ def _serve(inv: Invocation) -> int:
     bridge = FoxgloveBridge(inv.session, inv.keys, bind=bind, port=port, grid_rate=rate)
     try:
         bridge.run(inv.stop)
-    except RuntimeError as e:  # the SDK's "Failed to bind port: ..."
-        why = str(e).removeprefix("FoxgloveError: ")
+    except CannotServe as e:
+        why = str(e)
         if "in use" in why:
             why = "the port is in use (try --port 0, or another port)"
         raise Failed(f"cannot serve on {bind}:{port}: {why}") from None

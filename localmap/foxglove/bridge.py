@@ -41,6 +41,7 @@ __all__ = [
     "MAX_GRID_CELLS",
     "SCAN_TOPIC",
     "TF_TOPIC",
+    "CannotServe",
     "FoxgloveBridge",
     "Latest",
     "start_server",
@@ -89,6 +90,10 @@ def start_server(
         context=context,
         message_backlog_size=backlog,
     )
+
+
+class CannotServe(RuntimeError):
+    """The server could not bind its address (the SDK's reason as the message)."""
 
 
 class Latest:
@@ -420,15 +425,18 @@ class FoxgloveBridge:
 
     def open(self) -> str:
         """Start the server and the subscriptions; the ``ws://`` address clients connect to.
-        Raises RuntimeError (from the SDK) when the address cannot be bound."""
-        self.server = start_server(
-            bind=self.bind,
-            port=self.port,
-            name=f"localmap ({self.keys.prefix})",
-            context=self.context,
-            listener=self._listener,
-            backlog=self._backlog,
-        )
+        Raises :class:`CannotServe` when the address cannot be bound."""
+        try:
+            self.server = start_server(
+                bind=self.bind,
+                port=self.port,
+                name=f"localmap ({self.keys.prefix})",
+                context=self.context,
+                listener=self._listener,
+                backlog=self._backlog,
+            )
+        except RuntimeError as e:  # the SDK's "FoxgloveError: Failed to bind port: ..."
+            raise CannotServe(str(e).removeprefix("FoxgloveError: ")) from None
         self.port = self.server.port
         host = f"[{self.bind}]" if ":" in self.bind else self.bind
         self.url = f"ws://{host}:{self.port}"
@@ -478,6 +486,8 @@ class FoxgloveBridge:
         try:
             topics = ", ".join((GRID_TOPIC, SCAN_TOPIC, TF_TOPIC))
             log.info("foxglove ready: %s (topics %s)", self.url, topics)
+            if self.server is not None and (app := self.server.app_url()):
+                log.info("in the Foxglove app: Open connection → %s, or open %s", self.url, app)
             stop.wait()
         finally:
             self.close()
