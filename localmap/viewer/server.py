@@ -357,6 +357,9 @@ class Viewer:
                 self.port,
                 process_request=self._http,
                 max_size=2**16,  # pages send nothing but control frames
+                # Browsers offer permessage-deflate: a 90 kB grid frame of the demo's room then
+                # costs ~7 kB on the socket (docs/benchmarks.md, "Viewer: bytes to the browser").
+                compression="deflate",
                 close_timeout=2.0,
                 logger=ws_log,
             ) as server:

@@ -1,0 +1,32 @@
+"""The viewer's WebSocket on the wire: permessage-deflate is agreed when the page offers it
+(browsers do), so a grid frame costs a fraction of its 1 byte per cell on the socket."""
+
+from __future__ import annotations
+
+import numpy as np
+import zenoh
+from websockets.sync.client import connect
+
+from common.messages import encode_grid
+from localmap.viewer.frames import GRID_MAGIC, decode_grid_frame
+from tests.conftest import Router, Service
+from tests.test_viewer_frames import _grid
+from tests.test_viewer_server import KEYS, _next, _start_viewer
+
+
+def test_the_viewer_deflates_grid_frames_for_a_page_that_asks(
+    spawn: type[Service], router: Router, zsession: zenoh.Session
+) -> None:
+    viewer, url = _start_viewer(spawn, router)
+    g = _grid(300, 300, seq=7)
+    with connect(url.replace("http", "ws") + "ws", compression="deflate") as ws:
+        agreed = ws.response.headers.get("Sec-WebSocket-Extensions", "")
+        assert "permessage-deflate" in agreed, ws.response.headers
+        zsession.put(KEYS.grid, encode_grid(g))
+        frame = _next(ws, GRID_MAGIC)
+        np.testing.assert_array_equal(decode_grid_frame(frame).data, g.data)  # intact
+    with connect(url.replace("http", "ws") + "ws", compression=None) as ws:
+        assert "Sec-WebSocket-Extensions" not in ws.response.headers  # and plain still works
+        zsession.put(KEYS.grid, encode_grid(g))
+        assert decode_grid_frame(_next(ws, GRID_MAGIC)).seq == 7
+    assert viewer.stop() == 0
