@@ -215,9 +215,8 @@ class MapperStatus(RoleStatus):
         return [*super().figures(), ("build p50/p99", build)]
 
     def problem(self) -> str:
-        if not self.stale:
-            return ""
-        return f"map stale: {self.stale_reason}" if self.stale_reason else "map stale"
+        why = f": {self.stale_reason}" if self.stale_reason else ""
+        return f"map stale{why}" if self.stale else ""
 
 
 @dataclass(kw_only=True)

@@ -12,6 +12,7 @@ from typing import Any
 import pytest
 import zenoh
 
+from bench.netns import Boards, NetnsUnavailable
 from common.router import LoopbackRouter, free_port
 from localmap.demo.supervise import Child, ChildFailed
 
@@ -27,6 +28,20 @@ class Router(LoopbackRouter):
     def __init__(self, port: int | None = None) -> None:
         super().__init__(port)
         self.open()
+
+
+@pytest.fixture
+def boards() -> Iterator[Boards]:
+    """Two boards: network namespaces joined by a veth pair, always deleted (root only)."""
+    try:
+        b = Boards.make()
+    except NetnsUnavailable as e:
+        pytest.skip(str(e))
+    try:
+        yield b
+    finally:
+        left = b.delete()
+        assert not left, f"namespaces left behind: {left}"
 
 
 @pytest.fixture

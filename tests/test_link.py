@@ -10,12 +10,11 @@ on one host would share /dev/shm, two boards never do.
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-from bench.netns import Boards, NetnsUnavailable, available
+from bench.netns import Boards, available
 from common.keys import Keys
 from common.ros2.keys import Ros2Keys
 from scanner_service.emulator import DeviceConfig, Emulator
@@ -26,18 +25,6 @@ pytestmark = pytest.mark.skipif(not available(), reason="network namespaces need
 CONFIG = ROOT / "config"
 NO_SHM = ["--cfg", "transport/shared_memory/enabled:false"]
 GRID_BOUND = 15_000  # bytes per grid on the link: generous; the benchmark has the figure
-
-
-@pytest.fixture
-def boards() -> Iterator[Boards]:
-    try:
-        b = Boards.make()
-    except NetnsUnavailable as e:
-        pytest.skip(str(e))
-    try:
-        yield b
-    finally:
-        assert not b.delete()
 
 
 STATUS_PROBE = r"""

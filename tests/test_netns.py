@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.netns import Boards, NetnsUnavailable
+from bench.netns import Boards
 from scanner_service.emulator import DeviceConfig, Emulator
 from tests.conftest import ROOT, Service
 from tests.test_resilience import ROUTER_SCRIPT
@@ -56,19 +56,6 @@ stop.wait()
 session.close()
 os._exit(0)
 """
-
-
-@pytest.fixture
-def boards() -> Iterator[Boards]:
-    try:
-        b = Boards.make()
-    except NetnsUnavailable as e:
-        pytest.skip(str(e))
-    try:
-        yield b
-    finally:
-        left = b.delete()
-        assert not left, f"namespaces left behind: {left}"
 
 
 class NsProc(Service):

@@ -102,19 +102,16 @@ def make_ca(
     return out
 
 
+# TLS with ECDSA keys signs, and a CA signs certificates and CRLs: every other use is off.
+_UNUSED = ("content_commitment", "key_encipherment", "data_encipherment", "key_agreement")
+
+
 def _key_usage(*, ca: bool) -> x509.KeyUsage:
-    """Signatures only (TLS with ECDSA keys); a CA also signs certificates and CRLs."""
+    unused = dict.fromkeys(_UNUSED, False)
     return x509.KeyUsage(
-        digital_signature=True,
-        content_commitment=False,
-        key_encipherment=False,
-        data_encipherment=False,
-        key_agreement=False,
-        key_cert_sign=ca,
-        crl_sign=ca,
-        encipher_only=False,
-        decipher_only=False,
-    )
+        digital_signature=True, key_cert_sign=ca, crl_sign=ca, encipher_only=False,
+        decipher_only=False, **unused,
+    )  # fmt: skip
 
 
 def issue(
