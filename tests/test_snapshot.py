@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -13,7 +12,7 @@ import zenoh
 from common.keys import Keys
 from common.messages import Grid, encode_grid
 from localmap.render import decode_png, encode_pgm, grey_image, map_saver_image
-from localmap.snapshot import NoGrid, fetch_grid, map_yaml, write_map_saver, write_png
+from localmap.snapshot import map_yaml, write_map_saver, write_png
 from tests.conftest import Router, Service
 from tests.test_viewer_frames import _grid
 
@@ -77,26 +76,7 @@ def test_snapshot_without_a_mapper_fails_clearly(spawn: type[Service], router: R
     code, out = _run(spawn, router, "--timeout", "0.5", "--out", "/nonexistent/x.png")
     assert code == 1
     assert "no grid on snap/grid within 0.5 s" in out and "mapper running" in out
-
-
-def test_fetch_falls_back_to_the_published_grids(router: Router, zsession: zenoh.Session) -> None:
-    stop = threading.Event()
-
-    def publish() -> None:
-        while not stop.wait(0.05):
-            zsession.put(KEYS.grid, encode_grid(_grid(seq=99)))
-
-    t = threading.Thread(target=publish)
-    t.start()
-    client = router.client()
-    try:
-        assert fetch_grid(client, KEYS, timeout=5.0).seq == 99
-        with pytest.raises(NoGrid):
-            fetch_grid(client, Keys("elsewhere"), timeout=0.3)
-    finally:
-        stop.set()
-        t.join()
-        client.close()
+    assert router.endpoint in out  # where it looked
 
 
 def test_a_picture_beyond_the_pixel_cap_is_refused_before_it_is_drawn(tmp_path: Path) -> None:

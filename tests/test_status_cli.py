@@ -185,7 +185,9 @@ def test_status_with_nothing_on_the_network(spawn: type[Proc], router: Router) -
     p = _status(spawn, router, "--wait", "0.3")
     assert p.proc.wait(20) == 1
     p.stop()
-    assert p.lines == ["no localmap service found under prefix 'stat'"]
+    assert p.lines == [
+        f"no localmap service found under prefix 'stat' (client connecting to {router.endpoint})"
+    ]
 
 
 def test_roles_are_capped_and_forgotten_when_quiet() -> None:

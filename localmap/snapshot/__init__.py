@@ -11,13 +11,9 @@ from the next grid published there. It is written either as a PNG in the viewer'
 from __future__ import annotations
 
 import errno
-import threading
 from pathlib import Path
 
-import zenoh
-
-from common.keys import Keys
-from common.messages import Grid, MessageError, decode_grid
+from common.messages import Grid
 from localmap.render import (
     MAX_PIXELS,
     OCCUPIED_PERCENT,
@@ -26,41 +22,6 @@ from localmap.render import (
     grey_image,
     map_saver_image,
 )
-
-
-class NoGrid(LookupError):
-    """No grid arrived in time."""
-
-
-def fetch_grid(session: zenoh.Session, keys: Keys, timeout: float) -> Grid:
-    """The latest grid: the queryable's answer, else the next one published."""
-    got: list[Grid] = []
-    errors: list[str] = []
-    arrived = threading.Event()
-
-    def on_grid(sample: zenoh.Sample) -> None:
-        try:
-            got.append(decode_grid(sample.payload.to_bytes()))
-            arrived.set()
-        except MessageError as e:
-            errors.append(str(e))
-
-    sub = session.declare_subscriber(keys.grid, on_grid)
-    try:
-        for reply in session.get(keys.grid, timeout=timeout):
-            if reply.ok is None:
-                continue
-            try:
-                return decode_grid(reply.ok.payload.to_bytes())
-            except MessageError as e:
-                errors.append(str(e))
-        if arrived.wait(timeout):
-            return got[0]
-    finally:
-        sub.undeclare()
-    bad = f" (ignored a bad grid: {errors[0]})" if errors else ""
-    msg = f"no grid on {keys.grid} within {timeout:g} s{bad}: is the mapper running?"
-    raise NoGrid(msg)
 
 
 def map_yaml(grid: Grid, image: str) -> str:

@@ -9,7 +9,8 @@ from pathlib import Path
 
 from common.cli import PREFIX, Command, Failed, Invocation, run
 from common.settings import int_in, positive
-from localmap.snapshot import NoGrid, fetch_grid, write_map_saver, write_png
+from localmap.client import Client
+from localmap.snapshot import write_map_saver, write_png
 
 MAX_SCALE = 64  # PNG pixels per cell: a 300-cell grid becomes 19,200 px across at most
 
@@ -50,11 +51,10 @@ def _snapshot(inv: Invocation) -> int:
     ns = inv.args
     out: Path = ns.out or Path("map.pgm" if ns.pgm else "map.png")
     try:
-        grid = fetch_grid(inv.session, inv.keys, ns.timeout)
-    except NoGrid as e:
+        with Client(inv.zenoh_options, prefix=inv.keys.prefix) as client:
+            grid = client.latest_grid(ns.timeout)
+    except (TimeoutError, ConnectionError) as e:  # no grid in time; no router to ask
         raise Failed(str(e)) from None
-    finally:
-        inv.close()
     try:
         written = write_map_saver(grid, out) if ns.pgm else (write_png(grid, out, ns.scale),)
     except OSError as e:

@@ -74,11 +74,13 @@ def printable(text: str) -> str:
     )
 
 
-def render(services: Iterable[Service], now: float, *, prefix: str) -> str:
-    """One screen: a row per role, then one line per problem."""
+def render(services: Iterable[Service], now: float, *, prefix: str, where: str = "") -> str:
+    """One screen: a row per role, then one line per problem. ``where`` (the session's
+    endpoint, for instance) is named when nothing was found."""
     rows = sorted(services, key=lambda s: s.role)
     if not rows:
-        return f"no localmap service found under prefix {prefix!r}\n"
+        at = f" ({where})" if where else ""
+        return f"no localmap service found under prefix {prefix!r}{at}\n"
     head = ("role", "alive", "state", "age", "figures")
     table: list[tuple[str, ...]] = []
     for s in rows:

@@ -52,7 +52,8 @@ def _watch(inv: Invocation, every: float) -> int:
     try:
         stop.wait(min(inv.args.wait, every))
         while not stop.is_set():
-            screen = render(collector.snapshot(), time.monotonic(), prefix=keys.prefix)
+            where = inv.zenoh_options.describe()
+            screen = render(collector.snapshot(), time.monotonic(), prefix=keys.prefix, where=where)
             stamp = time.strftime("%H:%M:%S")
             sys.stdout.write((CLEAR if tty else "\n") + f"{stamp}  " + screen)
             sys.stdout.flush()
@@ -66,7 +67,8 @@ def _status(inv: Invocation) -> int:
     if inv.args.watch is not None:
         return _watch(inv, inv.args.watch)
     services = collect(inv.session, inv.keys, inv.args.wait)
-    sys.stdout.write(render(services, time.monotonic(), prefix=inv.keys.prefix))
+    where = inv.zenoh_options.describe()
+    sys.stdout.write(render(services, time.monotonic(), prefix=inv.keys.prefix, where=where))
     return 0 if services else 1
 
 
