@@ -16,6 +16,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import numpy as np
+import numpy.typing as npt
+
 from bench.bench_scip import fast_decode, sample_reply
 from bench.common import machine, median_us, report
 from bench.pipeline import Pipeline, percentile
@@ -48,7 +51,7 @@ def latency_run(router: bool, period: float, grids: int) -> dict[str, float]:
             "max": max(lat) if lat else float("nan"),
             "scan_stage": percentile(p.counts.scan_stage_ms, 50),
             "grid_stage": percentile(p.counts.grid_stage_ms, 50),
-            "mapper_dropped": float(p.counts.status.get("mapper", {}).get("dropped", 0)),
+            "mapper_dropped": float(p.counts.mapper.dropped if p.counts.mapper else 0),
         }
         if usage:
             for n, u in usage.items():
@@ -69,7 +72,7 @@ def stage_breakdown() -> list[tuple[str, float]]:
     cache = TraversalCache()
     s = decode_scan(payload)
 
-    def build() -> object:
+    def build() -> npt.NDArray[np.int8]:
         return build_grid(s.ranges, s.angles, s.range_min, s.range_max, spec, cache=cache)
 
     data = build()
@@ -83,7 +86,7 @@ def stage_breakdown() -> list[tuple[str, float]]:
         position=(-6.0, -6.0, 0.0),
         data=data,
         scan_seq=1,
-    )  # type: ignore[arg-type]
+    )
     return [
         ("scanner: frame + check + decode a 682-beam MD reply into Scan arrays", median_us(decode)),
         ("scanner: encode Scan v1 (msgpack)", median_us(lambda: encode_scan(scan))),
@@ -172,12 +175,12 @@ def main() -> None:
         f"| of the published, received by the benchmark's subscriber (Zenoh drops a sample "
         f"when a subscriber's queue is full: congestion control DROP) | {soak.received} |",
         f"| corrupted scans sent / dropped by the scanner (checksum) | {soak.corrupted_sent} / "
-        f"{soak.scanner.get('checksum_errors')} |",
-        f"| unplugs / streams re-established | {soak.unplugs} / {soak.scanner.get('reconnects')} |",
+        f"{soak.scanner.checksum_errors} |",
+        f"| unplugs / streams re-established | {soak.unplugs} / {soak.scanner.reconnects} |",
         f"| grids published | {soak.grids} |",
         f"| mapper: scans received / mapped / dropped (newest wins) | "
-        f"{soak.mapper.get('received')} / {soak.mapper.get('scans_in')} / "
-        f"{soak.mapper.get('dropped')} |",
+        f"{soak.mapper.received} / {soak.mapper.scans_in} / "
+        f"{soak.mapper.dropped} |",
         f"| scanner resident memory growth after warm-up | {soak.growth_mb('scanner'):+.2f} MB |",
         f"| mapper resident memory growth after warm-up | {soak.growth_mb('mapper'):+.2f} MB |",
         f"| tracebacks in the services' logs | {len(soak.errors_in_logs)} |",

@@ -232,7 +232,7 @@ def service(rate_offered: float, seconds: float, latency_scans: int) -> dict[str
     )
     try:
         child.start()
-        child.wait_ready(r"mapper ready")
+        child.wait_for(r"mapper ready")
         pub = session.declare_publisher(
             keys.scan,
             encoding=zenoh.Encoding(Scan.ENCODING),

@@ -14,7 +14,10 @@ import sys
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
+
+import zenoh
 
 from common.messages import Grid, MessageError, decode_grid
 from common.zenoh_setup import add_zenoh_arguments, open_session, zenoh_options
@@ -41,10 +44,10 @@ def main() -> int:
     enough = threading.Event()
     window: dict[str, float] = {}
 
-    def on_sample(key: str) -> object:
-        def cb(sample: object) -> None:
+    def on_sample(key: str) -> Callable[[zenoh.Sample], None]:
+        def cb(sample: zenoh.Sample) -> None:
             now = time.time_ns()
-            data = sample.payload.to_bytes()  # type: ignore[attr-defined]
+            data = sample.payload.to_bytes()
             with lock:
                 if not started.is_set():  # the window opens with the first sample
                     window["rx0"], window["cpu0"] = _rx(ns.dev), time.process_time()

@@ -9,15 +9,16 @@ import os
 import statistics
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import zenoh
 
 from common.keys import Keys
-from common.messages import MessageError, decode_grid, decode_scan, decode_status
+from common.messages import MessageError, decode_grid, decode_scan
 from common.router import free_port
+from common.status import MapperStatus, ScannerStatus, StatusError, receive_status
 from common.zenoh_setup import ZenohOptions, open_session
 from localmap.demo.supervise import Child
 from scanner_service.emulator import DeviceConfig, Emulator, Faults
@@ -56,7 +57,8 @@ class Counts:
     latencies_ms: list[float] = field(default_factory=list)
     scan_stage_ms: list[float] = field(default_factory=list)
     grid_stage_ms: list[float] = field(default_factory=list)
-    status: dict[str, dict[str, Any]] = field(default_factory=dict)
+    scanner: ScannerStatus | None = None  # the latest status of each service
+    mapper: MapperStatus | None = None
 
 
 def _child(name: str, args: list[str]) -> Child:
@@ -160,11 +162,14 @@ class Pipeline:
 
     def _on_status(self, sample: zenoh.Sample) -> None:
         try:
-            st = decode_status(sample.payload.to_bytes())
-        except MessageError:
+            _, typed = receive_status(str(sample.key_expr), sample.payload.to_bytes())
+        except (MessageError, StatusError):
             return
         with self._lock:
-            self.counts.status[st.role] = {"state": st.state, **st.fields}
+            if isinstance(typed, ScannerStatus):
+                self.counts.scanner = typed
+            elif isinstance(typed, MapperStatus):
+                self.counts.mapper = typed
             self._lock.notify_all()
 
     # --- lifecycle ---
@@ -256,11 +261,12 @@ class Pipeline:
 
     # --- waiting and measuring ---
 
-    def wait(self, pred: Any, timeout: float) -> None:
+    def wait(self, pred: Callable[[Counts], bool], timeout: float) -> None:
         with self._lock:
             if not self._lock.wait_for(lambda: pred(self.counts), timeout):
                 raise TimeoutError(
-                    f"pipeline condition not met in {timeout} s: {self.counts.status}"
+                    f"pipeline condition not met in {timeout} s: "
+                    f"{self.counts.scanner} {self.counts.mapper}"
                 )
 
     def proc(self, name: str) -> Child:

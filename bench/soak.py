@@ -4,12 +4,14 @@ emulator sent is accounted for at the end."""
 
 from __future__ import annotations
 
+import functools
 import statistics
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from bench.pipeline import Pipeline, rss_mb
+from bench.pipeline import Counts, Pipeline, rss_mb
+from common.status import MapperStatus, ScannerStatus
 from scanner_service.emulator import Faults
 
 
@@ -25,8 +27,8 @@ class SoakReport:
     unplugs: int = 0
     lost_at_unplug: int = 0
     overflows: int = 0
-    scanner: dict[str, object] = field(default_factory=dict)
-    mapper: dict[str, object] = field(default_factory=dict)
+    scanner: ScannerStatus = field(default_factory=ScannerStatus)  # their last status
+    mapper: MapperStatus = field(default_factory=MapperStatus)
     rss: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
     errors_in_logs: list[str] = field(default_factory=list)
 
@@ -47,6 +49,10 @@ class SoakReport:
         mt, mm = statistics.fmean(ts), statistics.fmean(ms)
         var = sum((t - mt) ** 2 for t in ts)
         return 60 * sum((t - mt) * (m - mm) for t, m in pts) / var if var else 0.0
+
+
+def _more_scans(c: Counts, *, than: int) -> bool:
+    return c.scans > than
 
 
 def run_soak(
@@ -80,9 +86,10 @@ def run_soak(
             if unplug_every is not None and now - last_unplug >= unplug_every:
                 p.replug()
                 report.unplugs += 1
-                p.wait(lambda cc, s=p.counts.scans: cc.scans > s, timeout=15)
+                p.wait(functools.partial(_more_scans, than=p.counts.scans), timeout=15)
                 last_unplug = time.monotonic()
-            emu.wait_for(lambda cc, t=c.scans_sent: cc.scans_sent > t, timeout=5)
+            sent = c.scans_sent
+            emu.wait_for(lambda cc: bool(cc.scans_sent > sent), timeout=5)  # noqa: B023
         faults.corrupt_rate = 0.0
         report.seconds = time.monotonic() - start
         # stop the device, then wait for the scanner's count to settle in two status reports
@@ -93,20 +100,20 @@ def run_soak(
         settled: list[int] = []
 
         def steady(cc: object) -> bool:
-            n = int(p.counts.status.get("scanner", {}).get("scans", -1))
+            n = p.counts.scanner.scans if p.counts.scanner else -1
             if not settled or settled[-1] != n:
                 settled.append(n)
                 return False
             return True
 
         for _ in range(5):
-            p.wait(lambda cc: bool(p.counts.status), timeout=5)
+            p.wait(lambda cc: cc.scanner is not None, timeout=5)
             time.sleep(1.1)  # status comes once a second: let one more report arrive
             if steady(None):
                 break
-        report.scanner = dict(p.counts.status.get("scanner", {}))
-        report.mapper = dict(p.counts.status.get("mapper", {}))
-        report.published = int(report.scanner.get("scans", 0))
+        report.scanner = p.counts.scanner or ScannerStatus()
+        report.mapper = p.counts.mapper or MapperStatus()
+        report.published = report.scanner.scans
         report.grids = p.counts.grids
         # the last plug session ends with the final unplug: it is one more unplug
         report.lost_at_unplug = report.clean_sent - report.published

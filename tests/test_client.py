@@ -56,7 +56,12 @@ def _publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
     """A publisher on ``key`` that returns once a subscriber matches it (the client's)."""
     pub = session.declare_publisher(key, encoding=zenoh.Encoding(Scan.ENCODING))
     matched = threading.Event()
-    listener = pub.declare_matching_listener(lambda s: s.matching and matched.set())
+
+    def on_matching(s: zenoh.MatchingStatus) -> None:
+        if s.matching:
+            matched.set()
+
+    listener = pub.declare_matching_listener(on_matching)
     status: object = pub.matching_status
     if not getattr(status, "matching", False):
         assert matched.wait(10), f"no subscriber on {key} matched"

@@ -79,7 +79,7 @@ def test_demo_serves_a_map_and_stops_cleanly(spawn: type[Service], sig: int) -> 
 def test_a_dead_child_stops_the_demo_and_is_named(spawn: type[Service]) -> None:
     demo = Demo(spawn)
     os.kill(demo.pids["mapper"], signal.SIGKILL)
-    assert demo.proc.proc.wait(20) == 1
+    assert demo.proc.wait(20) == 1
     demo.proc.stop()
     said = [ln for ln in demo.proc.lines if "stopped unexpectedly" in ln]
     assert said and said[0].startswith("demo: mapper stopped unexpectedly (killed by SIGKILL")
@@ -88,6 +88,6 @@ def test_a_dead_child_stops_the_demo_and_is_named(spawn: type[Service]) -> None:
 
 def test_bad_port_is_refused(spawn: type[Service]) -> None:
     p = spawn(["-m", "localmap", "demo", "--http-port", "70000"])
-    assert p.proc.wait(20) == 2
+    assert p.wait(20) == 2
     p.stop()
     assert any("is not a TCP port" in ln for ln in p.lines)

@@ -86,7 +86,7 @@ def test_record_that_captured_nothing_fails_and_says_where_it_looked(
     out = tmp_path / "s.mcap"
     args = ["--duration", "0.5", "--prefix", "nobody", *router.client_args]
     rec = spawn(["-m", "localmap", "record", str(out), *args])
-    assert rec.proc is not None and rec.proc.wait(30) == 1
+    assert rec.wait(30) == 1
     rec.stop()
     last = rec.lines[-1]
     assert last.startswith("localmap record: error: recorded nothing"), rec.lines
@@ -95,7 +95,7 @@ def test_record_that_captured_nothing_fails_and_says_where_it_looked(
 
 def test_replay_keeps_off_the_ros2_topics_unless_asked(spawn: type[Service]) -> None:
     p = spawn(["-m", "localmap", "replay", "--help"])
-    assert p.proc is not None and p.proc.wait(20) == 0
+    assert p.wait(20) == 0
     text = " ".join(p.lines)
     assert "--ros2 " in text and "default: off" in text
     assert "default: )" not in text
@@ -171,20 +171,20 @@ def test_the_tools_find_the_demo_with_no_flags_and_nothing_leaves_loopback(
 
             status = _tool(ns, "status")
             started.append(status)
-            assert status.proc is not None and status.proc.wait(30) == 0, status.output()
+            assert status.wait(30) == 0, status.output()
             rows = {ln.split()[0]: ln for ln in status.lines if ln[:1].isalpha()}
             assert "streaming" in rows["scanner"] and "mapping" in rows["mapper"], status.output()
 
             png = tmp_path / "map.png"
             snap = _tool(ns, "snapshot", "--out", str(png))
             started.append(snap)
-            assert snap.proc is not None and snap.proc.wait(30) == 0, snap.output()
+            assert snap.wait(30) == 0, snap.output()
             assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
             mcap = tmp_path / "s.mcap"
             rec = _tool(ns, "record", str(mcap), "--duration", "4")
             started.append(rec)
-            assert rec.proc is not None and rec.proc.wait(60) == 0, rec.output()
+            assert rec.wait(60) == 0, rec.output()
             m = re.search(r"wrote \S+: (\d+) scans, (\d+) grids", rec.output())
             assert m is not None, rec.output()
             assert int(m[1]) > 10 and int(m[2]) > 10, m[0]

@@ -3,6 +3,7 @@ the latched publisher's late joiners, undeclaring everything, the rate meter."""
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 
@@ -40,7 +41,7 @@ def test_nothing_is_encoded_or_sent_while_nobody_listens(router: Router) -> None
         enc = Encoder()
         copy = _copy(a, latched=False)
         for n in range(5):
-            assert copy.put(lambda n=n: enc(n), n) is False
+            assert copy.put(functools.partial(enc, n), n) is False
         assert (enc.calls, copy.skipped, copy.sent) == (0, 5, 0)
         got: list[bytes] = []
         arrived = threading.Event()
@@ -53,7 +54,7 @@ def test_nothing_is_encoded_or_sent_while_nobody_listens(router: Router) -> None
         # Matching is an event from the router: put until it has reached us.
         n = 5
         while not arrived.wait(0.05):
-            copy.put(lambda n=n: enc(n), n)
+            copy.put(functools.partial(enc, n), n)
             n += 1
         assert copy.sent >= 1 and enc.calls == copy.sent
         sub.undeclare()
@@ -74,7 +75,7 @@ def test_a_late_latched_subscriber_gets_the_newest_skipped_message(router: Route
         enc = Encoder()
         copy = _copy(a, latched=True)
         for n in range(3):
-            copy.put(lambda n=n: enc(n), n)
+            copy.put(functools.partial(enc, n), n)
         assert enc.calls == 0
         got: list[bytes] = []
         arrived = threading.Event()

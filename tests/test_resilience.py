@@ -175,12 +175,12 @@ def stack(spawn: type[Service], tmp_path: Path) -> Iterator[Stack]:
 
 def _alive(*procs: Service) -> None:
     for p in procs:
-        assert p.proc.poll() is None, f"{p.args[:2]} exited: {p.lines[-10:]}"
+        assert not p.exited(), f"{p.args[:2]} exited: {p.lines[-10:]}"
 
 
 def test_router_restart_under_running_services(stack: Stack) -> None:
     _, before = stack.grids.wait(fresh)
-    scanner_pid, mapper_pid = stack.scanner.proc.pid, stack.mapper.proc.pid
+    scanner_pid, mapper_pid = stack.scanner.pid, stack.mapper.pid
 
     stack.router.stop(signal.SIGKILL)  # a crash: no goodbye to the clients
     stack.router = stack.start_router()  # same port
@@ -192,7 +192,7 @@ def test_router_restart_under_running_services(stack: Stack) -> None:
     assert t - back < REJOIN_S
     # Nobody was restarted: the same two processes found the new router by themselves.
     _alive(stack.scanner, stack.mapper)
-    assert (stack.scanner.proc.pid, stack.mapper.proc.pid) == (scanner_pid, mapper_pid)
+    assert (stack.scanner.pid, stack.mapper.pid) == (scanner_pid, mapper_pid)
     # And it keeps flowing: more scans mapped after the first one.
     stack.grids.wait(lambda h: fresh(h) and h.scan_seq > g.scan_seq, after=t, timeout=3)
 

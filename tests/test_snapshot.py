@@ -53,7 +53,7 @@ def queryable(zsession: zenoh.Session) -> Iterator[Grid]:
 
 def _run(spawn: type[Service], router: Router, *args: str) -> tuple[int, str]:
     svc = spawn(["-m", "localmap", "snapshot", *router.client_args, "--prefix", KEYS.prefix, *args])
-    code = svc.proc.wait(30)
+    code = svc.wait(30)
     svc.stop()
     return code, "\n".join(svc.lines)
 

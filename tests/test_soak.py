@@ -17,9 +17,9 @@ def test_short_soak_accounts_for_every_scan(tmp_path: Path) -> None:
     if r.overflows:  # the machine starved the scanner: the device discarded unread output
         pytest.skip(f"the device overflowed {r.overflows} times; accounting not meaningful")
     assert r.unplugs >= 1
-    assert r.scanner["reconnects"] == r.unplugs  # the stream came back after every unplug
+    assert r.scanner.reconnects == r.unplugs  # the stream came back after every unplug
     assert r.corrupted_sent > 0
-    assert r.scanner["checksum_errors"] == r.corrupted_sent  # every corrupt scan dropped
+    assert r.scanner.checksum_errors == r.corrupted_sent  # every corrupt scan dropped
     # every clean scan the device sent was published (a scan still in the pty when the cable
     # is pulled is the only allowed loss: at most one per unplug, the final one included)
     assert r.clean_sent > 1800
@@ -28,7 +28,7 @@ def test_short_soak_accounts_for_every_scan(tmp_path: Path) -> None:
     # the mapper mapped or counted every scan it received (one may sit in its mailbox when
     # the status snapshot is taken)
     m = r.mapper
-    assert 0 <= m["received"] - (m["scans_in"] + m["dropped"] + m["rejected_total"]) <= 1
+    assert 0 <= m.received - (m.scans_in + m.dropped + m.rejected_total) <= 1
     # no memory growth trend after warm-up (generous: allocator noise is a few hundred kB)
     for name in ("scanner", "mapper"):
         assert r.growth_mb(name) < 3.0, (name, r.rss[name][-5:])

@@ -157,7 +157,7 @@ def _status(spawn: type[Proc], router: Router, *args: str) -> Proc:
 
 def test_status_lists_every_service(spawn: type[Proc], router: Router, services: None) -> None:
     p = _status(spawn, router)
-    assert p.proc.wait(20) == 0
+    assert p.wait(20) == 0
     p.stop()
     out = "\n".join(p.lines)
     assert "localmap services under 'stat':" in out
@@ -183,7 +183,7 @@ def test_status_watch_refreshes_until_ctrl_c(
 
 def test_status_with_nothing_on_the_network(spawn: type[Proc], router: Router) -> None:
     p = _status(spawn, router, "--wait", "0.3")
-    assert p.proc.wait(20) == 1
+    assert p.wait(20) == 1
     p.stop()
     assert p.lines == [
         f"no localmap service found under prefix 'stat' (client connecting to {router.endpoint})"

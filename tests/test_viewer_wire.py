@@ -20,12 +20,14 @@ def test_the_viewer_deflates_grid_frames_for_a_page_that_asks(
     viewer, url = _start_viewer(spawn, router)
     g = _grid(300, 300, seq=7)
     with connect(url.replace("http", "ws") + "ws", compression="deflate") as ws:
+        assert ws.response is not None
         agreed = ws.response.headers.get("Sec-WebSocket-Extensions", "")
         assert "permessage-deflate" in agreed, ws.response.headers
         zsession.put(KEYS.grid, encode_grid(g))
         frame = _next(ws, GRID_MAGIC)
         np.testing.assert_array_equal(decode_grid_frame(frame).data, g.data)  # intact
     with connect(url.replace("http", "ws") + "ws", compression=None) as ws:
+        assert ws.response is not None
         assert "Sec-WebSocket-Extensions" not in ws.response.headers  # and plain still works
         zsession.put(KEYS.grid, encode_grid(g))
         assert decode_grid_frame(_next(ws, GRID_MAGIC)).seq == 7

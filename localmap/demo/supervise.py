@@ -143,6 +143,11 @@ class Child:
     def exited(self) -> bool:
         return self.proc is not None and self.proc.poll() is not None
 
+    def wait(self, timeout: float) -> int:
+        """Wait for the child to exit on its own; its exit code (TimeoutExpired if it lingers)."""
+        assert self.proc is not None, "not started"
+        return self.proc.wait(timeout)
+
     def stop(self, sig: int = signal.SIGINT, timeout: float = 5.0) -> int | None:
         """Signal the child's process group, wait, SIGKILL if it lingers; its exit code."""
         p = self.proc
