@@ -21,6 +21,8 @@ MAX_BEAMS = 65_536
 # The most cells a Grid v1 may hold (4000 x 4000: 160 m at 4 cm, or 16 MB a grid): what no
 # local map needs, and what every consumer can afford to decode.
 MAX_CELLS = 16_000_000
+# A fused grid names at most this many scanners (Grid v1's optional ``sources``).
+MAX_SOURCES = 64
 _INT64 = (-(2**63), 2**63 - 1)  # seq, stamp_ns and scan_seq: what every consumer's int holds
 
 
@@ -118,6 +120,9 @@ class Grid(_Message, schema="localmap.Grid", version=1):
     values: CellValues = field(default_factory=CellValues)
     scan_seq: int
     stale: bool = False
+    # Several scanners fused: each one's name -> "fresh" (its newest scan is in this grid) or
+    # "missing" (not: stale or gone). Empty for a one-scanner grid, and then not sent.
+    sources: dict[str, str] = field(default_factory=dict)
 
     @property
     def yaw(self) -> float:
@@ -193,6 +198,7 @@ def encode_grid(grid: Grid) -> bytes:
             },
             "scan_seq": grid.scan_seq,
             "stale": grid.stale,
+            **({"sources": dict(grid.sources)} if grid.sources else {}),
         },
     )
 
@@ -365,7 +371,17 @@ def decode_grid(payload: bytes | bytearray | memoryview) -> Grid:
         values=CellValues(*values),
         scan_seq=ints[2],
         stale=bool(f.get("stale", (bool,))),
+        sources=_sources(f.get_map("sources", {})),
     )
+
+
+def _sources(f: _Fields) -> dict[str, str]:
+    """Grid v1's optional ``sources``: at most MAX_SOURCES names, each mapped to a string."""
+    if len(f.m) > MAX_SOURCES:
+        raise MessageError("field_value", f"{len(f.m)} sources (limit {MAX_SOURCES})")
+    if not all(isinstance(k, str) for k in f.m):
+        raise MessageError("field_type", "'sources' names must be strings")
+    return {k: f.get_str(k) for k in f.m}
 
 
 def decode_status(payload: bytes | bytearray | memoryview) -> Status:

@@ -6,7 +6,7 @@ import sys
 from collections.abc import Sequence
 
 from common.cli import Command, Invocation, run
-from mapper_service.config import OPTIONS, settings_from
+from mapper_service.config import OPTIONS, scanner_arguments, scanners_from, settings_from
 from mapper_service.service import MapperService
 
 COMMAND = Command(
@@ -14,11 +14,12 @@ COMMAND = Command(
     description="Turn each laser scan on Zenoh into a local occupancy grid, and publish it.",
     section="mapper",
     options=OPTIONS,
+    arguments=scanner_arguments,
 )
 
 
 def _serve(inv: Invocation) -> int:
-    settings = settings_from(inv.settings)
+    settings = settings_from(inv.settings, scanners_from(inv.args))
     MapperService(settings, inv.session).run(inv.stop)
     return 0
 

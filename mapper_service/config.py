@@ -1,18 +1,36 @@
 """The mapper's settings: every option once (flag, LOCALMAP_* variable, TOML key), and the one
-function that turns resolved values into :class:`MapperSettings`. No argparse here."""
+function that turns resolved values into :class:`MapperSettings`. No argparse here, except the
+one repeatable flag, ``--scanner``, declared by :func:`scanner_arguments` and read with the
+environment and the settings file's ``[mapper.scanners.NAME]`` tables by :func:`scanners_from`.
+"""
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
-from collections.abc import Callable, Mapping
+import os
+import tomllib
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from common.keys import DEFAULT_PREFIX, Keys
 from common.messages import MAX_BEAMS, MAX_CELLS, PRESETS, CellValues
-from common.ros2.options import ros2_options
-from common.settings import Option, SettingsError, finite, int_in, non_negative, positive
+from common.ros2.options import RmwZenoh, ros2_options, ros2_output
+from common.settings import (
+    ENV_PREFIX,
+    SETTINGS_ENV,
+    Option,
+    SettingsError,
+    finite,
+    int_in,
+    non_negative,
+    parse_bool,
+    positive,
+)
+from mapper_service.fusion import ScannerMount, source_spec
 from mapper_service.grid import GridSpec
 from mapper_service.tf import TF_OPTIONS
 
@@ -71,6 +89,8 @@ def parse_footprint(text: str) -> tuple[float, float, float, float] | None:
     x0, y0, x1, y1 = (finite(p) for p in parts)
     return (x0, y0, x1, y1)
 
+
+MAPPER_NODE = "localmap_mapper"  # the rmw_zenoh node's default name
 
 OPTIONS = (
     Option("prefix", str, DEFAULT_PREFIX, "key prefix"),
@@ -148,7 +168,7 @@ OPTIONS = (
         "scans with more beams are rejected (too_many_beams)",
         metavar="N",
     ),
-    *ros2_options("local_map"),
+    *ros2_options("local_map", node=MAPPER_NODE),
     *TF_OPTIONS,
     Option("log_level", str, "info", "debug, info, warning or error"),
 )
@@ -164,13 +184,16 @@ class MapperSettings:
     max_beams: int = DEFAULT_MAX_BEAMS
     ros2: bool = True  # also publish nav_msgs/msg/OccupancyGrid (CDR) on the bridge key
     ros2_namespace: str = ""
+    rmw_zenoh: RmwZenoh | None = None  # also (or only) on rmw_zenoh's key, as a ROS 2 node
     mount_z: float = 0.0  # for the static transform (mapper_service.tf)
     scanner_frame_id: str = "laser"
+    # Several named scanners fused into one grid (--scanner); empty: one unnamed scanner.
+    scanners: tuple[ScannerMount, ...] = ()
 
 
-def settings_from(v: Mapping[str, Any]) -> MapperSettings:
-    """Resolved option values (already typed, defaults included) → settings; raises
-    SettingsError with a one-line reason."""
+def settings_from(v: Mapping[str, Any], scanners: Sequence[ScannerMount] = ()) -> MapperSettings:
+    """Resolved option values (already typed, defaults included) and the named scanners (from
+    :func:`scanners_from`) → settings; raises SettingsError with a one-line reason."""
     base: CellValues = v["values"]
 
     def pick(name: str) -> int:
@@ -195,8 +218,18 @@ def settings_from(v: Mapping[str, Any]) -> MapperSettings:
             footprint=v["footprint"],
         )
         prefix = Keys(str(v["prefix"])).prefix
+        for m in scanners:
+            source_spec(spec, m)  # on the grid?
     except ValueError as e:
         raise SettingsError(str(e)) from None
+    mounted = (spec.mount_x, spec.mount_y, spec.mount_yaw, spec.upside_down) != (0, 0, 0, False)
+    if scanners and mounted:
+        msg = (
+            "--mount-x/-y/-yaw and --upside-down place the one unnamed scanner: with --scanner, "
+            "give each scanner its pose there"
+        )
+        raise SettingsError(msg)
+    ros2 = ros2_output(v, node=MAPPER_NODE)
     return MapperSettings(
         spec=spec,
         prefix=prefix,
@@ -204,8 +237,113 @@ def settings_from(v: Mapping[str, Any]) -> MapperSettings:
         stale_timeout=float(v["stale_timeout"]),
         status_every=float(v["status_every"]),
         max_beams=int(v["max_beams"]),
-        ros2=not v["no_ros2"],
-        ros2_namespace=str(v["ros2_namespace"]),
+        ros2=ros2.bridge,
+        ros2_namespace=ros2.namespace,
+        rmw_zenoh=ros2.rmw_zenoh,
         mount_z=float(v["mount_z"]),
         scanner_frame_id=str(v["scanner_frame_id"]),
+        scanners=tuple(scanners),
     )
+
+
+# --- several scanners ------------------------------------------------------------------------
+
+SCANNER_FORM = "NAME=X,Y,YAW[,upside-down]"
+SCANNERS_ENV = ENV_PREFIX + "SCANNERS"
+_TABLE_KEYS = {"x", "y", "yaw", "upside_down", "frame_id"}
+
+
+def scanner_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--scanner",
+        action="append",
+        dest="scanner",
+        metavar=SCANNER_FORM,
+        help="fuse the scans of scanner NAME (on PREFIX/scan/NAME), mounted at X, Y (m) with "
+        "heading YAW (rad) in the grid's frame; repeat for each scanner (env "
+        f"{SCANNERS_ENV}, ';' between scanners; settings file: [mapper.scanners.NAME] tables "
+        "with x, y, yaw, upside_down, frame_id)",
+    )
+
+
+def parse_scanner(text: str) -> ScannerMount:
+    """``NAME=X,Y,YAW[,upside-down]`` → a mount; ValueError with a one-line reason."""
+    name, eq, pose = text.strip().partition("=")
+    parts = [p.strip() for p in pose.split(",")]
+    if not eq or len(parts) not in (3, 4):
+        msg = f"scanner {text!r}: expected {SCANNER_FORM}"
+        raise ValueError(msg)
+    flip = len(parts) == 4
+    if flip and parts[3].lower() not in ("upside-down", "upside_down"):
+        msg = f"scanner {text!r}: the fourth part can only be 'upside-down', not {parts[3]!r}"
+        raise ValueError(msg)
+    try:
+        x, y, yaw = (finite(p) for p in parts[:3])
+    except ValueError as e:
+        msg = f"scanner {text!r}: {e}"
+        raise ValueError(msg) from None
+    return ScannerMount(name.strip(), x=x, y=y, yaw=yaw, upside_down=flip)
+
+
+def _from_table(name: str, t: Any, where: str) -> ScannerMount:
+    if not isinstance(t, dict):
+        msg = f"{where}: scanners.{name} must be a table ([mapper.scanners.{name}])"
+        raise ValueError(msg)
+    if unknown := sorted(set(t) - _TABLE_KEYS):
+        msg = f"{where}: scanners.{name}: unknown key {unknown[0]!r} (use {sorted(_TABLE_KEYS)})"
+        raise ValueError(msg)
+    pose: dict[str, float] = {}
+    for k in ("x", "y", "yaw"):
+        v = t.get(k, 0.0)
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            msg = f"{where}: scanners.{name}.{k} must be a number, not {v!r}"
+            raise ValueError(msg)
+        pose[k] = float(v)
+    flip = t.get("upside_down", False)
+    flip = flip if isinstance(flip, bool) else parse_bool(str(flip))
+    frame = t.get("frame_id", "")
+    if not isinstance(frame, str):
+        msg = f"{where}: scanners.{name}.frame_id must be a string"
+        raise ValueError(msg)
+    return ScannerMount(name, upside_down=flip, frame_id=frame, **pose)
+
+
+def scanners_from(
+    ns: argparse.Namespace, env: Mapping[str, str] = os.environ
+) -> tuple[ScannerMount, ...]:
+    """The named scanners: every ``--scanner`` flag, else ``LOCALMAP_SCANNERS``, else the
+    settings file's ``[mapper.scanners.NAME]`` tables (or top-level ``[scanners.NAME]``).
+    Raises SettingsError with a one-line reason."""
+    flags: list[str] | None = getattr(ns, "scanner", None)
+    try:
+        if flags:
+            found = [parse_scanner(t) for t in flags]
+        elif env.get(SCANNERS_ENV, "").strip():
+            found = [parse_scanner(t) for t in env[SCANNERS_ENV].split(";") if t.strip()]
+        else:
+            found = _file_scanners(getattr(ns, "settings", None) or env.get(SETTINGS_ENV))
+    except ValueError as e:
+        raise SettingsError(str(e)) from None
+    names = [m.name for m in found]
+    if dup := sorted({n for n in names if names.count(n) > 1}):
+        msg = f"scanner {dup[0]!r} is given twice"
+        raise SettingsError(msg)
+    return tuple(found)
+
+
+def _file_scanners(path: str | None) -> list[ScannerMount]:
+    if not path:
+        return []
+    try:
+        doc = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
+        msg = f"settings file {path}: {e}"
+        raise ValueError(msg) from None
+    own = doc.get("mapper", {})
+    tables = own.get("scanners") if isinstance(own, dict) else None
+    if tables is None:
+        tables = doc.get("scanners", {})
+    if not isinstance(tables, dict):
+        msg = f"settings file {path}: scanners must be tables ([mapper.scanners.NAME])"
+        raise ValueError(msg)
+    return [_from_table(n, t, f"settings file {path}") for n, t in tables.items()]

@@ -22,6 +22,7 @@ import dataclasses
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -30,7 +31,7 @@ from common.keys import scanner_name
 from common.messages import CellValues
 from mapper_service.grid import Cells, GridSpec, TraversalCache, build_grid
 
-__all__ = ["Fusion", "ScanInput", "ScannerMount", "build_fused", "source_spec"]
+__all__ = ["Fusion", "ScanInput", "ScanLike", "ScannerMount", "build_fused", "source_spec"]
 
 Bytes = npt.NDArray[np.uint8]
 
@@ -57,12 +58,26 @@ class ScannerMount:
         return self.frame_id or f"{self.name}_laser"
 
 
+class ScanLike(Protocol):
+    """What the kernel needs of one scan: a :class:`~common.messages.Scan`, or a
+    :class:`ScanInput`."""
+
+    @property
+    def ranges(self) -> npt.NDArray[np.floating[Any]]: ...
+    @property
+    def angles(self) -> npt.NDArray[np.floating[Any]]: ...
+    @property
+    def range_min(self) -> float: ...
+    @property
+    def range_max(self) -> float: ...
+
+
 @dataclass(frozen=True, slots=True)
 class ScanInput:
-    """What the kernel needs of one scan (a :class:`~common.messages.Scan` has all of it)."""
+    """A scan's arrays and limits, without the rest of a message."""
 
-    ranges: npt.NDArray[np.floating]
-    angles: npt.NDArray[np.floating]
+    ranges: npt.NDArray[np.floating[Any]]
+    angles: npt.NDArray[np.floating[Any]]
     range_min: float
     range_max: float
 
@@ -140,7 +155,14 @@ class Fusion:
         """The scanners whose newest scan is in the grid, in declaration order."""
         return tuple(n for n in self.mounts if n in self._held)
 
-    def update(self, name: str, scan: ScanInput) -> None:
+    def cached(self, name: str, scan: ScanLike) -> bool:
+        """Whether scanner ``name``'s traversal table for this scan is built (see
+        :meth:`~mapper_service.grid.TraversalCache.cached`)."""
+        return self.caches[name].cached(
+            scan.angles, scan.range_min, scan.range_max, self._specs[name]
+        )
+
+    def update(self, name: str, scan: ScanLike) -> None:
         """Map scanner ``name``'s new scan (replacing its previous one)."""
         out = build_grid(
             scan.ranges,
@@ -175,7 +197,7 @@ class Fusion:
 
 def build_fused(
     spec: GridSpec,
-    scans: Mapping[ScannerMount, ScanInput] | Sequence[tuple[ScannerMount, ScanInput]],
+    scans: Mapping[ScannerMount, ScanLike] | Sequence[tuple[ScannerMount, ScanLike]],
 ) -> Cells:
     """The fused grid of these scans, each from its scanner's mount: a pure function (traces
     afresh; :class:`Fusion` keeps caches and outputs between scans)."""

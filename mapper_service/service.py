@@ -17,6 +17,16 @@ Threads, and who owns what:
   on the zenoh-bridge-ros2dds key ``local_map`` (``NS/local_map``), through an
   AdvancedPublisher that caches the latest map for late transient-local subscribers.
 - :class:`~common.health.Heartbeat` declares ``<prefix>/alive/mapper`` and publishes the status.
+
+Several scanners (``--scanner NAME=…``): one subscriber per ``<prefix>/scan/NAME`` and per
+liveliness token ``<prefix>/alive/scanner.NAME``, all into the same mailbox (two slots per
+scanner), each payload tagged with its scanner. Every valid scan maps that scanner's scan and
+fuses it with the newest of every other fresh scanner (:class:`~mapper_service.fusion.Fusion`
+keeps their kernel outputs, so a grid still costs one kernel call), and is published at once:
+grids come at the scanners' combined rate, each as fresh as the scan that made it. A scanner
+with no valid scan for ``stale_timeout`` (or whose token goes away) drops out: a grid without
+it goes out at once, naming it ``missing`` in ``sources``; the grid goes stale only when no
+scanner is left.
 """
 
 from __future__ import annotations
@@ -24,6 +34,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import ctypes
+import functools
 import logging
 import threading
 import time
@@ -36,18 +47,21 @@ import zenoh
 import zenoh.ext
 
 from common.health import Heartbeat
-from common.keys import Keys
+from common.keys import Keys, member
 from common.messages import Grid, MessageError, Scan, decode_scan, encode_grid
-from common.pubsub import CopyPublisher, RateMeter, undeclare_all
+from common.pubsub import RateMeter, undeclare_all
 from common.ratelimit import RateLimitedLog
 from common.ros2.cdr import encode_occupancy_grid
 from common.ros2.conversions import occupancy_grid_from_grid
-from common.ros2.keys import CDR, Ros2Keys
-from common.ros2.messages import OCCUPANCY_GRID
+from common.ros2.copies import Ros2Copies, rmw_node
+from common.ros2.keys import Ros2Keys
+from common.ros2.messages import OCCUPANCY_GRID, OccupancyGrid
+from common.ros2.qos import MAP_QOS
 from common.status import GridShape, MapperState, MapperStatus, Mount
 from mapper_service.config import MapperSettings
+from mapper_service.fusion import Fusion
 from mapper_service.grid import TraversalCache, build_grid
-from mapper_service.tf import StaticTransformPublisher
+from mapper_service.tf import FUSED_FRAME, StaticTransformPublisher
 
 log = logging.getLogger("mapper_service")
 
@@ -71,17 +85,19 @@ def _percentile_ms(samples: collections.deque[int], q: float) -> float | None:
 
 @dataclass(slots=True)
 class _Mailbox:
-    """The newest scan payloads (with their arrival times), plus the scanner-gone flag; guarded
-    by ``cond``."""
+    """The newest scan payloads (with their arrival times and scanner names, "" for the one
+    unnamed scanner), plus the scanners whose token went away; guarded by ``cond``."""
 
+    slots: int = _SLOTS
     cond: threading.Condition = field(default_factory=threading.Condition)
-    payloads: collections.deque[tuple[bytes, int]] = field(
-        default_factory=lambda: collections.deque(maxlen=_SLOTS)
-    )
+    payloads: collections.deque[tuple[bytes, int, str]] = field(init=False)
     received: int = 0
     dropped: int = 0
-    scanner_gone: bool = False
-    scanner_alive: bool | None = None
+    gone: set[str] = field(default_factory=set)
+    alive: dict[str, bool] = field(default_factory=dict)  # per scanner, once its token was seen
+
+    def __post_init__(self) -> None:
+        self.payloads = collections.deque(maxlen=self.slots)
 
 
 class MapperService:
@@ -90,10 +106,15 @@ class MapperService:
         self.spec = settings.spec
         self.keys = Keys(settings.prefix)
         self._session = session
-        self._mail = _Mailbox()
+        scanners = settings.scanners
+        self._fusion = Fusion(self.spec, scanners) if scanners else None
+        self._names = tuple(m.name for m in scanners) or ("",)
+        self._mail = _Mailbox(slots=_SLOTS * len(self._names))
         self._cache = TraversalCache()
-        # When a scan last went through with its table cached (see _affordable).
-        self._last_cached_at = -float("inf")
+        # Per scanner: when a scan last went through with its table cached (see _affordable).
+        self._last_cached_at: dict[str, float] = {}
+        self._newest: dict[str, Scan] = {}  # per scanner, its last scan mapped
+        self._missing: dict[str, str] = {}  # scanners out of the fused grid, and why
         self._refused = 0  # scans refused as too costly since the last one mapped
         self._rl = RateLimitedLog(log)
         self._lock = threading.Lock()  # guards the counters below for snapshot()
@@ -110,9 +131,10 @@ class MapperService:
         self._rate = RateMeter()
         self._latest: bytes | None = None  # the last grid, encoded, for the queryable
         self._pub: Any = None
-        self._ros_copy: CopyPublisher | None = None
+        self._ros_copy: Ros2Copies | None = None
         self.ros2_key = Ros2Keys(settings.ros2_namespace).local_map if settings.ros2 else None
-        self._frame_id = settings.frame_id or "laser"
+        # A fused grid is in the robot's frame, whatever frame each scan is in.
+        self._frame_id = settings.frame_id or (FUSED_FRAME if scanners else "laser")
         ox, oy = self.spec.origin
         self._position = (ox, oy, 0.0)
 
@@ -121,7 +143,9 @@ class MapperService:
     def snapshot(self) -> MapperStatus:
         with self._mail.cond:
             received, dropped = self._mail.received, self._mail.dropped
-            alive = self._mail.scanner_alive
+            tokens = [self._mail.alive.get(n) for n in self._names]
+        # The scanner's token; with several, False if one is gone, True once all were seen.
+        alive = False if False in tokens else (None if None in tokens else True)
         spec = self.spec
         with self._lock:
             if self.stale:
@@ -153,29 +177,39 @@ class MapperService:
                 mount=Mount(
                     x=spec.mount_x, y=spec.mount_y, yaw=spec.mount_yaw, upside_down=spec.upside_down
                 ),
+                mounts={
+                    m.name: Mount(x=m.x, y=m.y, yaw=m.yaw, upside_down=m.upside_down)
+                    for m in self.settings.scanners
+                },
+                sources=self._sources(),
             )
+
+    def _sources(self) -> dict[str, str]:
+        """Each named scanner: "fresh" (its newest scan is in the grid) or "missing"."""
+        held = self._fusion.held if self._fusion is not None else ()
+        return {n: "fresh" if n in held else "missing" for n in self._names if n}
 
     # --- Zenoh callbacks (Zenoh's threads) -------------------------------------------------
 
-    def _on_scan(self, sample: zenoh.Sample) -> None:
+    def _on_scan(self, sample: zenoh.Sample, source: str = "") -> None:
         payload = sample.payload.to_bytes()
         mail = self._mail
         with mail.cond:
-            if len(mail.payloads) == _SLOTS:
+            if len(mail.payloads) == mail.slots:
                 mail.dropped += 1  # the oldest goes
-            mail.payloads.append((payload, time.perf_counter_ns()))
+            mail.payloads.append((payload, time.perf_counter_ns(), source))
             mail.received += 1
             mail.cond.notify()
 
-    def _on_scanner_token(self, sample: zenoh.Sample) -> None:
+    def _on_scanner_token(self, sample: zenoh.Sample, source: str = "") -> None:
         mail = self._mail
         with mail.cond:
             if sample.kind == zenoh.SampleKind.DELETE:
-                mail.scanner_alive = False
-                mail.scanner_gone = True
+                mail.alive[source] = False
+                mail.gone.add(source)
                 mail.cond.notify()
             else:
-                mail.scanner_alive = True
+                mail.alive[source] = True
 
     def _on_query(self, query: zenoh.Query) -> None:
         latest = self._latest
@@ -194,27 +228,44 @@ class MapperService:
             self.keys.grid, encoding=zenoh.Encoding(Grid.ENCODING), express=True
         )
         queryable = s.declare_queryable(self.keys.grid, self._on_query, complete=True)
-        if self.ros2_key is not None:
-            encoding = zenoh.Encoding(CDR).with_schema(OCCUPANCY_GRID)
-            self._ros_copy = CopyPublisher(
-                s, self.ros2_key, encoding, "OccupancyGrid", self._rl, latched=True
+        node = rmw_node(s, self.settings.rmw_zenoh)
+        if self.ros2_key is not None or node is not None:
+            self._ros_copy = Ros2Copies(
+                s,
+                "local_map",
+                OccupancyGrid,
+                MAP_QOS,
+                self._rl,
+                bridge_key=self.ros2_key,
+                node=node,
+                latched=True,
             )
-        token_sub = s.liveliness().declare_subscriber(
-            self.keys.alive("scanner"), self._on_scanner_token, history=True
-        )
-        sub = s.declare_subscriber(self.keys.scan, self._on_scan)
+        subs: list[Any] = []
+        for name in self._names:
+            subs.append(
+                s.liveliness().declare_subscriber(
+                    self.keys.alive(member("scanner", name)),
+                    functools.partial(self._on_scanner_token, source=name),
+                    history=True,
+                )
+            )
+            subs.append(
+                s.declare_subscriber(
+                    self.keys.scan_of(name), functools.partial(self._on_scan, source=name)
+                )
+            )
         heartbeat = Heartbeat(
             s, self.keys, self.snapshot, logger=log, log_every=self.settings.status_every
         )
         heartbeat.open()
-        tf = StaticTransformPublisher(s, self.settings)
+        tf = StaticTransformPublisher(s, self.settings, node)
         tf.open()
         spec = self.spec
         log.info(
             "mapper ready: %s -> %s%s, %d x %d cells at %g m, stale after %g s",
-            self.keys.scan,
+            ", ".join(self.keys.scan_of(n) for n in self._names),
             self.keys.grid,
-            f" and {self.ros2_key} ({OCCUPANCY_GRID})" if self.ros2_key is not None else "",
+            f" and {', '.join(self._ros_copy.keys)} ({OCCUPANCY_GRID})" if self._ros_copy else "",
             spec.width,
             spec.height,
             spec.resolution,
@@ -223,60 +274,114 @@ class MapperService:
         try:
             self._loop(stop)
         finally:
-            undeclare_all(sub, token_sub, queryable)
+            undeclare_all(*subs, queryable)
             heartbeat.close()
             tf.close()
-            undeclare_all(self._pub, self._ros_copy)
+            undeclare_all(self._pub, self._ros_copy, node)
 
     def _loop(self, stop: threading.Event) -> None:
         mail = self._mail
         timeout = self.settings.stale_timeout
-        last_valid = time.monotonic()
+        start = time.monotonic()
+        last_valid = dict.fromkeys(self._names, start)  # start-up counts as a valid scan
         while not stop.is_set():
             with mail.cond:
-                if not mail.payloads and not mail.scanner_gone:
-                    wait = _POLL if self.stale else last_valid + timeout - time.monotonic()
+                if not mail.payloads and not mail.gone:
+                    due = min(last_valid[n] for n in self._due())
+                    wait = _POLL if self.stale else due + timeout - time.monotonic()
                     mail.cond.wait(min(max(wait, 0.0), _POLL))
                 taken = mail.payloads.popleft() if mail.payloads else None
-                gone, mail.scanner_gone = mail.scanner_gone, False
+                gone, mail.gone = mail.gone, set()
             if taken is not None and self._map(*taken):
-                last_valid = time.monotonic()
-            if gone:
+                last_valid[taken[2]] = time.monotonic()
+            if self._fusion is not None:
+                self._expire(gone, last_valid, timeout)
+            elif gone:
                 self._go_stale("the scanner's liveliness token went away")
-            elif not self.stale and time.monotonic() - last_valid >= timeout:
+            elif not self.stale and time.monotonic() - last_valid[""] >= timeout:
                 refused = f" ({self._refused} refused as too costly)" if self._refused else ""
                 self._go_stale(f"no valid scan for {timeout:g} s{refused}")
 
-    def _map(self, payload: bytes, arrived_ns: int) -> bool:
+    def _due(self) -> tuple[str, ...]:
+        """The scanners whose staleness the loop waits for: those in the grid (all of them
+        while none is)."""
+        held = self._fusion.held if self._fusion is not None else ()
+        return held or self._names
+
+    def _expire(self, gone: set[str], last_valid: dict[str, float], timeout: float) -> None:
+        """Several scanners: drop those gone or silent for ``timeout``; publish the grid of
+        the rest at once, or the stale grid when none is left."""
+        fusion = self._fusion
+        assert fusion is not None
+        now = time.monotonic()
+        dropped = False
+        for n in self._names:
+            if n in gone:
+                why = "its liveliness token went away"
+            elif now - last_valid[n] >= timeout and n not in self._missing:
+                why = f"no valid scan for {timeout:g} s"
+            else:
+                continue
+            self._missing[n] = why
+            if n in fusion.held:
+                fusion.drop(n)
+                dropped = True
+                self._rl.log(f"missing:{n}", logging.WARNING, "scanner %s missing: %s", n, why)
+        if fusion.held:
+            if dropped:
+                newest = max((self._newest[n] for n in fusion.held), key=lambda s: s.stamp_ns)
+                self._publish(newest, fusion.grid())
+        elif not self.stale and (gone or all(n in self._missing for n in self._names)):
+            whys = "; ".join(f"{n}: {self._missing.get(n, '?')}" for n in self._names)
+            refused = f" ({self._refused} refused as too costly)" if self._refused else ""
+            self._go_stale(f"no scanner fresh ({whys}){refused}")
+
+    def _map(self, payload: bytes, arrived_ns: int, source: str = "") -> bool:
         """Decode, map and publish one payload; True if it was a valid scan."""
         try:
             scan = decode_scan(payload)
         except MessageError as e:
             self._reject(e.kind, e.detail)
             return False
-        cached = self._cache.cached(scan.angles, scan.range_min, scan.range_max, self.spec)
-        if (why := self._affordable(scan, cached)) is not None:
+        fusion = self._fusion
+        cache = self._cache if fusion is None else fusion.caches[source]
+
+        def is_cached() -> bool:
+            if fusion is not None:
+                return fusion.cached(source, scan)
+            return self._cache.cached(scan.angles, scan.range_min, scan.range_max, self.spec)
+
+        cached = is_cached()
+        if (why := self._affordable(scan, cached, source)) is not None:
             self._refused += 1
             self._reject(*why)
             return False
         try:
             t0 = time.perf_counter_ns()
-            misses = self._cache.misses
-            data = build_grid(
-                scan.ranges,
-                scan.angles,
-                scan.range_min,
-                scan.range_max,
-                self.spec,
-                cache=self._cache,
-            )
+            misses = cache.misses
+            if fusion is None:
+                data = build_grid(
+                    scan.ranges,
+                    scan.angles,
+                    scan.range_min,
+                    scan.range_max,
+                    self.spec,
+                    cache=self._cache,
+                )
+            else:
+                fusion.update(source, scan)
+                data = fusion.grid()
             t1 = time.perf_counter_ns()
-            if self._cache.misses != misses:
+            if cache.misses != misses:
                 _release_memory()  # tracing a table peaks at ~3x its size; give that back
                 # traced now, and kept: the next scans of these angles will be cheap
-                cached = self._cache.cached(scan.angles, scan.range_min, scan.range_max, self.spec)
+                cached = is_cached()
             if cached:
-                self._last_cached_at = time.monotonic()
+                self._last_cached_at[source] = time.monotonic()
+            if fusion is not None:
+                self._newest[source] = scan
+                if self._missing.pop(source, None) is not None and len(self._names) > 1:
+                    self._rl.log(f"back:{source}", logging.INFO, "scanner %s is back", source)
             self._publish(scan, data)
         except Exception as e:  # a bug must not stop the map: count it and carry on
             with self._lock:
@@ -304,7 +409,7 @@ class MapperService:
             self.rejected[kind] = self.rejected.get(kind, 0) + 1
         self._rl.log(kind, logging.WARNING, "rejected scan (kind=%s): %s", kind, detail)
 
-    def _affordable(self, scan: Scan, cached: bool) -> tuple[str, str] | None:
+    def _affordable(self, scan: Scan, cached: bool, source: str = "") -> tuple[str, str] | None:
         """Why this scan is not worth its cost now (a rejection kind and detail), or None.
 
         A scan with more than ``max_beams`` beams is refused. A scan whose traversal table is
@@ -313,14 +418,16 @@ class MapperService:
         arriving meanwhile are replaced in the mailbox. So it is mapped only when no scan with a
         cached table went through within the stale timeout: a scanner that changes its angles
         (or the first scan) waits at most that long, while a flood of costly scans from another
-        source never starves the usual one.
+        source never starves the usual one. With several named scanners, each is judged on its
+        own scans (a first scan from the rear is not refused for the front's cached ones).
         """
         n, limit = int(scan.ranges.size), self.settings.max_beams
         if n > limit:
             return "too_many_beams", f"{n} beams (limit {limit}: --max-beams)"
         if cached:
             return None
-        if time.monotonic() - self._last_cached_at < self.settings.stale_timeout:
+        last = self._last_cached_at.get(source, -float("inf"))
+        if time.monotonic() - last < self.settings.stale_timeout:
             why = (
                 f"scan {scan.seq}: {n} beams whose traversal is not cached, while scans with a "
                 "cached one keep arriving"
@@ -334,7 +441,8 @@ class MapperService:
             self._grid_seq += 1
             if scan is not None:
                 self._last_scan_seq = scan.seq
-                self._frame_id = self.settings.frame_id or scan.frame_id
+                if self._fusion is None:  # (a fused grid stays in the robot's frame)
+                    self._frame_id = self.settings.frame_id or scan.frame_id
         grid = Grid(
             seq=self._grid_seq,
             stamp_ns=scan.stamp_ns if scan is not None else time.time_ns(),
@@ -347,6 +455,7 @@ class MapperService:
             values=self.spec.values,
             scan_seq=self._last_scan_seq,
             stale=scan is None,
+            sources=self._sources(),
         )
         payload = encode_grid(grid)
         self._latest = payload
