@@ -1,0 +1,356 @@
+"""Several scanners, one map, as a user runs them: named scanner services on two emulators, the
+mapper fusing them, through a loopback router. Every wait is on a sample or a line."""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+
+from common.keys import Keys, member, role_of
+from common.messages import Grid, Scan, decode_grid, decode_scan, decode_status
+from common.status import ScannerStatus, receive_status
+from mapper_service.config import (
+    OPTIONS,
+    parse_scanner,
+    scanner_arguments,
+    scanners_from,
+    settings_from,
+)
+from mapper_service.fusion import Fusion, ScannerMount
+from mapper_service.grid import GridSpec
+from scanner_service.emulator import DeviceConfig, Emulator, Faults
+from scanner_service.emulator.world import Pose, default_world
+from tests.conftest import Router, Service
+
+_prefixes = itertools.count()
+FRONT = ScannerMount("front", x=0.2)
+REAR = ScannerMount("rear", x=-0.2, yaw=math.pi)
+STALE_S = 0.5
+
+
+def _keys() -> Keys:
+    return Keys(f"multi{next(_prefixes)}x{time.monotonic_ns() % 100000}")
+
+
+class Samples:
+    """Decoded samples of one key expression, kept, and awaited by a predicate."""
+
+    def __init__(self, session: zenoh.Session, key: str, decode: Callable[[bytes], Any]) -> None:
+        self.cond = threading.Condition()
+        self.seen: list[tuple[str, Any, float]] = []  # (key, item, arrival)
+        self._decode = decode
+        self.sub = session.declare_subscriber(key, self._on)
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        item = self._decode(sample.payload.to_bytes())
+        with self.cond:
+            self.seen.append((str(sample.key_expr), item, time.monotonic()))
+            self.cond.notify_all()
+
+    def wait(self, pred: Callable[[Any], bool], timeout: float = 20.0, after: int = 0) -> Any:
+        """The first item from index ``after`` on that satisfies ``pred``."""
+        deadline = time.monotonic() + timeout
+        i = after
+        with self.cond:
+            while True:
+                for _key, item, _ in self.seen[i:]:
+                    if pred(item):
+                        return item
+                i = len(self.seen)
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    last = [x for _, x, _ in self.seen[-2:]]
+                    pytest.fail(f"no matching sample in {timeout} s; the last ones: {last}")
+                self.cond.wait(left)
+
+    def mark(self) -> int:
+        with self.cond:
+            return len(self.seen)
+
+    def items(self) -> list[Any]:
+        with self.cond:
+            return [x for _, x, _ in self.seen]
+
+
+def _emulator(tmp_path: Path, mount: ScannerMount) -> Emulator:
+    pose = Pose(mount.x, mount.y, mount.yaw)
+    world = dataclasses.replace(default_world(), pose=pose)
+    config = DeviceConfig(world=world, period=0.1, noise=False)
+    return Emulator(config, link=tmp_path / mount.name, faults=Faults(seed=1))
+
+
+@pytest.fixture
+def emulators(tmp_path: Path) -> Iterator[dict[str, Emulator]]:
+    emus = {m.name: _emulator(tmp_path, m) for m in (FRONT, REAR)}
+    for e in emus.values():
+        e.start()
+    try:
+        yield emus
+    finally:
+        for e in emus.values():
+            e.stop()
+
+
+def _scanner(spawn: type[Service], router: Router, keys: Keys, name: str, link: Path) -> Service:
+    svc = spawn(
+        [
+            "-m",
+            "scanner_service",
+            "--port",
+            str(link),
+            "--name",
+            name,
+            "--prefix",
+            keys.prefix,
+            "--no-ros2",
+            *router.client_args,
+        ]
+    )
+    svc.wait_for(r"scanner ready")
+    return svc
+
+
+# --- the scanner's keys ---------------------------------------------------------------------
+
+
+def test_a_named_scanner_publishes_under_its_name(
+    emulators: dict[str, Emulator], router: Router, zsession: zenoh.Session, spawn: type[Service]
+) -> None:
+    keys = _keys()
+    named = Samples(zsession, keys.scan_of("front"), decode_scan)
+    unnamed = Samples(zsession, keys.scan, decode_scan)
+    statuses = Samples(zsession, keys.status_all, lambda p: p)
+    tokens: queue.Queue[str] = queue.Queue()
+    zsession.liveliness().declare_subscriber(
+        keys.alive_all, lambda s: tokens.put(str(s.key_expr)), history=True
+    )
+    ros = Samples(zsession, "scan/front", lambda p: p)
+    svc = spawn(
+        [
+            "-m",
+            "scanner_service",
+            "--port",
+            str(emulators["front"].link),
+            "--name",
+            "front",
+            "--prefix",
+            keys.prefix,
+            *router.client_args,
+        ]
+    )
+    line = svc.wait_for(r"scanner ready: publishing (\S+) and (\S+) ")
+    assert line.groups() == (f"{keys.prefix}/scan/front", "scan/front")
+    scan: Scan = named.wait(lambda s: True)
+    assert scan.frame_id == "front_laser" and scan.ranges.size == 682
+    assert tokens.get(timeout=10) == keys.alive("scanner.front")
+    assert keys.status(member("scanner", "front")) == f"{keys.prefix}/status/scanner.front"
+    statuses.wait(lambda p: True)
+    key, payload, _ = statuses.seen[0]
+    assert key == keys.status("scanner.front") and role_of(key) == "scanner"
+    status, typed = receive_status(key, payload)
+    assert status.role == "scanner.front"
+    assert isinstance(typed, ScannerStatus) and typed.name == "front"
+    ros.wait(lambda p: True)  # the LaserScan copy on its own bridge key
+    assert unnamed.items() == []  # nothing on the unnamed key
+    with pytest.raises(Exception, match="claims role"):  # nor may it speak for another
+        receive_status(keys.status("scanner.rear"), payload)
+
+
+def test_a_bad_scanner_name_exits_2_with_one_line(spawn: type[Service]) -> None:
+    p = spawn(["-m", "scanner_service", "--port", "/dev/null", "--name", "front/left"])
+    assert p.proc is not None and p.proc.wait(20) == 2
+    p.stop()
+    assert len(p.lines) == 1 and "scanner name 'front/left'" in p.lines[0]
+
+
+# --- the mapper's --scanner -----------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("args", "says"),
+    [
+        (["--scanner", "front"], "expected NAME=X,Y,YAW"),
+        (["--scanner", "front=0.2,0"], "expected NAME=X,Y,YAW"),
+        (["--scanner", "front=0.2,0,north"], "north is not a finite number"),
+        (["--scanner", "front=0.2,0,0,sideways"], "only be 'upside-down'"),
+        (["--scanner", "front.left=0,0,0"], "scanner name 'front.left'"),
+        (["--scanner", "front=9,0,0"], "not inside"),
+        (["--scanner", "a=0,0,0", "--scanner", "a=0.1,0,0"], "'a' is given twice"),
+        (["--scanner", "a=0,0,0", "--mount-x", "0.2"], "with --scanner, give each"),
+    ],
+)
+def test_bad_scanner_options_exit_2_with_one_line(
+    spawn: type[Service], args: list[str], says: str
+) -> None:
+    p = spawn(["-m", "mapper_service", "--no-multicast-scouting", *args])
+    assert p.proc is not None and p.proc.wait(20) == 2
+    p.stop()
+    assert len(p.lines) == 1, p.lines
+    assert p.lines[0].startswith("localmap-mapper: error:") and says in p.lines[0]
+
+
+def _ns(*argv: str) -> Any:
+    import argparse
+
+    from common.settings import add_options
+
+    parser = argparse.ArgumentParser()
+    scanner_arguments(parser)
+    add_options(parser, OPTIONS)
+    return parser.parse_args(argv)
+
+
+def test_scanners_from_flags_env_and_settings_file(tmp_path: Path) -> None:
+    toml = tmp_path / "robot.toml"
+    toml.write_text(
+        "[mapper.scanners.front]\nx = 0.2\n\n"
+        '[mapper.scanners.rear]\nx = -0.2\nyaw = 3.14159\nupside_down = true\nframe_id = "r"\n'
+    )
+    from_file = scanners_from(_ns("--settings", str(toml)), env={})
+    assert from_file == (
+        ScannerMount("front", x=0.2),
+        ScannerMount("rear", x=-0.2, yaw=3.14159, upside_down=True, frame_id="r"),
+    )
+    env = {"LOCALMAP_SCANNERS": "left=0,0.1,1.5; right=0,-0.1,-1.5,upside-down"}
+    from_env = scanners_from(_ns("--settings", str(toml)), env=env)
+    assert [m.name for m in from_env] == ["left", "right"] and from_env[1].upside_down
+    flags = scanners_from(_ns("--scanner", "a=1,2,3", "--settings", str(toml)), env=env)
+    assert flags == (ScannerMount("a", 1.0, 2.0, 3.0),)  # flags beat the rest, whole
+    assert scanners_from(_ns(), env={}) == ()  # none: one unnamed scanner, as before
+    toml.write_text("[mapper.scanners.front]\nx = 0.2\nheight = 1\n")
+    with pytest.raises(ValueError, match="unknown key 'height'"):
+        scanners_from(_ns("--settings", str(toml)), env={})
+    toml.write_text('[mapper.scanners.front]\nx = "ahead"\n')
+    with pytest.raises(ValueError, match=r"scanners.front.x must be a number"):
+        scanners_from(_ns("--settings", str(toml)), env={})
+    assert parse_scanner(" rear = -0.2, 0, 3.14, upside-down ").upside_down
+    settings = settings_from(_resolved(), [FRONT, REAR])
+    assert settings.scanners == (FRONT, REAR)
+
+
+def _resolved() -> dict[str, Any]:
+    from common.settings import resolve
+
+    return resolve(_ns(), OPTIONS, section="mapper", env={})
+
+
+# --- two scanners, one map --------------------------------------------------------------------
+
+
+class Robot:
+    """Two emulators with named scanner services, and the mapper fusing them."""
+
+    def __init__(
+        self,
+        emulators: dict[str, Emulator],
+        router: Router,
+        session: zenoh.Session,
+        spawn: type[Service],
+    ) -> None:
+        self.keys = keys = _keys()
+        self.emulators = emulators
+        self.grids = Samples(session, keys.grid, decode_grid)
+        self.scans = Samples(session, f"{keys.scan}/*", decode_scan)
+        self.statuses = Samples(session, keys.status("mapper"), decode_status)
+        self.mapper = spawn(
+            [
+                "-m",
+                "mapper_service",
+                "--prefix",
+                keys.prefix,
+                "--scanner",
+                "front=0.2,0,0",
+                "--scanner",
+                f"rear=-0.2,0,{math.pi!r}",
+                "--stale-timeout",
+                f"{STALE_S}",
+                "--no-ros2",
+                *router.client_args,
+            ]
+        )
+        ready = self.mapper.wait_for(r"mapper ready: (.*) -> ").group(1)
+        assert ready == f"{keys.scan}/front, {keys.scan}/rear"
+        for name, e in emulators.items():
+            _scanner(spawn, router, keys, name, e.link)  # type: ignore[arg-type]
+
+    def scans_of(self, name: str) -> list[Scan]:
+        return [
+            s
+            for k, s, _ in list(self.scans.seen)
+            if k == self.keys.scan_of(name) and isinstance(s, Scan)
+        ]
+
+    def check_fused(self, grid: Grid) -> None:
+        """The grid is exactly the fusion of the fresh scanners' scans that made it: the scan
+        with its stamp, and one of the other fresh scanners' recent scans."""
+        fresh = [m for m in (FRONT, REAR) if grid.sources.get(m.name) == "fresh"]
+        by = {m.name: self.scans_of(m.name)[-30:] for m in fresh}
+        maker = [m for m in fresh if any(s.stamp_ns == grid.stamp_ns for s in by[m.name])]
+        assert maker, "no scan with the grid's stamp"
+        others = [m for m in fresh if m is not maker[0]]
+        first = next(s for s in by[maker[0].name] if s.stamp_ns == grid.stamp_ns)
+        candidates = itertools.product(*(by[m.name] for m in others))
+        fusion = Fusion(GridSpec(), fresh)
+        for combo in candidates:
+            fusion.update(maker[0].name, first)
+            for m, s in zip(others, combo, strict=True):
+                fusion.update(m.name, s)
+            if np.array_equal(fusion.grid(), grid.data):
+                return
+        pytest.fail(f"grid {grid.seq} is not the fusion of {[m.name for m in fresh]}'s scans")
+
+
+def test_one_unplugged_drops_out_and_comes_back(
+    emulators: dict[str, Emulator], router: Router, zsession: zenoh.Session, spawn: type[Service]
+) -> None:
+    robot = Robot(emulators, router, zsession, spawn)
+    both = {"front": "fresh", "rear": "fresh"}
+    grid: Grid = robot.grids.wait(lambda g: g.sources == both, timeout=30)
+    robot.check_fused(grid)
+    assert not grid.stale and grid.frame_id == "base_link"
+
+    mark = robot.grids.mark()
+    unplugged = time.monotonic()
+    emulators["rear"].unplug()
+    alone: Grid = robot.grids.wait(
+        lambda g: g.sources == {"front": "fresh", "rear": "missing"}, after=mark
+    )
+    took = time.monotonic() - unplugged
+    assert took < STALE_S + 1.0, f"the rear dropped out after {took:.2f} s"
+    assert not alone.stale
+    robot.check_fused(alone)  # the front's scan alone
+    later = robot.grids.wait(lambda g: g.sources.get("front") == "fresh", after=robot.grids.mark())
+    assert later.sources["rear"] == "missing"  # and it stays out while unplugged
+
+    mark = robot.grids.mark()
+    emulators["rear"].replug()
+    back: Grid = robot.grids.wait(lambda g: g.sources == both, after=mark, timeout=30)
+    robot.check_fused(back)
+
+    # Both gone: one stale grid naming both missing; then both back.
+    mark = robot.grids.mark()
+    for e in emulators.values():
+        e.unplug()
+    stale: Grid = robot.grids.wait(lambda g: g.stale, after=mark)
+    assert stale.sources == {"front": "missing", "rear": "missing"}
+    assert (stale.data == 50).all()
+    mark = robot.grids.mark()
+    for e in emulators.values():
+        e.replug()
+    robot.grids.wait(lambda g: g.sources == both and not g.stale, after=mark, timeout=30)
+    status = robot.statuses.wait(lambda st: st.fields.get("sources") == both)
+    assert status.fields["mounts"] == {
+        "front": {"x": 0.2, "y": 0.0, "yaw": 0.0, "upside_down": False},
+        "rear": {"x": -0.2, "y": 0.0, "yaw": math.pi, "upside_down": False},
+    }
