@@ -117,7 +117,7 @@ def test_expensive_scans_do_not_starve_the_usual_10_hz_ones(
     def hostile(i: int) -> None:
         flood.put(bad[i % len(bad)])
         if i % 10 == 0:
-            rss.append(_rss_mb(r.proc.proc.pid))
+            rss.append(_rss_mb(r.proc.pid))
 
     threads = [_paced(0.1, FLOOD_S, good), _paced(period, FLOOD_S, hostile)]
     for t in threads:
@@ -134,7 +134,7 @@ def test_expensive_scans_do_not_starve_the_usual_10_hz_ones(
     assert p99 <= 50, f"p99 scan → grid {p99:.1f} ms"
     assert not arrivals.stale
     assert status.fields["errors"] == 0
-    rss.append(_rss_mb(r.proc.proc.pid))
+    rss.append(_rss_mb(r.proc.pid))
     assert max(rss) < 200, f"mapper resident memory {max(rss):.0f} MB"
     assert r.proc.stop() == 0
 

@@ -168,7 +168,7 @@ def test_port_in_use_is_a_one_line_error(
     port = _host(url).rsplit(":", 1)[1]
     second = spawn(["-m", "localmap.viewer", *router.client_args, "--http-port", port])
     second.wait_for(r"cannot serve on 127\.0\.0\.1:\d+: the port is in use")
-    assert second.proc.wait(10) == 1
+    assert second.proc is not None and second.proc.wait(10) == 1
 
 
 def test_page_is_self_contained() -> None:
