@@ -302,7 +302,7 @@ def test_a_foxglove_client_gets_the_grid_scan_and_frames(
             assert (t.translation.x, t.translation.y, t.translation.z) == (0.2, -0.1, 0.0)
             q = (t.rotation.x, t.rotation.y, t.rotation.z, t.rotation.w)
             assert q == pytest.approx((0.0, 0.0, math.sin(0.15), math.cos(0.15)), abs=1e-12)
-            assert stamp_ns(t.timestamp) in scans.by_stamp  # one per scan, at its stamp
+            assert scans.get(stamp_ns(t.timestamp)) is not None  # one per scan, at its stamp
     finally:
         grids.close()
         scans.close()
