@@ -448,13 +448,14 @@ def test_bad_grids_are_counted_logged_once_and_the_server_keeps_serving(
         cells = np.frombuffer(got.data, np.uint8).reshape(-1, 5)[:, 0].view(np.int8)
         np.testing.assert_array_equal(cells, good.data)
 
+        # The banner is updated at most once a second: wait for the one that counts all four.
         c.until(
-            lambda: any("grid:array_size 3" in s["message"] for s in c.statuses),
+            lambda: any("ignored 4 bad message" in s["message"] for s in c.statuses),
             "status banner counting the bad grids",
         )
-        (status,) = [s for s in c.statuses if "grid:array_size 3" in s["message"]]
+        (status,) = [s for s in c.statuses if "ignored 4 bad message" in s["message"]]
         assert status["level"] == 1  # warning
-        assert "4 bad message" in status["message"]
+        assert "grid:array_size 3, grid:not_msgpack 1" in status["message"]
 
         pub.put(encode_grid(_grid(3)))  # still serving
         got = next(r for r in c.messages() if r.topic == "/local_map").message
