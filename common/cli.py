@@ -28,7 +28,7 @@ import zenoh
 
 from common.keys import DEFAULT_PREFIX, Keys
 from common.lifecycle import setup_logging, stop_on_signals
-from common.settings import Option, SettingsError, add_options, resolve
+from common.settings import Option, SettingsError, add_options, choice, resolve
 from common.zenoh_setup import (
     RouterUnreachable,
     ZenohConfigError,
@@ -50,17 +50,9 @@ def _prefix(text: str) -> str:
     return Keys(text).prefix
 
 
-def _log_level(text: str) -> str:
-    t = text.strip().lower()
-    if t not in LOG_LEVELS:
-        msg = f"{text!r}: use {', '.join(LOG_LEVELS)}"
-        raise ValueError(msg)
-    return t
-
-
 # The options (nearly) every command shares.
 PREFIX = Option("prefix", _prefix, DEFAULT_PREFIX, "key prefix")
-LOG_LEVEL = Option("log_level", _log_level, "info", ", ".join(LOG_LEVELS))
+LOG_LEVEL = Option("log_level", choice(*LOG_LEVELS), "info", ", ".join(LOG_LEVELS))
 
 
 class Stopped(Exception):

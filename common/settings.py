@@ -74,6 +74,19 @@ def int_in(lo: int, hi: int, what: str = "") -> Callable[[str], int]:
     return parse
 
 
+def choice(*names: str) -> Callable[[str], str]:
+    """A parser for one of ``names`` (case-insensitive)."""
+
+    def parse(text: str) -> str:
+        t = text.strip().lower()
+        if t not in names:
+            msg = f"{text!r}: use {', '.join(names)}"
+            raise InvalidValue(msg)
+        return t
+
+    return parse
+
+
 def tcp_port(text: str) -> int:
     """A TCP port to serve on; 0 asks the kernel for any free one."""
     try:

@@ -229,6 +229,9 @@ class ViewerStatus(RoleStatus):
     scans_in: int = 0
     frames_sent: int = figure(0, "sent")
     frames_skipped: int = figure(0, "skipped")
+    rejected: dict[str, int] = field(default_factory=dict)  # bad messages by kind
+    rejected_total: int = figure(0, "rejected")
+    errors: int = 0  # failures inside the viewer's own tasks (counted, logged once per kind)
 
     def summary(self) -> str:
         return f"{self.state} | {self.url} | " + " | ".join(f"{k} {v}" for k, v in self.figures())

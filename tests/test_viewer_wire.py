@@ -11,7 +11,7 @@ from common.messages import encode_grid
 from localmap.viewer.frames import GRID_MAGIC, decode_grid_frame
 from tests.conftest import Router, Service
 from tests.test_viewer_frames import _grid
-from tests.test_viewer_server import KEYS, _next, _start_viewer
+from tests.test_viewer_server import KEYS, _get, _next, _start_viewer
 
 
 def test_the_viewer_deflates_grid_frames_for_a_page_that_asks(
@@ -31,4 +31,16 @@ def test_the_viewer_deflates_grid_frames_for_a_page_that_asks(
         assert "Sec-WebSocket-Extensions" not in ws.response.headers  # and plain still works
         zsession.put(KEYS.grid, encode_grid(g))
         assert decode_grid_frame(_next(ws, GRID_MAGIC)).seq == 7
+    assert viewer.stop() == 0
+
+
+def test_allow_host_reaches_the_viewer(spawn: type[Service], router: Router) -> None:
+    """``--allow-host robot.local``: a page opened as http://robot.local:PORT/ is served, while
+    a name nobody allowed (a DNS-rebinding page) is refused."""
+    args = ["--prefix", KEYS.prefix, "--http-port", "0", "--allow-host", "robot.local"]
+    viewer = spawn(["-m", "localmap.viewer", *router.client_args, *args])
+    url = viewer.wait_for(r"viewer ready: (http://\S+)").group(1)
+    port = url.rstrip("/").rsplit(":", 1)[1]
+    assert _get(url, "/", host=f"robot.local:{port}")[0] == 200
+    assert _get(url, "/", host=f"evil.example:{port}")[0] == 421
     assert viewer.stop() == 0

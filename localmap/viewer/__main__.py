@@ -44,7 +44,9 @@ COMMAND = Command(
 def _serve(inv: Invocation) -> int:
     bind, port = str(inv.settings["bind"]), int(inv.settings["http_port"])
     try:
-        serve(Viewer(inv.session, inv.keys, bind=bind, port=port), inv.stop)
+        allow = tuple(inv.settings["allow_host"])
+        viewer = Viewer(inv.session, inv.keys, bind=bind, port=port, allow_hosts=allow)
+        serve(viewer, inv.stop)
     except OSError as e:
         if e.errno == errno.EADDRINUSE:
             why = "the port is in use (try --http-port 0, or another port)"

@@ -196,6 +196,7 @@ class Viewer:
         hub = self._hub
         clients = len(hub.clients) if hub else 0
         sent, skipped = hub.totals() if hub else (0, 0)
+        rejected, errors = self.faults.totals()
         return ViewerStatus(
             state=ViewerRunState.SERVING if clients else ViewerRunState.IDLE,
             url=self.url,
@@ -204,6 +205,9 @@ class Viewer:
             scans_in=self.state.scans_in,
             frames_sent=sent,
             frames_skipped=skipped,
+            rejected=rejected,
+            rejected_total=sum(rejected.values()),
+            errors=sum(errors.values()),
         )
 
     # --- HTTP ----------------------------------------------------------------------------
