@@ -58,5 +58,7 @@ def setup_logging(level: str, role: str) -> None:
         msg = f"--log-level {level!r}: use debug, info, warning or error"
         raise ValueError(msg) from None
     handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(OneLineFormatter(f"%(asctime)s {role} %(levelname)s %(message)s", "%H:%M:%S"))
+    handler.setFormatter(
+        OneLineFormatter(f"%(asctime)s {role} %(levelname)s %(message)s", "%H:%M:%S")
+    )
     logging.basicConfig(level=lvl, handlers=[handler])
