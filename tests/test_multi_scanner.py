@@ -354,3 +354,53 @@ def test_one_unplugged_drops_out_and_comes_back(
         "front": {"x": 0.2, "y": 0.0, "yaw": 0.0, "upside_down": False},
         "rear": {"x": -0.2, "y": 0.0, "yaw": math.pi, "upside_down": False},
     }
+
+
+# --- the demo ---------------------------------------------------------------------------------
+
+
+def test_demo_with_two_scanners_comes_up_and_stops(spawn: type[Service]) -> None:
+    import json
+    import os
+    import re
+    import signal
+    import urllib.request
+
+    proc = spawn(["-m", "localmap", "demo", "--scanners", "2", "--http-port", "0", "--no-browser"])
+    found = proc.wait_for(r"demo: processes (.*)").group(1)
+    pids = {k: int(v) for k, v in re.findall(r"(\w+)=(\d+)", found)}
+    assert set(pids) == {
+        "emulator_front",
+        "emulator_rear",
+        "scanner_front",
+        "scanner_rear",
+        "mapper",
+        "viewer",
+    }
+    url = proc.wait_for(r"live map is at (http://\S+)", timeout=60).group(1)
+
+    def info() -> dict[str, Any]:
+        with urllib.request.urlopen(url + "info.json", timeout=5) as r:
+            got: dict[str, Any] = json.loads(r.read())
+        return got
+
+    deadline = time.monotonic() + 30
+    got = info()
+    while not (
+        [m["name"] for m in got["scanners"]] == ["front", "rear"]
+        and all(m["fresh"] for m in got["scanners"])
+        and all(got["services"].get(f"scanner.{n}", {}).get("alive") for n in ("front", "rear"))
+    ):
+        assert time.monotonic() < deadline, f"the viewer never saw both scanners: {got}"
+        time.sleep(0.1)  # polling the page, as a browser does
+        got = info()
+    rear = got["scanners"][1]
+    assert (rear["x"], rear["yaw"]) == (-0.2, pytest.approx(math.pi))
+    assert "scanner" not in got["services"]  # no phantom unnamed scanner ...
+    assert not any("no scanner" in b["text"] for b in got["banners"])  # ... nor its banner
+    assert got["grid"] is not None and got["grid"]["frame_id"] == "base_link"
+    assert proc.stop(signal.SIGINT) == 0
+    for name, pid in pids.items():
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+            pytest.fail(f"{name} left behind")

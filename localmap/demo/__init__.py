@@ -1,5 +1,7 @@
 """The first-run demo: the emulator with its built-in world, the real scanner service on the
-emulator's pty, the mapper and the web viewer, as four processes wired over Zenoh.
+emulator's pty, the mapper and the web viewer, as four processes wired over Zenoh. With
+``scanners=2``, two emulators in the same world (front at x = +0.2 m, rear at x = −0.2 m facing
+back), two named scanner services and the mapper fusing them: six processes.
 
 Nothing leaves the machine: this process holds a Zenoh router on ``127.0.0.1:7447`` (a free
 port if that one is taken, with the flags the other tools then need printed) with multicast and
@@ -29,10 +31,13 @@ from common.keys import Keys
 from common.messages import MessageError, Scan, decode_grid, decode_scan
 from common.router import DEFAULT_PORT, LoopbackRouter, port_free
 from localmap.demo.supervise import Child, ChildFailed
+from mapper_service.fusion import ScannerMount
 
 DEFAULT_HTTP_PORT = 8765
 FIGURES_EVERY = 5.0  # s between the demo's own figure lines
 CONSOLE_BROWSERS = {"www-browser", "links", "elinks", "lynx", "w3m"}
+# The two-scanner robot: in the world the robot's base is at the origin facing +x.
+DEMO_SCANNERS = (ScannerMount("front", x=0.2), ScannerMount("rear", x=-0.2, yaw=math.pi))
 
 
 class _Figures:
@@ -113,7 +118,8 @@ def open_browser(url: str) -> None:
     threading.Thread(target=go, name="browser", daemon=True).start()
 
 
-def _children(link: Path, zflags: list[str], http_port: int) -> list[Child]:
+def _children(tmp: Path, zflags: list[str], http_port: int, scanners: int = 1) -> list[Child]:
+    """The demo's processes: emulator(s) first, then scanner(s), the mapper, the viewer."""
     viewer = [
         "-m",
         "localmap.viewer",
@@ -123,14 +129,29 @@ def _children(link: Path, zflags: list[str], http_port: int) -> list[Child]:
         "--http-port",
         f"{http_port}",
     ]
+    scanner = ["-m", "scanner_service", *zflags, "--status-every", "10"]
+    if scanners == 1:
+        link = tmp / "hokuyo"
+        return [
+            Child("emulator", ["-m", "scanner_service.emulator", "--link", str(link)], echo=True),
+            Child("scanner", [*scanner, "--port", str(link)], echo=True),
+            Child("mapper", ["-m", "mapper_service", *zflags], echo=True),
+            Child("viewer", viewer, echo=True),
+        ]
+    emulators, services, fused = [], [], []
+    for m in DEMO_SCANNERS[:scanners]:
+        link = tmp / m.name
+        pose = f"{m.x!r},{m.y!r},{math.degrees(m.yaw)!r}"
+        emulator = ["-m", "scanner_service.emulator", "--link", str(link), f"--pose={pose}"]
+        emulators.append(Child(f"emulator_{m.name}", emulator, echo=True))
+        services.append(
+            Child(f"scanner_{m.name}", [*scanner, "--port", str(link), "--name", m.name], echo=True)
+        )
+        fused += ["--scanner", f"{m.name}={m.x!r},{m.y!r},{m.yaw!r}"]
     return [
-        Child("emulator", ["-m", "scanner_service.emulator", "--link", str(link)], echo=True),
-        Child(
-            "scanner",
-            ["-m", "scanner_service", "--port", str(link), *zflags, "--status-every", "10"],
-            echo=True,
-        ),
-        Child("mapper", ["-m", "mapper_service", *zflags], echo=True),
+        *emulators,
+        *services,
+        Child("mapper", ["-m", "mapper_service", *zflags, *fused], echo=True),
         Child("viewer", viewer, echo=True),
     ]
 
@@ -156,8 +177,13 @@ def run_demo(
     *,
     http_port: int = DEFAULT_HTTP_PORT,
     browser: bool = True,
+    scanners: int = 1,
 ) -> int:
-    """Run until ``stop`` (SIGINT/SIGTERM) or ``duration`` seconds; returns the exit code."""
+    """Run until ``stop`` (SIGINT/SIGTERM) or ``duration`` seconds; returns the exit code.
+    ``scanners``: 1, or 2 (front and rear, fused)."""
+    if scanners not in (1, 2):
+        msg = f"{scanners} scanners: the demo runs 1 or 2"
+        raise ValueError(msg)
     keys = Keys()
     children: list[Child] = []
     code = 0
@@ -166,22 +192,29 @@ def run_demo(
         try:
             router, note = _router()
             figures = _Figures()
-            router.session.declare_subscriber(keys.scan, figures.on_sample)
+            first = keys.scan_of(DEMO_SCANNERS[0].name) if scanners > 1 else keys.scan
+            router.session.declare_subscriber(first, figures.on_sample)
             router.session.declare_subscriber(keys.grid, figures.on_grid)
-            children = _children(Path(tmp) / "hokuyo", router.client_args, http_port)
-            emulator, scanner, mapper, viewer = children
-            emulator.start()
-            emulator.wait_for(r"emulator ready", stop=stop)
-            for c in (scanner, mapper, viewer):
+            children = _children(Path(tmp), router.client_args, http_port, scanners)
+            emulators, scanner_services = children[:scanners], children[scanners : 2 * scanners]
+            mapper, viewer = children[-2:]
+            for e in emulators:
+                e.start()
+            for e in emulators:
+                e.wait_for(r"emulator ready", stop=stop)
+            for c in children[scanners:]:
                 c.start()
             pids = " ".join(f"{c.name}={c.pid}" for c in children)
             print(f"demo: processes {pids}", flush=True)
             url = viewer.wait_for(r"viewer ready: (http://\S+)", stop=stop).group(1)
             mapper.wait_for(r"mapper ready", stop=stop)
-            scanner.wait_for(r"scanner ready", stop=stop)
+            for c in scanner_services:
+                c.wait_for(r"scanner ready", stop=stop)
+            links = " and ".join(e.args[e.args.index("--link") + 1] for e in emulators)
+            what = "URG-04LX" if scanners == 1 else "URG-04LXs (front, rear)"
             print(
                 f"\nlocalmap demo: the live map is at {url}\n"
-                f"  emulated URG-04LX on {emulator.args[-1]}, Zenoh router on {router.endpoint}\n"
+                f"  emulated {what} on {links}, Zenoh router on {router.endpoint}\n"
                 f"{note}"
                 "  Ctrl-C to stop\n",
                 flush=True,

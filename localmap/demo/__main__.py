@@ -8,7 +8,7 @@ import sys
 from collections.abc import Sequence
 
 from common.cli import Command, Invocation, run
-from common.settings import positive, tcp_port
+from common.settings import int_in, positive, tcp_port
 from localmap.demo import DEFAULT_HTTP_PORT, run_demo
 
 
@@ -22,6 +22,13 @@ def _arguments(p: argparse.ArgumentParser) -> None:
         help=f"viewer port on 127.0.0.1 (default {DEFAULT_HTTP_PORT}; 0 = any free port)",
     )
     p.add_argument("--no-browser", action="store_true", help="do not open a web browser")
+    p.add_argument(
+        "--scanners",
+        type=int_in(1, 2),
+        default=1,
+        metavar="N",
+        help="1 (default), or 2: front and rear scanners fused into one map",
+    )
 
 
 COMMAND = Command(
@@ -36,7 +43,13 @@ COMMAND = Command(
 
 def _demo(inv: Invocation) -> int:
     ns = inv.args
-    return run_demo(inv.stop, ns.duration, http_port=ns.http_port, browser=not ns.no_browser)
+    return run_demo(
+        inv.stop,
+        ns.duration,
+        http_port=ns.http_port,
+        browser=not ns.no_browser,
+        scanners=ns.scanners,
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -12,6 +12,7 @@ import time
 from collections.abc import Callable, Iterable
 from typing import Any, TypeVar
 
+from common.keys import role_of
 from common.messages import Grid, Scan, Status
 from common.status import (
     STATUS_STALE_S,
@@ -121,6 +122,27 @@ class ViewerState:
         m = mapper.mount
         return Mount(x=m.x, y=m.y, yaw=m.yaw, upside_down=m.upside_down)
 
+    def mounts(self) -> list[dict[str, Any]]:
+        """Several scanners fused (the mapper's ``mounts``): each one's name, pose and whether
+        the map holds its scan; empty with one scanner (the page then draws :meth:`mount`)."""
+        mapper = self._typed(MapperStatus)
+        if mapper is None:
+            return []
+        return [
+            {
+                "name": name,
+                "x": m.x,
+                "y": m.y,
+                "yaw": m.yaw,
+                "fresh": mapper.sources.get(name) == "fresh",
+            }
+            for name, m in sorted(mapper.mounts.items())
+        ]
+
+    def _found(self, role: str, services: Iterable[str]) -> bool:
+        """Whether some service of ``role`` reports (a named scanner counts as a scanner)."""
+        return any(role_of(s) == role for s in services)
+
     def _typed(self, cls: type[_Role]) -> _Role | None:
         with self._lock:
             svc = self._services.get(cls.ROLE)
@@ -150,7 +172,7 @@ class ViewerState:
             out.append({"level": "error", "text": f"no new map for {now - grid_at:.0f} s"})
         if now - self._started >= self.grace:
             for role in self.expected:
-                if role not in services:
+                if not self._found(role, services):
                     out.append({"level": "warn", "text": f"no {role} found on the network"})
             if grid is None:
                 out.append({"level": "warn", "text": "waiting for a first map"})
@@ -194,7 +216,8 @@ class ViewerState:
             "scans_in": scans_in,
         }
         roles = {}
-        for role in sorted(set(services) | set(self.expected)):
+        missing = {r for r in self.expected if not self._found(r, services)}
+        for role in sorted(set(services) | missing):
             svc = services.get(role)
             age = svc.age(now) if svc else None
             roles[role] = {
@@ -221,4 +244,5 @@ class ViewerState:
             "grid": grid_info,
             "banners": self.banners(),
             "clients": clients,
+            "scanners": self.mounts(),
         }

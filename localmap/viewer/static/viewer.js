@@ -247,7 +247,7 @@
     ctx.strokeRect(sx - 0.5, sy - 0.5, view.zoom + 1, view.zoom + 1);
   }
 
-  function drawScanner(g, pose) {
+  function drawScanner(g, pose, missing) {
     const [sx, sy] = toScreen(g, pose[0], pose[1]);
     const heading = pose[2] - g.yaw; // on screen, +y is up: angles turn clockwise
     const r = 9 * dpr;
@@ -260,7 +260,7 @@
     ctx.lineTo(-r * 0.4, 0);
     ctx.lineTo(-r * 0.8, r * 0.8);
     ctx.closePath();
-    ctx.fillStyle = SCANNER;
+    ctx.fillStyle = missing ? "#9aa1ab" : SCANNER; // grey: not in this map (stale or gone)
     ctx.strokeStyle = "#fff";
     ctx.lineWidth = 1.5 * dpr;
     ctx.fill();
@@ -304,7 +304,16 @@
     drawLines(grid);
     if (scan && showScan) drawScan(grid, scan);
     drawHover(grid);
-    drawScanner(grid, scan ? scan.pose : [0, 0, 0]);
+    // Several scanners fused: each at its mount (the mapper's status, via the info frame).
+    const several = info && Array.isArray(info.scanners) ? info.scanners : [];
+    if (several.length) {
+      for (const m of several.slice(0, 16)) {
+        const pose = [m.x, m.y, m.yaw];
+        if (pose.every(Number.isFinite)) drawScanner(grid, pose, !m.fresh);
+      }
+    } else {
+      drawScanner(grid, scan ? scan.pose : [0, 0, 0], false);
+    }
     drawScaleBar(grid);
   }
 
