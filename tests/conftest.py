@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import re
 import signal
+import threading
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,26 @@ class Router(LoopbackRouter):
     def __init__(self, port: int | None = None) -> None:
         super().__init__(port)
         self.open()
+
+
+def matched_publisher(
+    session: zenoh.Session, key: str, encoding: zenoh.Encoding | None = None, wait: float = 10.0
+) -> zenoh.Publisher:
+    """A publisher on ``key`` that returns once a subscriber matches it: puts after that
+    reach the subscriber (an event to synchronise on, not a delay)."""
+    pub = session.declare_publisher(key, encoding=encoding or zenoh.Encoding.ZENOH_BYTES)
+    matched = threading.Event()
+
+    def on_matching(s: zenoh.MatchingStatus) -> None:
+        if s.matching:
+            matched.set()
+
+    listener = pub.declare_matching_listener(on_matching)
+    status: Any = pub.matching_status  # a MatchingStatus, whatever the stub says (a bool)
+    if not status.matching:
+        assert matched.wait(wait), f"no subscriber on {key} matched"
+    listener.undeclare()
+    return pub
 
 
 @pytest.fixture

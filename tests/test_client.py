@@ -17,7 +17,9 @@ import zenoh
 from common.messages import Grid, Scan, decode_scan, encode_scan
 from common.zenoh_setup import ZenohConfigError, ZenohOptions
 from localmap.client import Client, Subscription
-from tests.conftest import Router, Service, free_port
+from tests.conftest import Router, Service, free_port, matched_publisher
+
+SCAN_ENCODING = zenoh.Encoding(Scan.ENCODING)
 
 _prefixes = itertools.count()
 ANGLES = ((np.arange(44, 726) - 384) * (2 * np.pi / 1024)).astype(np.float32)
@@ -50,23 +52,6 @@ def _options(router: Router) -> ZenohOptions:
 def client(router: Router) -> Iterator[Client]:
     with Client(_options(router), prefix=_prefix()) as c:
         yield c
-
-
-def _publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
-    """A publisher on ``key`` that returns once a subscriber matches it (the client's)."""
-    pub = session.declare_publisher(key, encoding=zenoh.Encoding(Scan.ENCODING))
-    matched = threading.Event()
-
-    def on_matching(s: zenoh.MatchingStatus) -> None:
-        if s.matching:
-            matched.set()
-
-    listener = pub.declare_matching_listener(on_matching)
-    status: object = pub.matching_status
-    if not getattr(status, "matching", False):
-        assert matched.wait(10), f"no subscriber on {key} matched"
-    listener.undeclare()
-    return pub
 
 
 # --- against the services ---------------------------------------------------------------------
@@ -120,7 +105,7 @@ def test_latest_grid_comes_from_the_mappers_queryable(
     mapper.wait_for(r"mapper ready")
     with Client(_options(router), prefix=prefix) as c:
         grids = c.grids(timeout=20)
-        pub = _publisher(zsession, c.keys.scan)
+        pub = matched_publisher(zsession, c.keys.scan, SCAN_ENCODING)
         pub.put(encode_scan(make_scan(41)))
         first = grids.next()
         assert first.scan_seq == 41
@@ -145,7 +130,7 @@ def test_malformed_payloads_are_counted_never_raised(
     client: Client, zsession: zenoh.Session
 ) -> None:
     scans = client.scans(timeout=10)
-    pub = _publisher(zsession, client.keys.scan)
+    pub = matched_publisher(zsession, client.keys.scan, SCAN_ENCODING)
     pub.put(b"\xc1 not msgpack")
     pub.put(b"\x81\xa6schema\xadlocalmap.Grid")  # a map, but another schema
     pub.put(encode_scan(make_scan(7)))

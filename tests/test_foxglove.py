@@ -37,7 +37,7 @@ from websockets.typing import Subprotocol
 
 from common.keys import Keys
 from common.messages import Grid, Scan, decode_grid, decode_scan, encode_grid
-from tests.conftest import ROOT, Router, Service
+from tests.conftest import ROOT, Router, Service, matched_publisher
 
 SUBPROTOCOL = "foxglove.sdk.v1"
 MESSAGE_DATA = 0x01
@@ -59,7 +59,7 @@ def message_class(schema_name: str, schema_b64: str) -> Any:
     """The protobuf class of ``schema_name`` from an advertised base64 FileDescriptorSet."""
     fds = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(schema_b64))
     pool = descriptor_pool.DescriptorPool()
-    pending, added = list(fds.file), set()
+    pending, added = list(fds.file), set[str]()
     while pending:  # add each file after the files it imports
         ready = [f for f in pending if set(f.dependency) <= added]
         assert ready, f"unresolvable imports in the schema of {schema_name}"
@@ -415,23 +415,12 @@ def _grid(seq: int) -> Grid:
     )
 
 
-def _matched_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
-    """A publisher on ``key`` that returns once a subscriber (the bridge's) matches it."""
-    pub = session.declare_publisher(key)
-    matched = threading.Event()
-    listener = pub.declare_matching_listener(lambda s: s.matching and matched.set())
-    if not getattr(pub.matching_status, "matching", False):
-        assert matched.wait(WAIT), f"no subscriber on {key} matched"
-    listener.undeclare()
-    return pub
-
-
 def test_bad_grids_are_counted_logged_once_and_the_server_keeps_serving(
     router: Router, spawn: type[Service], zsession: zenoh.Session
 ) -> None:
     prefix = _prefix()
     fox, url = _foxglove(spawn, router, prefix, "--port", "0")
-    pub = _matched_publisher(zsession, Keys(prefix).grid)
+    pub = matched_publisher(zsession, Keys(prefix).grid, wait=WAIT)
     short = msgpack.unpackb(encode_grid(_grid(1)))
     short["data"] = short["data"][:-1]  # one cell missing: array_size
     with FoxgloveClient(url) as c:
@@ -471,7 +460,7 @@ def test_a_grid_beyond_the_cell_cap_is_refused(
 ) -> None:
     prefix = _prefix()
     fox, url = _foxglove(spawn, router, prefix, "--port", "0")
-    pub = _matched_publisher(zsession, Keys(prefix).grid)
+    pub = matched_publisher(zsession, Keys(prefix).grid, wait=WAIT)
     big = replace(_grid(5), width=2049, height=2048, data=np.zeros(2049 * 2048, np.int8))
     with FoxgloveClient(url) as c:
         c.subscribe("/local_map")
