@@ -1,10 +1,17 @@
 """The whole pipeline as separate processes, instrumented: emulator (in this process, tapped
 for the moment each scan's last byte is written) → pty → scanner service → Zenoh → mapper
-service → Zenoh → a subscriber here. Used by the end-to-end benchmark and the soak test."""
+service → Zenoh → a subscriber here. Used by the end-to-end benchmark and the soak test.
+
+``scanners=2``: a front and a rear emulator in the same world, two named scanner services
+(``front``, ``rear``) and the mapper fusing them (``--scanner``); a grid's latency is timed from
+the last byte of the scan that made it (the grid's stamp names it)."""
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import functools
+import math
 import os
 import statistics
 import threading
@@ -22,11 +29,14 @@ from common.status import MapperStatus, ScannerStatus, StatusError, receive_stat
 from common.zenoh_setup import ZenohOptions, open_session
 from localmap.demo.supervise import Child
 from scanner_service.emulator import DeviceConfig, Emulator, Faults
+from scanner_service.emulator.world import Pose, default_world
 from scanner_service.errors import ProtocolError
 from scanner_service.scip import ReplyParser, ScanReply
 
 ROOT = Path(__file__).resolve().parents[1]
 TICK = os.sysconf("SC_CLK_TCK")
+# scanners=2: (name, x, y, yaw) of each in the robot's frame, the robot at the world's origin
+MOUNTS = (("front", 0.2, 0.0, 0.0), ("rear", -0.2, 0.0, math.pi))
 
 
 def cpu_seconds(pid: int) -> float:
@@ -76,47 +86,67 @@ class Pipeline:
         router: bool = True,
         faults: Faults | None = None,
         noise: bool = True,
+        scanners: int = 1,
     ) -> None:
+        if scanners not in (1, 2):
+            raise ValueError("the pipeline runs 1 or 2 scanners")
         self.tmp = tmp
         self.period = period
+        self.scanners = scanners
         self.use_router = router
         self.faults = faults or Faults()
         self.counts = Counts()
         self._lock = threading.Condition()
-        self._written: dict[int, int] = {}
+        self._written: dict[tuple[int, int], int] = {}  # (emulator, device ms) -> written ns
         # identities of clean scans: (plug session, device timestamp), as written / as published
         self.plug_session = 0
         self.sent_ids: list[tuple[int, int]] = []
         self.published_ids: list[tuple[int, int]] = []
         self._sub_session = 0
         self._sub_last_ms = -1
-        self._scan_recv: dict[int, tuple[int, int]] = {}  # stamp_ns -> (device ms, recv ns)
-        self._tap_parser = ReplyParser()
-        self.emulator = Emulator(
-            DeviceConfig(period=period, noise=noise, qt_inflight=0.0),
-            link=tmp / "hokuyo",
-            faults=self.faults,
-            tap=self._tap,
-        )
+        # stamp_ns -> (emulator, device ms, recv ns)
+        self._scan_recv: dict[int, tuple[int, int, int]] = {}
+        self._tap_parsers = [ReplyParser() for _ in range(scanners)]
+        self._tap_parser = self._tap_parsers[0]
+        self.emulators: list[Emulator] = []
+        for i in range(scanners):
+            config = DeviceConfig(period=period, noise=noise, qt_inflight=0.0)
+            link = tmp / "hokuyo"
+            if scanners > 1:
+                name, x, y, yaw = MOUNTS[i]
+                world = dataclasses.replace(default_world(), pose=Pose(x, y, yaw))
+                config = dataclasses.replace(config, world=world)
+                link = tmp / name
+            self.emulators.append(
+                Emulator(
+                    config,
+                    link=link,
+                    faults=self.faults if i == 0 else Faults(),
+                    tap=functools.partial(self._tap, emulator=i),
+                )
+            )
+        self.emulator = self.emulators[0]
         self.procs: list[Child] = []
         self.session: zenoh.Session | None = None
         self.keys = Keys()
 
     # --- instrumentation ---
 
-    def _tap(self, chunk: bytes, t_ns: int) -> None:
-        self._tap_parser.feed(chunk)
+    def _tap(self, chunk: bytes, t_ns: int, emulator: int = 0) -> None:
+        parser = self._tap_parsers[emulator]
+        parser.feed(chunk)
         while True:
             try:
-                r = self._tap_parser.next_reply()
+                r = parser.next_reply()
             except ProtocolError:
                 continue
             if r is None:
                 return
             if isinstance(r, ScanReply):
                 with self._lock:
-                    self._written[r.timestamp_ms] = t_ns
-                    self.sent_ids.append((self.plug_session, r.timestamp_ms))
+                    self._written[(emulator, r.timestamp_ms)] = t_ns
+                    if emulator == 0:
+                        self.sent_ids.append((self.plug_session, r.timestamp_ms))
                     if len(self._written) > 50_000:
                         self._written.clear()
 
@@ -126,16 +156,19 @@ class Pipeline:
             scan = decode_scan(sample.payload.to_bytes())
         except MessageError:
             return
+        key = str(sample.key_expr)
+        emulator = next((i for i, m in enumerate(MOUNTS) if key.endswith("/" + m[0])), 0)
         with self._lock:
             raw = scan.device_stamp_ms & 0xFFFFFF
-            if raw < self._sub_last_ms:  # the device was reset: the next plug session
-                self._sub_session += 1
-            self._sub_last_ms = raw
-            self.published_ids.append((self._sub_session, raw))
-            self._scan_recv[scan.stamp_ns] = (raw, now)
+            if emulator == 0:
+                if raw < self._sub_last_ms:  # the device was reset: the next plug session
+                    self._sub_session += 1
+                self._sub_last_ms = raw
+                self.published_ids.append((self._sub_session, raw))
+            self._scan_recv[scan.stamp_ns] = (emulator, raw, now)
             if len(self._scan_recv) > 50_000:
                 self._scan_recv.clear()
-            written = self._written.get(raw)
+            written = self._written.get((emulator, raw))
             if written is not None:
                 self.counts.scan_stage_ms.append((now - written) / 1e6)
             self.counts.scans += 1
@@ -153,8 +186,8 @@ class Pipeline:
                 self.counts.stale_grids += 1
             seen = self._scan_recv.get(grid.stamp_ns)
             if seen is not None:
-                raw, scan_recv = seen
-                written = self._written.get(raw)
+                emulator, raw, scan_recv = seen
+                written = self._written.get((emulator, raw))
                 self.counts.grid_stage_ms.append((now - scan_recv) / 1e6)
                 if written is not None:
                     self.counts.latencies_ms.append((now - written) / 1e6)
@@ -175,7 +208,8 @@ class Pipeline:
     # --- lifecycle ---
 
     def start(self) -> Pipeline:
-        self.emulator.start()
+        for e in self.emulators:
+            e.start()
         flags = ["--no-multicast-scouting", "--cfg", "scouting/gossip/enabled:false"]
         if self.use_router:
             rport = free_port()
@@ -195,30 +229,50 @@ class Pipeline:
             mapper_z = ["-m", "peer", "-l", m_ep, "-e", s_ep, *flags]
             mine = ZenohOptions(mode="peer", connect=(s_ep, m_ep))
         self.session = open_session(mine)
-        self.session.declare_subscriber(self.keys.scan, self._on_scan)
+        scans = self.keys.scan if self.scanners == 1 else f"{self.keys.scan}/*"
+        self.session.declare_subscriber(scans, self._on_scan)
         self.session.declare_subscriber(self.keys.grid, self._on_grid)
         self.session.declare_subscriber(self.keys.status_all, self._on_status)
+        fused = []
+        if self.scanners > 1:
+            for name, x, y, yaw in MOUNTS[: self.scanners]:
+                fused += ["--scanner", f"{name}={x!r},{y!r},{yaw!r}"]
         mapper = _child(
             "mapper",
-            ["-m", "mapper_service", *mapper_z, "--log-level", "warning", "--stale-timeout", "2"],
-        )
-        self.procs.append(mapper)
-        scanner = _child(
-            "scanner",
             [
                 "-m",
-                "scanner_service",
-                "--port",
-                str(self.emulator.link),
-                *scanner_z,
+                "mapper_service",
+                *mapper_z,
                 "--log-level",
-                "info",
-                "--status-every",
-                "3600",
+                "warning",
+                "--stale-timeout",
+                "2",
+                *fused,
             ],
         )
-        self.procs.append(scanner)
-        scanner.wait_for("ready")
+        self.procs.append(mapper)
+        scanners: list[Child] = []
+        for i, e in enumerate(self.emulators):
+            named = ["--name", MOUNTS[i][0]] if self.scanners > 1 else []
+            scanner = _child(
+                "scanner" if i == 0 else f"scanner_{MOUNTS[i][0]}",
+                [
+                    "-m",
+                    "scanner_service",
+                    "--port",
+                    str(e.link),
+                    *named,
+                    *scanner_z,
+                    "--log-level",
+                    "info",
+                    "--status-every",
+                    "3600",
+                ],
+            )
+            self.procs.append(scanner)
+            scanners.append(scanner)
+        for c in scanners:
+            c.wait_for("ready")
         self.wait(lambda c: c.grids >= 3, timeout=30)
         return self
 
@@ -227,7 +281,8 @@ class Pipeline:
             p.stop()
         if self.session is not None:
             self.session.close()
-        self.emulator.stop()
+        for e in self.emulators:
+            e.stop()
 
     def __enter__(self) -> Pipeline:
         try:
