@@ -27,13 +27,16 @@ def latched_publisher(
     encoding: zenoh.Encoding,
     *,
     congestion_control: zenoh.CongestionControl | None = None,
+    heartbeat: float | None = None,
 ) -> Any:
     """A publisher whose latest sample a late subscriber still gets: ROS 2's TRANSIENT_LOCAL.
 
     The cache of 1 plus publisher detection is what zenoh-bridge-ros2dds' and rmw_zenoh's
     AdvancedSubscribers (made for a transient-local reader such as RViz's Map display) ask for.
-    Sequence numbers (miss detection, no heartbeat) order the cached samples; the alternative,
-    timestamps, would need 'timestamping' on in the session config.
+    Sequence numbers (miss detection) order the cached samples; the alternative, timestamps,
+    would need 'timestamping' on in the session config. ``heartbeat`` (s) adds the sporadic
+    heartbeat a RELIABLE + TRANSIENT_LOCAL rmw_zenoh publisher sends (on ``KEY/@adv/pub/…``,
+    only when something was published since the last one), for its subscribers' recovery.
     """
     extra: dict[str, Any] = {}
     if congestion_control is not None:
@@ -45,7 +48,7 @@ def latched_publisher(
         express=True,
         cache=zenoh.ext.CacheConfig(1),
         sample_miss_detection=zenoh.ext.MissDetectionConfig(
-            heartbeat=None, sporadic_heartbeat=None
+            heartbeat=None, sporadic_heartbeat=heartbeat
         ),
         publisher_detection=True,
         **extra,
@@ -97,6 +100,11 @@ class CopyPublisher:
     a late joiner still gets the current map. A message it cannot encode (a stamp beyond int32
     seconds, say) is counted and logged, rate-limited, and never stops the primary copy, which
     has already gone out.
+
+    ``attachment``, when given, is called once per message that goes out (and only then) and
+    its bytes ride on the put: rmw_zenoh's sequence number, timestamp and gid
+    (:class:`common.ros2.rmw_zenoh.Attachment`). Puts are serialised, so the attachments'
+    order is the order on the wire. ``heartbeat`` is passed to :func:`latched_publisher`.
     """
 
     def __init__(
@@ -109,19 +117,26 @@ class CopyPublisher:
         *,
         latched: bool = False,
         on_demand: bool = True,
+        attachment: Callable[[], bytes] | None = None,
+        heartbeat: float | None = None,
     ) -> None:
         self.key = key
         self.what = what
         self._rl = rate_limited
         self._latched = latched
+        self._attachment = attachment
         self._lock = threading.Lock()
+        self._put_lock = threading.Lock()  # one put at a time: attachments in wire order
         self._pending: Callable[[], bytes] | None = None
         self._pending_id = -1
+        self._pending_gen = -1
+        self._gen = 0  # puts so far: a pending copy never goes out after a newer one
+        self._newest_out = -1
         self.sent = 0
         self.skipped = 0  # puts while nobody listened (not encoded)
         self.failed = 0
         if latched:
-            self._pub = latched_publisher(session, key, encoding)
+            self._pub = latched_publisher(session, key, encoding, heartbeat=heartbeat)
             # An AdvancedPublisher has no matching status: a plain publisher on the same key,
             # never put to, tells whether anything subscribes.
             self._probe: Any = session.declare_publisher(key, encoding=encoding)
@@ -142,22 +157,25 @@ class CopyPublisher:
     def _on_matching(self, status: Any) -> None:
         with self._lock:
             self._matched = bool(status.matching)
-            pending, ident = (self._pending, self._pending_id) if self._matched else (None, -1)
+            pending = self._pending if self._matched else None
+            ident, gen = self._pending_id, self._pending_gen
             self._pending = None
         if pending is not None:
-            self._publish(pending, ident)
+            self._publish(pending, ident, gen)
 
     def put(self, encode: Callable[[], bytes], ident: int) -> bool:
         """Encode and publish if anyone listens; True if it went out."""
         with self._lock:
+            self._gen += 1
+            gen = self._gen
             if not self._matched:
                 self.skipped += 1
                 if self._latched:
-                    self._pending, self._pending_id = encode, ident
+                    self._pending, self._pending_id, self._pending_gen = encode, ident, gen
                 return False
-        return self._publish(encode, ident)
+        return self._publish(encode, ident, gen)
 
-    def _publish(self, encode: Callable[[], bytes], ident: int) -> bool:
+    def _publish(self, encode: Callable[[], bytes], ident: int, gen: int) -> bool:
         try:
             payload = encode()
         except ValueError as e:  # CdrError and friends: the value does not fit the type
@@ -167,7 +185,14 @@ class CopyPublisher:
                 "copy:" + self.what, logging.WARNING, "no %s for %d: %s", self.what, ident, e
             )
             return False
-        self._pub.put(payload)
+        with self._put_lock:
+            if gen < self._newest_out:  # a newer message went out meanwhile: this one is old
+                return False
+            self._newest_out = gen
+            if self._attachment is None:
+                self._pub.put(payload)
+            else:
+                self._pub.put(payload, attachment=self._attachment())
         with self._lock:
             self.sent += 1
         return True

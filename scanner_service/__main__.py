@@ -7,7 +7,8 @@ from collections.abc import Sequence
 
 from common.cli import LOG_LEVEL, PREFIX, Command, Invocation, run
 from common.keys import scanner_name
-from common.ros2.options import ros2_options
+from common.ros2.options import ros2_options, ros2_output
+from common.ros2.rmw_zenoh import ros_name
 from common.settings import Option, SettingsError, int_in, positive
 from scanner_service.scan import parse_codes
 from scanner_service.service import ScannerService, ScannerSettings
@@ -48,7 +49,7 @@ OPTIONS = (
         "baudrate", int_in(1200, 1_000_000, "bit/s"), 115200, "serial bit rate (ignored over USB)"
     ),
     Option("status_every", positive, 10.0, "seconds between one-line status logs", metavar="S"),
-    *ros2_options("scan"),
+    *ros2_options("scan", node="localmap_scanner (localmap_scanner_NAME with --name)"),
     LOG_LEVEL,
 )
 
@@ -65,6 +66,7 @@ def _serve(inv: Invocation) -> int:
     if not s["port"]:
         raise SettingsError("no scanner port: give --port (or LOCALMAP_PORT)")
     name = s["name"]
+    ros2 = ros2_output(s, node=f"localmap_scanner_{ros_name(name)}" if name else "localmap_scanner")
     settings = ScannerSettings(
         port=s["port"],
         prefix=inv.keys.prefix,
@@ -75,8 +77,9 @@ def _serve(inv: Invocation) -> int:
         skip=s["skip"],
         baudrate=s["baudrate"],
         status_every=s["status_every"],
-        ros2=not s["no_ros2"],
-        ros2_namespace=s["ros2_namespace"],
+        ros2=ros2.bridge,
+        ros2_namespace=ros2.namespace,
+        rmw_zenoh=ros2.rmw_zenoh,
     )
     ScannerService(settings, inv.session).run(inv.stop)
     return 0

@@ -17,12 +17,16 @@ import zenoh
 from common.health import Heartbeat
 from common.keys import Keys
 from common.messages import DeviceInfo, Scan, encode_scan
-from common.pubsub import CopyPublisher, RateMeter, undeclare_all
+from common.pubsub import RateMeter, undeclare_all
 from common.ratelimit import RateLimitedLog
 from common.ros2.cdr import encode_laser_scan
 from common.ros2.conversions import laser_scan_from_scan
-from common.ros2.keys import CDR, Ros2Keys
-from common.ros2.messages import LASER_SCAN
+from common.ros2.copies import Ros2Copies, rmw_node
+from common.ros2.keys import Ros2Keys
+from common.ros2.messages import LASER_SCAN, LaserScan
+from common.ros2.options import RmwZenoh
+from common.ros2.qos import SCAN_QOS
+from common.ros2.rmw_zenoh import ros_name
 from common.status import ScannerState, ScannerStatus
 from scanner_service.driver import TimedScan, UrgDriver
 from scanner_service.errors import DeviceFault, ScannerAbsent, ScipError
@@ -49,6 +53,7 @@ class ScannerSettings:
     status_every: float = 10.0
     ros2: bool = True  # also publish sensor_msgs/msg/LaserScan (CDR) on the bridge key
     ros2_namespace: str = ""
+    rmw_zenoh: RmwZenoh | None = None  # also (or only) on rmw_zenoh's key, as a ROS 2 node
 
 
 class ScannerService:
@@ -79,7 +84,7 @@ class ScannerService:
         self._rate = RateMeter()
         self._device = DeviceInfo()
         self._pub: Any = None
-        self._ros_copy: CopyPublisher | None = None
+        self._ros_copy: Ros2Copies | None = None
         self.scan_key = self.keys.scan_of(settings.name)
         ros2 = Ros2Keys(settings.ros2_namespace)
         topic = ros2.key(f"scan/{settings.name}") if settings.name else ros2.scan
@@ -114,10 +119,17 @@ class ScannerService:
         self._pub = self._session.declare_publisher(
             self.scan_key, encoding=zenoh.Encoding(Scan.ENCODING), express=True
         )
-        if self.ros2_key is not None:
-            encoding = zenoh.Encoding(CDR).with_schema(LASER_SCAN)
-            self._ros_copy = CopyPublisher(
-                self._session, self.ros2_key, encoding, "LaserScan", self._rl
+        node = rmw_node(self._session, self.settings.rmw_zenoh)
+        if self.ros2_key is not None or node is not None:
+            name = self.settings.name
+            self._ros_copy = Ros2Copies(
+                self._session,
+                f"scan/{ros_name(name)}" if name else "scan",
+                LaserScan,
+                SCAN_QOS,
+                self._rl,
+                bridge_key=self.ros2_key,
+                node=node,
             )
         heartbeat = Heartbeat(
             self._session,
@@ -127,14 +139,15 @@ class ScannerService:
             log_every=self.settings.status_every,
         )
         heartbeat.open()
-        ros = f" and {self.ros2_key} ({LASER_SCAN})" if self.ros2_key is not None else ""
+        copies = ", ".join(self._ros_copy.keys) if self._ros_copy else ""
+        ros = f" and {copies} ({LASER_SCAN})" if copies else ""
         log.info("scanner ready: publishing %s%s from %s", self.scan_key, ros, self.settings.port)
         try:
             self._loop(stop)
         finally:
             self._driver.close()
             heartbeat.close()
-            undeclare_all(self._pub, self._ros_copy)
+            undeclare_all(self._pub, self._ros_copy, node)
 
     def _loop(self, stop: threading.Event) -> None:
         backoff = BACKOFF_START

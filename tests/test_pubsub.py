@@ -100,6 +100,71 @@ def test_a_late_latched_subscriber_gets_the_newest_skipped_message(router: Route
         b.close()
 
 
+def test_the_attachment_rides_on_every_put_and_only_on_those(router: Router) -> None:
+    """The provider (rmw_zenoh's sequence number, say) runs once per message that goes out,
+    the newest skipped one of a latched copy included, never for a skipped one."""
+    a, b = router.client(), router.client()
+    try:
+        made: list[int] = []
+
+        def attachment() -> bytes:
+            made.append(len(made) + 1)
+            return b"#%d" % made[-1]
+
+        copy = CopyPublisher(
+            a, KEY, ENC, "Test", RateLimitedLog(logging.getLogger("t")), latched=True,
+            attachment=attachment, heartbeat=0.5,
+        )  # fmt: skip
+        for n in range(3):
+            copy.put(functools.partial(str.encode, str(n)), n)
+        assert made == []
+        got: list[tuple[bytes, bytes | None]] = []
+        cond = threading.Condition()
+
+        def on_sample(s: zenoh.Sample) -> None:
+            with cond:
+                att = s.attachment.to_bytes() if s.attachment is not None else None
+                got.append((s.payload.to_bytes(), att))
+                cond.notify_all()
+
+        late = zenoh.ext.declare_advanced_subscriber(
+            b,
+            KEY,
+            on_sample,
+            history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+            recovery=zenoh.ext.RecoveryConfig(periodic_queries=None, heartbeat=True),
+            subscriber_detection=True,
+        )
+        with cond:
+            assert cond.wait_for(lambda: got, 10), "the late subscriber got nothing"
+        copy.put(lambda: b"3", 3)
+        with cond:
+            assert cond.wait_for(lambda: len(got) >= 2, 10)
+        assert got[:2] == [(b"2", b"#1"), (b"3", b"#2")] and made == [1, 2]
+        late.undeclare()
+        copy.undeclare()
+    finally:
+        a.close()
+        b.close()
+
+
+def test_a_pending_copy_never_goes_out_after_a_newer_one(router: Router) -> None:
+    """A subscriber appears while a new message is being put: the skipped older one, published
+    by the matching callback, must not land after it (it would become the cached map)."""
+    a = router.client()
+    try:
+        copy = _copy(a, latched=True)
+        copy.put(lambda: b"old", 1)  # nobody listens: kept as pending
+        with copy._lock:  # the matching status has turned, its callback not yet run
+            copy._matched = True
+        assert copy.put(lambda: b"new", 2) is True
+        copy._on_matching(type("Status", (), {"matching": True})())  # the callback, late
+        assert copy.sent == 1  # "old" did not go out after "new"
+        copy.undeclare()
+    finally:
+        a.close()
+
+
 def test_a_copy_that_cannot_be_encoded_is_counted_not_raised(router: Router) -> None:
     a = router.client()
     try:

@@ -1,0 +1,606 @@
+"""ROS 2 nodes on rmw_zenoh see ``/scan``, ``/local_map`` and ``/tf_static`` with no bridge.
+
+No rmw_zenoh_cpp binary installs here, so the ROS 2 side is played by this file, written from
+rmw_zenoh_cpp's sources rather than from our implementation:
+
+- :class:`Graph` does what rmw_zenoh's graph cache does: a liveliness subscriber on
+  ``@ros2_lv/<domain>/**`` with history (the tokens already there, then PUT and DELETE), each
+  token parsed as ``liveliness::Entity::make(keyexpr)`` and its QoS as ``keyexpr_to_qos`` parse
+  them (liveliness_utils.cpp): 13 chunks for a publisher, none empty, names demangled, empty
+  QoS fields meaning rmw_zenoh's defaults (qos.cpp);
+- the data keys are spelt here from the ROS names, the DDS type names and the hashes the ROS 2
+  packages ship (``share/<pkg>/msg/<Type>.json``; TFMessage's from rosbags: tf2_msgs has no
+  wheel);
+- each attachment is read as ``AttachmentData(const zenoh::Bytes &)`` reads it, with zenoh-ext's
+  deserializer (int64, int64, a 16-byte sequence); each payload is decoded by rclpy;
+- a late reader is declared as rmw_zenoh's ``SubscriptionData::init`` declares one for a
+  RELIABLE + TRANSIENT_LOCAL subscription (AdvancedSubscriber: history with late-publisher
+  detection, recovery by heartbeat, subscriber detection).
+
+Through a router, and peer to peer. Waits are on samples, tokens and log lines.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import os
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+import zenoh.ext
+from rosbags.typesys import Stores, get_typestore
+
+from common.messages import decode_grid, decode_scan
+from common.ros2.messages import LASER_SCAN, OCCUPANCY_GRID, TF_MESSAGE
+from common.ros2.options import Ros2Mode, ros2_output
+from common.ros2.qos import MAP_QOS, SCAN_QOS, QoS
+from common.ros2.rmw_zenoh import Attachment, parse_attachment, qos_keyexpr
+from common.settings import resolve
+from common.zenoh_setup import ZenohOptions, open_session
+from scanner_service.emulator import DeviceConfig, Emulator
+from tests.conftest import Router, Service, free_port
+from tests.rclpy_support import rclpy_serialization, share_json
+from tests.ros2_support import (
+    check_laser_scan,
+    check_occupancy_grid,
+    check_tf_message,
+    rclpy_class,
+)
+from tests.test_ros2_services import MOUNT_ARGS, MOUNT_POSE, CaptureWorld, Tap
+
+TS = get_typestore(Stores.ROS2_KILTED)
+NS = 1_000_000_000
+
+# --- what rmw_zenoh's sources say, written out here -------------------------------------------
+
+DDS = {
+    LASER_SCAN: "sensor_msgs::msg::dds_::LaserScan_",
+    OCCUPANCY_GRID: "nav_msgs::msg::dds_::OccupancyGrid_",
+    TF_MESSAGE: "tf2_msgs::msg::dds_::TFMessage_",
+}
+# rmw_qos_*_policy_e; rmw_zenoh's defaults for an empty field (qos.cpp)
+RELIABLE, BEST_EFFORT = 1, 2
+TRANSIENT_LOCAL, VOLATILE = 1, 2
+KEEP_LAST, KEEP_ALL = 1, 2
+AUTOMATIC = 1
+INFINITE = (9_223_372_036, 854_775_807)  # RMW_DURATION_INFINITE as sec, nsec
+DEFAULTS = {"reliability": RELIABLE, "durability": VOLATILE, "history": KEEP_LAST, "depth": 42}
+
+
+def shipped_hash(type_name: str) -> str:
+    """The RIHS01 hash the ROS 2 package ships (rosbags' for tf2_msgs, which has no wheel)."""
+    if type_name == TF_MESSAGE:
+        return str(TS.hash_rihs01(type_name))
+    return str(share_json(type_name)["type_hashes"][0]["hash_string"])
+
+
+def data_key(domain: int, topic: str, type_name: str) -> str:
+    return f"{domain}/{topic.strip('/')}/{DDS[type_name]}/{shipped_hash(type_name)}"
+
+
+@dataclass(frozen=True)
+class Entity:
+    """One token, as ``liveliness::Entity::make(const std::string & keyexpr)`` reads it."""
+
+    key: str
+    domain: int
+    zid: str
+    nid: str
+    id: str
+    kind: str
+    enclave: str
+    namespace: str
+    node: str
+    topic: str = ""
+    type: str = ""
+    type_hash: str = ""
+    qos: dict[str, Any] | None = None
+
+
+def _size(text: str, default: Any) -> Any:
+    return default if text == "" else int(text)  # str_to_size_t: empty is the default
+
+
+def parse_qos(text: str) -> dict[str, Any]:
+    """``keyexpr_to_qos``: six ':' parts; history, deadline, lifespan 2 ',' parts, liveliness 3."""
+    parts = text.split(":")
+    assert len(parts) >= 6, text
+    history, deadline, lifespan = (parts[i].split(",") for i in (2, 3, 4))
+    liveliness = parts[5].split(",")
+    assert len(history) >= 2 and len(deadline) >= 2 and len(lifespan) >= 2, text
+    assert len(liveliness) >= 3, text
+    return {
+        "reliability": _size(parts[0], DEFAULTS["reliability"]),
+        "durability": _size(parts[1], DEFAULTS["durability"]),
+        "history": _size(history[0], DEFAULTS["history"]),
+        "depth": _size(history[1], DEFAULTS["depth"]),
+        "deadline": (_size(deadline[0], INFINITE[0]), _size(deadline[1], INFINITE[1])),
+        "lifespan": (_size(lifespan[0], INFINITE[0]), _size(lifespan[1], INFINITE[1])),
+        "liveliness": _size(liveliness[0], AUTOMATIC),
+        "lease": (_size(liveliness[1], INFINITE[0]), _size(liveliness[2], INFINITE[1])),
+    }
+
+
+def parse_token(key: str) -> Entity:
+    parts = key.split("/")
+    assert len(parts) >= 9 and all(parts), key  # KEYEXPR_INDEX_MIN + 1 parts, none empty
+    assert parts[0] == "@ros2_lv", key
+    kind = parts[5]
+    assert kind in ("NN", "MP", "MS", "SS", "SC"), key
+    demangle = str.maketrans("%", "/")
+    e = Entity(
+        key=key,
+        domain=int(parts[1]),
+        zid=parts[2],
+        nid=parts[3],
+        id=parts[4],
+        kind=kind,
+        enclave=parts[6].translate(demangle),
+        namespace=parts[7].translate(demangle),
+        node=parts[8].translate(demangle),
+    )
+    if kind == "NN":
+        assert len(parts) == 9, key
+        return e
+    assert len(parts) == 13, key  # KEYEXPR_INDEX_MAX + 1
+    return dataclasses.replace(
+        e,
+        topic=parts[9].translate(demangle),
+        type=parts[10].translate(demangle),
+        type_hash=parts[11].translate(demangle),
+        qos=parse_qos(parts[12]),
+    )
+
+
+class Graph:
+    """rmw_zenoh's graph cache, as far as publishers and nodes go."""
+
+    def __init__(self, session: zenoh.Session, domain: int = 0) -> None:
+        self.entities: dict[str, Entity] = {}
+        self.events: list[tuple[str, str]] = []
+        self._cond = threading.Condition()
+        self._sub = session.liveliness().declare_subscriber(
+            f"@ros2_lv/{domain}/**", self._on, history=True
+        )
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        with self._cond:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self.entities.pop(key, None)
+                self.events.append(("DELETE", key))
+            else:
+                self.entities[key] = parse_token(key)
+                self.events.append(("PUT", key))
+            self._cond.notify_all()
+
+    def wait(self, pred: Callable[[list[Entity]], bool], what: str, timeout: float = 20.0) -> None:
+        with self._cond:
+            ok = self._cond.wait_for(lambda: pred(list(self.entities.values())), timeout)
+            assert ok, f"graph: {what}; has {sorted(self.entities)}"
+
+    def of_node(self, node: str) -> list[Entity]:
+        with self._cond:
+            return [e for e in self.entities.values() if e.node == node]
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+def node_present(node: str, publishers: int) -> Callable[[list[Entity]], bool]:
+    def pred(es: list[Entity]) -> bool:
+        mine = [e for e in es if e.node == node]
+        return sum(e.kind == "NN" for e in mine) == 1 and sum(e.kind == "MP" for e in mine) == (
+            publishers
+        )
+
+    return pred
+
+
+def check_node(
+    graph: Graph,
+    session_zids: set[str],
+    node: str,
+    namespace: str,
+    topics: dict[str, tuple[str, dict[str, Any]]],
+) -> dict[str, Entity]:
+    """The node and its publishers: one NN token, one MP per topic with the right type, hash
+    and QoS, all of one session and node id. Returns the publishers by topic."""
+    es = graph.of_node(node)
+    (nn,) = [e for e in es if e.kind == "NN"]
+    assert (nn.namespace, nn.enclave, nn.id) == (namespace, "/", nn.nid), nn
+    assert nn.zid in session_zids, (nn.zid, session_zids)
+    pubs = {e.topic: e for e in es if e.kind == "MP"}
+    assert set(pubs) == set(topics), pubs
+    for topic, (type_name, qos) in topics.items():
+        p = pubs[topic]
+        assert (p.zid, p.nid, p.namespace, p.enclave) == (nn.zid, nn.nid, namespace, "/"), p
+        assert p.id != nn.id
+        assert p.type == DDS[type_name] and p.type_hash == shipped_hash(type_name), p
+        assert p.qos is not None
+        assert {k: p.qos[k] for k in qos} == qos, (topic, p.qos)
+        # everything else is rmw_zenoh's default
+        assert p.qos["deadline"] == p.qos["lifespan"] == p.qos["lease"] == INFINITE
+        assert p.qos["liveliness"] == AUTOMATIC and p.qos["history"] == KEEP_LAST
+    return pubs
+
+
+SCAN_OFFERED = {"reliability": RELIABLE, "durability": VOLATILE, "depth": 20}
+LATCHED_OFFERED = {"reliability": RELIABLE, "durability": TRANSIENT_LOCAL, "depth": 1}
+
+
+class DataTap:
+    """Every sample on one rmw_zenoh data key: payload, parsed attachment, time received."""
+
+    def __init__(self, session: zenoh.Session, key: str) -> None:
+        self.items: list[tuple[bytes, tuple[int, int, bytes], int]] = []
+        self.raw_attachments: list[bytes | None] = []
+        self._cond = threading.Condition()
+        self._sub = session.declare_subscriber(key, self._on)
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        now = time.time_ns()
+        att = sample.attachment
+        with self._cond:
+            self.raw_attachments.append(att.to_bytes() if att is not None else None)
+            if att is not None:
+                # as rmw_zenoh reads it: zenoh::ext::Deserializer, int64, int64, array<uint8, 16>
+                seq, stamp, gid = zenoh.ext.z_deserialize(
+                    tuple[zenoh.ext.Int64, zenoh.ext.Int64, bytes], att
+                )
+                self.items.append((sample.payload.to_bytes(), (seq, stamp, gid), now))
+            self._cond.notify_all()
+
+    def wait(self, n: int, timeout: float = 20.0) -> None:
+        with self._cond:
+            ok = self._cond.wait_for(lambda: len(self.items) >= n, timeout)
+            assert ok, f"{len(self.items)} samples of {n}"
+
+    def wait_for(self, pred: Callable[[bytes], bool], timeout: float = 20.0) -> None:
+        """Until a sample whose payload satisfies ``pred`` has arrived."""
+        with self._cond:
+            ok = self._cond.wait_for(lambda: any(pred(p) for p, _, _ in self.items), timeout)
+            assert ok, f"no such sample among {len(self.items)}"
+
+    def snapshot(self) -> list[tuple[bytes, tuple[int, int, bytes], int]]:
+        with self._cond:
+            assert all(a is not None and len(a) == 33 for a in self.raw_attachments)
+            return list(self.items)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+def check_attachments(items: list[tuple[bytes, tuple[int, int, bytes], int]]) -> bytes:
+    """Sequence +1 per message, source timestamp within 1 s of arrival, one 16-byte gid.
+
+    A gap in the sequence is a message Zenoh dropped on a busy link (our copies, like
+    rmw_zenoh's KEEP_LAST publishers, use the DROP congestion control), which is what a ROS 2
+    subscriber reports as lost from exactly that number: seen a few times in the first
+    samples on these two cores, so a few are allowed, never a step back or a repeat."""
+    assert items
+    seqs = [a[0] for _, a, _ in items]
+    steps = [b - a for a, b in itertools.pairwise(seqs)]
+    assert all(d >= 1 for d in steps), seqs
+    assert sum(d == 1 for d in steps) >= 0.95 * len(steps), seqs
+    for _, (_, stamp, _), arrived in items:
+        assert abs(arrived - stamp) < NS, (arrived, stamp)
+    gids = {gid for _, (_, _, gid), _ in items}
+    assert len(gids) == 1 and len(next(iter(gids))) == 16, gids
+    return next(iter(gids))
+
+
+def rmw_late_reader(session: zenoh.Session, key: str, got: Callable[[zenoh.Sample], Any]) -> Any:
+    """What rmw_zenoh declares for a RELIABLE + TRANSIENT_LOCAL subscription of depth 1."""
+    return zenoh.ext.declare_advanced_subscriber(
+        session,
+        key,
+        got,
+        history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+        recovery=zenoh.ext.RecoveryConfig(periodic_queries=None, heartbeat=True),
+        subscriber_detection=True,
+    )
+
+
+def late_sample(session: zenoh.Session, key: str, timeout: float = 10.0) -> zenoh.Sample:
+    got: queue.Queue[zenoh.Sample] = queue.Queue()
+    late = rmw_late_reader(session, key, got.put)
+    try:
+        return got.get(timeout=timeout)
+    finally:
+        late.undeclare()
+
+
+def decoded(payload: bytes, type_name: str) -> Any:
+    return rclpy_serialization().deserialize_message(payload, rclpy_class(type_name))
+
+
+@pytest.fixture
+def capture_emu(tmp_path: Path) -> Iterator[Emulator]:
+    e = Emulator(DeviceConfig(world=CaptureWorld(), period=0.05), link=tmp_path / "hokuyo")
+    e.start()
+    try:
+        yield e
+    finally:
+        e.stop()
+
+
+# --- through a router ---------------------------------------------------------------------------
+
+
+def test_rmw_zenoh_nodes_see_scan_map_and_tf_through_a_router(
+    router: Router, zsession: zenoh.Session, spawn: type[Service], capture_emu: Emulator
+) -> None:
+    rclpy_serialization()  # the decoding below needs ROS 2's own type support
+    graph = Graph(zsession)
+    scan_key = data_key(0, "/scan", LASER_SCAN)
+    map_key = data_key(0, "/local_map", OCCUPANCY_GRID)
+    tf_key = data_key(0, "/tf_static", TF_MESSAGE)
+    scans, grids = DataTap(zsession, scan_key), DataTap(zsession, map_key)
+    ours = {k: Tap(zsession, k) for k in ("localmap/scan", "localmap/grid", "scan", "local_map")}
+    rmw = ["--ros2", "rmw-zenoh"]
+    scanner = spawn(
+        ["-m", "scanner_service", "--port", str(capture_emu.link), *router.client_args, *rmw]
+    )
+    mapper = spawn(["-m", "mapper_service", *router.client_args, *rmw, *MOUNT_ARGS])
+    ready = scanner.wait_for("scanner ready").string
+    assert f"and {scan_key} (sensor_msgs/msg/LaserScan)" in ready
+    assert f"and {map_key} (nav_msgs/msg/OccupancyGrid)" in mapper.wait_for("mapper ready").string
+    mapper.wait_for(f"static transform base_link -> laser on {tf_key}")
+
+    # The graph: both nodes and their publishers, with what a ROS 2 node matches on.
+    graph.wait(node_present("localmap_scanner", 1), "the scanner node and /scan")
+    graph.wait(node_present("localmap_mapper", 2), "the mapper node, /local_map, /tf_static")
+    zids = {e.zid for e in graph.entities.values()}
+    assert len(zids) == 2  # one session per service
+    check_node(graph, zids, "localmap_scanner", "/", {"/scan": (LASER_SCAN, SCAN_OFFERED)})
+    check_node(
+        graph,
+        zids,
+        "localmap_mapper",
+        "/",
+        {
+            "/local_map": (OCCUPANCY_GRID, LATCHED_OFFERED),
+            "/tf_static": (TF_MESSAGE, LATCHED_OFFERED),
+        },
+    )
+    example = next(e.key for e in graph.of_node("localmap_mapper") if e.topic == "/local_map")
+    assert example.split("/")[5:] == [
+        "MP", "%", "%", "localmap_mapper", "%local_map", DDS[OCCUPANCY_GRID],
+        shipped_hash(OCCUPANCY_GRID), ":1:,1:,:,:,,",
+    ]  # fmt: skip
+
+    scans.wait(15)
+    grids.wait(15)
+    # A late TRANSIENT_LOCAL reader of /tf_static gets the transform published at start.
+    tf = late_sample(zsession, tf_key)
+    assert tf.attachment is not None
+    tf_seq, _, tf_gid = parse_attachment(tf.attachment.to_bytes())
+    assert tf_seq == 1  # put once
+    tf_msg = TS.deserialize_cdr(tf.payload.to_bytes(), TF_MESSAGE)  # tf2_msgs has no wheel
+    check_tf_message(tf_msg, "base_link", "laser", MOUNT_POSE)
+
+    scanner.stop()  # the mapper publishes one stale grid, then nothing until scans return
+    graph.wait(lambda es: not any(e.node == "localmap_scanner" for e in es), "scanner gone")
+    ours["localmap/grid"].wait(lambda s: decode_grid(s[-1][0]).stale)
+    last_grid = decode_grid(ours["localmap/grid"].snapshot()[-1][0])
+    stale_stamp = (last_grid.stamp_ns // NS, last_grid.stamp_ns % NS)
+    grids.wait_for(lambda p: stamp_of(p, OCCUPANCY_GRID) == stale_stamp)  # its copy too
+
+    # A late reader gets the current (stale) map at once, from the publisher's cache.
+    late = late_sample(zsession, map_key)
+    assert late.attachment is not None
+    check_occupancy_grid(decoded(late.payload.to_bytes(), OCCUPANCY_GRID), last_grid)
+
+    mapper.stop()
+    graph.wait(lambda es: not es, "every token gone once the services stopped")
+
+    # Every sample: attachment as rmw_zenoh writes it, CDR that rclpy decodes, the same
+    # message as the msgpack one of that stamp.
+    by_stamp_scan = {
+        s.stamp_ns: s for s in (decode_scan(p) for p, _ in ours["localmap/scan"].snapshot())
+    }
+    by_stamp_grid = {
+        g.stamp_ns: g for g in (decode_grid(p) for p, _ in ours["localmap/grid"].snapshot())
+    }
+    gids = []
+    cases: tuple[tuple[DataTap, str, dict[int, Any], Callable[[Any, Any], None]], ...] = (
+        (scans, LASER_SCAN, by_stamp_scan, check_laser_scan),
+        (grids, OCCUPANCY_GRID, by_stamp_grid, check_occupancy_grid),
+    )
+    for tap, type_name, table, check in cases:
+        items = tap.snapshot()
+        gids.append(check_attachments(items))
+        # We were the first listener: its first message was number 1 (unless dropped).
+        assert items[0][1][0] <= 3, (type_name, [a[0] for _, a, _ in items[:5]])
+        matched = 0
+        for payload, _, _ in items:
+            msg = decoded(payload, type_name)
+            stamp = msg.header.stamp.sec * NS + msg.header.stamp.nanosec
+            if stamp in table:
+                check(msg, table[stamp])
+                matched += 1
+        assert matched >= max(15, 0.9 * len(items)), (type_name, matched, len(items))
+    assert len({*gids, tf_gid}) == 3  # one gid per publisher
+    # rmw-zenoh only: nothing on the bridge keys
+    assert ours["scan"].snapshot() == [] and ours["local_map"].snapshot() == []
+    for t in (scans, grids, graph):
+        t.close()
+
+
+def stamp_of(payload: bytes, type_name: str) -> tuple[int, int]:
+    stamp = decoded(payload, type_name).header.stamp
+    return (stamp.sec, stamp.nanosec)
+
+
+# --- peer to peer -------------------------------------------------------------------------------
+
+
+def _peer(*extra: str) -> list[str]:
+    return ["-m", "peer", "--no-multicast-scouting", *extra]
+
+
+def test_peer_to_peer_both_outputs_and_a_first_late_reader(
+    spawn: type[Service], capture_emu: Emulator
+) -> None:
+    """No router: the scanner listens, the mapper dials it, our reader dials both. ``--ros2
+    both``: the bridge keys and rmw_zenoh's. The first reader of the map is a late
+    TRANSIENT_LOCAL one: the map nobody had asked for goes out the moment it appears."""
+    rclpy_serialization()
+    a, b = f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"
+    both = ["--ros2", "both"]
+    scanner = spawn(
+        ["-m", "scanner_service", "--port", str(capture_emu.link), *_peer("-l", a), *both]
+    )
+    scanner.wait_for("scanner ready")
+    mapper = spawn(["-m", "mapper_service", *_peer("-l", b, "-e", a), *both])
+    mapper.wait_for("mapper ready")
+    session = open_session(ZenohOptions(mode="peer", connect=(a, b), multicast_scouting=False))
+    try:
+        graph = Graph(session)
+        graph.wait(node_present("localmap_scanner", 1), "the scanner node")
+        graph.wait(node_present("localmap_mapper", 1), "the mapper node (no transform)")
+        zids = {e.zid for e in graph.entities.values()}
+        check_node(graph, zids, "localmap_scanner", "/", {"/scan": (LASER_SCAN, SCAN_OFFERED)})
+        check_node(
+            graph, zids, "localmap_mapper", "/", {"/local_map": (OCCUPANCY_GRID, LATCHED_OFFERED)}
+        )
+        map_key = data_key(0, "/local_map", OCCUPANCY_GRID)
+        # Grids are being made (the bridge copy's reader below is not on the rmw_zenoh key).
+        grid_payloads: queue.Queue[bytes] = queue.Queue()
+        msgpack = session.declare_subscriber(
+            "localmap/grid", lambda s: grid_payloads.put(s.payload.to_bytes())
+        )
+        grid_payloads.get(timeout=20)
+        late = late_sample(session, map_key)
+        assert late.attachment is not None
+        seq, _, _ = parse_attachment(late.attachment.to_bytes())
+        assert seq == 1  # nothing went out on that key before this reader came
+        ros = decoded(late.payload.to_bytes(), OCCUPANCY_GRID)
+        assert (ros.info.width, ros.info.height) == (300, 300)  # the default grid
+        # Both scan copies flow, each only because it has a reader.
+        scans = DataTap(session, data_key(0, "/scan", LASER_SCAN))
+        bridge: queue.Queue[bytes] = queue.Queue()
+        bridge_sub = session.declare_subscriber("scan", lambda s: bridge.put(s.payload.to_bytes()))
+        scans.wait(10)
+        bridged: Any = TS.deserialize_cdr(bridge.get(timeout=10), LASER_SCAN)
+        assert bridged.ranges.size == 682
+        check_attachments(scans.snapshot())
+        for item in scans.snapshot():
+            assert np.asarray(decoded(item[0], LASER_SCAN).ranges).size == 682
+        scans.close()
+        bridge_sub.undeclare()
+        msgpack.undeclare()
+        scanner.stop()
+        mapper.stop()
+        graph.wait(lambda es: not es, "every token gone once the services stopped")
+        graph.close()
+    finally:
+        session.close()
+
+
+# --- names, namespace, domain -----------------------------------------------------------------
+
+
+def test_domain_namespace_and_node_name(
+    router: Router, zsession: zenoh.Session, spawn: type[Service]
+) -> None:
+    """``ROS_DOMAIN_ID``, ``--ros2-namespace`` and ``--ros2-node``: the tokens and the key
+    move with them (a mapper alone: after the stale timeout it publishes one stale grid)."""
+    rclpy_serialization()
+    graph = Graph(zsession, domain=7)
+    env = {**os.environ, "ROS_DOMAIN_ID": "7"}
+    args = [*router.client_args, "--ros2", "rmw-zenoh", "--ros2-namespace", "/bot1"]
+    mapper = spawn(["-m", "mapper_service", *args, "--ros2-node", "mapper_a"], env)
+    key = data_key(7, "/bot1/local_map", OCCUPANCY_GRID)
+    assert f"and {key} (" in mapper.wait_for("mapper ready").string
+    graph.wait(node_present("mapper_a", 1), "node mapper_a in domain 7")
+    (nn,) = [e for e in graph.of_node("mapper_a") if e.kind == "NN"]
+    assert nn.key.endswith("/NN/%/%bot1/mapper_a") and nn.namespace == "/bot1"
+    (mp,) = [e for e in graph.of_node("mapper_a") if e.kind == "MP"]
+    assert mp.topic == "/bot1/local_map" and "/%bot1%local_map/" in mp.key
+    ros = decoded(late_sample(zsession, key, timeout=15).payload.to_bytes(), OCCUPANCY_GRID)
+    assert len(set(ros.data)) == 1  # the stale grid: every cell unknown
+    mapper.stop()
+    graph.wait(lambda es: not es, "tokens gone")
+    graph.close()
+
+
+# --- options and formats (no Zenoh) ------------------------------------------------------------
+
+
+def _scanner(argv: list[str], env: dict[str, str]) -> dict[str, Any]:
+    from scanner_service.__main__ import COMMAND
+
+    ns = COMMAND.parser().parse_args(["--port", "x", *argv])
+    return resolve(ns, COMMAND.options, section="scanner", env=env)
+
+
+def test_ros2_mode_flag_env_file_and_the_no_ros2_alias(tmp_path: Path) -> None:
+    def out(argv: list[str], env: dict[str, str] | None = None) -> Any:
+        return ros2_output(_scanner(argv, env or {}), node="n", env=env or {})
+
+    assert out([]).mode is Ros2Mode.BRIDGE and out([]).rmw_zenoh is None  # the default
+    assert out(["--ros2", "rmw-zenoh"]).rmw_zenoh is not None
+    assert not out(["--ros2", "rmw-zenoh"]).bridge
+    assert out(["--ros2", "both"]).bridge and out(["--ros2", "both"]).rmw_zenoh is not None
+    off = out(["--ros2", "off"])
+    assert not off.bridge and off.rmw_zenoh is None
+    assert out(["--no-ros2"]) == off  # the alias
+    assert out([], {"LOCALMAP_NO_ROS2": "true"}) == off
+    assert out([], {"LOCALMAP_ROS2": "Both"}).mode is Ros2Mode.BOTH
+    toml = tmp_path / "s.toml"
+    toml.write_text('[scanner]\nros2 = "rmw-zenoh"\nros2_node = "front"\n')
+    rmw = out(["--settings", str(toml)]).rmw_zenoh
+    assert rmw is not None and (rmw.node, rmw.domain_id, rmw.namespace) == ("front", 0, "")
+    # the domain: the flag, else ROS_DOMAIN_ID, else 0
+    assert out(["--ros2", "both"], {"ROS_DOMAIN_ID": "5"}).domain_id == 5
+    assert out(["--ros-domain-id", "9"], {"ROS_DOMAIN_ID": "5"}).domain_id == 9
+    assert out([], {"LOCALMAP_ROS_DOMAIN_ID": "3"}).domain_id == 3
+    assert out([]).node == "n"
+
+
+@pytest.mark.parametrize(
+    ("args", "env", "names"),
+    [
+        (["--ros2", "dds"], {}, "--ros2"),
+        (["--ros-domain-id", "233"], {}, "--ros-domain-id"),
+        (["--ros2-node", "1node"], {}, "--ros2-node"),
+        ([], {"ROS_DOMAIN_ID": "x"}, "ROS_DOMAIN_ID"),
+    ],
+)
+def test_bad_ros2_settings_exit_2_with_one_line(
+    spawn: type[Service], args: list[str], env: dict[str, str], names: str
+) -> None:
+    svc = spawn(["-m", "mapper_service", *args], {**os.environ, **env})
+    assert svc.proc is not None and svc.proc.wait(15) == 2
+    svc.stop()
+    assert len(svc.lines) == 1 and names in svc.lines[0], svc.lines
+
+
+def test_qos_component_and_attachment_bytes() -> None:
+    # qos_to_keyexpr with rmw_zenoh's defaults (RELIABLE, VOLATILE, KEEP_LAST 42, infinite)
+    assert qos_keyexpr(SCAN_QOS) == "::,20:,:,:,,"
+    assert qos_keyexpr(MAP_QOS) == ":1:,1:,:,:,,"
+    assert qos_keyexpr(QoS(depth=42)) == "::,:,:,:,,"
+    assert parse_qos(qos_keyexpr(MAP_QOS))["durability"] == TRANSIENT_LOCAL
+    # The attachment: zenoh-ext's serialization of (int64, int64, 16 bytes)
+    gid = bytes(range(16))
+    att = Attachment(gid, clock=lambda: 1_700_000_000_123_456_789)
+    first, second = att(), att()
+    expected = zenoh.ext.z_serialize(
+        (zenoh.ext.Int64(1), zenoh.ext.Int64(1_700_000_000_123_456_789), gid)
+    )
+    assert first == expected.to_bytes() and len(first) == 33
+    assert parse_attachment(second) == (2, 1_700_000_000_123_456_789, gid)
+    with pytest.raises(ValueError, match="33 bytes"):
+        parse_attachment(first[:-1])
