@@ -23,6 +23,7 @@ import zenoh
 
 from common.keys import Keys
 from common.messages import decode_grid, decode_status
+from common.ros2.messages import LASER_SCAN, OCCUPANCY_GRID, TF_MESSAGE
 from common.zenoh_setup import ZenohOptions, zenoh_config
 from localmap.__main__ import main as localmap_main
 from localmap.certs import CertError, inspect, issue, make_ca
@@ -326,6 +327,74 @@ def test_the_services_run_under_the_acl(
         emulator.stop()
 
 
+def test_the_services_rmw_zenoh_output_passes_the_acl(
+    pki: Pki, router: SecureRouter, spawn: type[Service], tmp_path: Path
+) -> None:
+    """``--ros2 rmw-zenoh`` under the ACL: a ROS 2 node's session (certificate CN ``ros2``)
+    sees both nodes and their publishers in the graph, gets scans and maps with rmw_zenoh's
+    attachment, and a late TRANSIENT_LOCAL reader gets the map and the transform from the
+    caches (their @adv keys, heartbeat included, are allowed)."""
+    from tests.test_rmw_zenoh import (
+        LATCHED_OFFERED,
+        SCAN_OFFERED,
+        DataTap,
+        Graph,
+        check_attachments,
+        check_node,
+        data_key,
+        late_sample,
+        node_present,
+    )
+    from tests.test_ros2_services import MOUNT_ARGS
+
+    if not (pki.robot / "ros2.pem").exists():
+        issue(pki.robot, "ros2")
+    link = tmp_path / "hokuyo"
+    emulator = Emulator(DeviceConfig(), link=link).start()
+    ros2 = zenoh.open(router.client_conf("viewer", pki.robot, "ros2"))  # the viewer's file
+    try:
+        graph = Graph(ros2)
+        scans = DataTap(ros2, data_key(0, "/scan", LASER_SCAN))
+        grids = DataTap(ros2, data_key(0, "/local_map", OCCUPANCY_GRID))
+        rmw = ["--ros2", "rmw-zenoh"]
+        scanner = spawn(
+            ["-m", "scanner_service", "--port", str(link), *rmw,
+             *router.service_args("scanner", pki.robot)]
+        )  # fmt: skip
+        mapper = spawn(
+            ["-m", "mapper_service", *rmw, *MOUNT_ARGS, *router.service_args("mapper", pki.robot)]
+        )
+        scanner.wait_for(r"scanner ready")
+        mapper.wait_for(r"mapper ready")
+        graph.wait(node_present("localmap_scanner", 1), "the scanner's node and publisher")
+        graph.wait(node_present("localmap_mapper", 2), "the mapper's node and publishers")
+        zids = {e.zid for e in graph.entities.values()}
+        check_node(graph, zids, "localmap_scanner", "/", {"/scan": (LASER_SCAN, SCAN_OFFERED)})
+        check_node(
+            graph, zids, "localmap_mapper", "/",
+            {"/local_map": (OCCUPANCY_GRID, LATCHED_OFFERED),
+             "/tf_static": (TF_MESSAGE, LATCHED_OFFERED)},
+        )  # fmt: skip
+        scans.wait(5)
+        grids.wait(5)
+        check_attachments(scans.snapshot())
+        check_attachments(grids.snapshot())
+        assert scans.snapshot()[0][0][:4] == b"\x00\x01\x00\x00"  # CDR little-endian
+        for topic, type_name in (("/local_map", OCCUPANCY_GRID), ("/tf_static", TF_MESSAGE)):
+            late = late_sample(ros2, data_key(0, topic, type_name))
+            assert (
+                late.attachment is not None and late.payload.to_bytes()[:4] == b"\x00\x01\x00\x00"
+            )
+        scanner.stop()
+        mapper.stop()
+        graph.wait(lambda es: not es, "the tokens gone with the services")
+        for h in (scans, grids, graph):
+            h.close()
+    finally:
+        ros2.close()
+        emulator.stop()
+
+
 # --- localmap certs ---------------------------------------------------------------------------
 
 
@@ -401,7 +470,12 @@ def test_the_acl_is_default_deny_by_common_name() -> None:
         if "put" in by_id[rid]["messages"] and "ingress" in by_id[rid]["flows"]
         for k in by_id[rid]["key_exprs"]
     }
-    assert puts == {KEYS.scan, "scan", KEYS.status("scanner")}
+    assert puts == {
+        KEYS.scan,
+        "scan",
+        KEYS.status("scanner"),
+        "0/scan/sensor_msgs::msg::dds_::LaserScan_/*",  # the rmw_zenoh copy
+    }
 
 
 def test_the_certs_folder_is_private_whatever_the_umask(tmp_path: Path) -> None:
