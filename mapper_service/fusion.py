@@ -11,16 +11,16 @@ grid made on one scanner's scan maps that scan alone and reuses the others' (the
 has not changed): one kernel call per grid, whatever the number of scanners.
 
 Order-preserving values: for the default values (free 0, occupied 100, unknown 50, probably free
-25) ``b = (50 - v) mod 256`` orders them unknown < probably free < free < occupied, so decoding
-is one subtraction. Values with no such affine order (the ``ros`` preset: unknown −1) use the
-ranks 0..3 and a byte translation table instead.
+25) ``b = (50 - v) mod 256`` orders them unknown < probably free < free < occupied, and for the
+``ros`` preset (unknown −1) ``b = v XOR 144`` does, so decoding is one elementwise pass. Values
+that no addition, subtraction or XOR orders use the ranks 0..3 and a byte translation table.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -89,13 +89,22 @@ def source_spec(spec: GridSpec, mount: ScannerMount) -> GridSpec:
     )
 
 
+# How a grid value v (int8) becomes an order-preserving byte, with a constant byte k.
+_ENCODE: dict[str, Callable[[int, int], int]] = {
+    "add": lambda v, k: (v + k) % 256,
+    "sub": lambda v, k: (k - v) % 256,
+    "xor": lambda v, k: (v % 256) ^ k,
+}
+
+
 @dataclass(frozen=True, slots=True)
 class _Order:
-    """Cell values whose bytes sort in priority order, and the way back to the grid's values."""
+    """Cell values whose bytes sort in priority order, and the way back to the grid's values:
+    one elementwise operation (``op`` with the byte ``k``) when one fits, else a byte table."""
 
     kernel: CellValues
-    sign: int  # byte = (offset + sign * value) mod 256, or 0 with a table
-    offset: int
+    op: str  # a key of _ENCODE, or "table"
+    k: int
     table: bytes
 
     @staticmethod
@@ -103,28 +112,30 @@ class _Order:
         by_rank = (values.unknown, values.probably_free, values.free, values.occupied)
         table = bytes([v & 0xFF for v in by_rank] + [0] * 252)
         if len(set(by_rank)) == 4:
-            for sign in (1, -1):
-                for offset in range(256):
-                    b = [(offset + sign * v) % 256 for v in by_rank]
+            for op, encode in _ENCODE.items():
+                for k in range(256):
+                    b = [encode(v, k) for v in by_rank]
                     if b == sorted(b):
-                        codes = [x - 256 if x > 127 else x for x in b]
-                        unknown, pf, free, occupied = codes
+                        unknown, pf, free, occupied = (x - 256 if x > 127 else x for x in b)
                         kernel = CellValues(
                             free=free, occupied=occupied, unknown=unknown, probably_free=pf
                         )
-                        return _Order(kernel, sign, offset, table)
+                        return _Order(kernel, op, k, table)
         ranks = CellValues(free=2, occupied=3, unknown=0, probably_free=1)
-        return _Order(ranks, 0, 0, table)
+        return _Order(ranks, "table", 0, table)
 
     def decode(self, b: Bytes) -> Cells:
         """Byte codes (a scratch array, overwritten) → the grid's values, int8."""
-        if self.sign == 1:
-            np.subtract(b, self.offset, out=b)  # uint8: wraps modulo 256
-            return b.view(np.int8)
-        if self.sign == -1:
-            np.subtract(self.offset, b, out=b, dtype=np.uint8, casting="unsafe")
-            return b.view(np.int8)
-        return np.frombuffer(b.tobytes().translate(self.table), dtype=np.int8).copy()
+        if self.op == "table":
+            return np.frombuffer(b.tobytes().translate(self.table), dtype=np.int8).copy()
+        k = np.uint8(self.k)  # uint8 arithmetic wraps modulo 256
+        if self.op == "add":
+            np.subtract(b, k, out=b)
+        elif self.op == "sub":
+            np.subtract(k, b, out=b)
+        else:
+            np.bitwise_xor(b, k, out=b)
+        return b.view(np.int8)
 
 
 class Fusion:
@@ -146,7 +157,9 @@ class Fusion:
         self._order = _Order.of(spec.values)
         kernel = dataclasses.replace(spec, values=self._order.kernel)
         self._specs = {n: source_spec(kernel, m) for n, m in self.mounts.items()}
-        self.caches = {n: TraversalCache(maxsize=cache_size) for n in self.mounts}
+        # One scanner's memory budget, shared: N scanners' tables take no more than one's.
+        budget = TraversalCache().max_bytes / len(self.mounts)
+        self.caches = {n: TraversalCache(maxsize=cache_size, max_bytes=budget) for n in self.mounts}
         self._held: dict[str, Bytes] = {}
         self._out = np.empty(spec.size, dtype=np.uint8)
 

@@ -107,12 +107,12 @@ def test_a_scanner_left_out_is_not_in_the_grid() -> None:
 
 
 @pytest.mark.parametrize(
-    ("values", "affine"),
-    [(CellValues(), True), (PRESETS["ros"], False), (CellValues(0, 0, 50, 25), False)],
+    ("values", "op"),
+    [(CellValues(), "sub"), (PRESETS["ros"], "xor"), (CellValues(0, 0, 50, 25), "table")],
 )
-def test_order_preserving_codes(values: CellValues, affine: bool) -> None:
+def test_order_preserving_codes(values: CellValues, op: str) -> None:
     order = _Order.of(values)
-    assert (order.sign != 0) == affine
+    assert order.op == op  # one elementwise pass to decode for both presets
     k = order.kernel
     codes = [np.int8(c).view(np.uint8) for c in (k.unknown, k.probably_free, k.free, k.occupied)]
     assert codes == sorted(codes) and len(set(codes)) == 4
