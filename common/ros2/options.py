@@ -28,6 +28,7 @@ __all__ = [
     "RmwZenoh",
     "Ros2Mode",
     "Ros2Output",
+    "namespace_option",
     "ros2_options",
     "ros2_output",
 ]
@@ -104,6 +105,18 @@ class Ros2Output:
         return RmwZenoh(self.node, self.namespace, self.domain_id)
 
 
+def namespace_option(topic: str) -> Option:
+    """``--ros2-namespace``, worded for ``topic`` (also taken by ``localmap replay``)."""
+    return Option(
+        "ros2_namespace",
+        ros2_namespace,
+        "",
+        f"ROS 2 namespace: the bridge key becomes NS/{topic} (as zenoh-bridge-ros2dds "
+        f"--namespace), the rmw_zenoh topic /NS/{topic}",
+        metavar="NS",
+    )
+
+
 def ros2_options(topic: str, *, node: str) -> tuple[Option, ...]:
     """The options, worded for the service's ``topic`` and its default rmw_zenoh ``node``."""
     return (
@@ -115,14 +128,7 @@ def ros2_options(topic: str, *, node: str) -> tuple[Option, ...]:
             f"(on rmw_zenoh's key D/{topic}/TYPE/HASH with its tokens: no bridge), both, off",
             metavar="MODE",
         ),
-        Option(
-            "ros2_namespace",
-            ros2_namespace,
-            "",
-            f"ROS 2 namespace: the bridge key becomes NS/{topic} (as zenoh-bridge-ros2dds "
-            f"--namespace), the rmw_zenoh topic /NS/{topic}",
-            metavar="NS",
-        ),
+        namespace_option(topic),
         Option(
             "ros2_node",
             node_name,

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from common.cli import PREFIX, Command, Failed, Invocation, run
 from common.messages import PRESETS
-from common.ros2.options import ros2_options
+from common.ros2.options import namespace_option
 from common.settings import Option, positive
 from localmap.record.bag import GRID_TOPIC, SCAN_TOPIC, BagError, read_bag
 from localmap.replay import Player, PlayOptions
@@ -34,7 +34,7 @@ OPTIONS = (
         "keys scan and local_map",
         flag=True,
     ),
-    ros2_options("scan")[0],
+    namespace_option("scan"),
 )
 
 
