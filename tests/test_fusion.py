@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -129,3 +130,34 @@ def test_mount_names_and_poses_are_checked() -> None:
     with pytest.raises(ValueError, match="not inside"):
         Fusion(GridSpec(), [ScannerMount("far", x=7.0)])
     assert ScannerMount("rear").frame == "rear_laser"
+
+
+# --- the Grid v1 'sources' field --------------------------------------------------------------
+
+
+def test_grid_sources_are_optional_on_the_wire() -> None:
+    import msgpack
+
+    from common.messages import MAX_SOURCES, MessageError, decode_grid, encode_grid
+    from tests.golden import golden_grid
+
+    plain = golden_grid()
+    golden = (Path(__file__).parent / "data" / "grid_v1.msgpack").read_bytes()
+    assert encode_grid(plain) == golden  # a one-scanner grid: the same bytes as before
+    assert decode_grid(golden).sources == {}
+    fused = dataclasses.replace(plain, sources={"front": "fresh", "rear": "missing"})
+    payload = encode_grid(fused)
+    assert decode_grid(payload).sources == {"front": "fresh", "rear": "missing"}
+    m = msgpack.unpackb(payload)
+    assert {k: v for k, v in m.items() if k != "sources"} == msgpack.unpackb(golden)
+
+    def refused(sources: object) -> str:
+        bad = msgpack.packb({**m, "sources": sources})
+        with pytest.raises(MessageError) as e:
+            decode_grid(bad)
+        return e.value.kind
+
+    assert refused(["front"]) == "field_type"
+    assert refused({"front": 1}) == "field_type"
+    assert refused({1: "fresh"}) == "field_type"
+    assert refused({f"s{i}": "fresh" for i in range(MAX_SOURCES + 1)}) == "field_value"

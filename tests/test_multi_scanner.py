@@ -404,3 +404,35 @@ def test_demo_with_two_scanners_comes_up_and_stops(spawn: type[Service]) -> None
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)
             pytest.fail(f"{name} left behind")
+
+
+# --- ROS 2: one frame per scanner ---------------------------------------------------------------
+
+
+def test_the_static_transform_has_one_frame_per_scanner() -> None:
+    from mapper_service.config import MapperSettings
+    from mapper_service.tf import mount_transform
+    from tests.test_tf import rotate
+
+    flipped = ScannerMount("rear", x=-0.2, y=0.1, yaw=math.pi, upside_down=True, frame_id="r")
+    settings = MapperSettings(scanners=(FRONT, flipped), mount_z=0.1)
+    msg = mount_transform(settings, stamp_ns=5)
+    assert msg is not None
+    frames = [(t.header.frame_id, t.child_frame_id) for t in msg.transforms]
+    assert frames == [("base_link", "front_laser"), ("base_link", "r")]
+    # each frame puts a scanner-frame point where that scanner's own grid spec maps it
+    for t, m in zip(msg.transforms, (FRONT, flipped), strict=True):
+        spec = source_spec_of(m)
+        a, r = 0.7, 1.3
+        (b,) = spec.beam_angles(np.array([a]))
+        p = rotate(t.transform.rotation, np.array([r * math.cos(a), r * math.sin(a), 0.0]))
+        tr = t.transform.translation
+        want = [m.x + r * math.cos(b), m.y + r * math.sin(b), 0.1]
+        np.testing.assert_allclose(p + np.array([tr.x, tr.y, tr.z]), want, atol=1e-12)
+    assert mount_transform(dataclasses.replace(settings, ros2=False)) is None
+
+
+def source_spec_of(m: ScannerMount) -> GridSpec:
+    from mapper_service.fusion import source_spec
+
+    return source_spec(GridSpec(), m)
