@@ -257,6 +257,7 @@ class Robot:
         router: Router,
         session: zenoh.Session,
         spawn: type[Service],
+        stale: float = STALE_S,
     ) -> None:
         self.keys = keys = _keys()
         self.emulators = emulators
@@ -274,15 +275,17 @@ class Robot:
                 "--scanner",
                 f"rear=-0.2,0,{math.pi!r}",
                 "--stale-timeout",
-                f"{STALE_S}",
+                f"{stale}",
                 "--no-ros2",
                 *router.client_args,
             ]
         )
         ready = self.mapper.wait_for(r"mapper ready: (.*) -> ").group(1)
         assert ready == f"{keys.scan}/front, {keys.scan}/rear"
-        for name, e in emulators.items():
-            _scanner(spawn, router, keys, name, e.link)  # type: ignore[arg-type]
+        self.services = {
+            name: _scanner(spawn, router, keys, name, e.link)  # type: ignore[arg-type]
+            for name, e in emulators.items()
+        }
 
     def scans_of(self, name: str) -> list[Scan]:
         return [
@@ -436,3 +439,19 @@ def source_spec_of(m: ScannerMount) -> GridSpec:
     from mapper_service.fusion import source_spec
 
     return source_spec(GridSpec(), m)
+
+
+def test_a_scanner_whose_token_goes_drops_out_at_once(
+    emulators: dict[str, Emulator], router: Router, zsession: zenoh.Session, spawn: type[Service]
+) -> None:
+    robot = Robot(emulators, router, zsession, spawn, stale=60.0)  # no timeout can do it
+    both = {"front": "fresh", "rear": "fresh"}
+    robot.grids.wait(lambda g: g.sources == both, timeout=30)
+    mark = robot.grids.mark()
+    assert robot.services["rear"].stop() == 0  # the rear's board goes: its token with it
+    alone: Grid = robot.grids.wait(
+        lambda g: g.sources == {"front": "fresh", "rear": "missing"}, after=mark
+    )
+    robot.check_fused(alone)
+    status = robot.statuses.wait(lambda st: st.fields.get("sources", {}).get("rear") == "missing")
+    assert status.fields["scanner_alive"] is False and status.state == "mapping"
