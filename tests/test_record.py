@@ -11,14 +11,21 @@ log line, a sample or a process exit; every process is stopped.
 from __future__ import annotations
 
 import signal
+import struct
+import subprocess
+import sys
+import tempfile
 import time
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import lz4.frame  # type: ignore[import-untyped]
 import numpy as np
 import pytest
+import zstandard
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
@@ -26,6 +33,7 @@ from common.messages import Grid, Scan, decode_grid, decode_scan
 from common.ros2.messages import LASER_SCAN, OCCUPANCY_GRID
 from common.ros2.messages import TF_MESSAGE as TF
 from localmap.record.bag import (
+    CHUNK_LIMIT,
     GRID_TOPIC,
     SCAN_TOPIC,
     TF_STATIC_TOPIC,
@@ -35,7 +43,7 @@ from localmap.record.bag import (
     read_bag,
 )
 from scanner_service.emulator import DeviceConfig, Emulator
-from tests.conftest import Router, Service
+from tests.conftest import ROOT, Router, Service
 from tests.rclpy_support import rclpy_serialization, share_json
 from tests.ros2_support import (
     check_laser_scan,
@@ -513,3 +521,110 @@ def test_localmap_command_lists_record_and_replay() -> None:
 
     assert COMMANDS["record"][0] == "localmap.record.__main__"
     assert COMMANDS["replay"][0] == "localmap.replay.__main__"
+
+
+# --- bounded memory (issue 12, item 7) ----------------------------------------------------------
+
+GIB = 1 << 30
+PEAK_LIMIT_MB = 300
+MAGIC = b"\x89MCAP0\r\n"
+
+
+def _expanding_chunk(compression: str, size: int) -> tuple[bytes, int]:
+    """A chunk body whose records expand to ``size`` bytes (one message on channel 1, all
+    zeros), compressed piece by piece so the test never holds them; with its CRC."""
+    header = struct.pack("<BQHIQQ", 0x05, size - 9, 1, 0, 1, 1)  # MESSAGE record, 22-byte head
+    block = bytes(1 << 20)
+    crc = zlib.crc32(header)
+    if compression == "zstd":
+        zc = zstandard.ZstdCompressor(level=3).compressobj()
+        parts = [zc.compress(header)]
+        feed, flush = zc.compress, zc.flush
+    else:
+        lc = lz4.frame.LZ4FrameCompressor()
+        parts = [lc.begin(), lc.compress(header)]
+        feed, flush = lc.compress, lc.flush
+    left = size - len(header)
+    while left > 0:
+        piece = block[: min(left, len(block))]
+        parts.append(feed(piece))
+        crc = zlib.crc32(piece, crc)
+        left -= len(piece)
+    parts.append(flush())
+    return b"".join(parts), crc
+
+
+def zip_bomb(path: Path, compression: str, *, declared: int | None = None) -> int:
+    """A small MCAP file (header, a channel, one chunk, data end, footer) whose chunk expands to
+    1 GiB; ``declared`` is the uncompressed size the chunk says it has (default: the truth)."""
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import Channel, Chunk, DataEnd, Footer, Header
+
+    data, crc = _expanding_chunk(compression, GIB)
+    b = RecordBuilder()
+    Header(profile="ros2", library="bomb").write(b)
+    Channel(id=1, schema_id=0, topic=SCAN_TOPIC, message_encoding="cdr", metadata={}).write(b)
+    Chunk(
+        compression=compression,
+        data=data,
+        message_start_time=1,
+        message_end_time=1,
+        uncompressed_crc=crc,
+        uncompressed_size=GIB if declared is None else declared,
+    ).write(b)
+    DataEnd(data_section_crc=0).write(b)
+    Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(b)
+    body: bytes = b.end()  # type: ignore[no-untyped-call]
+    path.write_bytes(MAGIC + body + MAGIC)
+    return path.stat().st_size
+
+
+# Runs its arguments as a child and writes that child's peak RSS (kB) and exit code to argv[1]:
+# measured in a small process of its own, because a child forked from this test process starts
+# out with (and the kernel's ru_maxrss keeps) the test process's own resident size.
+_MEASURE = (
+    "import resource, subprocess, sys\n"
+    "code = subprocess.run(sys.argv[2:]).returncode\n"
+    "peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss\n"
+    "open(sys.argv[1], 'w').write(f'{peak} {code}')\n"
+)
+
+
+def peak_rss_mb(args: list[str], timeout: float = 120) -> tuple[int, str, float]:
+    """Run ``python ARGS`` to its end: exit code, stderr, and its peak resident memory (MB),
+    from the kernel's accounting of that child (ru_maxrss, kB on Linux)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        result = Path(tmp) / "peak"
+        done = subprocess.run(
+            [sys.executable, "-c", _MEASURE, str(result), sys.executable, *args],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            check=False,
+        )
+        assert done.returncode == 0, done.stderr
+        peak_kb, code = (int(x) for x in result.read_text().split())
+    return code, done.stderr, peak_kb / 1024
+
+
+@pytest.mark.parametrize(
+    ("compression", "declared"),
+    [("zstd", None), ("zstd", 4096), ("zstd", CHUNK_LIMIT), ("lz4", None), ("lz4", 4096)],
+    ids=["zstd", "zstd-lying-size", "zstd-declares-the-limit", "lz4", "lz4-lying-size"],
+)
+def test_replay_of_a_zip_bomb_exits_1_in_one_line_with_bounded_memory(
+    tmp_path: Path, compression: str, declared: int | None
+) -> None:
+    """A chunk that expands to 1 GiB, whether it says so (the declared size is checked) or
+    claims 4 kB or the most a chunk may hold (decompression stops past what it declared): one
+    line, exit 1, < 300 MB. (Before the bound: exit 0 after a 2.1 GB peak.)"""
+    path = tmp_path / f"bomb-{compression}.mcap"
+    size = zip_bomb(path, compression, declared=declared)
+    assert size < 5_000_000  # small: zstd ~33 kB, lz4 ~4 MB
+    args = ["-m", "localmap", "replay", str(path), "-m", "peer", "--no-multicast-scouting"]
+    code, err, peak = peak_rss_mb(args)
+    lines = err.strip().splitlines()
+    assert code == 1 and len(lines) == 1, (code, lines)
+    assert "chunk" in lines[0] and "nothing to replay" in lines[0], lines
+    assert peak < PEAK_LIMIT_MB, f"peak {peak:.0f} MB"

@@ -23,23 +23,31 @@ only decides what goes in it:
 
 :func:`read_bag` reads the messages back in file order, one chunk at a time, and raises
 :class:`BagError` where the file stops making sense: a truncated tail or a damaged chunk still
-yields every message before it.
+yields every message before it. Memory stays bounded whatever the file says: a chunk may hold at
+most :data:`CHUNK_LIMIT` bytes uncompressed, checked against the size it declares before
+anything is decompressed, and decompression (zstd, lz4) stops as soon as it produces more than
+that declared size, so a small file that expands to gigabytes (a "zip bomb") is refused at a
+few megabytes.
 """
 
 from __future__ import annotations
 
 import importlib.metadata
+import io
 import json
 import struct
+import zlib
 from collections import Counter
 from collections.abc import Collection, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
+import lz4.frame  # type: ignore[import-untyped]
+import zstandard
 from mcap.exceptions import EndOfFile, InvalidMagic
-from mcap.records import Channel, Header, Message, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Chunk, Header, McapRecord, Message, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from common.ros2.messages import LaserScan, OccupancyGrid, TFMessage
@@ -72,7 +80,11 @@ TOPICS = {
     GRID_TOPIC: Topic(OccupancyGrid, MAP_QOS),
     TF_STATIC_TOPIC: Topic(TFMessage, TF_STATIC_QOS),
 }
-RECORD_LIMIT = 1 << 30  # no record of ours comes near 1 GiB; a larger length is damage
+# What one chunk may hold uncompressed: ours are 1 MiB plus at most one message (a grid of the
+# 16 M cells Grid v1 allows is 16 MB), rosbag2's 4 MiB by default. Reading one costs about twice
+# this (the bytes, then the records cut from them).
+CHUNK_LIMIT = 32 << 20
+RECORD_LIMIT = 2 * CHUNK_LIMIT  # no record of ours comes near it; a larger length is damage
 
 
 def _library() -> str:
@@ -196,46 +208,109 @@ class BagMessage:
     data: bytes
 
 
+def _read_bounded(reader: Any, limit: int) -> bytearray:
+    """At most ``limit`` bytes from a decompressing reader, into one buffer of that size (the
+    reader never gets to produce more)."""
+    buf = bytearray(limit)
+    view = memoryview(buf)
+    pos = 0
+    while pos < limit:
+        n = reader.readinto(view[pos : min(limit, pos + (1 << 20))])
+        if not n:
+            break
+        pos += n
+    view.release()
+    del buf[pos:]
+    return buf
+
+
+def _chunk_records(chunk: Chunk) -> list[McapRecord]:
+    """The records of one chunk, decompressed under :data:`CHUNK_LIMIT`; BagError otherwise."""
+    declared = chunk.uncompressed_size
+    if declared > CHUNK_LIMIT:
+        msg = (
+            f"a chunk declares {declared} bytes uncompressed, more than the "
+            f"{CHUNK_LIMIT >> 20} MiB a chunk may hold"
+        )
+        raise BagError(msg, messages=0)
+    source = io.BytesIO(chunk.data)
+    reader: Any
+    if chunk.compression == "zstd":
+        reader = zstandard.ZstdDecompressor().stream_reader(source, read_across_frames=True)
+    elif chunk.compression == "lz4":
+        reader = lz4.frame.open(source, "rb")
+    elif chunk.compression == "":
+        reader = source
+    else:
+        msg = f"a chunk compressed with {chunk.compression!r}, which MCAP does not define"
+        raise BagError(msg, messages=0)
+    with reader:
+        raw = _read_bounded(reader, declared + 1)  # one byte more tells a lie
+    if len(raw) != declared:
+        more = "more" if len(raw) > declared else "less"
+        msg = f"a chunk expands to {more} than the {declared} bytes it declares"
+        raise BagError(msg, messages=0)
+    if chunk.uncompressed_crc != 0 and zlib.crc32(raw) != chunk.uncompressed_crc:
+        msg = "a chunk's CRC does not match its contents"
+        raise BagError(msg, messages=0)
+    plain = Chunk(
+        compression="",
+        data=bytes(raw),
+        message_start_time=chunk.message_start_time,
+        message_end_time=chunk.message_end_time,
+        uncompressed_crc=0,
+        uncompressed_size=declared,
+    )
+    del raw  # only its copy is left
+    return breakup_chunk(plain)
+
+
 def read_bag(stream: IO[bytes], topics: Collection[str] | None = None) -> Iterator[BagMessage]:
     """The messages of an MCAP stream (on ``topics``, or all) in file order.
 
     Raises :class:`BagError` at the first thing that is not valid MCAP, after yielding every
     message before it.
     """
-    reader = StreamReader(stream, validate_crcs=True, record_size_limit=RECORD_LIMIT)
+    # Chunks come out whole and are opened here, under a memory bound (_chunk_records).
+    reader = StreamReader(
+        stream, emit_chunks=True, validate_crcs=True, record_size_limit=RECORD_LIMIT
+    )
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     count = 0
     first = True
     try:
-        for record in reader.records:
-            if first and not isinstance(record, Header):
-                msg = f"the file starts with {type(record).__name__}, not an MCAP header"
+        for outer in reader.records:
+            if first and not isinstance(outer, Header):
+                msg = f"the file starts with {type(outer).__name__}, not an MCAP header"
                 raise BagError(msg, messages=0, not_mcap=True)
             first = False
-            if isinstance(record, Schema):
-                schemas[record.id] = record
-            elif isinstance(record, Channel):
-                channels[record.id] = record
-            elif isinstance(record, Message):
-                ch = channels.get(record.channel_id)
-                if ch is None:
-                    msg = f"a message on channel {record.channel_id}, which was never declared"
-                    raise BagError(msg, messages=count)
-                if topics is not None and ch.topic not in topics:
-                    continue
-                schema = schemas.get(ch.schema_id)
-                count += 1
-                yield BagMessage(
-                    topic=ch.topic,
-                    type_name=schema.name if schema is not None else "",
-                    encoding=ch.message_encoding,
-                    log_time_ns=record.log_time,
-                    publish_time_ns=record.publish_time,
-                    data=bytes(record.data),
-                )
-    except BagError:
-        raise
+            inner = _chunk_records(outer) if isinstance(outer, Chunk) else [outer]
+            for record in inner:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Message):
+                    ch = channels.get(record.channel_id)
+                    if ch is None:
+                        msg = f"a message on channel {record.channel_id}, never declared"
+                        raise BagError(msg, messages=count)
+                    if topics is not None and ch.topic not in topics:
+                        continue
+                    schema = schemas.get(ch.schema_id)
+                    count += 1
+                    yield BagMessage(
+                        topic=ch.topic,
+                        type_name=schema.name if schema is not None else "",
+                        encoding=ch.message_encoding,
+                        log_time_ns=record.log_time,
+                        publish_time_ns=record.publish_time,
+                        data=bytes(record.data),
+                    )
+            del inner
+    except BagError as e:  # _chunk_records' do not count the messages before them
+        raise BagError(e.reason, messages=count, not_mcap=e.not_mcap) from None
     except InvalidMagic:
         reason = "not an MCAP file (it does not start with the MCAP magic)"
         raise BagError(reason, messages=count, not_mcap=count == 0) from None
