@@ -10,11 +10,14 @@ log line, a sample or a process exit; every process is stopped.
 
 from __future__ import annotations
 
+import os
+import re
 import signal
 import struct
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import zlib
 from collections.abc import Iterator
@@ -25,11 +28,12 @@ from typing import Any
 import lz4.frame  # type: ignore[import-untyped]
 import numpy as np
 import pytest
+import zenoh
 import zstandard
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from common.messages import Grid, Scan, decode_grid, decode_scan
+from common.messages import Grid, Scan, decode_grid, decode_scan, encode_grid
 from common.ros2.messages import LASER_SCAN, OCCUPANCY_GRID
 from common.ros2.messages import TF_MESSAGE as TF
 from localmap.record.bag import (
@@ -579,12 +583,15 @@ def zip_bomb(path: Path, compression: str, *, declared: int | None = None) -> in
     return path.stat().st_size
 
 
-# Runs its arguments as a child and writes that child's peak RSS (kB) and exit code to argv[1]:
-# measured in a small process of its own, because a child forked from this test process starts
-# out with (and the kernel's ru_maxrss keeps) the test process's own resident size.
+# Runs its arguments as a child, writes the child's pid to argv[1].pid, then the child's peak RSS
+# (kB) and exit code to argv[1]: measured in a small process of its own, because a child forked
+# from this test process starts out with (and the kernel's ru_maxrss keeps) the test process's
+# own resident size.
 _MEASURE = (
     "import resource, subprocess, sys\n"
-    "code = subprocess.run(sys.argv[2:]).returncode\n"
+    "p = subprocess.Popen(sys.argv[2:])\n"
+    "open(sys.argv[1] + '.pid', 'w').write(str(p.pid))\n"
+    "code = p.wait()\n"
     "peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss\n"
     "open(sys.argv[1], 'w').write(f'{peak} {code}')\n"
 )
@@ -628,3 +635,86 @@ def test_replay_of_a_zip_bomb_exits_1_in_one_line_with_bounded_memory(
     assert code == 1 and len(lines) == 1, (code, lines)
     assert "chunk" in lines[0] and "nothing to replay" in lines[0], lines
     assert peak < PEAK_LIMIT_MB, f"peak {peak:.0f} MB"
+
+
+# 150 grids of 2000 x 2000 cells (4 MB each, 600 MB in all), as fast as the link takes them
+FLOOD = 150
+FLOOD_SIDE = 2000
+RECORD_PEAK_MB = 300  # measured: ~175 MB with the bound, 633 MB without
+
+
+def _flood_grid(seq: int, data: np.ndarray) -> bytes:
+    return encode_grid(
+        Grid(
+            seq=seq,
+            stamp_ns=time.time_ns(),
+            frame_id="laser",
+            resolution=0.05,
+            width=FLOOD_SIDE,
+            height=FLOOD_SIDE,
+            position=(-50.0, -50.0, 0.0),
+            data=data,
+            scan_seq=seq,
+        )
+    )
+
+
+def test_record_under_a_flood_of_large_grids_stays_bounded_and_says_what_it_dropped(
+    router: Router, zsession: Any, tmp_path: Path
+) -> None:
+    """Grids arrive faster than the file takes them: the recorder keeps a bounded queue (the
+    oldest waiting grids go first), its memory stays bounded, and the summary line counts what
+    it dropped: recorded + dropped = sent (the publisher blocks rather than lose any on the
+    way). Before the bound it queued them all: 633 MB here, 1.7 GB for the issue's grids."""
+    out, result = tmp_path / "flood.mcap", tmp_path / "peak"
+    rec = subprocess.Popen(
+        [sys.executable, "-c", _MEASURE, str(result), sys.executable, "-m", "localmap",
+         "record", str(out), *router.client_args],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        pub = zsession.declare_publisher(
+            "localmap/grid",
+            encoding=zenoh.Encoding(Grid.ENCODING),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
+        matched = threading.Event()
+
+        def on_matching(status: Any) -> None:
+            if status.matching:
+                matched.set()
+
+        listener = pub.declare_matching_listener(on_matching)
+        assert matched.wait(30) or pub.matching_status.matching, "the recorder never subscribed"
+        rng = np.random.default_rng(7)
+        data = rng.choice(np.array([0, 25, 50, 100], np.int8), FLOOD_SIDE * FLOOD_SIDE)
+        for seq in range(FLOOD):
+            pub.put(_flood_grid(seq, data))
+        # A marker after the flood, through the same link: when the recorder logs that it
+        # rejected it (it is no scan), every grid before it has been written or dropped.
+        listener.undeclare()
+        pub.undeclare()
+        marker = zsession.declare_publisher(
+            "localmap/scan", congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        marker.put(b"not a scan")  # rejected by the recorder, and counted: it came after all
+        marker.undeclare()
+        assert rec.stderr is not None
+        for line in rec.stderr:
+            if "not recorded" in line:
+                break
+        pid = int(Path(str(result) + ".pid").read_text())
+        os.kill(pid, signal.SIGINT)
+        stdout, stderr = rec.communicate(timeout=60)
+    finally:
+        if rec.poll() is None:
+            rec.kill()
+            rec.wait()
+    peak_kb, code = (int(x) for x in result.read_text().split())
+    assert code == 0, stderr
+    summary = re.search(r"wrote .*: (\d+) scans, (\d+) grids, .*, (\d+) dropped", stdout)
+    assert summary, (stdout, f"peak {peak_kb / 1024:.0f} MB")
+    grids, dropped = int(summary.group(2)), int(summary.group(3))
+    assert grids == len(recorded(out, GRID_TOPIC))
+    assert grids + dropped == FLOOD and dropped > 0, (grids, dropped)
+    assert peak_kb / 1024 < RECORD_PEAK_MB, f"peak {peak_kb / 1024:.0f} MB"

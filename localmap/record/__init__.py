@@ -10,12 +10,17 @@ recording started after the mapper still has it.
 
 Threads: Zenoh's callbacks only stamp the receive time and queue the payload; the caller of
 :meth:`Recorder.pump` decodes, converts and writes, so the file is touched by one thread only.
+The queue is bounded by bytes (:data:`QUEUE_BYTES`): when messages come faster than the file
+takes them, the oldest waiting grids go first, then the oldest scans (the static transform,
+one small message, is never dropped), each drop counted by topic in :attr:`Recorder.dropped`
+and reported in the summary line. Memory stays bounded instead of growing with the backlog.
 """
 
 from __future__ import annotations
 
+import collections
 import logging
-import queue
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -53,18 +58,74 @@ NAMESPACE_OPTION = Option(
 
 log = logging.getLogger("localmap.record")
 
+QUEUE_BYTES = 64 << 20  # payloads waiting for the writer: four of the largest grids (16 MB)
+
+
+class _Inbox:
+    """Payloads waiting for the writer, under a byte budget (see the module docstring): one
+    queue per topic, taken in arrival order across them."""
+
+    def __init__(self, budget: int) -> None:
+        self.budget = budget
+        self._queues: dict[str, collections.deque[tuple[int, bytes, int]]] = {
+            t: collections.deque() for t in (SCAN_TOPIC, GRID_TOPIC, TF_STATIC_TOPIC)
+        }
+        self._order = 0
+        self._bytes = 0
+        self._cond = threading.Condition()
+        self.dropped: Counter[str] = Counter()
+
+    def put(self, topic: str, payload: bytes, received_ns: int) -> None:
+        with self._cond:
+            for victim in (GRID_TOPIC, SCAN_TOPIC):  # grids first: the large ones
+                q = self._queues[victim]
+                while q and self._bytes + len(payload) > self.budget:
+                    self._bytes -= len(q.popleft()[1])
+                    self.dropped[victim] += 1
+            if self._bytes + len(payload) > self.budget and topic != TF_STATIC_TOPIC:
+                self.dropped[topic] += 1  # larger than the whole budget
+                return
+            self._order += 1
+            self._queues[topic].append((self._order, payload, received_ns))
+            self._bytes += len(payload)
+            self._cond.notify()
+
+    def _pop(self) -> tuple[str, bytes, int] | None:
+        heads = [(q[0][0], t) for t, q in self._queues.items() if q]
+        if not heads:
+            return None
+        _, topic = min(heads)
+        _, payload, received_ns = self._queues[topic].popleft()
+        self._bytes -= len(payload)
+        return topic, payload, received_ns
+
+    def get(self, timeout: float | None) -> tuple[str, bytes, int] | None:
+        """The oldest waiting payload; None if none came within ``timeout`` (0: do not wait)."""
+        with self._cond:
+            item = self._pop()
+            if item is None and timeout:
+                self._cond.wait(timeout)
+                item = self._pop()
+            return item
+
 
 class Recorder:
     """Subscribes to one prefix's scans and grids and writes them into a :class:`BagWriter`."""
 
     def __init__(
-        self, session: zenoh.Session, keys: Keys, writer: BagWriter, *, ros2_namespace: str = ""
+        self,
+        session: zenoh.Session,
+        keys: Keys,
+        writer: BagWriter,
+        *,
+        ros2_namespace: str = "",
+        queue_bytes: int = QUEUE_BYTES,
     ) -> None:
         self.keys = keys
         self.tf_static_key = Ros2Keys(ros2_namespace).tf_static
         self.writer = writer
         self._session = session
-        self._q: queue.SimpleQueue[tuple[str, bytes, int]] = queue.SimpleQueue()
+        self._q = _Inbox(queue_bytes)
         self._subs: list[Any] = []
         self._rl = RateLimitedLog(log)
         self.rejected: Counter[str] = Counter()
@@ -85,7 +146,7 @@ class Recorder:
         q = self._q
 
         def on_sample(sample: zenoh.Sample) -> None:
-            q.put((topic, sample.payload.to_bytes(), time.time_ns()))
+            q.put(topic, sample.payload.to_bytes(), time.time_ns())
 
         return on_sample
 
@@ -102,14 +163,16 @@ class Recorder:
         """Write what has arrived, waiting up to ``timeout`` s for the first; how many were
         written."""
         written = 0
-        block = timeout > 0
-        while True:
-            try:
-                topic, payload, received_ns = self._q.get(block=block, timeout=timeout or None)
-            except queue.Empty:
-                return written
-            block = False
-            written += self._write(topic, payload, received_ns)
+        wait: float | None = timeout
+        while (item := self._q.get(wait)) is not None:
+            wait = 0
+            written += self._write(*item)
+        return written
+
+    @property
+    def dropped(self) -> Counter[str]:
+        """Messages dropped by topic because the queue was full (the file fell behind)."""
+        return self._q.dropped
 
     def _write(self, topic: str, payload: bytes, received_ns: int) -> int:
         try:

@@ -1,8 +1,11 @@
 """``localmap record out.mcap``: record the scans and grids on the network until Ctrl-C.
 
 A progress line (messages, file size, duration) is redrawn on a terminal and printed once a
-second otherwise. Ctrl-C or SIGTERM finishes the file cleanly (summary and footer). An existing
-file is kept unless ``--force``. Errors exit 1 with a one-line reason; bad flags exit 2.
+second otherwise. The summary line counts what was rejected (not a valid message) and what was
+dropped (the queue to the file is bounded: when messages come faster than it takes them, the
+oldest waiting grids go first). Ctrl-C or SIGTERM finishes the file cleanly (summary and
+footer). An existing file is kept unless ``--force``. Errors exit 1 with a one-line reason; bad
+flags exit 2.
 """
 
 from __future__ import annotations
@@ -107,6 +110,9 @@ def _record(inv: Invocation) -> int:
             sys.stderr.write("\n")
         rejected = sum(recorder.rejected.values())
         extra = f", {rejected} rejected" if rejected else ""
+        if dropped := sum(recorder.dropped.values()):
+            what = ", ".join(f"{n} on {t}" for t, n in sorted(recorder.dropped.items()))
+            extra += f", {dropped} dropped (arriving faster than the file took them: {what})"
         summary = f"wrote {out}: {_progress(writer, time.monotonic() - start)}{extra}"
         if failure is None and not any(writer.counts.values()):
             failure = (
