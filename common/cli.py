@@ -52,7 +52,7 @@ def _prefix(text: str) -> str:
 
 # The options (nearly) every command shares.
 PREFIX = Option("prefix", _prefix, DEFAULT_PREFIX, "key prefix")
-LOG_LEVEL = Option("log_level", choice(*LOG_LEVELS), "info", ", ".join(LOG_LEVELS))
+LOG_LEVEL = Option("log_level", choice(*LOG_LEVELS), "info", ", ".join(LOG_LEVELS), metavar="LEVEL")
 
 
 class Stopped(Exception):
@@ -151,7 +151,7 @@ class Invocation:
                 if deadline is not None and time.monotonic() >= deadline:
                     msg = f"no Zenoh router at {where} ({HOW_TO_ROUTER})"
                     raise Failed(msg) from None
-                if not said:
+                if not said and deadline is None:  # a bounded wait says it once, as it fails
                     said = True
                     log.warning("waiting for a Zenoh router at %s (%s)", where, HOW_TO_ROUTER)
             left = (

@@ -130,7 +130,10 @@ def add_options(parser: argparse.ArgumentParser, options: Sequence[Option]) -> N
     for o in options:
         flags = o.flags or ("--" + o.name.replace("_", "-"),)
         shown = "none" if o.default in ("", None) else ("off" if o.flag else o.default)
-        text = f"{o.help} (env {o.env}; default: {shown})"
+        if shown == "none" and "default" in o.help:  # the help says what applies instead
+            text = f"{o.help} (env {o.env})"
+        else:
+            text = f"{o.help} (env {o.env}; default: {shown})"
         if o.flag:
             parser.add_argument(*flags, dest=o.name, action="store_true", default=None, help=text)
         else:
@@ -181,6 +184,14 @@ def resolve(
         if not isinstance(own, dict):
             msg = f"settings file {path}: {section} must be a table ([{section}]), not {own!r}"
             raise SettingsError(msg)
+        known = {o.name for o in options}
+        typos = sorted(k for k, v in own.items() if k not in known and not isinstance(v, dict))
+        if typos:
+            msg = (
+                f"settings file {path}: [{section}] has no setting {typos[0]!r} "
+                f"(its settings: {', '.join(sorted(known)) or 'none'})"
+            )
+            raise SettingsError(msg)
         table.update(own)
     out: dict[str, Any] = {}
     for o in options:
@@ -196,6 +207,9 @@ def resolve(
             continue
         if isinstance(raw, (list, dict)):
             msg = f"{source}: expected one value, not {type(raw).__name__} {raw!r}"
+            raise SettingsError(msg)
+        if isinstance(raw, bool) and not o.flag:
+            msg = f"{source}: expected a string or a number, not {str(raw).lower()}"
             raise SettingsError(msg)
         try:
             if o.flag:

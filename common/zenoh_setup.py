@@ -58,7 +58,8 @@ class ZenohOptions:
 
 
 def add_zenoh_arguments(
-    parser: argparse.ArgumentParser, default_mode: str = f"client of {DEFAULT_ROUTER}"
+    parser: argparse.ArgumentParser,
+    default_mode: str = f"client of {DEFAULT_ROUTER}; peer with -e or -l and no -m",
 ) -> None:
     g = parser.add_argument_group("Zenoh")
     g.add_argument(
@@ -129,7 +130,7 @@ def zenoh_config(opts: ZenohOptions, env: Mapping[str, str] = os.environ) -> zen
     try:
         conf = zenoh.Config.from_file(path) if path else zenoh.Config()
     except Exception as e:
-        msg = f"Zenoh config {path}: {_one_line(e)}"
+        msg = f"Zenoh config {path}: {one_line(e)}"
         raise ZenohConfigError(msg) from None
     if conf.get_json("connect/retry") == "null":  # the file did not choose: reconnect quickly
         conf.insert_json5(
@@ -146,7 +147,8 @@ def zenoh_config(opts: ZenohOptions, env: Mapping[str, str] = os.environ) -> zen
         # Nothing scouts a network or listens beyond this machine unless a flag or file asks.
         if opts.multicast_scouting is None:
             items.append(("scouting/multicast/enabled", "false"))
-        if opts.mode in ("peer", "router") and not opts.listen:
+        mode = opts.mode or ("client" if opts.is_default(env) else "peer")  # zenoh's default
+        if mode in ("peer", "router") and not opts.listen:
             items.append(("listen/endpoints", json.dumps([LOOPBACK_LISTEN])))
         # LZ4 on the links this end opens, as in every shipped profile: a grid across boards
         # costs ~6 kB instead of 90 (used only where the other end enables it too).
@@ -170,7 +172,7 @@ def zenoh_config(opts: ZenohOptions, env: Mapping[str, str] = os.environ) -> zen
         try:
             conf.insert_json5(key, value)
         except Exception as e:
-            msg = f"Zenoh config {key}={value}: {_one_line(e)}"
+            msg = f"Zenoh config {key}={value}: {one_line(e)}"
             raise ZenohConfigError(msg) from None
     return conf
 
@@ -192,15 +194,21 @@ def open_session(opts: ZenohOptions) -> zenoh.Session:
     except Exception as e:
         if json.loads(conf.get_json("mode") or "null") == "client":
             endpoints = json.loads(conf.get_json("connect/endpoints") or "[]")
-            raise RouterUnreachable(endpoints, _one_line(e)) from None
-        msg = f"cannot open Zenoh session: {_one_line(e)}"
+            raise RouterUnreachable(endpoints, one_line(e)) from None
+        msg = f"cannot open Zenoh session: {one_line(e)}"
         raise ZenohConfigError(msg) from None
 
 
-_RUST_LOCATION = re.compile(r"\s+at \S+\.rs:\d+\.?$")
+_RUST_LOCATION = re.compile(r"\s+at \S+\.rs:\d+\.?")
+_JSON5_MESSAGE = re.compile(r'Json5Err\(Message \{ msg: "(.*?)", location')
 
 
-def _one_line(e: BaseException) -> str:
-    """The first line of an error, without the Rust source location zenoh appends."""
+def one_line(e: BaseException) -> str:
+    """The first line of an error, without the Rust source locations zenoh puts in it, and
+    a JSON5 error's message without its Rust debug form."""
     text = str(e).strip().splitlines()
-    return _RUST_LOCATION.sub("", text[0]) if text else type(e).__name__
+    if not text:
+        return type(e).__name__
+    line = _RUST_LOCATION.sub("", text[0])
+    json5 = _JSON5_MESSAGE.search(line)
+    return json5.group(1) if json5 else line

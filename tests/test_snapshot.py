@@ -72,9 +72,12 @@ def test_snapshot_command_writes_png_and_pgm(
     assert (tmp_path / "room.pgm").is_file() and (tmp_path / "room.yaml").is_file()
 
 
-def test_snapshot_without_a_mapper_fails_clearly(spawn: type[Service], router: Router) -> None:
-    code, out = _run(spawn, router, "--timeout", "0.5", "--out", "/nonexistent/x.png")
+def test_snapshot_without_a_mapper_fails_clearly(
+    spawn: type[Service], router: Router, tmp_path: Path
+) -> None:
+    code, out = _run(spawn, router, "--timeout", "0.5", "--out", str(tmp_path / "x.png"))
     assert code == 1
+    assert not (tmp_path / "x.png").exists()
     assert "no grid on snap/grid within 0.5 s" in out and "mapper running" in out
     assert router.endpoint in out  # where it looked
 

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from common.cli import Command, Failed, Invocation, run
-from common.settings import int_in
+from common.settings import SettingsError, int_in
 from localmap.certs import (
     CA_DAYS,
     LEAF_DAYS,
@@ -59,8 +59,16 @@ def _arguments(p: argparse.ArgumentParser) -> None:
         help="a name or address the services dial the router by, e.g. pi.local or "
         f"192.168.1.10 (repeatable; {', '.join(ROUTER_HOSTS)} are always included)",
     )
-    init.add_argument("--days", type=_days, default=LEAF_DAYS, help=f"leaf validity ({LEAF_DAYS})")
-    init.add_argument("--ca-days", type=_days, default=CA_DAYS, help=f"CA validity ({CA_DAYS})")
+    init.add_argument(
+        "--days", type=_days, default=LEAF_DAYS, help=f"leaf validity in days (default {LEAF_DAYS})"
+    )
+    init.add_argument(
+        "--ca-days",
+        type=_days,
+        default=CA_DAYS,
+        metavar="DAYS",
+        help=f"CA validity in days (default {CA_DAYS})",
+    )
     init.add_argument("--force", action="store_true", help="replace existing files")
 
     iss = sub.add_parser(
@@ -79,7 +87,9 @@ def _arguments(p: argparse.ArgumentParser) -> None:
         metavar="HOST",
         help="subject alternative name, needed on a certificate that listens (repeatable)",
     )
-    iss.add_argument("--days", type=_days, default=LEAF_DAYS, help=f"validity ({LEAF_DAYS})")
+    iss.add_argument(
+        "--days", type=_days, default=LEAF_DAYS, help=f"validity in days (default {LEAF_DAYS})"
+    )
     iss.add_argument("--force", action="store_true", help="replace existing files")
 
     show = sub.add_parser("show", help="list the certificates and check them against the CA")
@@ -103,6 +113,8 @@ def _made(pairs: Sequence[Pair]) -> None:
 
 def _certs(inv: Invocation) -> int:
     ns = inv.args
+    if ns.dir.exists() and not ns.dir.is_dir():
+        raise SettingsError(f"--dir {ns.dir}: is a file; give the certificates' directory")
     try:
         if ns.command == "init":
             _made(
@@ -134,8 +146,8 @@ def _certs(inv: Invocation) -> int:
         else:
             infos = inspect(ns.dir)
             if not infos:
-                print(f"no certificates in {ns.dir}", file=sys.stderr)
-                return 1
+                msg = f"no certificates in {ns.dir} (make them with '{PROG} init --dir {ns.dir}')"
+                raise Failed(msg)
             bad = 0
             for i in infos:
                 if i.signed_by_ca is None:
@@ -152,8 +164,11 @@ def _certs(inv: Invocation) -> int:
                     f"until {i.not_after:%Y-%m-%d}  {check}"
                 )
             return 1 if bad else 0
-    except (CertError, OSError) as e:
+    except CertError as e:
         raise Failed(str(e)) from None
+    except OSError as e:
+        where = f"{e.filename}: " if e.filename else ""
+        raise Failed(f"{where}{e.strerror or e}") from None
     return 0
 
 

@@ -8,6 +8,7 @@ from collections.abc import Sequence
 from common.cli import Command, Failed, Invocation, run
 from common.router import DEFAULT_LISTEN
 from common.settings import SettingsError
+from common.zenoh_setup import one_line
 from localmap.router import run_router
 
 COMMAND = Command(
@@ -27,7 +28,11 @@ def _route(inv: Invocation) -> int:
     try:
         run_router(opts, inv.stop)
     except Exception as e:  # zenoh.open: port in use, bad TLS files, ...
-        raise Failed(str(e) or type(e).__name__) from None
+        why = one_line(e)
+        if "Address already in use" in why:
+            listen = ", ".join(opts.listen) or DEFAULT_LISTEN
+            why = f"{listen} is in use (another router? give -l with a free port)"
+        raise Failed(why) from None
     return 0
 
 

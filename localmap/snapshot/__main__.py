@@ -7,8 +7,9 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from common.cli import PREFIX, Command, Failed, Invocation, run
-from common.settings import int_in, positive
+from common.cli import HOW_TO_ROUTER, PREFIX, Command, Failed, Invocation, run
+from common.settings import SettingsError, int_in, positive
+from common.zenoh_setup import RouterUnreachable
 from localmap.client import Client
 from localmap.snapshot import write_map_saver, write_png
 
@@ -50,10 +51,16 @@ COMMAND = Command(
 def _snapshot(inv: Invocation) -> int:
     ns = inv.args
     out: Path = ns.out or Path("map.pgm" if ns.pgm else "map.png")
+    if out.is_dir():  # before waiting for a grid that could not be written
+        raise SettingsError(f"--out {out}: is a directory; give a file name, e.g. {out}/map.png")
+    if not out.parent.is_dir():
+        raise SettingsError(f"--out {out}: no directory {out.parent} to write it in")
     try:
         with Client(inv.zenoh_options, prefix=inv.keys.prefix) as client:
             grid = client.latest_grid(ns.timeout)
-    except (TimeoutError, ConnectionError) as e:  # no grid in time; no router to ask
+    except RouterUnreachable as e:
+        raise Failed(f"no Zenoh router at {', '.join(e.endpoints)} ({HOW_TO_ROUTER})") from None
+    except (TimeoutError, ConnectionError) as e:  # no grid in time; no session
         raise Failed(str(e)) from None
     try:
         written = write_map_saver(grid, out) if ns.pgm else (write_png(grid, out, ns.scale),)

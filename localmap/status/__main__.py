@@ -66,7 +66,8 @@ def _watch(inv: Invocation, every: float) -> int:
 def _status(inv: Invocation) -> int:
     if inv.args.watch is not None:
         return _watch(inv, inv.args.watch)
-    services = collect(inv.session, inv.keys, inv.args.wait)
+    # One look: no router within --wait is the answer, not a reason to wait for ever.
+    services = collect(inv.open_session(wait=inv.args.wait), inv.keys, inv.args.wait)
     where = inv.zenoh_options.describe()
     sys.stdout.write(render(services, time.monotonic(), prefix=inv.keys.prefix, where=where))
     return 0 if services else 1
