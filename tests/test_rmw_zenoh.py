@@ -283,15 +283,17 @@ class DataTap:
 def check_attachments(items: list[tuple[bytes, tuple[int, int, bytes], int]]) -> bytes:
     """Sequence +1 per message, source timestamp within 1 s of arrival, one 16-byte gid.
 
-    A gap in the sequence is a message Zenoh dropped on a busy link (our copies, like
-    rmw_zenoh's KEEP_LAST publishers, use the DROP congestion control), which is what a ROS 2
-    subscriber reports as lost from exactly that number: seen a few times in the first
-    samples on these two cores, so a few are allowed, never a step back or a repeat."""
+    A gap in the sequence is a message Zenoh dropped on the way (our copies, like rmw_zenoh's
+    KEEP_LAST publishers, use the DROP congestion control), which a ROS 2 subscriber reports
+    as lost from exactly that number. Seen here in a mapper's first second only, and on its
+    msgpack grid key just as much (its own seq shows the same gap), so it is the link, not the
+    copy: a few are allowed, never a step back or a repeat. That a first message is number 1
+    is shown by the late readers below (and by test_qos_component_and_attachment_bytes)."""
     assert items
     seqs = [a[0] for _, a, _ in items]
     steps = [b - a for a, b in itertools.pairwise(seqs)]
     assert all(d >= 1 for d in steps), seqs
-    assert sum(d == 1 for d in steps) >= 0.95 * len(steps), seqs
+    assert sum(d - 1 for d in steps) <= 3, seqs  # at most three lost
     for _, (_, stamp, _), arrived in items:
         assert abs(arrived - stamp) < NS, (arrived, stamp)
     gids = {gid for _, (_, _, gid), _ in items}
@@ -420,8 +422,6 @@ def test_rmw_zenoh_nodes_see_scan_map_and_tf_through_a_router(
     for tap, type_name, table, check in cases:
         items = tap.snapshot()
         gids.append(check_attachments(items))
-        # We were the first listener: its first message was number 1 (unless dropped).
-        assert items[0][1][0] <= 3, (type_name, [a[0] for _, a, _ in items[:5]])
         matched = 0
         for payload, _, _ in items:
             msg = decoded(payload, type_name)
@@ -530,6 +530,17 @@ def test_domain_namespace_and_node_name(
     assert mp.topic == "/bot1/local_map" and "/%bot1%local_map/" in mp.key
     ros = decoded(late_sample(zsession, key, timeout=15).payload.to_bytes(), OCCUPANCY_GRID)
     assert len(set(ros.data)) == 1  # the stale grid: every cell unknown
+    # One of several scanners (--name): its own node and topic, '-' made a ROS name's '_'
+    # (its tokens exist while it runs, device or not).
+    scanner = spawn(
+        ["-m", "scanner_service", "--port", "/nonexistent/hokuyo", "--name", "front-1", *args],
+        env,
+    )
+    scanner.wait_for("scanner ready")
+    graph.wait(node_present("localmap_scanner_front_1", 1), "the named scanner's node")
+    (mp,) = [e for e in graph.of_node("localmap_scanner_front_1") if e.kind == "MP"]
+    assert (mp.topic, mp.namespace) == ("/bot1/scan/front_1", "/bot1")
+    scanner.stop()
     mapper.stop()
     graph.wait(lambda es: not es, "tokens gone")
     graph.close()
