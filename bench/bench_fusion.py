@@ -109,12 +109,25 @@ def _kernel(preset: str, scans: dict[str, ScanInput], quick: bool) -> dict[str, 
         fusion.update("rear", scans["rear"])
         return fusion.grid()
 
+    # The other way to fuse: one kernel pass over both beam sets. Its cost is bounded below by
+    # one pass over the same 1364 beams from a single origin (the rear's turned by π, in angle
+    # order so the beam groups still hold).
+    angles = np.concatenate([s.angles, (r.angles + np.pi).astype(np.float32)])
+    ranges = np.concatenate([s.ranges, r.ranges])
+    order = np.argsort(angles, kind="stable")
+    angles, ranges = angles[order], ranges[order]
+    pass_cache = TraversalCache()
+
+    def one_pass() -> object:
+        return build_grid(ranges, angles, RANGE_MIN, RANGE_MAX, spec, cache=pass_cache)
+
     rounds, per = (5, 50) if quick else (20, 100)
     fns = {
         "one": one,
         "one_rear": one_rear,
         "per_grid": per_grid,
         "both": both,
+        "one_pass": one_pass,
         "combine": fusion.grid,
     }
     out = {f"{preset}_{k}": v for k, v in interleaved(fns, rounds, per).items()}
@@ -148,6 +161,7 @@ def latency(scanners: int, grids: int) -> dict[str, float]:
         p.wait(lambda c: c.grids >= g1 + 5 * scanners, timeout=30)
         p.reset_samples()
         g0, t0 = p.counts.grids, time.monotonic()
+        dropped0 = p.counts.mapper.dropped if p.counts.mapper else 0
         p.wait(lambda c: c.grids >= g0 + grids, timeout=grids * 0.1 * 3 + 30)
         dt = time.monotonic() - t0
         lat = list(p.counts.latencies_ms)
@@ -161,7 +175,7 @@ def latency(scanners: int, grids: int) -> dict[str, float]:
             "stage_p50": percentile(stage, 50),
             "stage_p99": percentile(stage, 99),
             "build_p50": float(mapper.build_ms_p50 or 0) if mapper else float("nan"),
-            "dropped": float(mapper.dropped) if mapper else float("nan"),
+            "dropped": float(mapper.dropped - dropped0) if mapper else float("nan"),
         }
 
 
@@ -192,9 +206,12 @@ def main() -> None:
         f"| two scanners, both scans mapped afresh | {k[f'{d}_both']:.0f} µs "
         f"| {k['ros_both']:.0f} µs | {k[f'{d}_both'] / k[f'{d}_one']:.2f} "
         f"(× front + rear alone: {k[f'{d}_both'] / (k[f'{d}_one'] + k[f'{d}_one_rear']):.2f}) |",
+        f"| one kernel pass over both beam sets (lower bound: 1364 beams from one origin) "
+        f"| {k[f'{d}_one_pass']:.0f} µs | {k['ros_one_pass']:.0f} µs "
+        f"| {k[f'{d}_one_pass'] / k[f'{d}_one']:.2f} |",
         f"| the rear scanner alone (`build_grid`) | {k[f'{d}_one_rear']:.0f} µs "
         f"| {k['ros_one_rear']:.0f} µs | {k[f'{d}_one_rear'] / k[f'{d}_one']:.2f} |",
-        f"| of which combining (`np.maximum` + decoding the values) "
+        f"| combining two kept outputs (`np.maximum` + decoding the values) "
         f"| {k[f'{d}_combine']:.0f} µs | {k['ros_combine']:.0f} µs | — |",
         "",
         "Every 50 ms (cold caches, as in the service), p50: one scanner "
