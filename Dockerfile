@@ -3,7 +3,7 @@
 # arm64 (Raspberry Pi OS 64-bit, JetPack 5/6), so nothing is compiled.
 #
 #   docker build -t localmap .
-#   docker run --rm --device /dev/hokuyo localmap scanner --port /dev/hokuyo -e tcp/ROUTER:7447
+#   docker run --rm --device /dev/hokuyo localmap scanner --port /dev/hokuyo -m client -e tcp/ROUTER:7447
 FROM python:3.11-slim-bookworm
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
@@ -19,7 +19,7 @@ RUN useradd --uid "${LOCALMAP_UID}" --user-group --groups dialout \
         --home-dir /nonexistent --no-create-home --shell /usr/sbin/nologin localmap
 
 WORKDIR /opt/localmap/src
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md LICENSE ./
 COPY common ./common
 COPY scanner_service ./scanner_service
 COPY mapper_service ./mapper_service
