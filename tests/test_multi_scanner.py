@@ -447,11 +447,13 @@ def test_a_scanner_whose_token_goes_drops_out_at_once(
     robot = Robot(emulators, router, zsession, spawn, stale=60.0)  # no timeout can do it
     both = {"front": "fresh", "rear": "fresh"}
     robot.grids.wait(lambda g: g.sources == both, timeout=30)
-    mark = robot.grids.mark()
+    mark, status_mark = robot.grids.mark(), robot.statuses.mark()
     assert robot.services["rear"].stop() == 0  # the rear's board goes: its token with it
     alone: Grid = robot.grids.wait(
         lambda g: g.sources == {"front": "fresh", "rear": "missing"}, after=mark
     )
     robot.check_fused(alone)
-    status = robot.statuses.wait(lambda st: st.fields.get("sources", {}).get("rear") == "missing")
+    status = robot.statuses.wait(
+        lambda st: st.fields.get("sources", {}).get("rear") == "missing", after=status_mark
+    )
     assert status.fields["scanner_alive"] is False and status.state == "mapping"
