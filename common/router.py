@@ -3,6 +3,7 @@ router that the demo, the tests and the benchmarks hold (no zenohd needed)."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import socket
 
@@ -37,17 +38,7 @@ def router_config(opts: ZenohOptions) -> zenoh.Config:
     listen = opts.listen or (
         () if opts.config or os.environ.get("ZENOH_CONFIG") else (DEFAULT_LISTEN,)
     )
-    conf = zenoh_config(
-        ZenohOptions(
-            mode="router",
-            connect=opts.connect,
-            listen=listen,
-            config=opts.config,
-            multicast_scouting=opts.multicast_scouting,
-            cfg=opts.cfg,
-        )
-    )
-    return conf
+    return zenoh_config(dataclasses.replace(opts, mode="router", listen=listen))
 
 
 class LoopbackRouter:

@@ -10,19 +10,32 @@ import importlib
 import sys
 from collections.abc import Callable, Sequence
 
+# The command's one-line help. A command NAME lives in localmap/NAME/__main__.py unless it is
+# one of the services (or the viewer, whose package is named for what it is).
+_HELP = {
+    "demo": "emulator + scanner + mapper + web viewer, on loopback",
+    "scanner": "the scanner service",
+    "mapper": "the mapper service",
+    "router": "a Zenoh router, for machines without zenohd",
+    "emulator": "the URG-04LX emulator on a pty",
+    "view": "the live web viewer (grid, scan, status)",
+    "snapshot": "write the latest map as PNG or map_saver PGM",
+    "status": "every service on the network, on one screen",
+    "certs": "the robot CA and TLS certificates (secured profile)",
+    "record": "record scans and grids into an MCAP file (ros2)",
+    "replay": "republish a recording's scans at the recorded pace",
+    "foxglove": "serve scan, map and frames to the Foxglove app",
+}
+_ELSEWHERE = {
+    "scanner": "scanner_service",
+    "mapper": "mapper_service",
+    "emulator": "scanner_service.emulator",
+    "view": "localmap.viewer",
+}
+# name -> (module whose main() runs it, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("localmap.demo.__main__", "emulator + scanner + mapper + web viewer, on loopback"),
-    "scanner": ("scanner_service.__main__", "the scanner service"),
-    "mapper": ("mapper_service.__main__", "the mapper service"),
-    "router": ("localmap.router.__main__", "a Zenoh router, for machines without zenohd"),
-    "emulator": ("scanner_service.emulator.__main__", "the URG-04LX emulator on a pty"),
-    "view": ("localmap.viewer.__main__", "the live web viewer (grid, scan, status)"),
-    "snapshot": ("localmap.snapshot.__main__", "write the latest map as PNG or map_saver PGM"),
-    "status": ("localmap.status.__main__", "every service on the network, on one screen"),
-    "certs": ("localmap.certs.__main__", "the robot CA and TLS certificates (secured profile)"),
-    "record": ("localmap.record.__main__", "record scans and grids into an MCAP file (ros2)"),
-    "replay": ("localmap.replay.__main__", "republish a recording's scans at the recorded pace"),
-    "foxglove": ("localmap.foxglove.__main__", "serve scan, map and frames to the Foxglove app"),
+    name: (f"{_ELSEWHERE.get(name, 'localmap.' + name)}.__main__", text)
+    for name, text in _HELP.items()
 }
 
 

@@ -35,6 +35,15 @@ _days = int_in(1, 36500, "days")
 def _arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
+    def validity(sp: argparse.ArgumentParser, flag: str, default: int, what: str) -> None:
+        sp.add_argument(
+            flag,
+            type=_days,
+            default=default,
+            metavar="DAYS",
+            help=f"{what} (default {default} days)",
+        )
+
     def folder(sp: argparse.ArgumentParser) -> None:
         sp.add_argument(
             "-d",
@@ -59,16 +68,8 @@ def _arguments(p: argparse.ArgumentParser) -> None:
         help="a name or address the services dial the router by, e.g. pi.local or "
         f"192.168.1.10 (repeatable; {', '.join(ROUTER_HOSTS)} are always included)",
     )
-    init.add_argument(
-        "--days", type=_days, default=LEAF_DAYS, help=f"leaf validity in days (default {LEAF_DAYS})"
-    )
-    init.add_argument(
-        "--ca-days",
-        type=_days,
-        default=CA_DAYS,
-        metavar="DAYS",
-        help=f"CA validity in days (default {CA_DAYS})",
-    )
+    validity(init, "--days", LEAF_DAYS, "leaf validity")
+    validity(init, "--ca-days", CA_DAYS, "CA validity")
     init.add_argument("--force", action="store_true", help="replace existing files")
 
     iss = sub.add_parser(
@@ -87,9 +88,7 @@ def _arguments(p: argparse.ArgumentParser) -> None:
         metavar="HOST",
         help="subject alternative name, needed on a certificate that listens (repeatable)",
     )
-    iss.add_argument(
-        "--days", type=_days, default=LEAF_DAYS, help=f"validity in days (default {LEAF_DAYS})"
-    )
+    validity(iss, "--days", LEAF_DAYS, "validity")
     iss.add_argument("--force", action="store_true", help="replace existing files")
 
     show = sub.add_parser("show", help="list the certificates and check them against the CA")

@@ -7,11 +7,12 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from common.cli import HOW_TO_ROUTER, PREFIX, Command, Failed, Invocation, run
+from common.cli import HOW_TO_ROUTER, Failed, Invocation, run
 from common.settings import SettingsError, int_in, positive
 from common.zenoh_setup import RouterUnreachable
 from localmap.client import Client
 from localmap.snapshot import write_map_saver, write_png
+from localmap.tool import tool
 
 MAX_SCALE = 64  # PNG pixels per cell: a 300-cell grid becomes 19,200 px across at most
 
@@ -38,12 +39,10 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
-COMMAND = Command(
-    prog="localmap snapshot",
-    description="Write the latest local map as a PNG in the viewer's palette, or as a ROS "
-    "map_saver PGM + YAML pair.",
-    section="snapshot",
-    options=(PREFIX,),
+COMMAND = tool(
+    "snapshot",
+    "Write the latest local map as a PNG in the viewer's palette, or as a ROS map_saver "
+    "PGM + YAML pair.",
     arguments=_arguments,
 )
 

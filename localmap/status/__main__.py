@@ -8,10 +8,11 @@ import sys
 import time
 from collections.abc import Sequence
 
-from common.cli import PREFIX, Command, Invocation, run
+from common.cli import Invocation, run
 from common.pubsub import undeclare_all
 from common.settings import positive
 from localmap.status import collect, render, watch
+from localmap.tool import tool
 
 CLEAR = "\x1b[H\x1b[2J"
 
@@ -35,12 +36,10 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
-COMMAND = Command(
-    prog="localmap status",
-    description="One screen of every localmap service on the network (liveliness and "
-    "status): role, state, rate, counters, and what looks wrong.",
-    section="status",
-    options=(PREFIX,),
+COMMAND = tool(
+    "status",
+    "One screen of every localmap service on the network (liveliness and status): role, "
+    "state, rate, counters, and what looks wrong.",
     arguments=_arguments,
 )
 

@@ -2,25 +2,19 @@
 
 from __future__ import annotations
 
-import errno
 import sys
 from collections.abc import Sequence
 
-from common.cli import LOG_LEVEL, PREFIX, Command, Failed, Invocation, run
+from common.cli import LOG_LEVEL, PREFIX, Invocation, run
 from common.settings import Option, tcp_port
+from localmap.tool import bind_option, cannot_serve, tool
 from localmap.viewer.hosts import host_names
 from localmap.viewer.server import Viewer
 from localmap.viewer.server import run as serve
 
 OPTIONS = (
     PREFIX,
-    Option(
-        "bind",
-        str,
-        "127.0.0.1",
-        "address to serve the page on; 0.0.0.0 exposes it to the network",
-        metavar="ADDR",
-    ),
+    bind_option("the page"),
     Option("http_port", tcp_port, 8765, "HTTP port (0 = any free port)", metavar="PORT"),
     Option(
         "allow_host",
@@ -33,11 +27,11 @@ OPTIONS = (
     LOG_LEVEL,
 )
 
-COMMAND = Command(
-    prog="localmap view",
-    description="Serve a live view of the local map (grid, scan, status) to a web browser.",
-    section="viewer",
+COMMAND = tool(
+    "view",
+    "Serve a live view of the local map (grid, scan, status) to a web browser.",
     options=OPTIONS,
+    section="viewer",
 )
 
 
@@ -48,11 +42,7 @@ def _serve(inv: Invocation) -> int:
         viewer = Viewer(inv.session, inv.keys, bind=bind, port=port, allow_hosts=allow)
         serve(viewer, inv.stop)
     except OSError as e:
-        if e.errno == errno.EADDRINUSE:
-            why = "the port is in use (try --http-port 0, or another port)"
-        else:
-            why = e.strerror or str(e)
-        raise Failed(f"cannot serve on {bind}:{port}: {why}") from None
+        raise cannot_serve(bind, port, e.strerror or str(e), "--http-port") from None
     return 0
 
 

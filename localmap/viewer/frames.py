@@ -15,6 +15,7 @@ The figures and banners travel as small JSON text frames (``{"type": "info", ...
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import struct
@@ -30,9 +31,12 @@ from localmap.render import U8, palette
 
 GRID_MAGIC = b"LMG1"
 SCAN_MAGIC = b"LMS1"
-# magic, width, height, seq, stamp_ns, scan_seq, resolution, origin x, origin y, origin yaw,
-# values free / occupied / unknown / probably free, stale, 3 bytes padding.
+# magic, then GRID_SCALARS (width, height, seq, stamp_ns, scan_seq, resolution), origin x, y and
+# yaw, the cell values (free, occupied, unknown, probably free), stale, 3 bytes padding.
 GRID_HEAD = struct.Struct("<4sIIqqqdddd4bB3x")
+# The fields a grid frame carries as they are, in header order: the same names on Grid and on
+# GridFrame, so encoding and decoding read them by this one list.
+GRID_SCALARS = ("width", "height", "seq", "stamp_ns", "scan_seq", "resolution")
 # magic, seq, stamp_ns, point count, 4 bytes padding, scanner x, y, yaw (map frame).
 SCAN_HEAD = struct.Struct("<4sqqI4xddd")
 
@@ -60,21 +64,14 @@ class GridFrame:
 
 def encode_grid_frame(grid: Grid) -> bytes:
     v = grid.values
+    x, y, _ = grid.position
     head = GRID_HEAD.pack(
         GRID_MAGIC,
-        grid.width,
-        grid.height,
-        grid.seq,
-        grid.stamp_ns,
-        grid.scan_seq,
-        grid.resolution,
-        grid.position[0],
-        grid.position[1],
+        *(getattr(grid, name) for name in GRID_SCALARS),
+        x,
+        y,
         grid.yaw,
-        v.free,
-        v.occupied,
-        v.unknown,
-        v.probably_free,
+        *dataclasses.astuple(v),
         1 if grid.stale else 0,
     )
     cells = np.ascontiguousarray(grid.data, np.int8)
@@ -84,24 +81,20 @@ def encode_grid_frame(grid: Grid) -> bytes:
 def decode_grid_frame(frame: bytes) -> GridFrame:
     if len(frame) < GRID_HEAD.size + 256 or frame[:4] != GRID_MAGIC:
         raise FrameError("not a grid frame")
-    _, w, h, seq, stamp, scan_seq, res, ox, oy, yaw, fr, oc, un, pf, stale = GRID_HEAD.unpack_from(
-        frame
-    )
+    head = GRID_HEAD.unpack_from(frame)[1:]
+    n = len(GRID_SCALARS)
+    scalars = dict(zip(GRID_SCALARS, head[:n], strict=True))
+    origin, values, stale = head[n : n + 3], head[n + 3 : n + 7], head[n + 7]
+    w, h = scalars["width"], scalars["height"]
     start = GRID_HEAD.size + 256
     if len(frame) != start + w * h:
         raise FrameError(f"grid frame of {len(frame)} bytes for {w} x {h} cells")
-    lut = np.frombuffer(frame, np.uint8, 256, GRID_HEAD.size)
     return GridFrame(
-        seq=seq,
-        stamp_ns=stamp,
-        scan_seq=scan_seq,
-        width=w,
-        height=h,
-        resolution=res,
-        origin=(ox, oy, yaw),
-        values=CellValues(free=fr, occupied=oc, unknown=un, probably_free=pf),
+        **scalars,
+        origin=origin,
+        values=CellValues(*values),  # in field order, as dataclasses.astuple packed them
         stale=bool(stale),
-        palette=lut,
+        palette=np.frombuffer(frame, np.uint8, 256, GRID_HEAD.size),
         data=np.frombuffer(frame, np.int8, w * h, start),
     )
 
