@@ -57,6 +57,22 @@ class Keys:
         return f"{self.scan}/{scanner_name(name)}" if name else self.scan
 
     @property
+    def scan_all(self) -> str:
+        """Every named scanner's scans: ``<prefix>/scan/*`` (not the unnamed ``scan``)."""
+        return f"{self.scan}/*"
+
+    def scanner_of(self, key: str) -> str:
+        """The scanner name a scan key belongs to: ``""`` for ``<prefix>/scan``, ``front``
+        for ``<prefix>/scan/front``; ValueError for any other key."""
+        if key == self.scan:
+            return ""
+        head, _, name = key.rpartition("/")
+        if head != self.scan:
+            msg = f"{key!r} is not a scan key under {self.prefix!r}"
+            raise ValueError(msg)
+        return scanner_name(name)
+
+    @property
     def grid(self) -> str:
         return f"{self.prefix}/grid"
 
