@@ -67,6 +67,7 @@ class Mount:
     y: float = 0.0
     yaw: float = 0.0
     upside_down: bool = False
+    z: float = 0.0  # height (--mount-z): only for the transform (Foxglove, as ROS 2's /tf_static)
 
 
 @dataclass(kw_only=True)

@@ -175,10 +175,16 @@ class MapperService:
                 grid_seq=self._grid_seq,
                 grid=GridShape(width=spec.width, height=spec.height, resolution=spec.resolution),
                 mount=Mount(
-                    x=spec.mount_x, y=spec.mount_y, yaw=spec.mount_yaw, upside_down=spec.upside_down
+                    x=spec.mount_x,
+                    y=spec.mount_y,
+                    yaw=spec.mount_yaw,
+                    upside_down=spec.upside_down,
+                    z=self.settings.mount_z,
                 ),
                 mounts={
-                    m.name: Mount(x=m.x, y=m.y, yaw=m.yaw, upside_down=m.upside_down)
+                    m.name: Mount(
+                        x=m.x, y=m.y, yaw=m.yaw, upside_down=m.upside_down, z=self.settings.mount_z
+                    )
                     for m in self.settings.scanners
                 },
                 sources=self._sources(),
