@@ -200,15 +200,28 @@ def open_session(opts: ZenohOptions) -> zenoh.Session:
 
 
 _RUST_LOCATION = re.compile(r"\s+at \S+\.rs:\d+\.?")
-_JSON5_MESSAGE = re.compile(r'Json5Err\(Message \{ msg: "(.*?)", location')
+# serde's debug form of a JSON5 error, and of a bare string, as zenoh passes them on
+_SERDE_MESSAGE = re.compile(
+    r'Message \{ msg: "(.*?)", location: (?:Some\(Location \{ line: (\d+), column: (\d+) \}\)|None)'
+)
+_SERDE_STR = re.compile(r'^Str\("(.*)"\)$')
+_PEST_AT = re.compile(r"^\s*--> (\d+):(\d+)$")  # a JSON5 syntax error: where, then "= what"
 
 
 def one_line(e: BaseException) -> str:
-    """The first line of an error, without the Rust source locations zenoh puts in it, and
-    a JSON5 error's message without its Rust debug form."""
-    text = str(e).strip().splitlines()
-    if not text:
+    """An error from zenoh as one readable line: no Rust source locations, no serde or pest
+    debug forms (a JSON5 error becomes its message and its line and column)."""
+    lines = [_RUST_LOCATION.sub("", t).rstrip() for t in str(e).strip().splitlines()]
+    if not lines:
         return type(e).__name__
-    line = _RUST_LOCATION.sub("", text[0])
-    json5 = _JSON5_MESSAGE.search(line)
-    return json5.group(1) if json5 else line
+    at = _PEST_AT.match(lines[0])
+    if at:
+        what = next((t.strip()[2:] for t in lines if t.strip().startswith("= ")), "syntax error")
+        return f"{what} (line {at.group(1)}, column {at.group(2)})"
+    line = lines[0]
+    serde = _SERDE_MESSAGE.search(line)
+    if serde:
+        msg, row, col = serde.groups()
+        return f"{msg} (line {row}, column {col})" if row else msg
+    plain = _SERDE_STR.match(line)
+    return plain.group(1) if plain else line

@@ -162,14 +162,20 @@ def test_a_missing_or_directory_file_is_one_line_exit_2(
         (["--cfg", 'mode:"bogus"'], ['mode="bogus"', "unknown variant `bogus`, expected one of"]),
         (["--cfg", "nokv"], ["--cfg 'nokv': expected KEY:VALUE"]),
         (["-e", "127.0.0.1:7447"], ["--connect '127.0.0.1:7447'", "tcp/127.0.0.1:7447"]),
+        (["--cfg", "foo/bar:1"], ["Zenoh config foo/bar=1: unknown key"]),
+        (["-c", "syntax.json5"], ["Zenoh config syntax.json5:", "(line 1, column 9)"]),
+        (["-c", "value.json5"], ["Zenoh config value.json5: unknown variant `clint`", "line 1"]),
     ],
-    ids=["cfg-value", "cfg-shape", "endpoint"],
+    ids=["cfg-value", "cfg-shape", "endpoint", "cfg-key", "file-syntax", "file-value"],
 )
 def test_a_bad_zenoh_flag_is_one_plain_line_exit_2(
     args: list[str], needles: list[str], tmp_path: Path
 ) -> None:
+    (tmp_path / "syntax.json5").write_text('{ mode: "client", \n bogus')
+    (tmp_path / "value.json5").write_text('{ mode: "clint" }')
     err = _one_line(_run(["status", *args], tmp_path), 2, *needles)
-    assert "Json5Err" not in err and "Location" not in err and ".rs:" not in err
+    for debris in ("Json5Err", "Message {", "Location", 'Str("', "-->", ".rs:"):
+        assert debris not in err, err
 
 
 # --- no router, a busy port -----------------------------------------------------------------------
