@@ -110,3 +110,17 @@ def test_scan_frame_applies_the_mount() -> None:
     np.testing.assert_allclose(f.y, [2.0, 4.0], atol=1e-6)
     with pytest.raises(FrameError):
         decode_scan_frame(encode_scan_frame(_scan(), mount)[:-1])
+
+
+def test_scan_frame_names_its_scanner_after_the_points() -> None:
+    plain = encode_scan_frame(_scan(), Mount())
+    named = encode_scan_frame(_scan(), Mount(), "rear-2")
+    assert decode_scan_frame(plain).name == ""
+    assert named[:20] == plain[:20] and named[28:] == plain[28:] + b"rear-2"  # floats aligned
+    f = decode_scan_frame(named)
+    assert f.name == "rear-2"
+    np.testing.assert_allclose(f.x, [0.0, 2.0], atol=1e-6)
+    with pytest.raises(FrameError):
+        decode_scan_frame(named[:-1])
+    with pytest.raises(ValueError, match="scanner name"):
+        encode_scan_frame(_scan(), Mount(), "not/one.chunk")

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 import http.client
 import json
+import math
 import re
 import time
 from collections.abc import Iterator
@@ -19,14 +21,16 @@ from websockets.typing import Origin
 
 from common.keys import Keys
 from common.messages import Grid, Status, encode_grid, encode_scan, encode_status
+from common.status import MapperState, MapperStatus, Mount
 from localmap.render import decode_png, grey_image
 from localmap.viewer.frames import (
     GRID_MAGIC,
     SCAN_MAGIC,
+    ScanFrame,
     decode_grid_frame,
     decode_scan_frame,
 )
-from tests.conftest import Router, Service
+from tests.conftest import Router, Service, matched_publisher
 from tests.test_viewer_frames import _grid, _scan
 
 STATIC = Path(__file__).resolve().parents[1] / "localmap" / "viewer" / "static"
@@ -181,3 +185,46 @@ def test_page_is_self_contained() -> None:
     js = (STATIC / "viewer.js").read_text()
     assert "http://" not in js and "https://" not in js
     assert "imageSmoothingEnabled = false" in js
+
+
+def test_named_scanners_are_each_drawn_at_their_own_mount(
+    spawn: type[Service], router: Router, zsession: zenoh.Session
+) -> None:
+    """Two named scanners (``<prefix>/scan/front``, ``<prefix>/scan/rear``): the page gets a
+    frame of each, named, with the pose of each one's mount from the mapper's ``mounts``, in a
+    slot of its own (the second scanner's frames do not replace the first's)."""
+    viewer, url = _start_viewer(spawn, router)
+    mounts = {
+        "front": Mount(x=0.2, y=0.0, yaw=0.0),
+        "rear": Mount(x=-0.2, y=0.1, yaw=math.pi),
+    }
+    mapper = MapperStatus(
+        state=MapperState.MAPPING, mounts=mounts, sources=dict.fromkeys(mounts, "fresh")
+    )
+    status = matched_publisher(zsession, KEYS.status("mapper"))
+    front = matched_publisher(zsession, KEYS.scan_of("front"))
+    rear = matched_publisher(zsession, KEYS.scan_of("rear"))
+    with connect(url.replace("http", "ws") + "ws") as ws:
+        deadline = time.monotonic() + 10
+        while {m["name"] for m in _info(ws)["scanners"]} != {"front", "rear"}:
+            status.put(encode_status(mapper.to_status(time.time_ns())))
+            assert time.monotonic() < deadline, "the info frame never listed both scanners"
+        front.put(encode_scan(dataclasses.replace(_scan(), seq=1)))
+        rear.put(encode_scan(dataclasses.replace(_scan(), seq=2)))
+        got: dict[str, ScanFrame] = {}
+        while len(got) < 2:
+            f = decode_scan_frame(_next(ws, SCAN_MAGIC))
+            got[f.name] = f
+        assert got["front"].pose == (0.2, 0.0, 0.0)
+        assert got["rear"].pose == (-0.2, 0.1, math.pi)
+        # _scan's echoes: (0, -1) and (2, 0) in the scanner's frame
+        np.testing.assert_allclose(got["front"].x, [0.2, 2.2], atol=1e-6)
+        np.testing.assert_allclose(got["front"].y, [-1.0, 0.0], atol=1e-6)
+        np.testing.assert_allclose(got["rear"].x, [-0.2, -2.2], atol=1e-6)
+        np.testing.assert_allclose(got["rear"].y, [1.1, 0.1], atol=1e-6)
+        deadline = time.monotonic() + 10
+        while set((info := _info(ws))["figures"]["scan_rates_hz"]) != {"front", "rear"}:
+            assert time.monotonic() < deadline, f"no per-scanner rates: {info['figures']}"
+    for pub in (status, front, rear):
+        pub.undeclare()
+    assert viewer.stop() == 0

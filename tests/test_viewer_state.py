@@ -12,7 +12,7 @@ import pytest
 from common.messages import Grid, Status
 from common.status import StatusError
 from localmap.viewer.hub import Hub
-from localmap.viewer.state import ViewerState
+from localmap.viewer.state import MAX_SCANNERS, ViewerState
 from tests.test_viewer_frames import _scan
 
 
@@ -118,9 +118,10 @@ def test_info_figures() -> None:
     )
     s.on_status(_status("mapper", "mapping", dropped=0, rejected_total=4, build_ms_p50=0.8))
     for i in range(11):
-        s.on_scan(dataclasses.replace(_scan(), seq=i))
+        stamp = wall[0] - 50_000_000  # the grid carries its scan's seq and stamp
+        s.on_scan(dataclasses.replace(_scan(), seq=i, stamp_ns=stamp))
         clock.t += 0.025
-        s.on_grid(_grid(i, stamp_ns=wall[0] - 50_000_000, scan_seq=i))
+        s.on_grid(_grid(i, stamp_ns=stamp, scan_seq=i))
         clock.t += 0.075
     info = s.info(clients=2)
     json.dumps(info, allow_nan=False)  # the page gets it as JSON
@@ -166,3 +167,39 @@ def test_hub_gives_a_slow_client_the_latest_frame_only() -> None:
         assert hub.totals() == (0, 9)
 
     asyncio.run(scenario())
+
+
+def test_several_scanners_rates_mounts_and_the_cap() -> None:
+    clock = Clock()
+    s = ViewerState(clock=clock, wall_ns=lambda: 0)
+    mounts = {
+        "front": {"x": 0.2, "y": 0.0, "yaw": 0.0},
+        "rear": {"x": -0.2, "y": 0.1, "yaw": 3.0, "upside_down": True},
+    }
+    s.on_status(_status("mapper", "mapping", mount={"x": 0.5}, mounts=mounts))
+    front, rear = s.mount("front"), s.mount("rear")
+    assert (front.x, front.y, front.yaw, front.upside_down) == (0.2, 0.0, 0.0, False)
+    assert (rear.x, rear.y, rear.yaw, rear.upside_down) == (-0.2, 0.1, 3.0, True)
+    assert s.mount("side").x == s.mount().x == 0.5  # not fused: the single mount
+    s.on_status(_status("scanner.front", "streaming", dropped=1, checksum_errors=2))
+    s.on_status(_status("scanner.rear", "streaming", dropped=3, reconnects=1))
+    for i in range(11):  # front at 10 Hz, rear at 5 Hz; each scan's grid 20 ms later
+        scan = dataclasses.replace(_scan(), seq=i, stamp_ns=1000 + i)
+        s.on_scan(scan, "front")
+        if i % 2 == 0:  # the same seq from another scanner is another scan
+            s.on_scan(dataclasses.replace(scan, stamp_ns=5000 + i), "rear")
+        clock.t += 0.02
+        s.on_grid(_grid(i, stamp_ns=1000 + i, scan_seq=i))
+        clock.t += 0.08
+    f = s.info()["figures"]
+    assert f["scan_rates_hz"] == {"front": 10.0, "rear": 5.0}
+    assert f["scan_rate_hz"] == 15.0  # the total, as the page says
+    assert f["scan_to_map_ms"] == 20.0  # matched by (seq, stamp), not by another scan's seq
+    assert (f["scanner_dropped"], f["checksum_errors"], f["reconnects"]) == (4, 2, 1)
+    # Names the mapper fuses are always taken; at most MAX_SCANNERS others.
+    others = [f"x{i}" for i in range(MAX_SCANNERS)]
+    for name in others:
+        assert s.admit_scanner(name)
+        s.on_scan(_scan(), name)
+    assert not s.admit_scanner("one-too-many")
+    assert s.admit_scanner("x0") and s.admit_scanner("rear") and s.admit_scanner("")

@@ -6,8 +6,10 @@ Frames are little-endian binary, never JSON number arrays:
   (:func:`localmap.render.palette`, so the page colours a cell as a snapshot does), then
   ``width · height`` int8 cells, row-major exactly as in :class:`~common.messages.Grid`
   (index = col + row·width, col along +x, row along +y).
-- scan frame: ``b"LMS1"``, :data:`SCAN_HEAD` (with the scanner pose used), then ``n`` float32 x
-  followed by ``n`` float32 y: the echoes in the map frame, in metres.
+- scan frame: ``b"LMS1"``, :data:`SCAN_HEAD` (with the scanner pose used and the length of
+  its name), then ``n`` float32 x followed by ``n`` float32 y: the echoes in the map frame, in
+  metres; then the scanner's name in ASCII (none for the unnamed scanner, whose frames are
+  unchanged), last so that the floats stay 4-byte aligned.
 
 The figures and banners travel as small JSON text frames (``{"type": "info", ...}``), made by
 :func:`info_text` so that no status a service sends can make one that is not JSON.
@@ -26,6 +28,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from common.keys import scanner_name
 from common.messages import CellValues, Grid, Scan
 from localmap.render import U8, palette
 
@@ -37,8 +40,9 @@ GRID_HEAD = struct.Struct("<4sIIqqqdddd4bB3x")
 # The fields a grid frame carries as they are, in header order: the same names on Grid and on
 # GridFrame, so encoding and decoding read them by this one list.
 GRID_SCALARS = ("width", "height", "seq", "stamp_ns", "scan_seq", "resolution")
-# magic, seq, stamp_ns, point count, 4 bytes padding, scanner x, y, yaw (map frame).
-SCAN_HEAD = struct.Struct("<4sqqI4xddd")
+# magic, seq, stamp_ns, point count, name length (0: the unnamed scanner), scanner x, y, yaw
+# (map frame).
+SCAN_HEAD = struct.Struct("<4sqqIIddd")
 
 
 class FrameError(ValueError):
@@ -125,10 +129,14 @@ def scan_points(
     return x, y
 
 
-def encode_scan_frame(scan: Scan, mount: Mount) -> bytes:
+def encode_scan_frame(scan: Scan, mount: Mount, name: str = "") -> bytes:
+    """``name``: the scanner's (common.keys.scanner_name: ASCII), ``""`` for the unnamed one."""
     x, y = scan_points(scan, mount)
-    head = SCAN_HEAD.pack(SCAN_MAGIC, scan.seq, scan.stamp_ns, x.size, mount.x, mount.y, mount.yaw)
-    return b"".join((head, x.astype("<f4").tobytes(), y.astype("<f4").tobytes()))
+    label = scanner_name(name).encode("ascii") if name else b""
+    head = SCAN_HEAD.pack(
+        SCAN_MAGIC, scan.seq, scan.stamp_ns, x.size, len(label), mount.x, mount.y, mount.yaw
+    )
+    return b"".join((head, x.astype("<f4").tobytes(), y.astype("<f4").tobytes(), label))
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -138,17 +146,20 @@ class ScanFrame:
     pose: tuple[float, float, float]
     x: npt.NDArray[np.float32]
     y: npt.NDArray[np.float32]
+    name: str = ""  # the scanner's name; "" for the unnamed scanner
 
 
 def decode_scan_frame(frame: bytes) -> ScanFrame:
     if len(frame) < SCAN_HEAD.size or frame[:4] != SCAN_MAGIC:
         raise FrameError("not a scan frame")
-    _, seq, stamp, n, px, py, pyaw = SCAN_HEAD.unpack_from(frame)
-    if len(frame) != SCAN_HEAD.size + 8 * n:
-        raise FrameError(f"scan frame of {len(frame)} bytes for {n} points")
+    _, seq, stamp, n, size, px, py, pyaw = SCAN_HEAD.unpack_from(frame)
+    end = SCAN_HEAD.size + 8 * n
+    if len(frame) != end + size:
+        raise FrameError(f"scan frame of {len(frame)} bytes for {n} points and a {size}-byte name")
     x = np.frombuffer(frame, "<f4", n, SCAN_HEAD.size)
     y = np.frombuffer(frame, "<f4", n, SCAN_HEAD.size + 4 * n)
-    return ScanFrame(seq=seq, stamp_ns=stamp, pose=(px, py, pyaw), x=x, y=y)
+    name = frame[end:].decode("ascii", "replace")
+    return ScanFrame(seq=seq, stamp_ns=stamp, pose=(px, py, pyaw), x=x, y=y, name=name)
 
 
 def _plain(v: Any) -> Any:

@@ -1,6 +1,8 @@
 """Fan-out from Zenoh's threads to the browsers, latest-only per client.
 
-Each connected page has one slot per kind of frame (grid, scan, info). Publishing a frame
+Each connected page has one slot per kind of frame (grid, info, and a scan kind per scanner:
+``scan`` for the unnamed one, ``scan:NAME`` for each named one, bounded by the viewer's
+MAX_SCANNERS). Publishing a frame
 overwrites the slot, so a page that reads slowly gets the newest map when it is ready again,
 never a backlog; the overwritten frames are counted as skipped. All methods but
 :meth:`Hub.publish_threadsafe` and :meth:`Hub.totals` run on the event loop's thread.

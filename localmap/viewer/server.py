@@ -41,7 +41,7 @@ from localmap.viewer.faults import Faults
 from localmap.viewer.frames import encode_grid_frame, encode_scan_frame, info_text
 from localmap.viewer.hosts import HostPolicy
 from localmap.viewer.hub import Hub
-from localmap.viewer.state import ViewerState
+from localmap.viewer.state import MAX_SCANNERS, ViewerState
 
 _M = TypeVar("_M")
 
@@ -156,9 +156,24 @@ class Viewer:
             self._take_grid(grid)
 
     def _on_scan(self, sample: zenoh.Sample) -> None:
+        """A scan of the unnamed scanner (``<prefix>/scan``) or of a named one
+        (``<prefix>/scan/NAME``): drawn at that scanner's mount, in its own latest-only slot
+        (kind ``scan`` or ``scan:NAME``), for at most MAX_SCANNERS names beyond the fused ones."""
+        key = str(sample.key_expr)
+        try:
+            name = self.keys.scanner_of(key)
+        except ValueError as e:
+            self.faults.reject("scan:bad_name", str(e))
+            return
+        if not self.state.admit_scanner(name):
+            self.faults.reject(
+                "scan:too_many_scanners", f"{key}: the viewer draws at most {MAX_SCANNERS} others"
+            )
+            return
         if (scan := self._decoded("scan", decode_scan, sample)) is not None:
-            self.state.on_scan(scan)
-            self._publish("scan", encode_scan_frame(scan, self.state.mount()))
+            self.state.on_scan(scan, name)
+            frame = encode_scan_frame(scan, self.state.mount(name), name)
+            self._publish(f"scan:{name}" if name else "scan", frame)
 
     def _on_status(self, sample: zenoh.Sample) -> None:
         try:
@@ -352,6 +367,7 @@ class Viewer:
             s.declare_subscriber(k.status_all, guard("status", self._on_status)),
             s.declare_subscriber(k.grid, guard("grid", self._on_grid)),
             s.declare_subscriber(k.scan, guard("scan", self._on_scan)),
+            s.declare_subscriber(k.scan_all, guard("scan", self._on_scan)),  # named scanners
         ]
         heartbeat = Heartbeat(s, k, self.snapshot, logger=log)
         try:

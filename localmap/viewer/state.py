@@ -25,6 +25,9 @@ from localmap.status import MAX_ROLES, Service, admit, expire, key_figures, prob
 from localmap.viewer.frames import Mount
 
 EXPECTED = ("scanner", "mapper")
+# Named scanners the viewer draws (a kind of frame each, latest-only), beyond those the mapper
+# fuses: a publisher on <prefix>/scan/<anything> cannot make the viewer keep unbounded state.
+MAX_SCANNERS = 8
 _Role = TypeVar("_Role", ScannerStatus, MapperStatus)
 
 
@@ -54,10 +57,15 @@ class ViewerState:
         self.grid: Grid | None = None
         self._grid_at: float | None = None
         self._grid_times: collections.deque[float] = collections.deque(maxlen=21)
-        self._scan_times: collections.deque[float] = collections.deque(maxlen=21)
+        # Scan arrival times per scanner ("" the unnamed one): its rate, and the total.
+        self._scan_times: dict[str, collections.deque[float]] = {}
         self._age_ms: collections.deque[float] = collections.deque(maxlen=21)
         self._scan_to_map_ms: collections.deque[float] = collections.deque(maxlen=21)
-        self._scan_arrivals: collections.OrderedDict[int, float] = collections.OrderedDict()
+        # (seq, stamp_ns) of recent scans → arrival: the grid made from one carries both (each
+        # scanner counts its own seq, so the seq alone could name another scanner's scan).
+        self._scan_arrivals: collections.OrderedDict[tuple[int, int], float] = (
+            collections.OrderedDict()
+        )
         self._services: dict[str, Service] = {}
         self._gone_at: dict[str, float] = {}
         self.grids_in = 0
@@ -74,16 +82,29 @@ class ViewerState:
             if not grid.stale:
                 self._grid_times.append(now)
                 self._age_ms.append((wall - grid.stamp_ns) / 1e6)
-                arrived = self._scan_arrivals.get(grid.scan_seq)
+                arrived = self._scan_arrivals.get((grid.scan_seq, grid.stamp_ns))
                 if arrived is not None:
                     self._scan_to_map_ms.append((now - arrived) * 1e3)
 
-    def on_scan(self, scan: Scan) -> None:
+    def admit_scanner(self, name: str) -> bool:
+        """Whether to take scans from scanner ``name`` ("" the unnamed one): always one already
+        seen, the unnamed one and those the mapper fuses; others while fewer than
+        :data:`MAX_SCANNERS` are known."""
+        mapper = self._typed(MapperStatus)
+        fused = mapper.mounts if mapper is not None else {}
+        with self._lock:
+            if not name or name in self._scan_times or name in fused:
+                return True
+            others = [n for n in self._scan_times if n and n not in fused]
+            return len(others) < MAX_SCANNERS
+
+    def on_scan(self, scan: Scan, name: str = "") -> None:
+        """A scan from scanner ``name`` ("" the unnamed one), admitted by :meth:`admit_scanner`."""
         with self._lock:
             self.scans_in += 1
             now = self._clock()
-            self._scan_times.append(now)
-            self._scan_arrivals[scan.seq] = now
+            self._scan_times.setdefault(name, collections.deque(maxlen=21)).append(now)
+            self._scan_arrivals[(scan.seq, scan.stamp_ns)] = now
             while len(self._scan_arrivals) > 64:
                 self._scan_arrivals.popitem(last=False)
 
@@ -113,13 +134,14 @@ class ViewerState:
 
     # --- outputs -------------------------------------------------------------------------
 
-    def mount(self) -> Mount:
-        """The scanner's pose in the map frame: the mapper's ``mount`` status field if it
-        reports one, else the map frame's origin (where the mapper puts it by default)."""
+    def mount(self, name: str = "") -> Mount:
+        """Scanner ``name``'s pose in the map frame: its entry in the mapper's ``mounts`` (several
+        scanners fused), else the mapper's ``mount`` status field (one scanner), else the map
+        frame's origin (where the mapper puts it by default)."""
         mapper = self._typed(MapperStatus)
         if mapper is None:
             return Mount()
-        m = mapper.mount
+        m = mapper.mounts.get(name, mapper.mount) if name else mapper.mount
         return Mount(x=m.x, y=m.y, yaw=m.yaw, upside_down=m.upside_down)
 
     def mounts(self) -> list[dict[str, Any]]:
@@ -148,6 +170,12 @@ class ViewerState:
             svc = self._services.get(cls.ROLE)
             typed = svc.typed if svc is not None else None
         return typed if isinstance(typed, cls) else None
+
+    def _scanners(self) -> list[ScannerStatus]:
+        """Every scanner's status: the unnamed one's and each named one's (``scanner.NAME``)."""
+        with self._lock:
+            typed = [s.typed for r, s in self._services.items() if role_of(r) == "scanner"]
+        return [t for t in typed if isinstance(t, ScannerStatus)]
 
     def banners(self) -> list[dict[str, str]]:
         """What the page must say loudly, most serious first: ``{"level", "text"}``."""
@@ -196,22 +224,28 @@ class ViewerState:
             ages = list(self._age_ms)
             scan_to_map = list(self._scan_to_map_ms)
             grid_rate = _rate(self._grid_times, now)
-            scan_rate = _rate(self._scan_times, now)
+            scan_rates = {n: _rate(t, now) for n, t in sorted(self._scan_times.items())}
             grids_in, scans_in = self.grids_in, self.scans_in
-        sc = self._typed(ScannerStatus)
+        scanners = self._scanners()
+
+        def scanner_sum(name: str) -> int | None:  # over every scanner; None: no status yet
+            return sum(getattr(s, name) for s in scanners) if scanners else None
+
         mp = self._typed(MapperStatus)
         figures: dict[str, Any] = {
-            "scan_rate_hz": round(scan_rate, 2),
+            # every scanner together; each one's by name ("" the unnamed one) beside it
+            "scan_rate_hz": round(sum(scan_rates.values()), 2),
+            "scan_rates_hz": {n: round(r, 2) for n, r in scan_rates.items()},
             "map_rate_hz": round(grid_rate, 2),
             "scan_to_map_ms": round(statistics.median(scan_to_map), 1) if scan_to_map else None,
             "age_ms": round(statistics.median(ages), 1) if ages else None,
             "build_ms_p50": mp.build_ms_p50 if mp else None,
             "build_ms_p99": mp.build_ms_p99 if mp else None,
-            "scanner_dropped": sc.dropped if sc else None,
+            "scanner_dropped": scanner_sum("dropped"),
             "mapper_dropped": mp.dropped if mp else None,
             "rejected": mp.rejected_total if mp else None,
-            "checksum_errors": sc.checksum_errors if sc else None,
-            "reconnects": sc.reconnects if sc else None,
+            "checksum_errors": scanner_sum("checksum_errors"),
+            "reconnects": scanner_sum("reconnects"),
             "grids_in": grids_in,
             "scans_in": scans_in,
         }

@@ -20,7 +20,9 @@
   const ZOOMS = [1 / 8, 1 / 4, 1 / 2, 1, 2, 3, 4, 5, 6, 8, 10, 12, 16, 20, 24, 32];
 
   let grid = null;
-  let scan = null;
+  // The latest scan of each scanner, by name ("" the unnamed one): each drawn at its own mount.
+  const scans = new Map();
+  const MAX_SCANS = 16;
   let info = null;
   let dpr = 1;
   const view = { zoom: 1, x: 0, y: 0, fit: true };
@@ -67,7 +69,11 @@
   function parseScan(buf) {
     const d = new DataView(buf);
     const n = d.getUint32(20, true);
+    const nameLen = d.getUint32(24, true);
+    const end = 52 + 8 * n;
+    if (buf.byteLength !== end + nameLen) throw new Error("bad scan frame");
     return {
+      name: String.fromCharCode(...new Uint8Array(buf, end, nameLen)),
       seq: Number(d.getBigInt64(4, true)),
       pose: [d.getFloat64(28, true), d.getFloat64(36, true), d.getFloat64(44, true)],
       x: new Float32Array(buf, 52, n),
@@ -302,17 +308,20 @@
     ctx.imageSmoothingEnabled = false;
     ctx.drawImage(cells, view.x, view.y, grid.width * view.zoom, grid.height * view.zoom);
     drawLines(grid);
-    if (scan && showScan) drawScan(grid, scan);
-    drawHover(grid);
-    // Several scanners fused: each at its mount (the mapper's status, via the info frame).
+    // Several scanners fused: each at its mount (the mapper's status, via the info frame); the
+    // echoes of one the map does not hold (stale or gone) are not drawn.
     const several = info && Array.isArray(info.scanners) ? info.scanners : [];
+    const missing = new Set(several.filter((m) => !m.fresh).map((m) => m.name));
+    if (showScan) for (const [name, s] of scans) if (!missing.has(name)) drawScan(grid, s);
+    drawHover(grid);
     if (several.length) {
       for (const m of several.slice(0, 16)) {
         const pose = [m.x, m.y, m.yaw];
         if (pose.every(Number.isFinite)) drawScanner(grid, pose, !m.fresh);
       }
     } else {
-      drawScanner(grid, scan ? scan.pose : [0, 0, 0], false);
+      const first = scans.get("") || scans.values().next().value;
+      drawScanner(grid, first ? first.pose : [0, 0, 0], false);
     }
     drawScaleBar(grid);
   }
@@ -385,7 +394,11 @@
     infoFrames += 1;
     document.body.dataset.infoFrames = String(infoFrames);
     const f = info.figures;
-    setFigure("f-scan-rate", fmt(f.scan_rate_hz, " Hz", 1), f.scan_rate_hz === 0);
+    // The total over every scanner; with several (or a named one), each one's beside it.
+    const rates = f.scan_rates_hz && typeof f.scan_rates_hz === "object" ? Object.entries(f.scan_rates_hz) : [];
+    const each = rates.length > 1 || (rates.length === 1 && rates[0][0] !== "")
+      ? ` (${rates.map(([n, r]) => `${n || "scanner"} ${fmt(r, "", 1)}`).join(" · ")})` : "";
+    setFigure("f-scan-rate", fmt(f.scan_rate_hz, " Hz", 1) + each, f.scan_rate_hz === 0);
     setFigure("f-map-rate", fmt(f.map_rate_hz, " Hz", 1), f.map_rate_hz === 0);
     setFigure("f-latency", fmt(f.scan_to_map_ms, " ms", 1));
     setFigure("f-age", fmt(f.age_ms, " ms", 0));
@@ -457,7 +470,9 @@
       document.body.dataset.gridSeq = String(g.seq);
       if (first) document.body.dataset.ready = "true";
     } else if (kind === "LMS1") {
-      scan = parseScan(buf);
+      const s = parseScan(buf);
+      if (scans.has(s.name) || scans.size < MAX_SCANS) scans.set(s.name, s);
+      document.body.dataset.scanners = [...scans.keys()].sort().join(",");
       if (grid) draw();
     }
   }
