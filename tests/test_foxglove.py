@@ -36,7 +36,15 @@ from websockets.sync.client import ClientConnection, connect
 from websockets.typing import Subprotocol
 
 from common.keys import Keys
-from common.messages import Grid, Scan, decode_grid, decode_scan, encode_grid
+from common.messages import (
+    Grid,
+    Scan,
+    decode_grid,
+    decode_scan,
+    encode_grid,
+    encode_scan,
+    encode_status,
+)
 from tests.conftest import ROOT, Router, Service, matched_publisher
 
 SUBPROTOCOL = "foxglove.sdk.v1"
@@ -519,10 +527,22 @@ def test_grid_rate_sends_the_newest_grid_at_most_that_often(router: Router) -> N
     session = router.client()
     bridge = FoxgloveBridge(session, Keys(_prefix()), port=0, grid_rate=1.0)
     try:
+        subscribed = threading.Event()
+        on_subscribe = bridge._listener._on_subscribe
+
+        def seen(topic: str) -> None:
+            on_subscribe(topic)
+            subscribed.set()
+
+        bridge._listener._on_subscribe = seen
         url = bridge.open()
         with FoxgloveClient(url) as c:
             c.subscribe("/local_map")
-            _eventually(bridge._grids.has_sinks, "the subscription")
+            assert subscribed.wait(WAIT), "the subscription never reached the listener"
+            # The new subscriber's resend is done (nothing to resend yet), so the grids that
+            # follow are only the ones logged below.
+            _eventually(lambda: not bridge._resend, "the worker's resend")
+            assert bridge._grids.has_sinks()
             bridge._take_grid(_grid(0))  # the first goes at once
             first = next(r for r in c.messages() if r.topic == "/local_map")
             assert stamp_ns(first.message.timestamp) == _grid(0).stamp_ns
@@ -538,8 +558,10 @@ def test_grid_rate_sends_the_newest_grid_at_most_that_often(router: Router) -> N
 
 
 def test_the_layout_shows_what_the_bridge_serves() -> None:
-    from localmap.foxglove.bridge import GRID_TOPIC, SCAN_TOPIC, TF_TOPIC
+    from localmap.demo import DEMO_SCANNERS
+    from localmap.foxglove.bridge import GRID_TOPIC, SCAN_TOPIC, TF_TOPIC, scan_topic
 
+    assert [m.name for m in DEMO_SCANNERS] == ["front", "rear"]
     layout = json.loads((ROOT / "config" / "foxglove" / "localmap-layout.json").read_text())
     panels = layout["configById"]
 
@@ -550,7 +572,124 @@ def test_the_layout_shows_what_the_bridge_serves() -> None:
 
     assert sorted(leaves(layout["layout"])) == sorted(panels)
     three_d = panels["3D!localmap"]
-    assert set(three_d["topics"]) == {GRID_TOPIC, SCAN_TOPIC}
+    # the unnamed scanner's scans, and those of the demo's two named ones (demo --scanners 2)
+    scans = {scan_topic(""), scan_topic("front"), scan_topic("rear")}
+    assert set(three_d["topics"]) == {GRID_TOPIC, *scans}
+    assert SCAN_TOPIC in scans
     assert three_d["topics"][GRID_TOPIC]["colorMode"] == "rgba-fields"  # the article's palette
     raw = {p["topicPath"] for k, p in panels.items() if k.startswith("RawMessages!")}
     assert raw == {GRID_TOPIC, TF_TOPIC}
+
+
+# --- several scanners ---------------------------------------------------------------------------
+
+
+def _named_scan(frame_id: str, stamp: int) -> Scan:
+    angles = np.linspace(-2.0, 2.0, 5, dtype=np.float32)
+    return Scan(
+        seq=stamp % 1000,
+        stamp_ns=stamp,
+        frame_id=frame_id,
+        angle_min=-2.0,
+        angle_max=2.0,
+        angle_increment=1.0,
+        range_min=0.02,
+        range_max=5.6,
+        ranges=np.array([1.0, 2.0, np.inf, np.nan, 3.0], np.float32),
+        angles=angles,
+    )
+
+
+def test_a_channel_and_a_transform_per_named_scanner(
+    router: Router, zsession: zenoh.Session
+) -> None:
+    """Two named scanners: /scan/front and /scan/rear advertised when each one's first scan
+    comes, each carrying its own scans; /tf holds each scanner frame at its mount in the
+    mapper's ``mounts``, height (``--mount-z``) included; past MAX_SCAN_CHANNELS names, a scan
+    is refused and counted."""
+    from common.status import MapperState, MapperStatus, Mount
+    from localmap.foxglove.bridge import MAX_SCAN_CHANNELS, FoxgloveBridge
+
+    keys = Keys(_prefix())
+    session = router.client()
+    bridge = FoxgloveBridge(session, keys, port=0)
+    mounts = {
+        "front": Mount(x=0.2, y=0.0, yaw=0.0, z=0.3),
+        "rear": Mount(x=-0.2, y=0.1, yaw=math.pi, upside_down=True, z=0.3),
+    }
+    status = MapperStatus(state=MapperState.MAPPING, mounts=mounts)
+    try:
+        url = bridge.open()
+        pubs = {
+            "status": matched_publisher(zsession, keys.status("mapper"), wait=WAIT),
+            "grid": matched_publisher(zsession, keys.grid, wait=WAIT),
+            "front": matched_publisher(zsession, keys.scan_of("front"), wait=WAIT),
+            "rear": matched_publisher(zsession, keys.scan_of("rear"), wait=WAIT),
+        }
+        with FoxgloveClient(url) as c:
+            pubs["status"].put(encode_status(status.to_status(time.time_ns())))
+            pubs["grid"].put(encode_grid(replace(_grid(1), frame_id="base_link")))
+            c.subscribe("/local_map")
+            next(r for r in c.messages() if r.topic == "/local_map")  # the grid frame is known
+            _eventually(lambda: set(bridge._mounts) == set(mounts), "the mapper's mounts")
+            stamp = itertools.count(1_700_000_000_000_000_000)
+            pubs["front"].put(encode_scan(_named_scan("front_laser", next(stamp))))
+            pubs["rear"].put(encode_scan(_named_scan("rear_laser", next(stamp))))
+            c.subscribe("/scan/front", "/scan/rear", "/tf")  # advertised on their first scans
+            names = {t: ch.schema_name for t, ch in c.channels.items()}
+            assert names["/scan/front"] == names["/scan/rear"] == "foxglove.LaserScan"
+            assert "/scan" in names  # the unnamed scanner's, as ever
+            # the transforms known so far, resent at once to the new /tf subscriber
+            channels: list[Any] = [bridge._scans["front"], bridge._scans["rear"], bridge._tfs]
+            _eventually(lambda: all(ch.has_sinks() for ch in channels), "the subscriptions")
+            scans: dict[str, Any] = {}
+            tfs: dict[str, Any] = {}
+            sent: dict[str, int] = {}
+            for name in ("front", "rear"):
+                sent[name] = next(stamp)
+                pubs[name].put(encode_scan(_named_scan(f"{name}_laser", sent[name])))
+            for r in c.messages():
+                if r.topic.startswith("/scan/"):
+                    scans[r.topic] = r.message
+                elif r.topic == "/tf":
+                    tfs.update({t.child_frame_id: t for t in r.message.transforms})
+                if len(scans) == 2 and {stamp_ns(t.timestamp) for t in tfs.values()} >= set(
+                    sent.values()
+                ):
+                    break
+            else:
+                pytest.fail(f"scans {sorted(scans)}, transforms {sorted(tfs)}")
+            for name in ("front", "rear"):
+                msg = scans[f"/scan/{name}"]
+                assert msg.frame_id == f"{name}_laser"
+                assert stamp_ns(msg.timestamp) == sent[name]
+            front, rear = tfs["front_laser"], tfs["rear_laser"]
+            assert front.parent_frame_id == rear.parent_frame_id == "base_link"
+            assert (front.translation.x, front.translation.y, front.translation.z) == (
+                0.2,
+                0.0,
+                0.3,
+            )
+            assert (rear.translation.x, rear.translation.y, rear.translation.z) == (-0.2, 0.1, 0.3)
+            # yaw π, then roll π (upside down): the quaternion (1, 0, 0, 0) up to sign and rounding
+            q = (rear.rotation.x, rear.rotation.y, rear.rotation.z, rear.rotation.w)
+            assert np.allclose(np.abs(q), (0.0, 1.0, 0.0, 0.0), atol=1e-12), q
+
+            # A channel per name, at most MAX_SCAN_CHANNELS named ones: then refused, counted.
+            extra = [f"x{i}" for i in range(MAX_SCAN_CHANNELS - 1)]
+            for name in extra:
+                pub = matched_publisher(zsession, keys.scan_of(name), wait=WAIT)
+                pub.put(encode_scan(_named_scan("laser", next(stamp))))
+                pub.undeclare()
+            c.until(
+                lambda: any("scan:too_many_scanners 1" in s["message"] for s in c.statuses),
+                "the refused ninth name counted in the app's status",
+            )
+            advertised = {t for t in c.channels if t.startswith("/scan/")}
+            assert len(advertised) == MAX_SCAN_CHANNELS, advertised
+            assert "/scan/x6" not in advertised
+        for pub in pubs.values():
+            pub.undeclare()
+    finally:
+        bridge.close()
+        session.close()

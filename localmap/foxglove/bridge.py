@@ -4,8 +4,8 @@ Threads, and who owns what:
 
 - Zenoh's callback threads decode each grid, scan and mapper status (a bad one is counted by
   kind and logged once, then at most every 10 s) and drop it into :class:`Latest`, one slot
-  per kind: a newer message replaces one not yet sent (counted as replaced), so a slow
-  conversion never queues up.
+  per kind (the grid, and each scanner's scans): a newer message replaces one not yet sent
+  (counted as replaced), so a slow conversion never queues up.
 - The ``foxglove`` worker thread takes the slots, converts (:mod:`localmap.foxglove.convert`)
   and logs to the SDK's channels, only while a client is subscribed to the channel.
 - The SDK's server (its own Rust threads) sends each client what was logged, from a queue of
@@ -39,11 +39,13 @@ __all__ = [
     "BACKLOG",
     "GRID_TOPIC",
     "MAX_GRID_CELLS",
+    "MAX_SCAN_CHANNELS",
     "SCAN_TOPIC",
     "TF_TOPIC",
     "CannotServe",
     "FoxgloveBridge",
     "Latest",
+    "scan_topic",
     "start_server",
 ]
 
@@ -53,6 +55,10 @@ log = logging.getLogger("localmap.foxglove")
 GRID_TOPIC = "/local_map"
 SCAN_TOPIC = "/scan"
 TF_TOPIC = "/tf"
+# Named scanners (<prefix>/scan/NAME) each get a channel /scan/NAME when first seen, at most
+# this many: a publisher on <prefix>/scan/<anything> cannot make the server advertise without
+# end (the unnamed scanner's /scan is always there).
+MAX_SCAN_CHANNELS = 8
 # Messages queued per client before the oldest is dropped. A period's worth is three (scan,
 # grid, transform); eight leave room for a hiccup and bound a slow client's memory to eight
 # messages (3.6 MB for the default 300 x 300 grid, 170 MB at MAX_GRID_CELLS). The SDK's
@@ -67,6 +73,12 @@ SUMMARY_EVERY = 30.0  # s between summary log lines
 WAKE_S = 0.5  # the worker's longest sleep (so it sees the banner and summary clocks)
 
 _M = TypeVar("_M")
+
+
+def scan_topic(name: str) -> str:
+    """The channel of scanner ``name``'s scans: ``/scan`` unnamed, ``/scan/NAME`` named (the
+    ROS 2 copies' topics, docs/ros2.md)."""
+    return f"{SCAN_TOPIC}/{name}" if name else SCAN_TOPIC
 
 
 def start_server(
@@ -198,8 +210,10 @@ class FoxgloveBridge:
         self._grid: Grid | None = None  # the last grid sent (for a new subscriber)
         self._grid_frame = ""
         self._mount: Mount | None = None
-        self._tf: tuple[str, str, Mount] | None = None  # the last transform's frames and pose
-        self._tf_stamp = 0
+        self._mounts: dict[str, Mount] = {}  # several scanners: each one's, by name
+        # The scanner frames' transforms, by child frame: (parent, mount, the last scan's stamp)
+        self._tf: dict[str, tuple[str, Mount, int]] = {}
+        self._names: set[str] = set()  # the named scanners taken (at most MAX_SCAN_CHANNELS)
         self._stop = threading.Event()
         self._worker: threading.Thread | None = None
         self._handles: list[Any] = []
@@ -208,7 +222,8 @@ class FoxgloveBridge:
         self.server: WebSocketServer | None = None
         self.url = ""
         self._grids = GridChannel(GRID_TOPIC, context=self.context)
-        self._scans = LaserScanChannel(SCAN_TOPIC, context=self.context)
+        # The unnamed scanner's channel at once; a named one's when its first scan comes.
+        self._scans = {"": LaserScanChannel(SCAN_TOPIC, context=self.context)}
         self._tfs = FrameTransformsChannel(TF_TOPIC, context=self.context)
         self._banner = (0, 0.0)  # (rejected total shown, when)
 
@@ -243,10 +258,27 @@ class FoxgloveBridge:
             self._take_grid(grid)
 
     def _on_scan(self, sample: zenoh.Sample) -> None:
+        """A scan of the unnamed scanner (``<prefix>/scan``) or a named one (``/scan/NAME``):
+        a slot each, for the unnamed one and at most MAX_SCAN_CHANNELS names."""
+        key = str(sample.key_expr)
+        try:
+            name = self.keys.scanner_of(key)
+        except ValueError as e:
+            self._reject("scan:bad_name", str(e))
+            return
+        with self._lock:
+            known = not name or name in self._names or len(self._names) < MAX_SCAN_CHANNELS
+            if known and name:
+                self._names.add(name)
+        if not known:
+            self._reject(
+                "scan:too_many_scanners", f"{key}: at most {MAX_SCAN_CHANNELS} named scanners"
+            )
+            return
         if (scan := self._decoded("scan", decode_scan, sample)) is not None:
             with self._lock:
                 Counts.add(self.counts.received, "scan")
-            self.latest.put("scan", scan)
+            self.latest.put(f"scan:{name}" if name else "scan", (name, scan))
 
     def _on_status(self, sample: zenoh.Sample) -> None:
         try:
@@ -260,6 +292,7 @@ class FoxgloveBridge:
         if isinstance(status, MapperStatus):
             with self._lock:
                 self._mount = status.mount
+                self._mounts = dict(status.mounts)
 
     def _fetch_latest(self) -> None:
         """Ask the mapper's queryable for its latest grid, so a first client gets a map at
@@ -309,37 +342,50 @@ class FoxgloveBridge:
         with self._lock:
             Counts.add(self.counts.sent, "grid")
 
-    def _send_transform(self, stamp_ns: int) -> None:
+    def _send_transforms(self, children: list[str]) -> None:
+        """One FrameTransforms holding the transforms of these scanner frames, each at the
+        stamp of its scanner's last scan."""
         with self._lock:
-            tf = self._tf
-        if tf is None:
+            known = [(c, self._tf[c]) for c in children if c in self._tf]
+        if not known:
             return
         if not self._tfs.has_sinks():
             with self._lock:
                 Counts.add(self.counts.unwatched, "tf")
             return
-        parent, child, mount = tf
         try:
-            msg = FrameTransforms(transforms=[frame_transform(parent, child, mount, stamp_ns)])
+            transforms = [frame_transform(p, c, m, stamp) for c, (p, m, stamp) in known]
         except (OverflowError, ValueError) as e:
-            self._reject("tf:unconvertible", f"stamp {stamp_ns}: {e}")
+            self._reject("tf:unconvertible", f"stamp of {[c for c, _ in known]}: {e}")
             return
-        self._tfs.log(msg)
+        self._tfs.log(FrameTransforms(transforms=transforms))
         with self._lock:
             Counts.add(self.counts.sent, "tf")
 
-    def _send_scan(self, scan: Scan) -> None:
-        # The scanner frame in the grid frame, once a grid and the mapper's mount are known
-        # and the two frames differ (the default, both "laser", needs no transform).
+    def _channel(self, name: str) -> LaserScanChannel:
+        """The scan channel of scanner ``name``, advertised on its first scan."""
+        channel = self._scans.get(name)
+        if channel is None:
+            channel = self._scans[name] = LaserScanChannel(scan_topic(name), context=self.context)
+            log.info("scanner %s: channel %s", name, scan_topic(name))
+        return channel
+
+    def _send_scan(self, item: tuple[str, Scan]) -> None:
+        name, scan = item
+        # The scanner frame in the grid frame, once a grid and the mapper's mount of this
+        # scanner are known (its entry in ``mounts``, else the single ``mount``) and the two
+        # frames differ (the default, both "laser", needs no transform).
+        child = scan.frame_id
         with self._lock:
-            parent, mount = self._grid_frame, self._mount
-            if parent and mount is not None and parent != scan.frame_id:
-                self._tf = (parent, scan.frame_id, mount)
+            parent = self._grid_frame
+            mount = self._mounts.get(name, self._mount) if name else self._mount
+            if parent and mount is not None and parent != child:
+                self._tf[child] = (parent, mount, scan.stamp_ns)
             else:
-                self._tf = None
-            self._tf_stamp = scan.stamp_ns
-        self._send_transform(scan.stamp_ns)
-        if not self._scans.has_sinks():
+                self._tf.pop(child, None)
+        self._send_transforms([child])
+        channel = self._channel(name)
+        if not channel.has_sinks():
             with self._lock:
                 Counts.add(self.counts.unwatched, "scan")
             return
@@ -348,18 +394,18 @@ class FoxgloveBridge:
         except (OverflowError, ValueError) as e:
             self._reject("scan:unconvertible", f"scan {scan.seq}: {e}")
             return
-        self._scans.log(msg)
+        channel.log(msg)
         with self._lock:
             Counts.add(self.counts.sent, "scan")
 
     def _resend_latest(self) -> None:
         with self._lock:
             topics, self._resend = self._resend, set()
-            grid, stamp = self._grid, self._tf_stamp
+            grid, children = self._grid, sorted(self._tf)
         if GRID_TOPIC in topics and grid is not None:
             self._send_grid(grid)
         if TF_TOPIC in topics:
-            self._send_transform(stamp)
+            self._send_transforms(children)  # every scanner frame known, in one message
 
     def _update_banner(self, now: float) -> None:
         """Tell the app's users, in its problems list, how many messages were refused."""
@@ -410,8 +456,9 @@ class FoxgloveBridge:
             if pending is not None and now >= due:
                 self._send("grid", self._send_grid, pending)
                 pending, due = None, now + self._grid_period
-            if "scan" in items:
-                self._send("scan", self._send_scan, items["scan"])
+            for kind, item in items.items():
+                if kind == "scan" or kind.startswith("scan:"):
+                    self._send("scan", self._send_scan, item)
             try:
                 self._resend_latest()
                 self._update_banner(now)
@@ -447,6 +494,7 @@ class FoxgloveBridge:
             self._handles = [
                 s.declare_subscriber(self.keys.grid, self._guard("grid", self._on_grid)),
                 s.declare_subscriber(self.keys.scan, self._guard("scan", self._on_scan)),
+                s.declare_subscriber(self.keys.scan_all, self._guard("scan", self._on_scan)),
                 s.declare_subscriber(
                     self.keys.status("mapper"), self._guard("status", self._on_status)
                 ),

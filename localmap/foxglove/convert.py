@@ -113,12 +113,12 @@ def to_laser_scan(scan: Scan) -> LaserScan:
 
 def frame_transform(parent: str, child: str, mount: Mount, stamp_ns: int) -> FrameTransform:
     """The scanner frame ``child`` in the grid frame ``parent``, at the mapper's mount pose:
-    the same rotation as the mapper's ``/tf_static`` (yaw about z, then roll π when mounted
-    upside down), at height 0 (the mapper's status does not carry ``--mount-z``)."""
+    the same transform as the mapper's ``/tf_static`` (x, y and the ``--mount-z`` height; yaw
+    about z, then roll π when mounted upside down)."""
     t = static_transform(
         parent,
         child,
-        xyz=(mount.x, mount.y, 0.0),
+        xyz=(mount.x, mount.y, mount.z),
         yaw=mount.yaw,
         roll=math.pi if mount.upside_down else 0.0,
     ).transforms[0]
