@@ -9,6 +9,10 @@
         for scan in c.scans(timeout=5):  # blocks; TimeoutError if 5 s pass with no scan
             print(scan.seq, scan.ranges.size)
 
+Several scanners (``scanner --name front``): ``c.scans("front")`` is one named scanner's
+(``<prefix>/scan/front``), ``c.all_scans()`` every scanner's, each as ``(name, scan)`` with
+``""`` for the unnamed scanner (``<prefix>/scan`` and ``<prefix>/scan/*``).
+
 A :class:`Client` opens one Zenoh session with the same options as every localmap tool (a
 :class:`~common.zenoh_setup.ZenohOptions`, or the same fields as keywords: ``mode``,
 ``connect``, ``listen``, ``config``, ``multicast_scouting``, ``cfg``; ``ZENOH_CONFIG`` is read
@@ -39,7 +43,14 @@ from common.messages import Grid, MessageError, Scan, decode_grid, decode_scan
 from common.pubsub import undeclare_all
 from common.zenoh_setup import ZenohConfigError, ZenohOptions, open_session
 
-__all__ = ["DEFAULT_DEPTH", "Client", "Grid", "Scan", "Subscription"]  # Grid, Scan: for hints
+__all__ = [
+    "DEFAULT_DEPTH",
+    "Client",
+    "Grid",
+    "NamedScans",
+    "Scan",
+    "Subscription",
+]  # Grid, Scan: for hints
 
 DEFAULT_DEPTH = 8  # messages a subscription keeps for a slow consumer: 0.8 s at 10 Hz
 DEFAULT_GET_TIMEOUT = 3.0  # s latest_grid waits, as `localmap snapshot`
@@ -77,17 +88,18 @@ class Subscription(Generic[T]):
         self._items: collections.deque[T] = collections.deque(maxlen=depth)
         self._cond = threading.Condition()
         self._closed = False
-        self._subscriber: zenoh.Subscriber[Any] | None = None  # set by Client
+        self._subscribers: list[zenoh.Subscriber[Any]] = []  # set by Client
         self._on_close: Callable[[Subscription[T]], None] | None = None  # set by Client
 
     @property
     def closed(self) -> bool:
         return self._closed
 
-    def offer(self, payload: bytes) -> None:
-        """Decode one payload and queue it; a malformed one is counted and dropped."""
+    def offer(self, payload: bytes, key: str = "") -> None:
+        """Decode one payload (that came on ``key``) and queue it; a malformed one is counted
+        and dropped."""
         try:
-            item = self._decode(payload)
+            item = self._decode_sample(key, payload)
         except MessageError as e:
             with self._cond:
                 self.received += 1
@@ -101,6 +113,9 @@ class Subscription(Generic[T]):
                 self.dropped += 1
             self._items.append(item)
             self._cond.notify_all()
+
+    def _decode_sample(self, key: str, payload: bytes) -> T:
+        return self._decode(payload)
 
     def next(self, timeout: float | None = None) -> T:
         """The oldest queued message, waiting up to ``timeout`` s (``None``: the subscription's
@@ -138,8 +153,8 @@ class Subscription(Generic[T]):
             self._closed = True
             self._items.clear()
             self._cond.notify_all()
-        sub, self._subscriber = self._subscriber, None
-        undeclare_all(sub)  # never raises: the session may be closed already
+        subs, self._subscribers = self._subscribers, []
+        undeclare_all(*subs)  # never raises: the session may be closed already
         if self._on_close is not None:
             self._on_close(self)
 
@@ -148,6 +163,28 @@ class Subscription(Generic[T]):
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class NamedScans(Subscription[tuple[str, Scan]]):
+    """Every scanner's scans, each as ``(name, scan)``: ``""`` for the unnamed scanner's
+    (``<prefix>/scan``), the scanner's name for a named one's (``<prefix>/scan/NAME``). A scan
+    on a key that names no scanner (a chunk that is not a name) is counted as malformed,
+    kind ``bad_name``."""
+
+    def __init__(self, keys: Keys, **kw: Any) -> None:
+        super().__init__(f"{keys.scan} and {keys.scan_all}", self._unused, **kw)
+        self._keys = keys
+
+    @staticmethod
+    def _unused(payload: bytes) -> tuple[str, Scan]:
+        raise NotImplementedError  # decoded by _decode_sample, which knows the key
+
+    def _decode_sample(self, key: str, payload: bytes) -> tuple[str, Scan]:
+        try:
+            name = self._keys.scanner_of(key)
+        except ValueError as e:
+            raise MessageError("bad_name", str(e)) from None
+        return name, decode_scan(payload)
 
 
 class Client:
@@ -231,38 +268,56 @@ class Client:
     # --- streams ---------------------------------------------------------------------------
 
     def scans(
-        self, *, depth: int = DEFAULT_DEPTH, timeout: float | None = None
+        self, name: str | None = None, *, depth: int = DEFAULT_DEPTH, timeout: float | None = None
     ) -> Subscription[Scan]:
-        """Subscribe to ``<prefix>/scan``: decoded :class:`~common.messages.Scan` messages."""
+        """One scanner's decoded :class:`~common.messages.Scan` messages: with no ``name`` (or
+        ``""``) the unnamed scanner's, on ``<prefix>/scan``; with a name, that named scanner's
+        (``scanner --name NAME``), on ``<prefix>/scan/NAME``. For every scanner at once, tagged
+        with their names, use :meth:`all_scans`; a name that is not one (``"*"`` included) is a
+        ValueError."""
+        if name == "*":
+            msg = "scans('*'): use all_scans() for every scanner's scans, each with its name"
+            raise ValueError(msg)
+        key = self.keys.scan_of(name or "")
+        which = f"the scanner {name!r}" if name else "the scanner"
+        hint = f"is {which} running? ({self.where})"
         return self._subscribe(
-            self.keys.scan, decode_scan, depth, timeout, f"is the scanner running? ({self.where})"
+            [key], Subscription(key, decode_scan, depth=depth, timeout=timeout, hint=hint)
         )
+
+    def all_scans(
+        self, *, depth: int = DEFAULT_DEPTH, timeout: float | None = None
+    ) -> Subscription[tuple[str, Scan]]:
+        """Every scanner's scans, the unnamed one's and each named one's, in arrival order, as
+        ``(name, scan)``: ``name`` is ``""`` for the unnamed scanner (``<prefix>/scan``) and the
+        scanner's name for a named one (``<prefix>/scan/NAME``). One queue for all of them:
+        ``depth`` counts scans of every scanner together."""
+        hint = f"is a scanner running? ({self.where})"
+        sub = NamedScans(self.keys, depth=depth, timeout=timeout, hint=hint)
+        return self._subscribe([self.keys.scan, self.keys.scan_all], sub)
 
     def grids(
         self, *, depth: int = DEFAULT_DEPTH, timeout: float | None = None
     ) -> Subscription[Grid]:
         """Subscribe to ``<prefix>/grid``: decoded :class:`~common.messages.Grid` messages,
         the all-unknown ``stale`` grid included."""
+        hint = f"is the mapper running? ({self.where})"
+        key = self.keys.grid
         return self._subscribe(
-            self.keys.grid, decode_grid, depth, timeout, f"is the mapper running? ({self.where})"
+            [key], Subscription(key, decode_grid, depth=depth, timeout=timeout, hint=hint)
         )
 
-    def _subscribe(
-        self,
-        key: str,
-        decode: Callable[[bytes], T],
-        depth: int,
-        timeout: float | None,
-        hint: str,
-    ) -> Subscription[T]:
+    def _subscribe(self, keys: Sequence[str], sub: Subscription[T]) -> Subscription[T]:
+        """Feed ``sub`` from a subscriber on each of ``keys``."""
         session = self.session
-        sub = Subscription(key, decode, depth=depth, timeout=timeout, hint=hint)
         sub._on_close = self._forget
         with self._lock:
             self._subs.append(sub)
-        sub._subscriber = session.declare_subscriber(
-            key, lambda sample: sub.offer(sample.payload.to_bytes())
-        )
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            sub.offer(sample.payload.to_bytes(), str(sample.key_expr))
+
+        sub._subscribers = [session.declare_subscriber(k, on_sample) for k in keys]
         return sub
 
     def _forget(self, sub: Subscription[Any]) -> None:

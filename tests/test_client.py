@@ -123,6 +123,52 @@ def test_latest_grid_without_a_mapper_times_out_naming_the_key(client: Client) -
     assert client.options.connect[0] in str(e.value)  # names where it looked
 
 
+# --- several scanners -------------------------------------------------------------------------
+
+
+def test_scans_of_one_named_scanner_or_of_every_scanner_tagged(
+    client: Client, zsession: zenoh.Session
+) -> None:
+    keys = client.keys
+    front = client.scans("front", timeout=10)
+    unnamed = client.scans(timeout=10)
+    every = client.all_scans(timeout=10)
+    pubs = {
+        name: matched_publisher(zsession, keys.scan_of(name), SCAN_ENCODING)
+        for name in ("", "front", "rear")
+    }
+    # (each publisher matched the client's session, which declared every subscriber above)
+    for seq, name in enumerate(("front", "rear", "", "front"), start=1):
+        pubs[name].put(encode_scan(make_scan(seq)))
+    tagged = sorted((every.next() for _ in range(4)), key=lambda x: x[1].seq)
+    assert [(n, s.seq) for n, s in tagged] == [("front", 1), ("rear", 2), ("", 3), ("front", 4)]
+    assert [front.next().seq for _ in range(2)] == [1, 4]  # the front scanner's alone
+    assert unnamed.next().seq == 3  # <prefix>/scan: the unnamed scanner's, as before
+    with pytest.raises(
+        TimeoutError, match=r"nothing on .*/scan/front within 0 s: is the scanner 'front'"
+    ):
+        front.next(0)
+    with pytest.raises(TimeoutError):
+        unnamed.next(0)
+    # every=(name, scan), the unnamed one as ""; a key that names no scanner is malformed
+    bad = matched_publisher(zsession, f"{keys.scan}/not.a-name", SCAN_ENCODING)
+    bad.put(encode_scan(make_scan(5)))
+    pubs["rear"].put(encode_scan(make_scan(6)))
+    name, scan = every.next()
+    assert (name, scan.seq) == ("rear", 6)
+    deadline = time.monotonic() + 10  # no event announces a refusal: poll, with a deadline
+    while every.malformed != {"bad_name": 1}:
+        assert time.monotonic() < deadline, f"malformed: {every.malformed}"
+        time.sleep(0.01)
+    assert every.received == 6
+    with pytest.raises(ValueError, match="all_scans"):
+        client.scans("*")
+    with pytest.raises(ValueError, match="scanner name"):
+        client.scans("front/left")
+    for pub in (*pubs.values(), bad):
+        pub.undeclare()
+
+
 # --- malformed payloads, the queue, timeouts, close -------------------------------------------
 
 
