@@ -91,3 +91,15 @@ def test_bad_port_is_refused(spawn: type[Service]) -> None:
     assert p.wait(20) == 2
     p.stop()
     assert any("is not a TCP port" in ln for ln in p.lines)
+
+
+def test_two_scanners_are_two_emulated_devices_with_their_own_serials(tmp_path: Path) -> None:
+    from localmap.demo import DEMO_SCANNERS, _children
+
+    children = _children(tmp_path, ["-m", "client"], 0, scanners=2)
+    emulators = [c for c in children if c.name.startswith("emulator_")]
+    assert [c.name for c in emulators] == [f"emulator_{m.name}" for m in DEMO_SCANNERS]
+    serials = [c.args[c.args.index("--serial") + 1] for c in emulators]
+    assert len(set(serials)) == 2, serials
+    one = _children(tmp_path, ["-m", "client"], 0)
+    assert "--serial" not in one[0].args  # one scanner: the emulator's own default, as before

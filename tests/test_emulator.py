@@ -140,6 +140,8 @@ def test_vv_values() -> None:
     assert r.fields["PROT"] == "SCIP 2.0"
     assert r.fields["SERI"] == "H1000001"
     assert list(r.fields) == ["VEND", "PROD", "FIRM", "PROT", "SERI"]
+    other = host(serial="H1000002").one("VV")  # a second emulated scanner: its own serial
+    assert isinstance(other, InfoReply) and other.fields["SERI"] == "H1000002"
 
 
 def test_ii_reports_laser_and_hex_time() -> None:
@@ -413,6 +415,10 @@ def test_config_is_validated() -> None:
         {"initial_state": "asleep"},
         {"qt_inflight": 1.5},
         {"stale_command": "GD0044072501"},
+        {"serial": ""},
+        {"serial": "H1;2"},  # ';' ends a SCIP info field
+        {"serial": "H 1"},
+        {"serial": "H" * 33},
     ):
         with pytest.raises(ValueError):
             DeviceConfig(**bad)

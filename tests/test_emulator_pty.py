@@ -246,6 +246,14 @@ def test_cli_runs_until_sigint_and_removes_its_link(
     assert svc.lines == [m.group(0)]  # exactly one line of output
 
 
+def test_cli_serial_is_what_vv_reports(spawn: type[Service], open_port: OpenPort) -> None:
+    svc = spawn(["-m", "scanner_service.emulator", "--serial", "H1000002", "--period", "0.02"])
+    port = open_port(svc.wait_for(r"^emulator ready: (/dev/pts/\d+)$").group(1))
+    (vv,) = ask(port, b"VV\n")
+    assert isinstance(vv, InfoReply) and vv.fields["SERI"] == "H1000002"
+    assert svc.stop(signal.SIGTERM) == 0
+
+
 def test_cli_replay_and_sigterm(spawn: type[Service], open_port: OpenPort) -> None:
     bin_path = FIXTURES / "urg04lx_aist_session_sensor_to_host.bin"
     svc = spawn(["-m", "scanner_service.emulator", "--replay", str(bin_path)])
@@ -302,6 +310,8 @@ def test_cli_bad_flag_is_one_line_on_stderr() -> None:
         (["--world", "/nonexistent/room.json"], "cannot read world file"),
         (["--replay-host", "x.txt"], "needs --replay"),
         (["--replay", "/nonexistent.bin"], "cannot read replay file"),
+        (["--serial", "H1;2"], "serial 'H1;2'"),
+        (["--replay", "x.bin", "--serial", "H2"], "cannot be combined with --replay"),
     ],
 )
 def test_cli_rejects_bad_flags(

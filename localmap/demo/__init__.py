@@ -38,6 +38,7 @@ FIGURES_EVERY = 5.0  # s between the demo's own figure lines
 CONSOLE_BROWSERS = {"www-browser", "links", "elinks", "lynx", "w3m"}
 # The two-scanner robot: in the world the robot's base is at the origin facing +x.
 DEMO_SCANNERS = (ScannerMount("front", x=0.2), ScannerMount("rear", x=-0.2, yaw=math.pi))
+DEMO_SERIALS = ("H1000001", "H1000002")  # each emulated URG's own serial (the emulator's --serial)
 
 
 class _Figures:
@@ -139,10 +140,11 @@ def _children(tmp: Path, zflags: list[str], http_port: int, scanners: int = 1) -
             Child("viewer", viewer, echo=True),
         ]
     emulators, services, fused = [], [], []
-    for m in DEMO_SCANNERS[:scanners]:
+    for m, serial in zip(DEMO_SCANNERS[:scanners], DEMO_SERIALS, strict=False):
         link = tmp / m.name
         pose = f"{m.x!r},{m.y!r},{math.degrees(m.yaw)!r}"
         emulator = ["-m", "scanner_service.emulator", "--link", str(link), f"--pose={pose}"]
+        emulator += ["--serial", serial]  # two devices, two serials (VV), as on a real robot
         emulators.append(Child(f"emulator_{m.name}", emulator, echo=True))
         services.append(
             Child(f"scanner_{m.name}", [*scanner, "--port", str(link), "--name", m.name], echo=True)

@@ -18,7 +18,7 @@ from pathlib import Path
 from types import FrameType
 from typing import NoReturn
 
-from scanner_service.emulator.device import INITIAL_STATES, DeviceConfig
+from scanner_service.emulator.device import DEFAULT_SERIAL, INITIAL_STATES, DeviceConfig
 from scanner_service.emulator.faults import Faults
 from scanner_service.emulator.server import Emulator
 from scanner_service.emulator.world import Pose, default_world, load_world
@@ -40,6 +40,12 @@ def _parser() -> argparse.ArgumentParser:
         type=_pose,
         metavar="X,Y,HEADING_DEG",
         help="the scanner's pose in the world (m, m, degrees), instead of the world's own",
+    )
+    p.add_argument(
+        "--serial",
+        metavar="TEXT",
+        help=f"the serial number VV reports (default {DEFAULT_SERIAL}); give each of "
+        "several emulated scanners its own",
     )
     p.add_argument("--replay", type=Path, metavar="BIN", help="serve this sensor-to-host file")
     p.add_argument(
@@ -116,8 +122,8 @@ def _scan_numbers(text: str) -> tuple[int, ...]:
 def _build(args: argparse.Namespace) -> Emulator:
     """The emulator the flags describe; ``ValueError`` with a one-line reason if they clash."""
     if args.replay is not None:
-        if args.world is not None or args.pose is not None:
-            raise ValueError("--world and --pose cannot be combined with --replay")
+        if args.world is not None or args.pose is not None or args.serial is not None:
+            raise ValueError("--world, --pose and --serial cannot be combined with --replay")
         try:
             return Emulator.replay(args.replay, args.replay_host, link=args.link)
         except OSError as e:
@@ -135,6 +141,7 @@ def _build(args: argparse.Namespace) -> Emulator:
         seed=args.seed,
         noise=not args.no_noise,
         qt_inflight=args.qt_inflight,
+        serial=DEFAULT_SERIAL if args.serial is None else args.serial,
     )
     faults = Faults(
         corrupt_rate=args.corrupt_rate,

@@ -41,6 +41,10 @@ from scanner_service.scip.writer import encode_info, encode_scan, encode_status,
 InitialState = Literal["idle", "streaming", "time_adjust", "scip1"]
 INITIAL_STATES: tuple[str, ...] = get_args(InitialState)
 
+# The VV SERI value: printable ASCII up to the ';' that ends a SCIP info field.
+_SERIAL = re.compile(r"[!-:<-~]{1,32}")
+DEFAULT_SERIAL = "H1000001"
+
 COUNTER_MASK = 0xFFFFFF  # the device's 24-bit millisecond counter
 LAST_STEP = STEPS - 1  # 768, at +135°
 MODEL = "URG-04LX-UG01(Simple-URG)(Hokuyo Automatic Co.,Ltd.)"
@@ -127,7 +131,7 @@ class DeviceConfig:
     seed: int | None = 0
     noise: bool = True
     qt_inflight: float = 0.25
-    serial: str = "H1000001"
+    serial: str = DEFAULT_SERIAL
     stale_command: str = "MD0044072501000"
 
     def __post_init__(self) -> None:
@@ -139,6 +143,9 @@ class DeviceConfig:
             raise ValueError(f"initial state {self.initial_state!r} is not one of {INITIAL_STATES}")
         if not 0.0 <= self.qt_inflight <= 1.0:
             raise ValueError(f"qt_inflight {self.qt_inflight} is not a probability")
+        if not _SERIAL.fullmatch(self.serial):
+            msg = f"serial {self.serial!r}: use 1-32 printable ASCII characters, no ';' or space"
+            raise ValueError(msg)
         body = self.stale_command.split(";", 1)[0]
         req = _parse_request(body[:2], body[2:], 13) if body[:2] in ("MD", "MS") else "0E"
         if isinstance(req, str):
