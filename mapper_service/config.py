@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from common.cli import LOG_LEVEL
 from common.keys import DEFAULT_PREFIX, Keys
 from common.messages import MAX_BEAMS, MAX_CELLS, PRESETS, CellValues
 from common.ros2.options import RmwZenoh, ros2_options, ros2_output
@@ -170,7 +171,7 @@ OPTIONS = (
     ),
     *ros2_options("local_map", node=MAPPER_NODE),
     *TF_OPTIONS,
-    Option("log_level", str, "info", "debug, info, warning or error"),
+    LOG_LEVEL,
 )
 
 

@@ -50,12 +50,7 @@ def _one_line(p: subprocess.CompletedProcess[str], rc: int, *needles: str) -> st
 
 # --- help -------------------------------------------------------------------------------------
 
-_MAPPER_LOG_LEVEL = pytest.mark.xfail(
-    strict=True, reason="mapper_service/config.py has its own --log-level (metavar LOG_LEVEL)"
-)
-HELPS = [
-    pytest.param([c, "--help"], marks=_MAPPER_LOG_LEVEL if c == "mapper" else ()) for c in COMMANDS
-]
+HELPS = [pytest.param([c, "--help"]) for c in COMMANDS]
 HELPS += [pytest.param(["certs", sub, "--help"]) for sub in ("init", "issue", "show")]
 MARKUP = re.compile(r"``|:(class|func|meth|data|attr):|default: (None|False|\)|$)", re.M)
 

@@ -82,7 +82,8 @@ def _record(inv: Invocation) -> int:
     start = time.monotonic()
     failure = None
     try:
-        session = inv.session
+        # With --duration, waiting for a router counts against it; else wait as a service does.
+        session = inv.open_session(wait=ns.duration)
         writer = BagWriter(stream)
         ns_ros = str(inv.settings["ros2_namespace"])
         recorder = Recorder(session, keys, writer, ros2_namespace=ns_ros)

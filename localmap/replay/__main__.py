@@ -17,7 +17,7 @@ from pathlib import Path
 
 from common.cli import PREFIX, Command, Failed, Invocation, run
 from common.messages import PRESETS
-from common.ros2.options import namespace_option
+from common.ros2.keys import ros2_namespace
 from common.settings import Option, positive
 from localmap.record.bag import GRID_TOPIC, SCAN_TOPIC, BagError, read_bag
 from localmap.replay import Player, PlayOptions
@@ -26,15 +26,24 @@ from localmap.replay import Player, PlayOptions
 # bridge keys are opt-in: on a live robot, /scan and /local_map must not carry a second stream.
 OPTIONS = (
     PREFIX,
+    # Its own name (LOCALMAP_REPLAY_ROS2): LOCALMAP_ROS2 is the services' output mode.
     Option(
-        "ros2",
+        "replay_ros2",
         str,
         False,
         "also publish the LaserScan (and with --grids the OccupancyGrid) on the ROS 2 bridge "
         "keys scan and local_map",
+        flags=("--ros2",),
         flag=True,
     ),
-    namespace_option("scan"),
+    Option(
+        "ros2_namespace",
+        ros2_namespace,
+        "",
+        "with --ros2: the bridge keys become NS/scan and NS/local_map (as zenoh-bridge-ros2dds "
+        "--namespace)",
+        metavar="NS",
+    ),
 )
 
 
@@ -109,7 +118,7 @@ def _replay(inv: Invocation) -> int:
     options = PlayOptions(
         rate=ns.rate,
         grids=ns.grids,
-        ros2=bool(values["ros2"]),
+        ros2=bool(values["replay_ros2"]),
         ros2_namespace=values["ros2_namespace"],
         scan_topic=ns.scan_topic,
         grid_topic=ns.grid_topic,
