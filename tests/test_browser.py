@@ -241,6 +241,47 @@ def test_hover_readout_zoom_and_pan(spawn: type[Service], tmp_path: Path) -> Non
     assert demo.proc.stop() == 0
 
 
+def test_two_scanners_both_drawn_each_from_its_own_mount(
+    spawn: type[Service], tmp_path: Path
+) -> None:
+    """``demo --scanners 2``: the page gets both scanners' scans and draws the rear one's echoes
+    behind the robot, where the front scanner (240°, facing +x) cannot see: within 30° of -x
+    only the rear scanner, drawn from its mount (x = -0.2 m, facing back), puts echoes."""
+    demo = Demo(spawn, "--scanners", "2")
+    demo.wait_info(lambda i: set(i["figures"]["scan_rates_hz"]) == {"front", "rear"})
+    dt = DevTools(demo.url, tmp_path / "profile", (1000, 700))
+    try:
+        dt.wait_js("document.body.dataset.scanners === 'front,rear'")
+        rate = dt.wait_js(
+            "(t => /front/.test(t) && /rear/.test(t) && t)"
+            "(document.getElementById('f-scan-rate').textContent)"
+        )
+        assert re.fullmatch(r"\d+\.\d Hz \(front \d+\.\d · rear \d+\.\d\)", rate), rate
+        # Echo pixels (the scan colour, #f76707) in a 30° cone behind the robot, beyond 1 m:
+        # the fused grid is 300 x 300 cells of 4 cm centred on the robot's origin.
+        behind = """(() => {
+          const c = document.getElementById('map');
+          const zoom = Math.floor(Math.min(c.width / 300, c.height / 300));
+          const cx = Math.round((c.width - 300 * zoom) / 2) + 150 * zoom;
+          const cy = Math.round((c.height - 300 * zoom) / 2) + 150 * zoom;
+          const px = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+          let n = 0;
+          for (let y = 0; y < c.height; y++) for (let x = 0; x < c.width; x++) {
+            const i = 4 * (y * c.width + x);
+            if (px[i] !== 247 || px[i + 1] !== 103 || px[i + 2] !== 7) continue;
+            const dx = x - cx, dy = y - cy;
+            if (dx < -25 * zoom && Math.abs(dy) < -dx * Math.tan(Math.PI / 6)) n++;
+          }
+          return n;
+        })()"""
+        assert dt.wait_js(f"{behind} > 20"), "no rear echoes drawn behind the robot"
+        dt.js("1")  # flush the events so far
+        assert dt.errors() == []
+    finally:
+        dt.close()
+    assert demo.proc.stop() == 0
+
+
 # --- hostile grids ------------------------------------------------------------------------
 
 

@@ -25,7 +25,9 @@ class Demo:
         found = self.proc.wait_for(r"demo: processes (.*)").group(1)
         self.pids = {k: int(v) for k, v in re.findall(r"(\w+)=(\d+)", found)}
         self.url = self.proc.wait_for(r"live map is at (http://\S+)", timeout=60).group(1)
-        self.link = Path(self.proc.wait_for(r"emulated URG-04LX on (\S+),").group(1))
+        # "emulated URG-04LX on LINK," or, with --scanners 2, "URG-04LXs (front, rear) on A and B,"
+        ready = r"emulated URG-04LXs? (?:\([\w, ]+\) )?on (\S+)(?:,| and)"
+        self.link = Path(self.proc.wait_for(ready).group(1))
 
     def info(self) -> dict[str, Any]:
         with urllib.request.urlopen(self.url + "info.json", timeout=5) as r:
