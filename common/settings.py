@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -70,6 +71,20 @@ def int_in(lo: int, hi: int, what: str = "") -> Callable[[str], int]:
             msg = f"{text} is not a whole number in {lo}..{hi}{unit}"
             raise InvalidValue(msg)
         return v
+
+    return parse
+
+
+def matching(pattern: str, what: str) -> Callable[[str], str]:
+    """A parser for a name that must match ``pattern`` whole (empty is allowed: the caller's
+    default); ``what`` says what the name is, for the message."""
+    rx = re.compile(pattern)
+
+    def parse(text: str) -> str:
+        if text and not rx.fullmatch(text):
+            msg = f"{text!r} is not {what}"
+            raise InvalidValue(msg)
+        return text
 
     return parse
 

@@ -163,7 +163,7 @@ class ScannerStatus(RoleStatus, StreamCounters):
     device_faults: int = 0
     reconnects: int = figure(0, "reconnects", rank=70)
     disconnects: int = 0
-    ros2_sent: int = 0  # LaserScan copies published (bridge and rmw_zenoh keys, while one listens)
+    ros2_sent: int = 0  # LaserScan copies sent (bridge and rmw_zenoh keys, while one listens)
     ros2_skipped: int = 0  # scans with no LaserScan copy: no ROS 2 subscriber listened
     last_error: str = ""
     device: DeviceInfo = field(default_factory=DeviceInfo)
@@ -192,7 +192,7 @@ class MapperStatus(RoleStatus):
     rejected: dict[str, int] = field(default_factory=dict)
     rejected_total: int = figure(0, "rejected")
     errors: int = 0
-    ros2_sent: int = 0  # OccupancyGrid copies published (bridge and rmw_zenoh keys, while one listens)
+    ros2_sent: int = 0  # OccupancyGrid copies sent (bridge and rmw_zenoh keys, while one listens)
     ros2_skipped: int = 0  # grids with no OccupancyGrid copy: no ROS 2 subscriber listened
     build_ms_p50: float | None = None
     build_ms_p99: float | None = None

@@ -10,12 +10,17 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import numpy.typing as npt
 import pytest
 import zenoh
 
 from bench.netns import Boards, NetnsUnavailable
 from common.router import LoopbackRouter, free_port
 from localmap.demo.supervise import Child, ChildFailed
+from scanner_service.emulator import DeviceConfig, Emulator
+from scanner_service.scip import ScanReply
+from scanner_service.scip.parser import parse_reply
 
 ROOT = Path(__file__).resolve().parents[1]
 FIXTURES = ROOT / "tests" / "data" / "scip"
@@ -63,6 +68,33 @@ def boards() -> Iterator[Boards]:
     finally:
         left = b.delete()
         assert not left, f"namespaces left behind: {left}"
+
+
+class CaptureWorld:
+    """A range source that measures the real URG-04LX capture every scan (steps 44..725, code
+    19 outside, as the emulator's own world does): live scans with a real device's values."""
+
+    CAPTURE = FIXTURES / "urg04lx_aist_gd_0044_0725_01.bin"
+
+    def __init__(self) -> None:
+        reply = parse_reply(self.CAPTURE.read_bytes().removesuffix(b"\n\n"))
+        assert isinstance(reply, ScanReply)
+        self.values = np.full(769, 19, np.int64)
+        self.values[44 : 44 + reply.values.size] = reply.values
+
+    def measure(self, t0: float, period: float, rng: Any = None) -> npt.NDArray[np.int64]:
+        return self.values.copy()
+
+
+@pytest.fixture
+def capture_emu(tmp_path: Path) -> Iterator[Emulator]:
+    """The emulator at 20 Hz, measuring the real capture (:class:`CaptureWorld`)."""
+    e = Emulator(DeviceConfig(world=CaptureWorld(), period=0.05), link=tmp_path / "hokuyo")
+    e.start()
+    try:
+        yield e
+    finally:
+        e.stop()
 
 
 @pytest.fixture

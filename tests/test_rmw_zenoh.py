@@ -28,7 +28,7 @@ import os
 import queue
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -46,7 +46,7 @@ from common.ros2.qos import MAP_QOS, SCAN_QOS, QoS
 from common.ros2.rmw_zenoh import Attachment, parse_attachment, qos_keyexpr
 from common.settings import resolve
 from common.zenoh_setup import ZenohOptions, open_session
-from scanner_service.emulator import DeviceConfig, Emulator
+from scanner_service.emulator import Emulator
 from tests.conftest import Router, Service, free_port
 from tests.rclpy_support import rclpy_serialization, share_json
 from tests.ros2_support import (
@@ -55,7 +55,7 @@ from tests.ros2_support import (
     check_tf_message,
     rclpy_class,
 )
-from tests.test_ros2_services import MOUNT_ARGS, MOUNT_POSE, CaptureWorld, Tap
+from tests.test_ros2_services import MOUNT_ARGS, MOUNT_POSE, Tap
 
 TS = get_typestore(Stores.ROS2_KILTED)
 NS = 1_000_000_000
@@ -324,16 +324,6 @@ def late_sample(session: zenoh.Session, key: str, timeout: float = 10.0) -> zeno
 
 def decoded(payload: bytes, type_name: str) -> Any:
     return rclpy_serialization().deserialize_message(payload, rclpy_class(type_name))
-
-
-@pytest.fixture
-def capture_emu(tmp_path: Path) -> Iterator[Emulator]:
-    e = Emulator(DeviceConfig(world=CaptureWorld(), period=0.05), link=tmp_path / "hokuyo")
-    e.start()
-    try:
-        yield e
-    finally:
-        e.stop()
 
 
 # --- through a router ---------------------------------------------------------------------------

@@ -14,7 +14,7 @@ import math
 import queue
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -29,9 +29,8 @@ from common.ros2.cdr import decode_tf_message
 from common.ros2.keys import Ros2Keys, ros2_namespace
 from common.ros2.messages import LASER_SCAN, OCCUPANCY_GRID, TF_MESSAGE
 from common.settings import resolve
-from scanner_service.emulator import DeviceConfig, Emulator
-from scanner_service.scip.parser import parse_reply
-from tests.conftest import FIXTURES, Router, Service
+from scanner_service.emulator import Emulator
+from tests.conftest import CaptureWorld, Router, Service
 from tests.rclpy_support import UNSUPPORTED, rclpy_or_none
 from tests.ros2_support import (
     check_laser_scan,
@@ -42,20 +41,7 @@ from tests.ros2_support import (
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 
-CAPTURE = FIXTURES / "urg04lx_aist_gd_0044_0725_01.bin"
-
-
-class CaptureWorld:
-    """A RangeSource that measures the real capture every scan (steps 44..725; code 19 outside,
-    as the emulator's own world does)."""
-
-    def __init__(self) -> None:
-        reply = parse_reply(CAPTURE.read_bytes().removesuffix(b"\n\n"))
-        self.values = np.full(769, 19, np.int64)
-        self.values[44 : 44 + reply.values.size] = reply.values  # type: ignore[attr-defined]
-
-    def measure(self, t0: float, period: float, rng: Any = None) -> np.ndarray:
-        return self.values.copy()
+CAPTURE = CaptureWorld.CAPTURE
 
 
 class Tap:
@@ -83,16 +69,6 @@ class Tap:
     def snapshot(self) -> list[tuple[bytes, str]]:
         with self._cond:
             return list(self.samples)
-
-
-@pytest.fixture
-def capture_emu(tmp_path: Path) -> Iterator[Emulator]:
-    e = Emulator(DeviceConfig(world=CaptureWorld(), period=0.05), link=tmp_path / "hokuyo")
-    e.start()
-    try:
-        yield e
-    finally:
-        e.stop()
 
 
 def start_scanner(spawn: type[Service], router: Router, port: str, *extra: str) -> Service:

@@ -7,24 +7,24 @@ Zenoh ``scan``, and with ``--namespace /bot1`` it is ``bot1/scan``. There is no 
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
+
+from common.settings import matching
 
 __all__ = ["CDR", "Ros2Keys", "ros2_namespace"]
 
 CDR = "application/cdr"  # the Zenoh encoding of our CDR copies; the ROS type is its schema
 
-_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*")
+_NAME = r"[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*"
+
+
+_namespace = matching(_NAME, "a ROS 2 namespace (letters, digits, '_', separated by '/')")
 
 
 def ros2_namespace(text: str) -> str:
     """A ROS 2 namespace as the bridge's ``--namespace`` takes it (``/bot1``, ``bot1``, ``a/b``),
     normalised to Zenoh form: no leading or trailing ``/``; empty for none."""
-    ns = text.strip().strip("/")
-    if ns and not _NAME.fullmatch(ns):
-        msg = f"{text!r} is not a ROS 2 namespace (letters, digits, '_', separated by '/')"
-        raise ValueError(msg)
-    return ns
+    return _namespace(text.strip().strip("/"))
 
 
 @dataclass(frozen=True, slots=True)

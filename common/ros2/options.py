@@ -14,14 +14,13 @@ Each also as ``LOCALMAP_<NAME>`` and as a settings-file key (``ros2 = "both"``).
 from __future__ import annotations
 
 import os
-import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any
 
 from common.ros2.keys import ros2_namespace
-from common.settings import InvalidValue, Option, SettingsError
+from common.settings import InvalidValue, Option, SettingsError, matching
 
 __all__ = [
     "DOMAIN_ID_MAX",
@@ -35,7 +34,6 @@ __all__ = [
 
 DOMAIN_ID_MAX = 232  # ROS 2's documented domain ids are 0..232 (rcl takes any size_t)
 ROS_DOMAIN_ID = "ROS_DOMAIN_ID"
-_NODE = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,254}")
 
 
 class Ros2Mode(StrEnum):
@@ -67,13 +65,8 @@ def domain_id(text: str) -> int | None:
     return v
 
 
-def node_name(text: str) -> str:
-    """A ROS 2 node name (letters, digits, '_', not starting with a digit); empty for the
-    service's default."""
-    if text and not _NODE.fullmatch(text):
-        msg = f"{text!r} is not a ROS 2 node name (letters, digits, '_'; not a digit first)"
-        raise InvalidValue(msg)
-    return text
+# A ROS 2 node name (letters, digits, '_', not starting with a digit); empty for the default.
+node_name = matching(r"[A-Za-z_][A-Za-z0-9_]{0,254}", "a ROS 2 node name (letters, digits, '_')")
 
 
 @dataclass(frozen=True, slots=True)
