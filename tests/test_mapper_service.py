@@ -287,7 +287,10 @@ def test_drop_policy_maps_the_newest(rig: Callable[..., Rig]) -> None:
 
 
 def test_status_fields(rig: Callable[..., Rig]) -> None:
-    r = rig("--stale-timeout", "30", "--values", "ros", "--mount-x", "0.25", "--upside-down")
+    r = rig(
+        "--stale-timeout", "30", "--values", "ros", "--mount-x", "0.25", "--upside-down",
+        "--mount-z", "0.3",
+    )  # fmt: skip
     grid = r.send_scan(make_scan(3, np.full(ANGLES.size, np.inf, np.float32)))
     assert grid.values.unknown == -1 and int(grid.data.min()) == -1
     s = r.wait_status(lambda s: s.fields["scans_in"] >= 1)
@@ -295,7 +298,8 @@ def test_status_fields(rig: Callable[..., Rig]) -> None:
     for name in ("received", "grids_out", "dropped", "rejected", "build_ms_p50", "build_ms_p99"):
         assert name in s.fields
     assert s.fields["build_ms_p50"] > 0
-    assert s.fields["mount"] == {"x": 0.25, "y": 0.0, "yaw": 0.0, "upside_down": True}
+    mount = {"x": 0.25, "y": 0.0, "yaw": 0.0, "upside_down": True, "z": 0.3}  # z: --mount-z
+    assert s.fields["mount"] == mount
     assert r.proc.stop(signal.SIGTERM) == 0
 
 

@@ -354,8 +354,8 @@ def test_one_unplugged_drops_out_and_comes_back(
     robot.grids.wait(lambda g: g.sources == both and not g.stale, after=mark, timeout=30)
     status = robot.statuses.wait(lambda st: st.fields.get("sources") == both)
     assert status.fields["mounts"] == {
-        "front": {"x": 0.2, "y": 0.0, "yaw": 0.0, "upside_down": False},
-        "rear": {"x": -0.2, "y": 0.0, "yaw": math.pi, "upside_down": False},
+        "front": {"x": 0.2, "y": 0.0, "yaw": 0.0, "upside_down": False, "z": 0.0},
+        "rear": {"x": -0.2, "y": 0.0, "yaw": math.pi, "upside_down": False, "z": 0.0},
     }
 
 
