@@ -14,6 +14,9 @@ import re
 from dataclasses import dataclass
 
 DEFAULT_PREFIX = "localmap"
+# Named scanners one consumer (viewer, recorder, Foxglove bridge) follows at most: a robot has
+# one to four; a flood of invented names must not make it open channels without end.
+MAX_SCANNERS = 8
 ROLES = ("scanner", "mapper", "viewer")
 _PREFIX = re.compile(r"[A-Za-z0-9_\-.]+(/[A-Za-z0-9_\-.]+)*")
 _NAME = re.compile(r"[A-Za-z0-9_\-]{1,64}")

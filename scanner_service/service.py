@@ -87,7 +87,7 @@ class ScannerService:
         self._ros_copy: Ros2Copies | None = None
         self.scan_key = self.keys.scan_of(settings.name)
         ros2 = Ros2Keys(settings.ros2_namespace)
-        topic = ros2.key(f"scan/{settings.name}") if settings.name else ros2.scan
+        topic = ros2.scan_of(settings.name)
         self.ros2_key = topic if settings.ros2 else None
 
     # --- status --------------------------------------------------------------------------

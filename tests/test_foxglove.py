@@ -607,8 +607,9 @@ def test_a_channel_and_a_transform_per_named_scanner(
     comes, each carrying its own scans; /tf holds each scanner frame at its mount in the
     mapper's ``mounts``, height (``--mount-z``) included; past MAX_SCAN_CHANNELS names, a scan
     is refused and counted."""
+    from common.keys import MAX_SCANNERS as MAX_SCAN_CHANNELS
     from common.status import MapperState, MapperStatus, Mount
-    from localmap.foxglove.bridge import MAX_SCAN_CHANNELS, FoxgloveBridge
+    from localmap.foxglove.bridge import FoxgloveBridge
 
     keys = Keys(_prefix())
     session = router.client()

@@ -9,10 +9,11 @@ import json
 import numpy as np
 import pytest
 
+from common.keys import MAX_SCANNERS
 from common.messages import Grid, Status
 from common.status import StatusError
 from localmap.viewer.hub import Hub
-from localmap.viewer.state import MAX_SCANNERS, ViewerState
+from localmap.viewer.state import ViewerState
 from tests.test_viewer_frames import _scan
 
 

@@ -45,6 +45,10 @@ class Ros2Keys:
     def scan(self) -> str:
         return self.key("scan")
 
+    def scan_of(self, name: str = "") -> str:
+        """The bridge key of scanner ``name``'s LaserScan: ``scan/NAME`` (``/scan/NAME``)."""
+        return self.key(f"scan/{name}") if name else self.scan
+
     @property
     def local_map(self) -> str:
         return self.key("local_map")

@@ -28,7 +28,7 @@ from foxglove.channels import FrameTransformsChannel, GridChannel, LaserScanChan
 from foxglove.messages import FrameTransforms
 from foxglove.websocket import ChannelView, Client, ServerListener, StatusLevel, WebSocketServer
 
-from common.keys import Keys
+from common.keys import MAX_SCANNERS, Keys
 from common.messages import Grid, MessageError, Scan, decode_grid, decode_scan
 from common.pubsub import undeclare_all
 from common.ratelimit import RateLimitedLog
@@ -39,7 +39,6 @@ __all__ = [
     "BACKLOG",
     "GRID_TOPIC",
     "MAX_GRID_CELLS",
-    "MAX_SCAN_CHANNELS",
     "SCAN_TOPIC",
     "TF_TOPIC",
     "CannotServe",
@@ -58,7 +57,6 @@ TF_TOPIC = "/tf"
 # Named scanners (<prefix>/scan/NAME) each get a channel /scan/NAME when first seen, at most
 # this many: a publisher on <prefix>/scan/<anything> cannot make the server advertise without
 # end (the unnamed scanner's /scan is always there).
-MAX_SCAN_CHANNELS = 8
 # Messages queued per client before the oldest is dropped. A period's worth is three (scan,
 # grid, transform); eight leave room for a hiccup and bound a slow client's memory to eight
 # messages (3.6 MB for the default 300 x 300 grid, 170 MB at MAX_GRID_CELLS). The SDK's
@@ -213,7 +211,7 @@ class FoxgloveBridge:
         self._mounts: dict[str, Mount] = {}  # several scanners: each one's, by name
         # The scanner frames' transforms, by child frame: (parent, mount, the last scan's stamp)
         self._tf: dict[str, tuple[str, Mount, int]] = {}
-        self._names: set[str] = set()  # the named scanners taken (at most MAX_SCAN_CHANNELS)
+        self._names: set[str] = set()  # the named scanners taken (at most MAX_SCANNERS)
         self._stop = threading.Event()
         self._worker: threading.Thread | None = None
         self._handles: list[Any] = []
@@ -259,7 +257,7 @@ class FoxgloveBridge:
 
     def _on_scan(self, sample: zenoh.Sample) -> None:
         """A scan of the unnamed scanner (``<prefix>/scan``) or a named one (``/scan/NAME``):
-        a slot each, for the unnamed one and at most MAX_SCAN_CHANNELS names."""
+        a slot each, for the unnamed one and at most MAX_SCANNERS names."""
         key = str(sample.key_expr)
         try:
             name = self.keys.scanner_of(key)
@@ -267,13 +265,11 @@ class FoxgloveBridge:
             self._reject("scan:bad_name", str(e))
             return
         with self._lock:
-            known = not name or name in self._names or len(self._names) < MAX_SCAN_CHANNELS
+            known = not name or name in self._names or len(self._names) < MAX_SCANNERS
             if known and name:
                 self._names.add(name)
         if not known:
-            self._reject(
-                "scan:too_many_scanners", f"{key}: at most {MAX_SCAN_CHANNELS} named scanners"
-            )
+            self._reject("scan:too_many_scanners", f"{key}: at most {MAX_SCANNERS} named scanners")
             return
         if (scan := self._decoded("scan", decode_scan, sample)) is not None:
             with self._lock:

@@ -29,7 +29,7 @@ from typing import Any
 import zenoh
 import zenoh.ext
 
-from common.keys import Keys
+from common.keys import MAX_SCANNERS, Keys
 from common.messages import MessageError, decode_grid, decode_scan
 from common.ratelimit import RateLimitedLog
 from common.ros2.cdr import (
@@ -41,7 +41,13 @@ from common.ros2.cdr import (
 from common.ros2.conversions import laser_scan_from_scan, occupancy_grid_from_grid
 from common.ros2.keys import Ros2Keys, ros2_namespace
 from common.settings import Option
-from localmap.record.bag import GRID_TOPIC, SCAN_TOPIC, TF_STATIC_TOPIC, BagWriter
+from localmap.record.bag import (
+    GRID_TOPIC,
+    SCAN_TOPIC,
+    TF_STATIC_TOPIC,
+    BagWriter,
+    scan_topic_of,
+)
 
 __all__ = ["NAMESPACE_OPTION", "Recorder"]
 
@@ -77,7 +83,9 @@ class _Inbox:
 
     def put(self, topic: str, payload: bytes, received_ns: int) -> None:
         with self._cond:
-            for victim in (GRID_TOPIC, SCAN_TOPIC):  # grids first: the large ones
+            # grids first (the large ones), then the scans, named scanners' too; never tf_static
+            scans = [t for t in self._queues if t == SCAN_TOPIC or t.startswith(SCAN_TOPIC + "/")]
+            for victim in (GRID_TOPIC, *scans):
                 q = self._queues[victim]
                 while q and self._bytes + len(payload) > self.budget:
                     self._bytes -= len(q.popleft()[1])
@@ -86,7 +94,9 @@ class _Inbox:
                 self.dropped[topic] += 1  # larger than the whole budget
                 return
             self._order += 1
-            self._queues[topic].append((self._order, payload, received_ns))
+            self._queues.setdefault(topic, collections.deque()).append(
+                (self._order, payload, received_ns)
+            )
             self._bytes += len(payload)
             self._cond.notify()
 
@@ -129,10 +139,13 @@ class Recorder:
         self._subs: list[Any] = []
         self._rl = RateLimitedLog(log)
         self.rejected: Counter[str] = Counter()
+        self._names: set[str] = set()  # named scanners seen (at most MAX_SCANNERS)
+        self._names_lock = threading.Lock()
 
     def open(self) -> None:
         for key, topic in ((self.keys.scan, SCAN_TOPIC), (self.keys.grid, GRID_TOPIC)):
             self._subs.append(self._session.declare_subscriber(key, self._callback(topic)))
+        self._subs.append(self._session.declare_subscriber(self.keys.scan_all, self._on_named))
         self._subs.append(
             zenoh.ext.declare_advanced_subscriber(
                 self._session,
@@ -149,6 +162,35 @@ class Recorder:
             q.put(topic, sample.payload.to_bytes(), time.time_ns())
 
         return on_sample
+
+    def _on_named(self, sample: zenoh.Sample) -> None:
+        """A named scanner's scan (``<prefix>/scan/NAME``): on ``/scan/NAME``, for at most
+        :data:`MAX_SCANNERS` names; past that, or under a key that is not a name, refused."""
+        key = str(sample.key_expr)
+        try:
+            name = self.keys.scanner_of(key)
+        except ValueError:
+            self._refuse("bad_name", key)
+            return
+        with self._names_lock:
+            known = name in self._names or len(self._names) < MAX_SCANNERS
+            if known:
+                self._names.add(name)
+        if not known:
+            self._refuse("too_many_scanners", key)
+            return
+        self._q.put(scan_topic_of(name), sample.payload.to_bytes(), time.time_ns())
+
+    def _refuse(self, kind: str, key: str) -> None:
+        with self._names_lock:
+            self.rejected[kind] += 1
+        self._rl.log(kind, logging.WARNING, "not recorded (%s): a scan on %s", kind, key)
+
+    @property
+    def scanners(self) -> list[str]:
+        """The named scanners recorded so far."""
+        with self._names_lock:
+            return sorted(self._names)
 
     def close(self) -> None:
         """Stop receiving (what is already queued is still written by the next :meth:`pump`)."""
@@ -176,7 +218,7 @@ class Recorder:
 
     def _write(self, topic: str, payload: bytes, received_ns: int) -> int:
         try:
-            if topic == SCAN_TOPIC:
+            if topic == SCAN_TOPIC or topic.startswith(SCAN_TOPIC + "/"):
                 scan = decode_scan(payload)
                 cdr, stamp = encode_laser_scan(laser_scan_from_scan(scan)), scan.stamp_ns
             elif topic == TF_STATIC_TOPIC:

@@ -51,8 +51,10 @@ def _size(n: int) -> str:
 
 
 def _progress(w: BagWriter, elapsed: float) -> str:
+    named = sorted(t for t in w.counts if t.startswith(SCAN_TOPIC + "/"))
+    scans = "".join(f", {w.counts[t]} on {t}" for t in named)  # named scanners, by topic
     return (
-        f"{w.counts[SCAN_TOPIC]} scans, {w.counts[GRID_TOPIC]} grids, "
+        f"{w.counts[SCAN_TOPIC]} scans{scans}, {w.counts[GRID_TOPIC]} grids, "
         f"{_size(w.file_bytes)}, {elapsed:.1f} s"
     )
 
@@ -90,7 +92,8 @@ def _record(inv: Invocation) -> int:
         try:
             recorder.open()
             print(
-                f"recording {keys.scan} and {keys.grid} into {out} (Ctrl-C to stop)",
+                f"recording {keys.scan}, {keys.scan_all} and {keys.grid} into {out} "
+                "(Ctrl-C to stop)",
                 file=sys.stderr,
                 flush=True,
             )
@@ -117,7 +120,8 @@ def _record(inv: Invocation) -> int:
         summary = f"wrote {out}: {_progress(writer, time.monotonic() - start)}{extra}"
         if failure is None and not any(writer.counts.values()):
             failure = (
-                f"recorded nothing: no scan on {keys.scan} and no grid on {keys.grid} "
+                f"recorded nothing: no scan on {keys.scan} or {keys.scan_all} and no grid on "
+                f"{keys.grid} "
                 f"({inv.zenoh_options.describe()}); is the scanner running under prefix "
                 f"{keys.prefix!r}? {out} holds an empty recording"
             )

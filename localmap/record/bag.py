@@ -80,6 +80,21 @@ TOPICS = {
     GRID_TOPIC: Topic(OccupancyGrid, MAP_QOS),
     TF_STATIC_TOPIC: Topic(TFMessage, TF_STATIC_QOS),
 }
+
+
+def scan_topic_of(name: str = "") -> str:
+    """The recorded topic of scanner ``name``'s scans: ``/scan``, or ``/scan/NAME``."""
+    return f"{SCAN_TOPIC}/{name}" if name else SCAN_TOPIC
+
+
+def topic_of(topic: str) -> Topic:
+    """What a recorded topic holds: one of :data:`TOPICS`, or a named scanner's ``/scan/NAME``
+    (a LaserScan, offered as the unnamed scanner's is); KeyError for anything else."""
+    if topic.startswith(SCAN_TOPIC + "/"):
+        return TOPICS[SCAN_TOPIC]
+    return TOPICS[topic]
+
+
 # What one chunk may hold uncompressed: ours are 1 MiB plus at most one message (a grid of the
 # 16 M cells Grid v1 allows is 16 MB), rosbag2's 4 MiB by default. Reading one costs about twice
 # this (the bytes, then the records cut from them).
@@ -96,7 +111,8 @@ def _library() -> str:
 
 
 class BagWriter:
-    """Writes CDR messages on :data:`TOPICS` into an MCAP stream; :meth:`close` finishes it
+    """Writes CDR messages on :data:`TOPICS` (and named scanners' ``/scan/NAME``, whose
+    channels open on their first message) into an MCAP stream; :meth:`close` finishes it
     (summary and footer) but leaves the stream open."""
 
     def __init__(self, stream: IO[bytes], *, chunk_size: int = 1 << 20, name: str = "") -> None:
@@ -105,21 +121,30 @@ class BagWriter:
         self.name = name or Path(str(getattr(stream, "name", "recording.mcap"))).name
         self._w = Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._w.start(profile=PROFILE, library=_library())
+        self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        for topic, t in TOPICS.items():
-            schema = self._w.register_schema(t.type_name, "ros2msg", msgdef(t.message).encode())
-            self._channels[topic] = self._w.register_channel(
-                topic, "cdr", schema, metadata=channel_metadata(t)
-            )
+        for topic in TOPICS:
+            self._channel(topic)
         self.counts: Counter[str] = Counter()
         self.first_log_ns: int | None = None
         self.last_log_ns: int | None = None
         self.data_bytes = 0
         self.closed = False
 
+    def _channel(self, topic: str) -> int:
+        if topic not in self._channels:
+            t = topic_of(topic)
+            if t.type_name not in self._schemas:
+                text = msgdef(t.message).encode()
+                self._schemas[t.type_name] = self._w.register_schema(t.type_name, "ros2msg", text)
+            self._channels[topic] = self._w.register_channel(
+                topic, "cdr", self._schemas[t.type_name], metadata=channel_metadata(t)
+            )
+        return self._channels[topic]
+
     def write(self, topic: str, payload: bytes, *, log_time_ns: int, publish_time_ns: int) -> None:
         self._w.add_message(
-            self._channels[topic],
+            self._channel(topic),
             log_time=log_time_ns,
             data=payload,
             publish_time=publish_time_ns,
@@ -162,7 +187,7 @@ class BagWriter:
             f"        offered_qos_profiles: {json.dumps(rosbag2_yaml([t.qos]))}\n"
             f"        type_description_hash: {type_hash(t.message)}\n"
             f"      message_count: {self.counts[topic]}\n"
-            for topic, t in TOPICS.items()
+            for topic, t in ((name, topic_of(name)) for name in self._channels)
         )
         name = json.dumps(self.name)
         return (

@@ -28,7 +28,7 @@ from typing import Any
 import zenoh
 import zenoh.ext
 
-from common.keys import Keys
+from common.keys import MAX_SCANNERS, Keys, scanner_name
 from common.messages import CellValues, Grid, Scan, encode_grid, encode_scan
 from common.pubsub import latched_publisher
 from common.ratelimit import RateLimitedLog
@@ -54,6 +54,21 @@ class PlayOptions:
     values: CellValues = field(default_factory=CellValues)
 
 
+class _Topics(frozenset[str]):
+    """A set of topics that also holds every ``SCANS/NAME`` under its scan topic."""
+
+    scans: str
+
+    def __new__(cls, names: Iterable[str], *, scans: str) -> _Topics:
+        self = super().__new__(cls, names)
+        self.scans = scans
+        return self
+
+    def __contains__(self, topic: object) -> bool:
+        named = isinstance(topic, str) and topic.startswith(self.scans + "/")
+        return named or super().__contains__(topic)
+
+
 class Player:
     """Publishes recorded messages; :meth:`play` one pass, as often as the caller likes."""
 
@@ -69,14 +84,17 @@ class Player:
         self._rl = RateLimitedLog(log)
         self.sent: Counter[str] = Counter()
         self.skipped: Counter[str] = Counter()
-        self._scan_seq = 0
+        self._scan_seqs: Counter[str] = Counter()  # each scanner counts its own (as live)
         self._grid_seq = 0
 
     @property
-    def topics(self) -> tuple[str, ...]:
+    def topics(self) -> _Topics:
+        """The recorded topics played: the scans (named scanners' ``SCAN/NAME`` too), the grids
+        with ``grids``, and the static transform unless ROS 2 output is off."""
         o = self.options
         tf = (TF_STATIC_TOPIC,) if self.ros2 is not None else ()
-        return (o.scan_topic, o.grid_topic, *tf) if o.grids else (o.scan_topic, *tf)
+        names = (o.scan_topic, o.grid_topic, *tf) if o.grids else (o.scan_topic, *tf)
+        return _Topics(names, scans=o.scan_topic)
 
     @property
     def keys_out(self) -> list[str]:
@@ -92,24 +110,23 @@ class Player:
             out.append(self.ros2.tf_static)
         return out
 
-    def open(self) -> None:
-        s = self._session
+    def _publisher(self, key: str, encoding: str, schema: str = "") -> Any:
         # A replay is paced by the file, not by a sensor: a congested link delays it rather
         # than losing messages (the live services drop instead, to stay current).
+        enc = zenoh.Encoding(encoding).with_schema(schema) if schema else zenoh.Encoding(encoding)
+        return self._session.declare_publisher(
+            key, encoding=enc, express=True, congestion_control=zenoh.CongestionControl.BLOCK
+        )
+
+    def open(self) -> None:
+        s = self._session
         block = zenoh.CongestionControl.BLOCK
 
-        def publisher(key: str, encoding: zenoh.Encoding) -> Any:
-            return s.declare_publisher(
-                key, encoding=encoding, express=True, congestion_control=block
-            )
-
-        self._pubs["scan"] = publisher(self.keys.scan, zenoh.Encoding(Scan.ENCODING))
+        self._pubs["scan"] = self._publisher(self.keys.scan, Scan.ENCODING)
         if self.ros2 is not None:
-            self._pubs["scan_cdr"] = publisher(
-                self.ros2.scan, zenoh.Encoding(CDR).with_schema(LASER_SCAN)
-            )
+            self._pubs["scan_cdr"] = self._publisher(self.ros2.scan, CDR, LASER_SCAN)
         if self.options.grids:
-            self._pubs["grid"] = publisher(self.keys.grid, zenoh.Encoding(Grid.ENCODING))
+            self._pubs["grid"] = self._publisher(self.keys.grid, Grid.ENCODING)
             if self.ros2 is not None:
                 self._pubs["grid_cdr"] = latched_publisher(
                     s,
@@ -117,6 +134,25 @@ class Player:
                     zenoh.Encoding(CDR).with_schema(OCCUPANCY_GRID),
                     congestion_control=block,
                 )
+
+    def _scan_publishers(self, name: str) -> tuple[Any, Any]:
+        """(msgpack, CDR or None) publishers of scanner ``name``'s scans: the unnamed one's are
+        declared by :meth:`open`, a named one's on its first scan (on ``<prefix>/scan/NAME``
+        and the bridge key ``scan/NAME``). ValueError for a name no scanner could have."""
+        if not name:
+            return self._pubs["scan"], self._pubs.get("scan_cdr")
+        kind = f"scan:{scanner_name(name)}"
+        if kind not in self._pubs:
+            named = [k for k in self._pubs if k.startswith("scan:") and not k.endswith("_cdr")]
+            if len(named) >= MAX_SCANNERS:
+                msg = f"more than {MAX_SCANNERS} named scanners in the recording"
+                raise ValueError(msg)
+            self._pubs[kind] = self._publisher(self.keys.scan_of(name), Scan.ENCODING)
+            if self.ros2 is not None:
+                self._pubs[f"{kind}_cdr"] = self._publisher(
+                    self.ros2.scan_of(name), CDR, LASER_SCAN
+                )
+        return self._pubs[kind], self._pubs.get(f"{kind}_cdr")
 
     def _publish_tf(self, m: BagMessage) -> int:
         """A recorded static transform, as it is, on the bridge key (latched, like the
@@ -187,15 +223,19 @@ class Player:
     def _publish(self, m: BagMessage) -> int:
         if m.topic == TF_STATIC_TOPIC:
             return self._publish_tf(m)
-        is_scan = m.topic == self.options.scan_topic
+        scans = self.options.scan_topic
+        is_scan = m.topic == scans or m.topic.startswith(scans + "/")
         want = LASER_SCAN if is_scan else OCCUPANCY_GRID
         kind = "scan" if is_scan else "grid"
+        name = m.topic[len(scans) + 1 :] if is_scan and m.topic != scans else ""
         try:
+            out = self._scan_publishers(name) if is_scan else (self._pubs["grid"], None)
             if m.encoding != "cdr" or m.type_name not in ("", want):
                 detail = f"{m.type_name or 'no schema'} in {m.encoding!r}, not {want} in 'cdr'"
                 raise ValueError(detail)
             if is_scan:
-                scan = scan_from_laser_scan(decode_laser_scan(m.data), seq=self._scan_seq)
+                seq = self._scan_seqs[name]
+                scan = scan_from_laser_scan(decode_laser_scan(m.data), seq=seq)
                 payload = encode_scan(scan)
             else:
                 grid = grid_from_occupancy_grid(
@@ -206,12 +246,12 @@ class Player:
             self.skipped[kind] += 1
             self._rl.log(kind, logging.WARNING, "skipped a recorded %s on %s: %s", kind, m.topic, e)
             return 0
-        self._pubs[kind].put(payload)
-        cdr = self._pubs.get(f"{kind}_cdr")
+        msgpack_pub, cdr = out if is_scan else (self._pubs["grid"], self._pubs.get("grid_cdr"))
+        msgpack_pub.put(payload)
         if cdr is not None:
             cdr.put(m.data)  # the recorded CDR bytes, as they are
         if is_scan:
-            self._scan_seq += 1
+            self._scan_seqs[name] += 1
         else:
             self._grid_seq += 1
         self.sent[kind] += 1

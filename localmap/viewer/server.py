@@ -31,7 +31,7 @@ from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
 from common.health import Heartbeat
-from common.keys import Keys
+from common.keys import MAX_SCANNERS, Keys
 from common.messages import Grid, MessageError, decode_grid, decode_scan
 from common.ratelimit import RateLimitedLog
 from common.status import StatusError, ViewerStatus, receive_status
@@ -41,7 +41,7 @@ from localmap.viewer.faults import Faults
 from localmap.viewer.frames import encode_grid_frame, encode_scan_frame, info_text
 from localmap.viewer.hosts import HostPolicy
 from localmap.viewer.hub import Hub
-from localmap.viewer.state import MAX_SCANNERS, ViewerState
+from localmap.viewer.state import ViewerState
 
 _M = TypeVar("_M")
 

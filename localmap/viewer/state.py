@@ -12,7 +12,7 @@ import time
 from collections.abc import Callable, Iterable
 from typing import Any, TypeVar
 
-from common.keys import role_of
+from common.keys import MAX_SCANNERS, role_of
 from common.messages import Grid, Scan, Status
 from common.status import (
     STATUS_STALE_S,
@@ -27,7 +27,6 @@ from localmap.viewer.frames import Mount
 EXPECTED = ("scanner", "mapper")
 # Named scanners the viewer draws (a kind of frame each, latest-only), beyond those the mapper
 # fuses: a publisher on <prefix>/scan/<anything> cannot make the viewer keep unbounded state.
-MAX_SCANNERS = 8
 _Role = TypeVar("_Role", ScannerStatus, MapperStatus)
 
 
