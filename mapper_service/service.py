@@ -298,6 +298,13 @@ class MapperService:
                     mail.cond.wait(min(max(wait, 0.0), _POLL))
                 taken = mail.payloads.popleft() if mail.payloads else None
                 gone, mail.gone = mail.gone, set()
+                # A named scanner whose token went stays out until its token is back: a scan
+                # it sent before it went can arrive after the token's deletion, and must not
+                # bring it back into the grid (nothing would drop it again).
+                late = taken is not None and taken[2] and mail.alive.get(taken[2]) is False
+            if late and taken is not None:
+                self._reject("scanner_gone", f"a scan of {taken[2]} after its token went")
+                taken = None
             if taken is not None and self._map(*taken):
                 last_valid[taken[2]] = time.monotonic()
             if self._fusion is not None:
