@@ -1,13 +1,23 @@
 """What the ``localmap`` tools share on top of the command shell (:mod:`common.cli`): how a
-tool is declared, and the one line a server that cannot listen exits with."""
+tool is declared, and for the servers (the web viewer, the Foxglove bridge) where they listen,
+what they do at start, and the one line a server that cannot listen exits with."""
 
 from __future__ import annotations
 
 import argparse
+import logging
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import zenoh
 
 from common.cli import PREFIX, Command, Failed
+from common.keys import Keys
+from common.messages import Grid, MessageError, decode_grid
+from common.router import LOOPBACK
 from common.settings import Option
+
+log = logging.getLogger("localmap")
 
 
 def tool(
@@ -34,7 +44,7 @@ def bind_option(what: str) -> Option:
     return Option(
         "bind",
         str,
-        "127.0.0.1",
+        LOOPBACK,
         f"address to serve {what} on; 0.0.0.0 exposes it to the network",
         metavar="ADDR",
     )
@@ -46,3 +56,50 @@ def cannot_serve(bind: str, port: int, why: str, port_flag: str) -> Failed:
     if "in use" in why:
         why = f"the port is in use (try {port_flag} 0, or another port)"
     return Failed(f"cannot serve on {bind}:{port}: {why}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Serving:
+    """Where a server of a localmap stack listens (loopback unless told), and how long it
+    waits at start for the mapper's latest grid."""
+
+    bind: str = LOOPBACK
+    port: int = 0  # 0: any free port
+    get_timeout: float = 2.0
+
+
+class StackServer:
+    """What the web viewer and the Foxglove bridge share: one localmap stack read from Zenoh
+    (its session and prefix) and served on an address of their own. At start they ask the
+    mapper's queryable for its latest grid, so a first client has a map at once even while
+    the mapper has nothing new to publish."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, serving: Serving) -> None:
+        self._session = session
+        self.keys = keys
+        self.serving = serving
+        self.bind = serving.bind
+        self.port = serving.port  # the port bound, once serving (0 asks for any)
+
+    def _take_first_grid(self, grid: Grid) -> bool:
+        """Show the queryable's grid; True if it was taken (else refused, counted)."""
+        raise NotImplementedError
+
+    def _reject(self, kind: str, detail: str) -> None:
+        """Count a message refused for ``kind`` and log it, rate-limited."""
+        raise NotImplementedError
+
+    def _fetch_latest(self) -> None:
+        key = self.keys.grid
+        try:
+            for reply in self._session.get(key, timeout=self.serving.get_timeout):
+                if reply.ok is None:
+                    continue
+                grid = decode_grid(reply.ok.payload.to_bytes())
+                if self._take_first_grid(grid):
+                    log.info("got grid %d from the %s queryable", grid.seq, key)
+                return
+        except MessageError as e:
+            self._reject(f"grid:{e.kind}", f"from the {key} queryable: {e.detail}")
+        except Exception as e:  # a closing session; the subscription still delivers
+            log.debug("grid query failed: %s", e)

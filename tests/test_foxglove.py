@@ -423,17 +423,31 @@ def _grid(seq: int) -> Grid:
     )
 
 
-def test_bad_grids_are_counted_logged_once_and_the_server_keeps_serving(
+def _bridge_with_a_grid_publisher(
     router: Router, spawn: type[Service], zsession: zenoh.Session
-) -> None:
+) -> tuple[Service, str, zenoh.Publisher]:
+    """``localmap foxglove`` on a fresh prefix, and a publisher its grid subscriber matches."""
     prefix = _prefix()
     fox, url = _foxglove(spawn, router, prefix, "--port", "0")
-    pub = matched_publisher(zsession, Keys(prefix).grid, wait=WAIT)
-    short = msgpack.unpackb(encode_grid(_grid(1)))
-    short["data"] = short["data"][:-1]  # one cell missing: array_size
+    return fox, url, matched_publisher(zsession, Keys(prefix).grid, wait=WAIT)
+
+
+@contextlib.contextmanager
+def _map_client(fox: Service, url: str) -> Iterator[FoxgloveClient]:
+    """A client subscribed to the map, once the bridge has seen the subscription."""
     with FoxgloveClient(url) as c:
         c.subscribe("/local_map")
         fox.wait_for(r"client \d+ subscribed to /local_map")
+        yield c
+
+
+def test_bad_grids_are_counted_logged_once_and_the_server_keeps_serving(
+    router: Router, spawn: type[Service], zsession: zenoh.Session
+) -> None:
+    fox, url, pub = _bridge_with_a_grid_publisher(router, spawn, zsession)
+    short = msgpack.unpackb(encode_grid(_grid(1)))
+    short["data"] = short["data"][:-1]  # one cell missing: array_size
+    with _map_client(fox, url) as c:
         for _ in range(3):
             pub.put(msgpack.packb(short))
         pub.put(b"\xc1 not msgpack")
@@ -466,13 +480,9 @@ def test_bad_grids_are_counted_logged_once_and_the_server_keeps_serving(
 def test_a_grid_beyond_the_cell_cap_is_refused(
     router: Router, spawn: type[Service], zsession: zenoh.Session
 ) -> None:
-    prefix = _prefix()
-    fox, url = _foxglove(spawn, router, prefix, "--port", "0")
-    pub = matched_publisher(zsession, Keys(prefix).grid, wait=WAIT)
+    fox, url, pub = _bridge_with_a_grid_publisher(router, spawn, zsession)
     big = replace(_grid(5), width=2049, height=2048, data=np.zeros(2049 * 2048, np.int8))
-    with FoxgloveClient(url) as c:
-        c.subscribe("/local_map")
-        fox.wait_for(r"client \d+ subscribed to /local_map")
+    with _map_client(fox, url) as c:
         pub.put(encode_grid(big))
         pub.put(encode_grid(_grid(6)))
         got = next(r for r in c.messages() if r.topic == "/local_map").message
@@ -522,10 +532,10 @@ def test_a_client_that_reads_slowly_gets_the_newest_messages_and_a_bounded_queue
 
 
 def test_grid_rate_sends_the_newest_grid_at_most_that_often(router: Router) -> None:
-    from localmap.foxglove.bridge import FoxgloveBridge
+    from localmap.foxglove.bridge import FoxgloveBridge, FoxgloveServing
 
     session = router.client()
-    bridge = FoxgloveBridge(session, Keys(_prefix()), port=0, grid_rate=1.0)
+    bridge = FoxgloveBridge(session, Keys(_prefix()), FoxgloveServing(port=0, grid_rate=1.0))
     try:
         subscribed = threading.Event()
         on_subscribe = bridge._listener._on_subscribe
@@ -609,11 +619,11 @@ def test_a_channel_and_a_transform_per_named_scanner(
     is refused and counted."""
     from common.keys import MAX_SCANNERS as MAX_SCAN_CHANNELS
     from common.status import MapperState, MapperStatus, Mount
-    from localmap.foxglove.bridge import FoxgloveBridge
+    from localmap.foxglove.bridge import FoxgloveBridge, FoxgloveServing
 
     keys = Keys(_prefix())
     session = router.client()
-    bridge = FoxgloveBridge(session, keys, port=0)
+    bridge = FoxgloveBridge(session, keys, FoxgloveServing(port=0))
     mounts = {
         "front": Mount(x=0.2, y=0.0, yaw=0.0, z=0.3),
         "rear": Mount(x=-0.2, y=0.1, yaw=math.pi, upside_down=True, z=0.3),

@@ -27,7 +27,7 @@ from common.keys import Keys
 from common.messages import MAX_CELLS, Grid, encode_grid
 from localmap.render import decode_png, grey_image
 from localmap.viewer.frames import decode_grid_frame
-from localmap.viewer.server import MAX_VIEW_CELLS, Viewer
+from localmap.viewer.server import MAX_VIEW_CELLS, Viewer, ViewerServing
 from tests.conftest import Router
 from tests.test_viewer_frames import _grid
 
@@ -46,7 +46,7 @@ class Running:
     """A viewer serving on 127.0.0.1 in this process (its own event loop on a thread)."""
 
     def __init__(self, session: zenoh.Session, **kw: Any) -> None:
-        self.viewer = Viewer(session, KEYS, port=0, get_timeout=0.2, **kw)
+        self.viewer = Viewer(session, KEYS, ViewerServing(port=0, get_timeout=0.2, **kw))
         self._ready = threading.Event()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._stop: asyncio.Event | None = None
@@ -267,7 +267,7 @@ def _ask(viewer: Viewer, path: str, headers: list[tuple[str, str]]) -> tuple[int
 
 @pytest.mark.parametrize("bind", ["0.0.0.0", "::", "192.168.1.10", "127.0.0.1"])
 def test_the_host_allow_list_holds_whatever_the_bind(zsession: zenoh.Session, bind: str) -> None:
-    v = Viewer(zsession, KEYS, bind=bind, allow_hosts=("robot.local",))
+    v = Viewer(zsession, KEYS, ViewerServing(bind=bind, allow_hosts=("robot.local",)))
     assert _ask(v, "/", [("Host", "evil.example:8765")])[0] == 421  # DNS rebinding
     assert _ask(v, "/", [("Host", "robot.local.evil.example")])[0] == 421
     assert _ask(v, "/", [])[0] == 400
@@ -286,7 +286,7 @@ def test_the_host_allow_list_holds_whatever_the_bind(zsession: zenoh.Session, bi
 def test_the_page_may_talk_only_to_its_own_origin_and_sends_no_referrer(
     zsession: zenoh.Session,
 ) -> None:
-    v = Viewer(zsession, KEYS, bind="0.0.0.0")
+    v = Viewer(zsession, KEYS, ViewerServing(bind="0.0.0.0"))
     status, headers = _ask(v, "/", [("Host", "localhost:8765")])
     assert status == 200
     csp = headers["Content-Security-Policy"]

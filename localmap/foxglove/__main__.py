@@ -52,14 +52,19 @@ COMMAND = Command(
 
 def _serve(inv: Invocation) -> int:
     try:  # the SDK is an optional extra: imported only when the command runs
-        from localmap.foxglove.bridge import CannotServe, FoxgloveBridge  # noqa: PLC0415
+        from localmap.foxglove.bridge import (  # noqa: PLC0415
+            CannotServe,
+            FoxgloveBridge,
+            FoxgloveServing,
+        )
     except ImportError as e:
         if (e.name or "").split(".")[0] == "foxglove":
             raise SettingsError(NO_SDK) from None
         raise
     bind, port = str(inv.settings["bind"]), int(inv.settings["foxglove_port"])
     rate = float(inv.settings["grid_rate"])
-    bridge = FoxgloveBridge(inv.session, inv.keys, bind=bind, port=port, grid_rate=rate)
+    serving = FoxgloveServing(bind=bind, port=port, grid_rate=rate)
+    bridge = FoxgloveBridge(inv.session, inv.keys, serving)
     try:
         bridge.run(inv.stop)
     except CannotServe as e:

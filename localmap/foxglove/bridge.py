@@ -34,6 +34,7 @@ from common.pubsub import undeclare_all
 from common.ratelimit import RateLimitedLog
 from common.status import MapperStatus, Mount, StatusError, receive_status
 from localmap.foxglove.convert import frame_transform, to_foxglove_grid, to_laser_scan
+from localmap.tool import Serving, StackServer
 
 __all__ = [
     "BACKLOG",
@@ -177,29 +178,26 @@ class _Listener(ServerListener):
             return len(self.subscriptions)
 
 
-class FoxgloveBridge:
-    def __init__(
-        self,
-        session: zenoh.Session,
-        keys: Keys,
-        *,
-        bind: str = "127.0.0.1",
-        port: int = 8766,
-        backlog: int = BACKLOG,
-        max_cells: int = MAX_GRID_CELLS,
-        grid_rate: float = 0.0,
-        get_timeout: float = 2.0,
-    ) -> None:
-        self._session = session
-        self.keys = keys
-        self.bind = bind
-        self.port = port
-        self._backlog = backlog
-        self._max_cells = max_cells
+@dataclass(frozen=True, kw_only=True)
+class FoxgloveServing(Serving):
+    port: int = 8766  # not the web viewer's 8765 (also Foxglove's habitual port)
+    backlog: int = BACKLOG  # messages queued per client before the oldest go
+    max_cells: int = MAX_GRID_CELLS
+    grid_rate: float = 0.0  # grids a second at most (0: every grid)
+
+
+APP = FoxgloveServing()  # 127.0.0.1:8766
+
+
+class FoxgloveBridge(StackServer):
+    def __init__(self, session: zenoh.Session, keys: Keys, serving: FoxgloveServing = APP) -> None:
+        super().__init__(session, keys, serving)
+        self._backlog = serving.backlog
+        self._max_cells = serving.max_cells
         # At most grid_rate grids a second (0: every grid); a held-back grid is replaced by a
         # newer one, so the client still gets the newest map, only less often.
-        self._grid_period = 1.0 / grid_rate if grid_rate > 0 else 0.0
-        self._get_timeout = get_timeout
+        rate = serving.grid_rate
+        self._grid_period = 1.0 / rate if rate > 0 else 0.0
         self._rl = RateLimitedLog(log)
         self._lock = threading.Lock()  # guards counts and the latest-known state below
         self.counts = Counts()
@@ -240,16 +238,17 @@ class FoxgloveBridge:
             self._reject(f"{what}:{e.kind}", e.detail)
             return None
 
-    def _take_grid(self, grid: Grid) -> None:
+    def _take_grid(self, grid: Grid) -> bool:
         if grid.width * grid.height > self._max_cells:
             self._reject(
                 "grid:too_large",
                 f"{grid.width} x {grid.height} cells (at most {self._max_cells} are served)",
             )
-            return
+            return False
         with self._lock:
             Counts.add(self.counts.received, "grid")
         self.latest.put("grid", grid)
+        return True
 
     def _on_grid(self, sample: zenoh.Sample) -> None:
         if (grid := self._decoded("grid", decode_grid, sample)) is not None:
@@ -290,19 +289,8 @@ class FoxgloveBridge:
                 self._mount = status.mount
                 self._mounts = dict(status.mounts)
 
-    def _fetch_latest(self) -> None:
-        """Ask the mapper's queryable for its latest grid, so a first client gets a map at
-        once even while the mapper has nothing new to publish."""
-        try:
-            for reply in self._session.get(self.keys.grid, timeout=self._get_timeout):
-                if reply.ok is None:
-                    continue
-                self._take_grid(decode_grid(reply.ok.payload.to_bytes()))
-                return
-        except MessageError as e:
-            self._reject(f"grid:{e.kind}", f"from the {self.keys.grid} queryable: {e.detail}")
-        except Exception as e:  # a closing session; the subscription still delivers
-            log.debug("grid query failed: %s", e)
+    def _take_first_grid(self, grid: Grid) -> bool:
+        return self._take_grid(grid)
 
     # --- the SDK's thread ------------------------------------------------------------------
 

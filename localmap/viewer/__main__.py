@@ -9,7 +9,7 @@ from common.cli import LOG_LEVEL, PREFIX, Invocation, run
 from common.settings import Option, tcp_port
 from localmap.tool import bind_option, cannot_serve, tool
 from localmap.viewer.hosts import host_names
-from localmap.viewer.server import Viewer
+from localmap.viewer.server import Viewer, ViewerServing
 from localmap.viewer.server import run as serve
 
 OPTIONS = (
@@ -39,7 +39,8 @@ def _serve(inv: Invocation) -> int:
     bind, port = str(inv.settings["bind"]), int(inv.settings["http_port"])
     try:
         allow = tuple(inv.settings["allow_host"])
-        viewer = Viewer(inv.session, inv.keys, bind=bind, port=port, allow_hosts=allow)
+        serving = ViewerServing(bind=bind, port=port, allow_hosts=allow)
+        viewer = Viewer(inv.session, inv.keys, serving)
         serve(viewer, inv.stop)
     except OSError as e:
         raise cannot_serve(bind, port, e.strerror or str(e), "--http-port") from None

@@ -20,7 +20,8 @@ import http
 import logging
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
+from dataclasses import dataclass
 from importlib import resources
 from typing import Any, TypeVar
 
@@ -37,6 +38,7 @@ from common.ratelimit import RateLimitedLog
 from common.status import StatusError, ViewerStatus, receive_status
 from common.status import ViewerState as ViewerRunState
 from localmap.render import encode_png, grey_image
+from localmap.tool import Serving, StackServer
 from localmap.viewer.faults import Faults
 from localmap.viewer.frames import encode_grid_frame, encode_scan_frame, info_text
 from localmap.viewer.hosts import HostPolicy
@@ -93,28 +95,23 @@ def _text(status: http.HTTPStatus, text: str) -> Response:
     return _response(status, text.encode(), "text/plain; charset=utf-8")
 
 
-class Viewer:
-    def __init__(
-        self,
-        session: zenoh.Session,
-        keys: Keys,
-        *,
-        bind: str = "127.0.0.1",
-        port: int = 8765,
-        state: ViewerState | None = None,
-        get_timeout: float = 2.0,
-        allow_hosts: Sequence[str] = (),
-    ) -> None:
-        self._session = session
-        self.keys = keys
-        self.bind = bind
-        self.port = port
-        self.state = state or ViewerState()
-        self._get_timeout = get_timeout
+@dataclass(frozen=True, kw_only=True)
+class ViewerServing(Serving):
+    port: int = 8765
+    allow_hosts: tuple[str, ...] = ()  # names the page may be opened by (--allow-host)
+
+
+PAGE = ViewerServing()  # 127.0.0.1:8765
+
+
+class Viewer(StackServer):
+    def __init__(self, session: zenoh.Session, keys: Keys, serving: ViewerServing = PAGE) -> None:
+        super().__init__(session, keys, serving)
+        self.state = ViewerState()
         self._static = load_static()
         self._rl = RateLimitedLog(log)
         self.faults = Faults(log)
-        self.hosts = HostPolicy(bind, allow_hosts)
+        self.hosts = HostPolicy(serving.bind, serving.allow_hosts)
         self._hub: Hub | None = None
         self._png_lock = threading.Lock()
         self._png: tuple[int, bytes] | None = None  # (grids_in when encoded, PNG)
@@ -190,20 +187,11 @@ class Viewer:
         if not alive:
             log.warning("%s is gone (liveliness token removed)", role)
 
-    def _fetch_latest(self) -> None:
-        """Ask the mapper's queryable for its latest grid, so the page has a map at once."""
-        try:
-            for reply in self._session.get(self.keys.grid, timeout=self._get_timeout):
-                if reply.ok is None:
-                    continue
-                grid = decode_grid(reply.ok.payload.to_bytes())
-                if self.state.grid is None and self._take_grid(grid):
-                    log.info("got grid %d from the %s queryable", grid.seq, self.keys.grid)
-                return
-        except MessageError as e:
-            self.faults.reject(f"grid:{e.kind}", f"from the {self.keys.grid} queryable: {e}")
-        except Exception as e:  # a closing session; the subscription still delivers
-            log.debug("grid query failed: %s", e)
+    def _take_first_grid(self, grid: Grid) -> bool:
+        return self.state.grid is None and self._take_grid(grid)
+
+    def _reject(self, kind: str, detail: str) -> None:
+        self.faults.reject(kind, detail)
 
     # --- status --------------------------------------------------------------------------
 
