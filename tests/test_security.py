@@ -20,9 +20,11 @@ from typing import Any
 
 import pytest
 import zenoh
+import zenoh.ext
 
 from common.keys import Keys
 from common.messages import decode_grid, decode_status
+from common.ros2.cdr import decode_tf_message
 from common.ros2.messages import LASER_SCAN, OCCUPANCY_GRID, TF_MESSAGE
 from common.zenoh_setup import ZenohOptions, zenoh_config
 from localmap.__main__ import main as localmap_main
@@ -327,6 +329,50 @@ def test_the_services_run_under_the_acl(
         emulator.stop()
 
 
+def test_named_scanners_and_the_static_transform_pass_the_acl(
+    pki: Pki, router: SecureRouter, spawn: type[Service], tmp_path: Path
+) -> None:
+    """Two named scanners (each with the scanner's certificate) fused by the mapper, and the
+    mapper's latched /tf_static: the grid holds both sources, and a viewer gets the transform
+    from the cache of a publisher that started before it."""
+    emulators = {n: Emulator(DeviceConfig(), link=tmp_path / n).start() for n in ("front", "rear")}
+    viewer = router.client("viewer", pki.robot)
+    try:
+        grids = Inbox(viewer, KEYS.grid)
+        for name, e in emulators.items():
+            args = ["--port", str(e.link), "--name", name]
+            spawn(["-m", "scanner_service", *args, *router.service_args("scanner", pki.robot)])
+        fuse = ["--scanner", "front=0.2,0,0", "--scanner", "rear=-0.2,0,3.14159"]
+        mapper = spawn(["-m", "mapper_service", *fuse, *router.service_args("mapper", pki.robot)])
+        mapper.wait_for(r"mapper ready")
+        both = {"front": "fresh", "rear": "fresh"}
+        with grids._cond:
+            ok = grids._cond.wait_for(
+                lambda: any(decode_grid(p).sources == both for _, p in grids.items), 20
+            )
+        assert ok, "no grid with both named scanners got through"
+        late: list[bytes] = []
+        got = threading.Event()
+
+        def on_tf(sample: zenoh.Sample) -> None:
+            late.append(sample.payload.to_bytes())
+            got.set()
+
+        sub = zenoh.ext.declare_advanced_subscriber(
+            viewer,
+            "tf_static",
+            on_tf,
+            history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+        )
+        assert got.wait(10), "the latched /tf_static did not get through the ACL"
+        assert decode_tf_message(late[0]).transforms
+        sub.undeclare()
+    finally:
+        viewer.close()
+        for e in emulators.values():
+            e.stop()
+
+
 def test_the_services_rmw_zenoh_output_passes_the_acl(
     pki: Pki, router: SecureRouter, spawn: type[Service], tmp_path: Path
 ) -> None:
@@ -474,6 +520,9 @@ def test_the_acl_is_default_deny_by_common_name() -> None:
         KEYS.scan,
         "scan",
         KEYS.status("scanner"),
+        f"{KEYS.scan}/*",  # a named scanner's (--name NAME) keys
+        "scan/*",
+        KEYS.status("scanner") + ".$*",
         "0/scan/sensor_msgs::msg::dds_::LaserScan_/*",  # the rmw_zenoh copy
     }
 
