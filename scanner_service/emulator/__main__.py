@@ -55,10 +55,18 @@ def _parser() -> argparse.ArgumentParser:
         "--period", type=float, default=0.1, metavar="S", help="scan period (default 0.1 s)"
     )
     p.add_argument(
-        "--clock-start", type=int, default=0, metavar="MS", help="ms counter at power-on"
+        "--clock-start",
+        type=int,
+        default=0,
+        metavar="MS",
+        help="ms counter at power-on (default 0)",
     )
     p.add_argument(
-        "--corrupt-rate", type=float, default=0.0, metavar="P", help="chance a scan is corrupted"
+        "--corrupt-rate",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="chance a scan is corrupted (default 0)",
     )
     p.add_argument(
         "--bad-char-scans",
@@ -81,7 +89,7 @@ def _parser() -> argparse.ArgumentParser:
         metavar="P",
         help="chance one more scan precedes a QT reply (default 0.25)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed for noise and faults")
+    p.add_argument("--seed", type=int, default=0, help="seed for noise and faults (default 0)")
     p.add_argument("--no-noise", action="store_true", help="exact ranges, no random dropouts")
     p.add_argument(
         "--initial-state",
@@ -94,6 +102,8 @@ def _parser() -> argparse.ArgumentParser:
         default="WARNING",
         type=str.upper,
         choices=["DEBUG", "INFO", "WARNING", "ERROR"],
+        metavar="LEVEL",
+        help="debug, info, warning or error (default warning)",
     )
     return p
 
