@@ -62,6 +62,14 @@ class ReplyParser:
                     i += 1
                 if i == n:
                     break
+                end = data.find(b"\n\n", i)
+                if end >= 0:  # a whole reply in this chunk (the usual case): one copy of it
+                    lines = data.count(b"\n", i, end) + 1
+                    stamp = now_ns if lines >= STAMP_LINE else None
+                    block = data[i:end]
+                    self._ready.append(_Block(bytes(block), stamp, ""))
+                    i = end + 2
+                    continue
             if buf[-1:] == b"\n" and data[i] == _LF:  # an empty line ends the reply
                 self._complete(bytes(buf[:-1]))
                 i += 1
