@@ -79,6 +79,14 @@ class Robot:
         return c
 
     def start(self) -> Robot:
+        """Start board A's services; if one fails to come up, none is left running."""
+        try:
+            return self._start()
+        except BaseException:
+            self.stop()
+            raise
+
+    def _start(self) -> Robot:
         a = self.b.a
         if self.router:
             r = self._run(a, "router", ["-m", "localmap", "router", "-l", f"tcp/0.0.0.0:{PORT}"])
