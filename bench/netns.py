@@ -6,7 +6,6 @@ end-to-end link benchmark and the two-board tests both stand on it; it needs roo
 from __future__ import annotations
 
 import itertools
-import json
 import os
 import shutil
 import subprocess
@@ -66,16 +65,6 @@ class Boards:
 
     def exec_prefix(self, ns: str) -> list[str]:
         return ["ip", "netns", "exec", ns]
-
-    def tx_bytes(self) -> int:
-        """Bytes board A has sent over the link so far."""
-        stats = json.loads(_ip("-n", self.a, "-s", "-j", "link", "show", "dev", self.dev_a))
-        return int(stats[0]["stats64"]["tx"]["bytes"])
-
-    def rx_bytes(self) -> int:
-        """Bytes board A has received over the link so far."""
-        stats = json.loads(_ip("-n", self.a, "-s", "-j", "link", "show", "dev", self.dev_a))
-        return int(stats[0]["stats64"]["rx"]["bytes"])
 
     def delete(self) -> list[str]:
         """Delete both namespaces; the names still listed afterwards (none, normally)."""

@@ -143,7 +143,6 @@ class CopyPublisher:
         else:
             self._pub = session.declare_publisher(key, encoding=encoding, express=True)
             self._probe = self._pub
-        self._on_demand = on_demand
         self._matched = not on_demand or bool(self._probe.matching_status.matching)
         self._listener = (
             self._probe.declare_matching_listener(self._on_matching) if on_demand else None

@@ -12,7 +12,6 @@ import contextlib
 import logging
 import time
 from dataclasses import dataclass, field
-from typing import Any
 
 import serial
 
@@ -72,9 +71,6 @@ class DriverStats(StreamCounters):
     scans: int = 0
     """Checked scans handed out by :meth:`UrgDriver.read_scan`."""
     last_error: str = ""
-
-    def as_dict(self) -> dict[str, Any]:
-        return dict(self.__dict__)
 
     def dropped(self, counter: str, error: Exception) -> None:
         """Count a reply dropped for ``error`` under ``counter``."""

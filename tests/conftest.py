@@ -3,10 +3,11 @@ that are waited for by their ready line and always stopped."""
 
 from __future__ import annotations
 
+import queue
 import re
 import signal
 import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -14,6 +15,7 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 import zenoh
+import zenoh.ext
 
 from bench.netns import Boards, NetnsUnavailable
 from common.router import LoopbackRouter, free_port
@@ -54,6 +56,30 @@ def matched_publisher(
         assert matched.wait(wait), f"no subscriber on {key} matched"
     listener.undeclare()
     return pub
+
+
+def late_sample(
+    session: zenoh.Session,
+    key: str,
+    timeout: float = 10.0,
+    declare: Callable[..., Any] | None = None,
+) -> zenoh.Sample:
+    """The sample a TRANSIENT_LOCAL reader declared late gets from a latched publisher's cache
+    (the bridge's AdvancedSubscriber, or ``declare(session, key, callback)`` for another)."""
+    got: queue.Queue[zenoh.Sample] = queue.Queue()
+    if declare is None:
+        late = zenoh.ext.declare_advanced_subscriber(
+            session,
+            key,
+            got.put,
+            history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+        )
+    else:
+        late = declare(session, key, got.put)
+    try:
+        return got.get(timeout=timeout)
+    finally:
+        late.undeclare()
 
 
 @pytest.fixture

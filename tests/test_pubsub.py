@@ -12,7 +12,7 @@ import zenoh.ext
 
 from common.pubsub import CopyPublisher, RateMeter, undeclare_all
 from common.ratelimit import RateLimitedLog
-from tests.conftest import Router
+from tests.conftest import Router, late_sample
 
 KEY = "test/copy"
 ENC = zenoh.Encoding("application/cdr")
@@ -77,23 +77,8 @@ def test_a_late_latched_subscriber_gets_the_newest_skipped_message(router: Route
         for n in range(3):
             copy.put(functools.partial(enc, n), n)
         assert enc.calls == 0
-        got: list[bytes] = []
-        arrived = threading.Event()
-
-        def on_sample(s: zenoh.Sample) -> None:
-            got.append(s.payload.to_bytes())
-            arrived.set()
-
-        late = zenoh.ext.declare_advanced_subscriber(
-            b,
-            KEY,
-            on_sample,
-            history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
-            subscriber_detection=True,
-        )
-        assert arrived.wait(10), "the late subscriber got nothing"
-        assert got[-1] == b"2" and enc.calls == 1  # only the newest, encoded once
-        late.undeclare()
+        first = late_sample(b, KEY)  # declared after the puts: only a late joiner's view
+        assert first.payload.to_bytes() == b"2" and enc.calls == 1  # the newest, encoded once
         copy.undeclare()
     finally:
         a.close()

@@ -48,6 +48,7 @@ from common.settings import resolve
 from common.zenoh_setup import ZenohOptions, open_session
 from scanner_service.emulator import Emulator
 from tests.conftest import Router, Service, free_port
+from tests.conftest import late_sample as conftest_late_sample
 from tests.rclpy_support import rclpy_serialization, share_json
 from tests.ros2_support import (
     check_laser_scan,
@@ -314,12 +315,7 @@ def rmw_late_reader(session: zenoh.Session, key: str, got: Callable[[zenoh.Sampl
 
 
 def late_sample(session: zenoh.Session, key: str, timeout: float = 10.0) -> zenoh.Sample:
-    got: queue.Queue[zenoh.Sample] = queue.Queue()
-    late = rmw_late_reader(session, key, got.put)
-    try:
-        return got.get(timeout=timeout)
-    finally:
-        late.undeclare()
+    return conftest_late_sample(session, key, timeout, declare=rmw_late_reader)
 
 
 def decoded(payload: bytes, type_name: str) -> Any:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import queue
 import threading
 import time
 from collections.abc import Callable
@@ -30,7 +29,7 @@ from common.ros2.keys import Ros2Keys, ros2_namespace
 from common.ros2.messages import LASER_SCAN, OCCUPANCY_GRID, TF_MESSAGE
 from common.settings import resolve
 from scanner_service.emulator import Emulator
-from tests.conftest import CaptureWorld, Router, Service
+from tests.conftest import CaptureWorld, Router, Service, late_sample
 from tests.rclpy_support import UNSUPPORTED, rclpy_or_none
 from tests.ros2_support import (
     check_laser_scan,
@@ -141,18 +140,9 @@ def test_late_transient_local_subscriber_gets_the_current_map_at_once(
     grids.wait(lambda s: decode_grid(s[-1][0]).stale)
     last = decode_grid(grids.snapshot()[-1][0])
 
-    # What the bridge declares for a TRANSIENT_LOCAL ROS reader (RViz's Map display):
-    got: queue.Queue[bytes] = queue.Queue()
-    late = zenoh.ext.declare_advanced_subscriber(
-        zsession,
-        "local_map",
-        lambda sample: got.put(sample.payload.to_bytes()),
-        history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
-    )
-    try:
-        payload = got.get(timeout=10)  # from the publisher's cache: nothing is published now
-    finally:
-        late.undeclare()
+    # What the bridge declares for a TRANSIENT_LOCAL ROS reader (RViz's Map display); nothing
+    # is published now, so the sample comes from the publisher's cache.
+    payload = late_sample(zsession, "local_map").payload.to_bytes()
     ros: Any = TS.deserialize_cdr(payload, OCCUPANCY_GRID)
     check_occupancy_grid(ros, last)
     assert (ros.data == last.values.unknown).all()
@@ -162,21 +152,6 @@ def test_late_transient_local_subscriber_gets_the_current_map_at_once(
 MOUNT_ARGS = ["--frame-id", "base_link", "--mount-x", "0.2", "--mount-y", "-0.05"]
 MOUNT_ARGS += ["--mount-z", "0.1", "--mount-yaw", "0.5", "--upside-down"]
 MOUNT_POSE = (0.2, -0.05, 0.1, 0.5, math.pi)  # x, y, z, yaw, roll
-
-
-def late_sample(session: zenoh.Session, key: str) -> zenoh.Sample:
-    """The cached sample a TRANSIENT_LOCAL reader gets through the bridge (declared late)."""
-    got: queue.Queue[zenoh.Sample] = queue.Queue()
-    late = zenoh.ext.declare_advanced_subscriber(
-        session,
-        key,
-        got.put,
-        history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
-    )
-    try:
-        return got.get(timeout=10)
-    finally:
-        late.undeclare()
 
 
 def test_mapper_publishes_the_static_transform_of_its_mount(

@@ -31,7 +31,7 @@ from localmap.__main__ import main as localmap_main
 from localmap.certs import CertError, inspect, issue, make_ca
 from localmap.certs import init_robot as make_robot_pki
 from scanner_service.emulator import DeviceConfig, Emulator
-from tests.conftest import ROOT, Service, free_port
+from tests.conftest import ROOT, Service, free_port, late_sample
 
 SECURE = ROOT / "config" / "secure"
 KEYS = Keys()  # the ACL is written for the default prefix
@@ -351,22 +351,8 @@ def test_named_scanners_and_the_static_transform_pass_the_acl(
                 lambda: any(decode_grid(p).sources == both for _, p in grids.items), 20
             )
         assert ok, "no grid with both named scanners got through"
-        late: list[bytes] = []
-        got = threading.Event()
-
-        def on_tf(sample: zenoh.Sample) -> None:
-            late.append(sample.payload.to_bytes())
-            got.set()
-
-        sub = zenoh.ext.declare_advanced_subscriber(
-            viewer,
-            "tf_static",
-            on_tf,
-            history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
-        )
-        assert got.wait(10), "the latched /tf_static did not get through the ACL"
-        assert decode_tf_message(late[0]).transforms
-        sub.undeclare()
+        tf = late_sample(viewer, "tf_static")  # the latched transform got through the ACL
+        assert decode_tf_message(tf.payload.to_bytes()).transforms
     finally:
         viewer.close()
         for e in emulators.values():

@@ -29,6 +29,7 @@ import zenoh
 
 from common.keys import Keys
 from common.messages import MessageError, Scan, decode_grid, decode_scan
+from common.pubsub import RateMeter
 from common.router import DEFAULT_PORT, LoopbackRouter, port_free
 from localmap.demo.supervise import Child, ChildFailed
 from mapper_service.fusion import ScannerMount
@@ -47,7 +48,7 @@ class _Figures:
         self.last: Scan | None = None
         self.count = 0
         self.gaps = 0
-        self.times: list[float] = []
+        self.rate = RateMeter(21)
         self.age_ms = 0.0
         self.grids = 0
         self.grid_seq = -1
@@ -65,7 +66,7 @@ class _Figures:
             self.last = scan
             self.age_ms = (received_ns - scan.stamp_ns) / 1e6
             self.count += 1
-            self.times = [*self.times[-20:], time.monotonic()]
+            self.rate.tick()
 
     def on_grid(self, sample: zenoh.Sample) -> None:
         try:
@@ -79,12 +80,11 @@ class _Figures:
 
     def line(self) -> str:
         with self.lock:
-            s, times = self.last, list(self.times)
+            s, rate = self.last, self.rate.rate()
             count, gaps, age_ms = self.count, self.gaps, self.age_ms
             grids, stale = self.grids, self.stale
         if s is None:
             return "waiting for scans ..."
-        rate = (len(times) - 1) / (times[-1] - times[0]) if len(times) > 1 else 0.0
         r = s.ranges
         echo = np.isfinite(r)
         near = "-"

@@ -48,10 +48,10 @@ def _watch(inv: Invocation, every: float) -> int:
     keys, stop = inv.keys, inv.stop
     collector, handles = watch(inv.session, keys)
     tty = sys.stdout.isatty()
+    where = inv.zenoh_options.describe()
     try:
         stop.wait(min(inv.args.wait, every))
         while not stop.is_set():
-            where = inv.zenoh_options.describe()
             screen = render(collector.snapshot(), time.monotonic(), prefix=keys.prefix, where=where)
             stamp = time.strftime("%H:%M:%S")
             sys.stdout.write((CLEAR if tty else "\n") + f"{stamp}  " + screen)

@@ -14,6 +14,7 @@ from typing import Any, TypeVar
 
 from common.keys import MAX_SCANNERS, role_of
 from common.messages import Grid, Scan, Status
+from common.pubsub import RateMeter
 from common.status import (
     STATUS_STALE_S,
     MapperStatus,
@@ -28,12 +29,7 @@ EXPECTED = ("scanner", "mapper")
 # Named scanners the viewer draws (a kind of frame each, latest-only), beyond those the mapper
 # fuses: a publisher on <prefix>/scan/<anything> cannot make the viewer keep unbounded state.
 _Role = TypeVar("_Role", ScannerStatus, MapperStatus)
-
-
-def _rate(times: collections.deque[float], now: float) -> float:
-    if len(times) < 2 or now - times[-1] > 2.0:
-        return 0.0
-    return (len(times) - 1) / (times[-1] - times[0])
+RATE_WINDOW = 21  # events a rate is taken over: two seconds at 10 Hz, for a lively figure
 
 
 class ViewerState:
@@ -55,9 +51,9 @@ class ViewerState:
         self._started = clock()
         self.grid: Grid | None = None
         self._grid_at: float | None = None
-        self._grid_times: collections.deque[float] = collections.deque(maxlen=21)
+        self._grid_rate = RateMeter(RATE_WINDOW, clock)
         # Scan arrival times per scanner ("" the unnamed one): its rate, and the total.
-        self._scan_times: dict[str, collections.deque[float]] = {}
+        self._scan_rates: dict[str, RateMeter] = {}  # per scanner ("" for the unnamed one)
         self._age_ms: collections.deque[float] = collections.deque(maxlen=21)
         self._scan_to_map_ms: collections.deque[float] = collections.deque(maxlen=21)
         # (seq, stamp_ns) of recent scans → arrival: the grid made from one carries both (each
@@ -79,7 +75,7 @@ class ViewerState:
             self._grid_at = now
             self.grids_in += 1
             if not grid.stale:
-                self._grid_times.append(now)
+                self._grid_rate.tick()
                 self._age_ms.append((wall - grid.stamp_ns) / 1e6)
                 arrived = self._scan_arrivals.get((grid.scan_seq, grid.stamp_ns))
                 if arrived is not None:
@@ -92,9 +88,9 @@ class ViewerState:
         mapper = self._typed(MapperStatus)
         fused = mapper.mounts if mapper is not None else {}
         with self._lock:
-            if not name or name in self._scan_times or name in fused:
+            if not name or name in self._scan_rates or name in fused:
                 return True
-            others = [n for n in self._scan_times if n and n not in fused]
+            others = [n for n in self._scan_rates if n and n not in fused]
             return len(others) < MAX_SCANNERS
 
     def on_scan(self, scan: Scan, name: str = "") -> None:
@@ -102,7 +98,7 @@ class ViewerState:
         with self._lock:
             self.scans_in += 1
             now = self._clock()
-            self._scan_times.setdefault(name, collections.deque(maxlen=21)).append(now)
+            self._scan_rates.setdefault(name, RateMeter(RATE_WINDOW, self._clock)).tick()
             self._scan_arrivals[(scan.seq, scan.stamp_ns)] = now
             while len(self._scan_arrivals) > 64:
                 self._scan_arrivals.popitem(last=False)
@@ -222,8 +218,8 @@ class ViewerState:
             }
             ages = list(self._age_ms)
             scan_to_map = list(self._scan_to_map_ms)
-            grid_rate = _rate(self._grid_times, now)
-            scan_rates = {n: _rate(t, now) for n, t in sorted(self._scan_times.items())}
+            grid_rate = self._grid_rate.rate(now)
+            scan_rates = {n: m.rate(now) for n, m in sorted(self._scan_rates.items())}
             grids_in, scans_in = self.grids_in, self.scans_in
         scanners = self._scanners()
 
