@@ -25,8 +25,7 @@ from bench.bench_grid import RANGE_MAX, RANGE_MIN, beam_angles, open_space, room
 from bench.common import machine, report
 from common.pose import Pose
 from mapper_service.deskew import BeamMotion, FanCache, build_deskewed
-from mapper_service.fusion import ScanInput
-from mapper_service.grid import GridSpec, TraversalCache, build_grid
+from mapper_service.grid import GridSpec, ScanInput, TraversalCache, build_grid
 from mapper_service.memory import Memory
 from mapper_service.motion import end_points
 
@@ -58,9 +57,8 @@ def cases(quick: bool) -> dict[str, Callable[[], object]]:
 
     def kernel(m: BeamMotion | None, r: npt.NDArray[np.float32] = ranges) -> Callable[[], object]:
         def run() -> object:
-            return build_deskewed(
-                r, angles, RANGE_MIN, RANGE_MAX, spec, motion=m, fans=fans, cache=cache
-            )
+            scan = ScanInput(r, angles, RANGE_MIN, RANGE_MAX)
+            return build_deskewed(scan, spec, motion=m, fans=fans, cache=cache)
 
         return run
 
@@ -83,10 +81,9 @@ def cases(quick: bool) -> dict[str, Callable[[], object]]:
             k = step[0]
             i = k % len(turn)
             if corrected:
-                data = build_deskewed(
-                    turn[i], angles, RANGE_MIN, RANGE_MAX, spec, motion=spinning, fans=fans
-                )
-                pts = end_points(ScanInput(turn[i], angles, RANGE_MIN, RANGE_MAX), spec, spinning)
+                scan = ScanInput(turn[i], angles, RANGE_MIN, RANGE_MAX)
+                data = build_deskewed(scan, spec, motion=spinning, fans=fans)
+                pts = end_points(scan, spec, spinning)
             else:
                 data, pts = grids[i], hits[i]
             return memory.apply(data, Pose(0.0, 0.0, 0.1 * k), T0 + k * 100_000_000, pts)

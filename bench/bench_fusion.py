@@ -27,8 +27,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.common import DOC, machine, report
 from common.messages import PRESETS
 from common.pose import Pose
-from mapper_service.fusion import Fusion, ScanInput, ScannerMount, source_spec
-from mapper_service.grid import GridSpec, TraversalCache, build_grid
+from mapper_service.fusion import Fusion, ScannerMount, source_spec
+from mapper_service.grid import GridSpec, ScanInput, TraversalCache, build_grid
 from scanner_service.emulator.world import AMAX, AMIN, default_world
 from tests.support.pipeline import MOUNTS, Pipeline, percentile
 

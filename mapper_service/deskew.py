@@ -38,10 +38,10 @@ import numpy as np
 import numpy.typing as npt
 
 from common.pose import Pose
-from mapper_service.footprint import drop_inside
-from mapper_service.grid import F64, Cells, GridSpec, Ints, TraversalCache, build_grid
-from mapper_service.grid.spec import effective_limits
-from mapper_service.grid.tables import SortedLists, sorted_lists
+from mapper_service.grid import F64, Cells, GridSpec, Ints, TraversalCache
+from mapper_service.grid.build import grid_of
+from mapper_service.grid.scan import ScanLike, prepare
+from mapper_service.grid.tables import SortedLists, group_unions, sorted_lists
 from mapper_service.grid.traversal import kept_beams, trace_beams
 
 __all__ = [
@@ -122,34 +122,26 @@ def build_fan(spec: GridSpec, depth: float) -> FanTable:
     total = int(count.sum())
     owner = np.repeat(np.arange(rays, dtype=np.intp), count)
     # the start cell and every cell entered inside the padded grid (not the one after its edge)
-    real_entry = np.isfinite(t[:total]) & (cell != w * h)
+    inside = np.isfinite(t[:total]) & (cell != w * h)
     t_in, t_out, cells = t[:total], t[1 : total + 1], cell[:total]
-    # Per block of _BLOCK adjacent rays, the union of their cells, each with its farthest exit
-    # (over the block's rays), listed by that exit: near the scanner, where a scan's beams
-    # cross the same cells, a block of beams frees those cells once (as the kernel's groups).
+    # Per block of _BLOCK adjacent rays, the union of their cells (as the kernel's groups),
+    # listed by farthest exit for blocks of hits.
     blocks = -(-rays // _BLOCK)
-    size = w * h + 1
-    key = (owner[real_entry] // _BLOCK) * size + cells[real_entry]
-    order = np.argsort(key, kind="stable")
-    key = key[order]
-    first = np.flatnonzero(np.concatenate(([True], key[1:] != key[:-1])))
-    u_block, u_cell = key[first] // size, key[first] % size
-    u_out = np.maximum.reduceat(t_out[real_entry][order], first)
-    fin = np.isfinite(u_out)  # (a cell not left within the depth is never in a union)
-    o = np.lexsort((u_out[fin], u_block[fin]))
+    u = group_unions(owner[inside] // _BLOCK, cells[inside], t_in[inside], t_out[inside], w * h + 1)
+    fin = np.isfinite(u.exit)  # (a cell not left within the depth is never in a union)
+    o = np.lexsort((u.exit[fin], u.group[fin]))
     # and the same unions by farthest entry, for blocks of no-echo beams (probably free)
-    u_in = np.maximum.reduceat(t_in[real_entry][order], first)
-    oe = np.lexsort((u_in, u_block))
+    oe = np.lexsort((u.entry, u.group))
     step = spec.resolution / 4
     lists, where = sorted_lists(
-        np.concatenate((owner[real_entry], rays + u_block[fin][o], rays + blocks + u_block[oe])),
-        np.concatenate((t_in[real_entry], u_out[fin][o], u_in[oe])),
+        np.concatenate((owner[inside], rays + u.group[fin][o], rays + blocks + u.group[oe])),
+        np.concatenate((t_in[inside], u.exit[fin][o], u.entry[oe])),
         np.full(rays + 2 * blocks, step),
         np.concatenate((np.ones(rays, np.intp), np.zeros(2 * blocks, np.intp))),
     )
     base = PAD * w + PAD
     listed = np.full(lists.t.size - 2, 0, dtype=np.intp)
-    listed[where] = np.concatenate((cells[real_entry], u_cell[fin][o], u_cell[oe])) + base
+    listed[where] = np.concatenate((cells[inside], u.cell[fin][o], u.cell[oe])) + base
     mask = spec.footprint_mask()
     return FanTable(
         rays=rays,
@@ -214,10 +206,7 @@ def is_still(motion: BeamMotion, depth: float, spec: GridSpec) -> bool:
 
 
 def build_deskewed(
-    ranges: npt.NDArray[np.floating],
-    angles: npt.NDArray[np.floating],
-    range_min: float,
-    range_max: float,
+    scan: ScanLike,
     spec: GridSpec,
     *,
     motion: BeamMotion | None,
@@ -227,23 +216,16 @@ def build_deskewed(
     """The grid of one scan whose beam i was measured from pose ``motion[i]``: int8,
     ``spec.size`` cells. No motion, or a still one, gives
     :func:`~mapper_service.grid.build_grid`'s grid (with ``cache``)."""
-    if motion is None:
-        return build_grid(ranges, angles, range_min, range_max, spec, cache=cache)
-    ranges = np.asarray(ranges)
-    angles = np.asarray(angles)
-    if ranges.shape != angles.shape or ranges.ndim != 1 or motion.x.shape != ranges.shape:
-        msg = f"{ranges.shape} ranges, {angles.shape} angles, {motion.x.shape} poses"
+    ready = prepare(scan, spec)
+    if motion is not None and motion.x.shape != ready.ranges.shape:
+        msg = f"{ready.ranges.shape} ranges for {motion.x.shape} poses"
         raise ValueError(msg)
-    rmin, rmax, reach = effective_limits(range_min, range_max, spec)
-    ranges = drop_inside(ranges, angles, spec, rmax)  # the robot seen (its own frame): no data
-    depth = max(rmax, reach)
-    if is_still(motion, depth, spec):
-        return build_grid(ranges, angles, range_min, range_max, spec, cache=cache)
+    depth, reach = ready.depth, ready.reach
+    if motion is None or is_still(motion, depth, spec):
+        return grid_of(ready, spec, cache)
     fan = fans.table(spec, depth)
-    beams, cn, sn = fans.directions(angles, spec)
-    r = ranges[beams].astype(np.float64)
-    is_hit = (r >= rmin) & (r < rmax)
-    is_ne = (r >= rmax) & (r >= rmin) if reach > 0 else np.zeros(r.size, dtype=bool)
+    beams, cn, sn = fans.directions(ready.angles, spec)
+    r, is_hit, is_ne = ready.classify(beams)
     # each beam's scanner pose at its time: origin (u, v) in cell units, direction (cos, sin)
     x, y, yaw = motion.x[beams], motion.y[beams], motion.yaw[beams]
     c, s = np.cos(yaw), np.sin(yaw)

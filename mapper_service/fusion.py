@@ -19,7 +19,6 @@ import dataclasses
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass
-from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -30,8 +29,9 @@ from common.pose import Pose
 from mapper_service.deskew import BeamMotion, FanCache, build_deskewed
 from mapper_service.grid import Cells, GridSpec, TraversalCache
 from mapper_service.grid.classify import RANKS, by_rank
+from mapper_service.grid.scan import ScanLike
 
-__all__ = ["Fusion", "ScanInput", "ScanLike", "ScannerMount", "build_fused", "source_spec"]
+__all__ = ["Fusion", "ScannerMount", "build_fused", "source_spec"]
 
 Bytes = npt.NDArray[np.uint8]
 
@@ -50,30 +50,6 @@ class ScannerMount:
     @property
     def frame(self) -> str:
         return self.frame_id or f"{self.name}_laser"
-
-
-class ScanLike(Protocol):
-    """What the kernel needs of one scan: a :class:`~common.messages.Scan`, or a
-    :class:`ScanInput`."""
-
-    @property
-    def ranges(self) -> npt.NDArray[np.floating[Any]]: ...
-    @property
-    def angles(self) -> npt.NDArray[np.floating[Any]]: ...
-    @property
-    def range_min(self) -> float: ...
-    @property
-    def range_max(self) -> float: ...
-
-
-@dataclass(frozen=True, slots=True)
-class ScanInput:
-    """A scan's arrays and limits, without the rest of a message."""
-
-    ranges: npt.NDArray[np.floating[Any]]
-    angles: npt.NDArray[np.floating[Any]]
-    range_min: float
-    range_max: float
 
 
 def source_spec(spec: GridSpec, mount: ScannerMount) -> GridSpec:
@@ -149,10 +125,7 @@ class Fusion:
         """Map scanner ``name``'s new scan (replacing its previous one); with ``motion``, each
         beam from the robot's pose at its own time (mapper_service/deskew.py)."""
         out = build_deskewed(
-            scan.ranges,
-            scan.angles,
-            scan.range_min,
-            scan.range_max,
+            scan,
             self._specs[name],
             motion=motion,
             fans=self.fans[name],

@@ -26,8 +26,9 @@ from common.ratelimit import RateLimitedLog
 from common.trajectory import relative, wrap
 from mapper_service.config import MapperSettings
 from mapper_service.deskew import BeamMotion
-from mapper_service.fusion import Fusion, ScanLike
-from mapper_service.grid import F64, Cells, GridSpec, effective_limits
+from mapper_service.fusion import Fusion
+from mapper_service.grid import F64, Cells, GridSpec
+from mapper_service.grid.scan import ScanLike, prepare
 from mapper_service.grid.traversal import kept_beams
 from mapper_service.memory import AGE_UNIT_S, Ages, Memory
 from mapper_service.odom_input import subscribe_odometry
@@ -44,12 +45,11 @@ _DEFAULT_PERIOD_S = 0.1  # a scan period, when a scan does not say its own
 def end_points(scan: ScanLike, spec: GridSpec, motion: BeamMotion | None) -> tuple[F64, F64]:
     """The grid-frame end points (metres) of the scan's hits, each from its scanner's pose at
     its own time (``motion``) or from the mount (None): what the memory keeps as obstacles."""
-    rmin, rmax, _ = effective_limits(scan.range_min, scan.range_max, spec)
-    beams = kept_beams(scan.angles, spec)
-    r = np.asarray(scan.ranges, dtype=np.float64)[beams]
-    hit = (r >= rmin) & (r < rmax)
+    ready = prepare(scan, spec)
+    beams = kept_beams(ready.angles, spec)
+    r, hit, _ = ready.classify(beams)
     beams, r = beams[hit], r[hit]
-    phi = spec.beam_angles(np.asarray(scan.angles)[beams])
+    phi = spec.beam_angles(ready.angles[beams])
     x = np.full(r.size, spec.mount.x)
     y = np.full(r.size, spec.mount.y)
     if motion is not None:

@@ -12,12 +12,25 @@ Read it in this order:
 4. :mod:`~mapper_service.grid.tables`: the accelerator. Each beam's cell list, traced once per
    angle set and geometry, with the union of each group of adjacent beams.
 5. :mod:`~mapper_service.grid.cache`: which tables are kept, under a memory budget.
-6. :mod:`~mapper_service.grid.build`: :func:`build_grid`, one scan through its table (or traced,
+6. :mod:`~mapper_service.grid.scan`: what a kernel takes in (a scan's arrays and limits), and
+   :func:`~mapper_service.grid.scan.prepare`, the checks and clipping every kernel starts with.
+7. :mod:`~mapper_service.grid.build`: :func:`build_grid`, one scan through its table (or traced,
    when there is none); the same bytes either way.
 """
 
 from mapper_service.grid.build import build_grid
 from mapper_service.grid.cache import TraversalCache
+from mapper_service.grid.scan import ScanInput, ScanLike
 from mapper_service.grid.spec import F64, Cells, GridSpec, Ints, effective_limits
 
-__all__ = ["F64", "Cells", "GridSpec", "Ints", "TraversalCache", "build_grid", "effective_limits"]
+__all__ = [
+    "F64",
+    "Cells",
+    "GridSpec",
+    "Ints",
+    "ScanInput",
+    "ScanLike",
+    "TraversalCache",
+    "build_grid",
+    "effective_limits",
+]

@@ -12,10 +12,9 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from mapper_service.footprint import drop_inside
 from mapper_service.grid.cache import TraversalCache
-from mapper_service.grid.classify import classify
-from mapper_service.grid.spec import Cells, GridSpec, effective_limits
+from mapper_service.grid.scan import Beams, ScanInput, prepare
+from mapper_service.grid.spec import Cells, GridSpec
 from mapper_service.grid.traversal import traced_grid
 
 
@@ -34,19 +33,19 @@ def build_grid(
     scanner-frame angles, one per range. With a ``cache``, each angle set is traced once.
     The result is a fresh array (a view of a buffer one cell longer).
     """
-    ranges = np.asarray(ranges)
-    angles = np.asarray(angles)
-    if ranges.shape != angles.shape or ranges.ndim != 1:
-        msg = f"{ranges.shape} ranges for {angles.shape} angles"
-        raise ValueError(msg)
-    rmin, rmax, reach = effective_limits(range_min, range_max, spec)
-    ranges = drop_inside(ranges, angles, spec, rmax)  # the robot seen: no data
-    table = cache.table(angles, spec, max(rmax, reach), reach) if cache is not None else None
+    return grid_of(prepare(ScanInput(ranges, angles, range_min, range_max), spec), spec, cache)
+
+
+def grid_of(beams: Beams, spec: GridSpec, cache: TraversalCache | None) -> Cells:
+    """:func:`build_grid` of a scan already :func:`prepared <mapper_service.grid.scan.prepare>`
+    for ``spec``."""
+    reach = beams.reach
+    table = cache.table(beams.angles, spec, beams.depth, reach) if cache is not None else None
     if table is None:
-        return traced_grid(ranges, angles, spec, limits=(rmin, rmax, reach))
-    r = ranges.astype(np.float64) if table.all_kept else ranges[table.beams].astype(np.float64)
+        limits = (beams.rmin, beams.rmax, reach)
+        return traced_grid(beams.ranges, beams.angles, spec, limits=limits)
+    r, is_hit, is_no_echo = beams.classify(None if table.all_kept else table.beams)
     n_beams = table.size
-    is_hit, is_no_echo = classify(r, rmin, rmax, reach)
     # no echo: the cells entered before the reach (any query past the table means "all")
     reach_query = min(math.nextafter(reach, -math.inf), 1e300)
     # Groups whose beams are all hits (or all no-echo) mark their union's near cells at once.

@@ -93,6 +93,34 @@ def sorted_lists(owner: Ints, t: F64, steps: F64, at_least: Ints) -> tuple[Sorte
     return lists, where
 
 
+@dataclass(frozen=True, slots=True)
+class Unions:
+    """Per group of adjacent beams, the union of their cells: each cell once, with its farthest
+    entry and exit over the group's beams, sorted by group then cell. Near the scanner, where
+    a scan's beams cross the same cells, a group whose beams all hit (or all have no echo)
+    writes its union once instead of once per beam."""
+
+    group: Ints
+    cell: Ints
+    entry: F64
+    exit: F64
+
+
+def group_unions(group: Ints, cell: Ints, t_in: F64, t_out: F64, cells: int) -> Unions:
+    """The :class:`Unions` of traversal entries: entry i is ``cell[i]`` (< ``cells``), entered
+    at ``t_in[i]`` and left at ``t_out[i]`` by a beam of group ``group[i]``."""
+    key = group * cells + cell
+    order = np.argsort(key, kind="stable")
+    key = key[order]
+    first = np.flatnonzero(np.concatenate(([True], key[1:] != key[:-1]))) if key.size else key
+    if not first.size:
+        empty = np.zeros(0)
+        return Unions(key, key, empty, empty)
+    entry = np.maximum.reduceat(t_in[order], first)
+    exit_ = np.maximum.reduceat(t_out[order], first)
+    return Unions(key[first] // cells, key[first] % cells, entry, exit_)
+
+
 @dataclass(frozen=True, slots=True, eq=False)
 class BeamTable:
     """Every kept beam's cells in order, and per group of adjacent beams, their union.
@@ -171,19 +199,11 @@ def build_table(
     group_start = np.arange(0, n_beams, GROUP, dtype=np.intp)
     group_size = np.diff(np.append(group_start, n_beams)).astype(np.intp)
     on_grid = real & (cell != size)
-    group_cell = group_of[owner[on_grid]] * (size + 1) + cell[on_grid]
-    order = np.argsort(group_cell, kind="stable")
+    u = group_unions(
+        group_of[owner[on_grid]], cell[on_grid], t_in[on_grid], t_out[on_grid], size + 1
+    )
     step_done()
-    group_cell = group_cell[order]
-    new = np.concatenate(([True], group_cell[1:] != group_cell[:-1]))
-    first = np.flatnonzero(new if group_cell.size else group_cell)
-    union_group = group_cell[first] // (size + 1)
-    union_cell = group_cell[first] % (size + 1)
-    if first.size:
-        union_exit = np.maximum.reduceat(t_out[on_grid][order], first)
-        union_entry = np.maximum.reduceat(t_in[on_grid][order], first)
-    else:
-        union_exit = union_entry = np.zeros(0)
+    union_group, union_cell, union_entry, union_exit = u.group, u.cell, u.entry, u.exit
     exits = np.isfinite(union_exit)
     by_exit = np.lexsort((union_exit[exits], union_group[exits]))
     # One set of lists: the beams' entry distances, then the groups' farthest exits.

@@ -21,6 +21,8 @@ from common.settings import (
     choice,
     default_of,
     finite,
+    options_of,
+    settings_of,
 )
 from scanner_service.emulator.config import (
     DEFAULT_SERIAL,
@@ -29,8 +31,7 @@ from scanner_service.emulator.config import (
     firmware_version,
 )
 from scanner_service.emulator.faults import Faults
-from scanner_service.emulator.robot import OPTIONS as ROBOT_OPTIONS
-from scanner_service.emulator.robot import Robot
+from scanner_service.emulator.robot import Robot, RobotSettings
 from scanner_service.emulator.server import Emulator
 from scanner_service.emulator.world import default_world, load_world, pose_from_dict
 
@@ -155,7 +156,7 @@ OPTIONS = (
         metavar="STATE",
     ),
     Option("log_level", choice(*LOG_LEVELS), "warning", ", ".join(LOG_LEVELS), metavar="LEVEL"),
-    *ROBOT_OPTIONS,  # --drive and its odometry (robot.py)
+    *options_of(RobotSettings),  # --drive and its odometry (robot.py)
     PREFIX,
 )
 
@@ -208,7 +209,7 @@ def _build(args: argparse.Namespace, robot: Robot) -> Emulator:
 
 def _emulate(inv: Invocation) -> int:
     try:
-        robot = Robot(inv.settings, seed=inv.settings["seed"])
+        robot = Robot(settings_of(RobotSettings, inv.settings), seed=inv.settings["seed"])
         emulator = _build(argparse.Namespace(**inv.settings), robot)
     except ValueError as e:
         raise SettingsError(str(e)) from None

@@ -11,27 +11,27 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable, Mapping
-from typing import Any
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import zenoh
 
 from common.keys import Keys
 from common.settings import (
     InvalidValue,
-    Option,
     choice,
     default_of,
     finite,
     in_range,
     int_in,
     non_negative,
+    setting,
 )
 from scanner_service.emulator.drive import DRIVES, Drive, Driven, Odometer
 from scanner_service.emulator.odom_publisher import OdometryPublisher
 from scanner_service.emulator.world import World
 
-__all__ = ["OPTIONS", "Robot"]
+__all__ = ["Robot", "RobotSettings"]
 
 MAX_ODOM_RATE_HZ = 1000.0
 MAX_SPEED = 5.0  # m/s: beyond it, a typo rather than an indoor robot
@@ -44,59 +44,63 @@ def _turn_rate(text: str) -> float:
     return v
 
 
-OPTIONS = (
-    Option(
-        "drive",
-        choice(*DRIVES),
+@dataclass(frozen=True, slots=True)
+class RobotSettings:
+    """The emulator's drive and odometry settings; each field is its option's one declaration
+    (``--drive``, ``LOCALMAP_DRIVE``, ``drive`` in ``[emulator]``, ...)."""
+
+    drive: str | None = setting(
         None,
         "drive the robot: " + ", ".join(DRIVES) + " (default: it stands still)",
+        parse=choice(*DRIVES),
         metavar="PATTERN",
-    ),
-    Option(
-        "speed",
-        in_range(0.0, MAX_SPEED, "m/s"),
+    )
+    speed: float = setting(
         default_of(Drive, "speed"),
         "drive speed (m/s)",
+        parse=in_range(0.0, MAX_SPEED, "m/s"),
         metavar="M/S",
-    ),
-    Option(
-        "turn_rate",
-        _turn_rate,
+    )
+    turn_rate: float = setting(
         default_of(Drive, "turn_rate"),
         "drive turn rate (rad/s, + = counter-clockwise; spin and circle)",
+        parse=_turn_rate,
         metavar="RAD/S",
-    ),
-    Option(
-        "drive_start",
-        int_in(0, 2**63 - 1, "ns (a UNIX time)"),
+    )
+    # One start for every emulator of one robot (the demo's front and rear).
+    drive_start: int | None = setting(
         None,
         "UNIX time (ns) the robot sets off at (default: when the emulator starts); give "
         "every emulator of one robot the same",
+        parse=int_in(0, 2**63 - 1, "ns (a UNIX time)"),
         metavar="NS",
-    ),
-    Option("odom", str, False, "publish the robot's odometry on PREFIX/odom (Zenoh)", flag=True),
-    Option(
-        "odom_rate",
-        in_range(1.0, MAX_ODOM_RATE_HZ, "Hz"),
+    )
+    odom: bool = setting(False, "publish the robot's odometry on PREFIX/odom (Zenoh)", flag=True)
+    odom_rate: float = setting(
         default_of(OdometryPublisher, "rate"),
         "odometry rate (Hz)",
+        parse=in_range(1.0, MAX_ODOM_RATE_HZ, "Hz"),
         metavar="HZ",
-    ),
-    Option(
-        "odom_noise",
-        non_negative,
+    )
+    odom_noise: float = setting(
         default_of(Odometer, "noise"),
         "odometry noise: σ of each reading (m on x and y, rad on yaw)",
+        parse=non_negative,
         metavar="SIGMA",
-    ),
-    Option(
-        "odom_drift",
-        finite,
+    )
+    odom_drift: float = setting(
         default_of(Odometer, "drift"),
         "odometry heading drift (rad/s; the position is dead-reckoned along it)",
+        parse=finite,
         metavar="RAD/S",
-    ),
-)
+    )
+
+    def __post_init__(self) -> None:
+        if self.odom and self.drive is None:
+            raise ValueError("--odom needs --drive (a robot's odometry is of its motion)")
+        given = [k for k in ("odom_noise", "odom_drift") if getattr(self, k)]
+        if given and not self.odom:
+            raise ValueError(f"--{given[0].replace('_', '-')} needs --odom")
 
 
 class Robot:
@@ -105,23 +109,17 @@ class Robot:
 
     def __init__(
         self,
-        settings: Mapping[str, Any],
+        settings: RobotSettings,
         *,
         seed: int | None = 0,
         clock: Callable[[], float] = time.monotonic,
         unix_ns: Callable[[], int] = time.time_ns,
     ) -> None:
-        pattern = settings["drive"]
-        if settings["odom"] and pattern is None:
-            raise ValueError("--odom needs --drive (a robot's odometry is of its motion)")
-        given = [k for k in ("odom_noise", "odom_drift") if settings[k]]
-        if given and not settings["odom"]:
-            raise ValueError(f"--{given[0].replace('_', '-')} needs --odom")
         self.drive = None
-        if pattern is not None:
-            self.drive = Drive(pattern, speed=settings["speed"], turn_rate=settings["turn_rate"])
+        if settings.drive is not None:
+            self.drive = Drive(settings.drive, speed=settings.speed, turn_rate=settings.turn_rate)
         now, now_ns = clock(), unix_ns()
-        start_ns = settings["drive_start"]
+        start_ns = settings.drive_start
         self.start = now if start_ns is None else now + (start_ns - now_ns) / 1e9
         self._settings, self._seed, self._clock, self._unix_ns = settings, seed, clock, unix_ns
         self.publisher: OdometryPublisher | None = None
@@ -135,22 +133,20 @@ class Robot:
     @property
     def publishes(self) -> bool:
         """Whether this robot publishes odometry (``--odom``): it needs a Zenoh session."""
-        return self.drive is not None and bool(self._settings["odom"])
+        return self.drive is not None and self._settings.odom
 
     def publish(self, session: zenoh.Session, keys: Keys) -> None:
         """With ``--odom``, start publishing odometry on ``session``."""
         s = self._settings
         if not self.publishes or self.drive is None:
             return
-        odometer = Odometer(
-            self.drive, noise=s["odom_noise"], drift=s["odom_drift"], seed=self._seed
-        )
+        odometer = Odometer(self.drive, noise=s.odom_noise, drift=s.odom_drift, seed=self._seed)
         self.publisher = OdometryPublisher(
             session,
             keys.odom,
             odometer,
             Driven(self.drive, self.start),
-            rate=s["odom_rate"],
+            rate=s.odom_rate,
             clock=self._clock,
             unix_ns=self._unix_ns,
         ).start()

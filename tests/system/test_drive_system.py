@@ -15,9 +15,10 @@ import zenoh
 from common.keys import Keys
 from common.messages import Scan, decode_grid, decode_scan, decode_status
 from common.odometry import Odometry, decode_odometry
+from common.settings import settings_of
 from scanner_service.emulator.drive import Drive, Driven, Odometer
 from scanner_service.emulator.odom_publisher import OdometryPublisher
-from scanner_service.emulator.robot import OPTIONS, Robot
+from scanner_service.emulator.robot import Robot, RobotSettings
 from scanner_service.emulator.world import World, default_world
 from tests.conftest import Router, Service
 from tests.support.moving_world import Room, cell_centres, on_surfaces
@@ -46,8 +47,8 @@ def room_of(world: World) -> Room:
     return Room(np.array(segs, dtype=np.float64), np.array(pillars, dtype=np.float64))
 
 
-def settings(**kw: object) -> dict[str, object]:
-    return {**{o.name: o.default for o in OPTIONS}, **kw}
+def settings(**kw: object) -> RobotSettings:
+    return settings_of(RobotSettings, kw)
 
 
 def test_a_reading_is_the_pose_at_its_stamps_instant(zsession: zenoh.Session) -> None:

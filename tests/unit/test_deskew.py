@@ -189,7 +189,7 @@ def test_the_kernel_refuses_mismatched_motion() -> None:
     scan = scan_at(WORLD, still(), 0.0)
     short = BeamMotion(np.zeros(3), np.zeros(3), np.zeros(3))
     with pytest.raises(ValueError, match="poses"):
-        build_deskewed(scan.ranges, scan.angles, 0.02, 5.6, SPEC, motion=short, fans=FanCache())
+        build_deskewed(scan, SPEC, motion=short, fans=FanCache())
 
 
 def test_bad_odometry_never_changes_a_map_and_is_counted() -> None:

@@ -187,19 +187,44 @@ def test_a_moving_robot_drops_what_ends_on_its_body_too() -> None:
     """Deskewed (each beam from its own pose): a reading that ends inside the footprint is the
     robot seeing itself wherever the robot was, so it is dropped as no data there as well."""
     from mapper_service.deskew import BeamMotion, FanCache, build_deskewed
+    from mapper_service.grid import ScanInput
 
     spec = GridSpec(width=60, height=60, resolution=0.04, mount=Pose(0.0, 0.1), footprint=CONCAVE)
     angles = np.linspace(-math.pi, math.pi, 720, endpoint=False)
     ranges = np.where(np.abs(np.sin(angles)) > 0.9, 0.8, 0.15).astype(np.float32)
     t = np.linspace(0.0, 1.0, angles.size)
     motion = BeamMotion(x=0.05 * t, y=np.zeros_like(t), yaw=0.2 * t)  # turning while it scans
-    got = build_deskewed(ranges, angles, 0.02, 5.6, spec, motion=motion, fans=FanCache())
+    got = build_deskewed(ScanInput(ranges, angles, 0.02, 5.6), spec, motion=motion, fans=FanCache())
     inside = contains(CONCAVE, 0.15 * np.cos(angles), 0.1 + 0.15 * np.sin(angles))
     inside &= ranges == np.float32(0.15)
     assert inside.sum() > 100
     others = np.where(inside, np.nan, ranges).astype(np.float32)
-    want = build_deskewed(others, angles, 0.02, 5.6, spec, motion=motion, fans=FanCache())
+    clean = ScanInput(others, angles, 0.02, 5.6)
+    want = build_deskewed(clean, spec, motion=motion, fans=FanCache())
     np.testing.assert_array_equal(got, want)
     bare = dataclasses.replace(spec, footprint=None)
-    unmasked = build_deskewed(ranges, angles, 0.02, 5.6, bare, motion=motion, fans=FanCache())
+    scan = ScanInput(ranges, angles, 0.02, 5.6)
+    unmasked = build_deskewed(scan, bare, motion=motion, fans=FanCache())
     assert (unmasked != got).any()  # (they would have marked cells)
+
+
+def test_the_memory_never_keeps_the_robot_as_an_obstacle() -> None:
+    """The memory's obstacles (the hits' end points) come from the same prepared scan as the
+    grid: a reading that ends on the robot is no data there too, whatever the robot's motion."""
+    from mapper_service.deskew import BeamMotion
+    from mapper_service.grid import ScanInput
+    from mapper_service.motion import end_points
+
+    spec = GridSpec(width=60, height=60, resolution=0.04, mount=Pose(0.0, 0.1), footprint=CONCAVE)
+    angles = np.linspace(-math.pi, math.pi, 720, endpoint=False)
+    ranges = np.where(np.abs(np.sin(angles)) > 0.9, 0.8, 0.15).astype(np.float32)
+    inside = contains(CONCAVE, 0.15 * np.cos(angles), 0.1 + 0.15 * np.sin(angles))
+    inside &= ranges == np.float32(0.15)
+    assert inside.sum() > 100
+    scan = ScanInput(ranges, angles, 0.02, 5.6)
+    t = np.linspace(0.0, 1.0, angles.size)
+    for motion in (None, BeamMotion(x=0.05 * t, y=np.zeros_like(t), yaw=0.2 * t)):
+        x = end_points(scan, spec, motion)[0]
+        assert x.size == angles.size - inside.sum()  # every other reading is a hit
+        bare = end_points(scan, dataclasses.replace(spec, footprint=None), motion)[0]
+        assert bare.size == angles.size

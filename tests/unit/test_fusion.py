@@ -15,13 +15,12 @@ from common.messages import PRESETS, CellValues
 from common.pose import Pose
 from mapper_service.fusion import (
     Fusion,
-    ScanInput,
     ScannerMount,
     _decoding,
     build_fused,
     source_spec,
 )
-from mapper_service.grid import GridSpec
+from mapper_service.grid import GridSpec, ScanInput
 from mapper_service.grid.classify import RANKS, by_rank
 from tests.reference_grid import reference_grid
 from tests.support.services import ROOT

@@ -16,8 +16,8 @@ import numpy.typing as npt
 
 from common.messages import PRESETS, CellValues
 from common.pose import Pose
-from mapper_service.fusion import Fusion, ScanInput, ScannerMount
-from mapper_service.grid import GridSpec, TraversalCache, build_grid
+from mapper_service.fusion import Fusion, ScannerMount
+from mapper_service.grid import GridSpec, ScanInput, TraversalCache, build_grid
 
 
 def _scan(n: int, phase: float) -> ScanInput:
