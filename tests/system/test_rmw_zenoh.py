@@ -386,9 +386,10 @@ def test_rmw_zenoh_nodes_see_scan_map_and_tf_through_a_router(
     tf_msg = TS.deserialize_cdr(tf.payload.to_bytes(), TF_MESSAGE)  # tf2_msgs has no wheel
     check_tf_message(tf_msg, "base_link", "laser", MOUNT_POSE)
 
+    stopped = ours["localmap/grid"].mark()  # (a loaded start-up may have gone stale once)
     scanner.stop()  # the mapper publishes one stale grid, then nothing until scans return
     graph.wait(lambda es: not any(e.node == "localmap_scanner" for e in es), "scanner gone")
-    ours["localmap/grid"].wait(lambda s: decode_grid(s[0]).stale, timeout=15)
+    ours["localmap/grid"].wait(lambda s: decode_grid(s[0]).stale, after=stopped, timeout=15)
     last_grid = decode_grid(ours["localmap/grid"].values()[-1][0])
     stale_stamp = (last_grid.stamp_ns // NS, last_grid.stamp_ns % NS)
     grids.wait(lambda d: stamp_of(d[0], OCCUPANCY_GRID) == stale_stamp, timeout=20)  # its copy

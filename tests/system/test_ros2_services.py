@@ -99,8 +99,10 @@ def test_late_transient_local_subscriber_gets_the_current_map_at_once(
     scanner = start_scanner(spawn, str(capture_emu.link), *router.client_args)
     start_mapper(spawn, *router.client_args)
     grids.wait_count(2, timeout=15)
+    # (a loaded machine may have gone stale once already, while the first table was built)
+    stopped = grids.mark()
     scanner.stop()  # the mapper publishes one stale grid, then nothing until scans return
-    grids.wait(lambda s: decode_grid(s[0]).stale, timeout=15)
+    grids.wait(lambda s: decode_grid(s[0]).stale, after=stopped, timeout=15)
     last = decode_grid(grids.values()[-1][0])
 
     # What the bridge declares for a TRANSIENT_LOCAL ROS reader (RViz's Map display); nothing
