@@ -144,7 +144,9 @@ def contains(fp: Footprint, x: F64, y: F64) -> Mask:
         return inside
     pts = vertices(fp)
     lo, hi = pts.min(axis=0), pts.max(axis=0)
-    near = np.flatnonzero((x > lo[0]) & (x < hi[0]) & (y > lo[1]) & (y < hi[1]))
+    # (a shortcut only: the crossing rule finds nothing outside the vertices' box, and a point on
+    # the box's edge is left to the rule, as the reference (tests/reference_grid.py) does)
+    near = np.flatnonzero((x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1]))
     out = np.zeros(x.shape, dtype=bool)
     if near.size:
         out[near] = _crossings(pts, x[near], y[near])
