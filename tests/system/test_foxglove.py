@@ -18,6 +18,7 @@ import contextlib
 import itertools
 import json
 import math
+import socket
 import struct
 import threading
 import time
@@ -101,10 +102,26 @@ class FoxgloveClient:
     """A client of the protocol, from its specification: connect with the subprotocol, take
     in serverInfo, advertise and status, subscribe, decode Message Data frames."""
 
-    def __init__(self, url: str) -> None:
+    def __init__(self, url: str, *, reads_slowly: bool = False) -> None:
+        """``reads_slowly``: a client that holds one frame and a small socket buffer (no
+        autotuning), so that what it does not read backs up to the server at once."""
         self._stack = contextlib.ExitStack()
+        kw: dict[str, Any] = {}
+        if reads_slowly:
+            host, port = url.removeprefix("ws://").split("/")[0].rsplit(":", 1)
+            sock = socket.socket()
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 64 * 1024)
+            sock.settimeout(WAIT)
+            sock.connect((host, int(port)))
+            kw = {"sock": sock, "max_queue": 1}
         self.ws: ClientConnection = self._stack.enter_context(
-            connect(url, subprotocols=[Subprotocol(SUBPROTOCOL)], max_size=None, open_timeout=WAIT)
+            connect(
+                url,
+                subprotocols=[Subprotocol(SUBPROTOCOL)],
+                max_size=None,
+                open_timeout=WAIT,
+                **kw,
+            )
         )
         self.server_info: dict[str, Any] | None = None
         self.channels: dict[str, Channel] = {}
@@ -493,7 +510,7 @@ def test_a_client_that_reads_slowly_gets_the_newest_messages_and_a_bounded_queue
     channel = GridChannel("/local_map", context=ctx)
     base = _grid(0)
     try:
-        with FoxgloveClient(f"ws://127.0.0.1:{server.port}") as c:
+        with FoxgloveClient(f"ws://127.0.0.1:{server.port}", reads_slowly=True) as c:
             c.subscribe("/local_map")
             _eventually(channel.has_sinks, "the subscription")
             n = 300
