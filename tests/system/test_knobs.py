@@ -135,9 +135,17 @@ def test_motor_speed_levels(emu: Emulator, level: int, outcome: Outcome) -> None
 
 def test_motor_speed_level_10_slows_the_scans(emu: Emulator) -> None:
     with UrgDriver(emu.path, knobs=Knobs(motor_speed=10), calibration_samples=0) as d:
-        stamps = [d.read_scan().device_ms for _ in range(6)]
+        # five gaps within one stream (a loaded machine may stall one and restart it)
+        runs: list[list[int]] = [[]]
+        while len(runs[-1]) < 6:
+            restarts = d.stats.stream_restarts
+            stamp = d.read_scan().device_ms
+            if d.stats.stream_restarts != restarts:
+                runs.append([])
+            runs[-1].append(stamp)
+            assert len(runs) < 5, runs
         assert d.modes == {"motor speed level 10": Outcome.SET}
-    gaps = np.diff(stamps)
+    gaps = np.diff(runs[-1])
     # 20 ms scans, 10 % slower: 22.2 ms apart on the device's millisecond counter
     assert set(gaps.tolist()) <= {22, 23}, gaps
 

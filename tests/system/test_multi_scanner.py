@@ -245,6 +245,8 @@ class Robot:
         """The grid is exactly the fusion of the fresh scanners' scans that made it: the scan
         with its stamp, and one of the other fresh scanners' recent scans."""
         fresh = [m for m in (FRONT, REAR) if grid.sources.get(m.name) == "fresh"]
+        # (the scan may reach us after its grid: the two come by different paths)
+        self.scans.lookup(lambda s: isinstance(s, Scan) and s.stamp_ns == grid.stamp_ns, 10.0)
         by = {m.name: self.scans_of(m.name)[-30:] for m in fresh}
         maker = [m for m in fresh if any(s.stamp_ns == grid.stamp_ns for s in by[m.name])]
         assert maker, "no scan with the grid's stamp"
