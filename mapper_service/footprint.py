@@ -142,15 +142,10 @@ def contains(fp: Footprint, x: F64, y: F64) -> Mask:
         x0, y0, x1, y1 = box
         inside: Mask = (x > x0) & (x < x1) & (y > y0) & (y < y1)
         return inside
-    pts = vertices(fp)
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    # (a shortcut only: the crossing rule finds nothing outside the vertices' box, and a point on
-    # the box's edge is left to the rule, as the reference (tests/reference_grid.py) does)
-    near = np.flatnonzero((x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1]))
-    out = np.zeros(x.shape, dtype=bool)
-    if near.size:
-        out[near] = _crossings(pts, x[near], y[near])
-    return out
+    # Every point goes through the rule: no bounding-box shortcut, whose edges rounding can put
+    # on the other side of the rule's own answer (as the exact reference, tests/reference_grid.py,
+    # judges every point by the rule alone).
+    return _crossings(vertices(fp), x, y)
 
 
 def _crossings(pts: F64, x: F64, y: F64) -> Mask:

@@ -230,14 +230,19 @@ def test_the_memory_never_keeps_the_robot_as_an_obstacle() -> None:
         assert bare.size == angles.size
 
 
-def test_a_reading_on_the_edge_of_the_footprints_box_is_judged_by_the_crossing_rule() -> None:
-    """Found by the kernel's property test: a sliver whose vertices' box has the reading's end
-    point on its edge. The crossing rule, not the box, decides (as the exact reference does)."""
+def test_a_reading_at_the_footprints_box_is_judged_by_the_crossing_rule_alone() -> None:
+    """Found by the kernel's property test: slivers whose vertices' box has the reading's end
+    point on its edge, or just outside it. The crossing rule alone decides, rounding and all,
+    as the exact reference does."""
     from tests.reference_grid import reference_grid
 
-    sliver = ((0.0, 2.7404973243343864e-99), (0.0, -1.0), (1.0, 0.0))
-    spec = GridSpec(width=2, height=2, resolution=1.0, min_range=0.0, footprint=sliver)
-    assert contains(sliver, np.array([0.0]), np.array([0.0]))[0]
-    ranges, angles = np.zeros(1, np.float32), np.zeros(1, np.float32)
-    want = reference_grid(ranges, angles, 0.0, math.inf, spec)
-    np.testing.assert_array_equal(build_grid(ranges, angles, 0.0, math.inf, spec), want)
+    slivers = (
+        ((0.0, 2.7404973243343864e-99), (0.0, -1.0), (1.0, 0.0)),  # (0, 0) on the box's edge
+        ((1.0, 0.0), (1.0, -1.0), (2.7404973243343864e-99, 4.133245302894913e-126)),  # outside
+    )
+    for sliver in slivers:
+        spec = GridSpec(width=2, height=2, resolution=1.0, min_range=0.0, footprint=sliver)
+        assert contains(sliver, np.array([0.0]), np.array([0.0]))[0]  # (the rule, rounded)
+        ranges, angles = np.zeros(1, np.float32), np.zeros(1, np.float32)
+        want = reference_grid(ranges, angles, 0.0, math.inf, spec)
+        np.testing.assert_array_equal(build_grid(ranges, angles, 0.0, math.inf, spec), want)
