@@ -9,7 +9,8 @@ Threads, and who owns what:
   (a malformed one is counted by its ``MessageError`` kind and logged once per kind, rate
   limited), builds the grid with the pure kernel and publishes it. It also keeps time: after
   ``stale_timeout`` without a valid scan, or when the scanner's liveliness token goes away, it
-  publishes one all-unknown grid marked stale, and resumes with the next valid scan.
+  publishes one all-unknown grid marked stale, and resumes with the next valid scan (after a
+  token went, once the token is back).
 - A queryable on ``<prefix>/grid`` answers every ``get`` with the latest grid.
 - Unless ROS 2 output is off, each grid also goes out as a CDR ``nav_msgs/msg/OccupancyGrid``
   on the zenoh-bridge-ros2dds key ``local_map`` (``NS/local_map``), through an
@@ -279,11 +280,13 @@ class MapperService:
             due = min(last_valid[n] for n in self._due())
             wait = _POLL if self.stale else due + timeout - time.monotonic()
             taken, gone = mail.take(min(wait, _POLL))
-            # A named scanner whose token went stays out until its token is back: a scan it
-            # sent before it went can arrive after the token's deletion, and must not bring it
-            # back into the grid (nothing would drop it again).
-            if taken is not None and taken.source and mail.alive(taken.source) is False:
-                self._reject("scanner_gone", f"a scan of {taken.source} after its token went")
+            # A scanner whose token went stays out until its token is back: a scan it sent
+            # before it went can arrive after the token's deletion (Zenoh sends declarations
+            # ahead of data), and must not bring it back into the grid nor turn the stale grid
+            # fresh again. (A publisher that never had a token is never judged by one.)
+            if taken is not None and mail.alive(taken.source) is False:
+                who = taken.source or "the scanner"
+                self._reject("scanner_gone", f"a scan of {who} after its token went")
                 taken = None
             if taken is not None and self._map_idle(taken):
                 last_valid[taken.source] = time.monotonic()

@@ -148,7 +148,17 @@ def test_stale_when_the_scanner_token_goes(rig: Callable[..., Rig], router: Any)
     status = r.wait_status(lambda s: s.state == "stale")
     assert "liveliness" in status.fields["stale_reason"]
     assert status.fields["scanner_alive"] is False
-    assert not r.send_scan(make_scan(2)).stale
+    # A scan after the token went (one sent just before it, overtaken by the token's deletion)
+    # leaves the map stale; with the token back, the next scan is mapped.
+    with router.client() as scanner:
+        late = r.grids.mark()
+        r.send(encode_scan(make_scan(2)))
+        r.wait_status(lambda s: s.fields["rejected"].get("scanner_gone") == 1)
+        assert not r.grids.values(after=late)  # nothing published: the map stays stale
+        back = scanner.liveliness().declare_token(r.keys.alive("scanner"))
+        r.wait_status(lambda s: s.fields["scanner_alive"] is True)
+        assert not r.send_scan(make_scan(3)).stale
+        back.undeclare()
 
 
 def test_drop_policy_maps_the_newest(rig: Callable[..., Rig]) -> None:
