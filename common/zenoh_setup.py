@@ -32,6 +32,13 @@ COMPRESSION = "transport/unicast/compression/enabled"
 # not to: ~27 MB of resident memory per process, on a board with 512 MB for everything. Our
 # payloads (7 kB scans, 90 kB grids) cross loopback TCP in well under a millisecond.
 SHM_COPIES = "transport/shared_memory/transport_optimization/enabled"
+# Zenoh queues 2 batches of 64 kB per link for data, and drops what does not fit within 1 ms
+# (50 ms for a fragmented message) under the drop policy our publishers use. A grid's burst (the
+# grid, its age layer, its costmap and their ROS 2 copies: up to ~700 kB) does not fit, so its
+# end was dropped whenever the sending thread was held up, as on a busy board: 16 batches (1 MB
+# at most, allocated only when used) hold it. A link that really is too slow still drops.
+TX_QUEUE = "transport/link/tx/queue/size/data"
+TX_QUEUE_BATCHES = 16
 
 
 class ZenohConfigError(ValueError):
@@ -205,6 +212,7 @@ def zenoh_config(opts: ZenohOptions, env: Mapping[str, str] = os.environ) -> zen
         # costs ~6 kB instead of 90 (used only where the other end enables it too).
         items.append((COMPRESSION, "true"))
         items.append((SHM_COPIES, "false"))
+        items.append((TX_QUEUE, str(TX_QUEUE_BATCHES)))
     for name, eps in (("connect", opts.connect), ("listen", opts.listen)):
         for ep in eps:
             if "/" not in ep:

@@ -204,3 +204,19 @@ def test_a_settings_file_that_is_not_utf8_is_named(tmp_path: Path) -> None:
     f.write_bytes(b"prefix = '\xe9'\n")
     with pytest.raises(SettingsError, match="not UTF-8"):
         resolve(argparse.Namespace(settings=str(f)), (), section="mapper", env={})
+
+
+def test_every_session_and_profile_has_room_for_a_grids_burst() -> None:
+    """A grid's burst (grid, age layer, costmap, ROS 2 copies) fits the link's data queue:
+    Zenoh's default of 2 batches drops its end whenever the sender is held up."""
+    from common.zenoh_setup import TX_QUEUE, TX_QUEUE_BATCHES
+
+    assert TX_QUEUE_BATCHES * 65_535 >= 700_000
+    default = json.loads(zenoh_config(zenoh_options(_zparse([])), env={}).get_json(TX_QUEUE))
+    assert default == TX_QUEUE_BATCHES
+    config = Path(__file__).resolve().parents[2] / "config"
+    profiles = sorted(config.rglob("*.json5"))
+    assert len(profiles) >= 10
+    for p in profiles:
+        conf = zenoh_config(zenoh_options(_zparse(["-c", str(p)])), env={})
+        assert json.loads(conf.get_json(TX_QUEUE)) == TX_QUEUE_BATCHES, p
