@@ -288,6 +288,11 @@ class MapperService:
                 who = taken.source or "the scanner"
                 self._reject("scanner_gone", f"a scan of {who} after its token went")
                 taken = None
+            if taken is not None:
+                # The loop can wake late (a loaded machine): what was silent for the timeout
+                # before this scan arrived goes missing (or stale) first, as on time.
+                waited = (time.perf_counter_ns() - taken.arrived_ns) / 1e9
+                self._expire(set(), last_valid, timeout, now=time.monotonic() - waited)
             if taken is not None and self._map_idle(taken):
                 last_valid[taken.source] = time.monotonic()
             self._expire(gone, last_valid, timeout)
@@ -309,11 +314,18 @@ class MapperService:
         while none is)."""
         return self._fusion.held or self._names
 
-    def _expire(self, gone: set[str], last_valid: dict[str, float], timeout: float) -> None:
-        """Drop the scanners gone or silent for ``timeout``; publish the grid of the rest at
-        once, or the stale grid when none is left."""
+    def _expire(
+        self,
+        gone: set[str],
+        last_valid: dict[str, float],
+        timeout: float,
+        now: float | None = None,
+    ) -> None:
+        """Drop the scanners gone or silent for ``timeout`` (at ``now``, monotonic: by default
+        this moment); publish the grid of the rest at once, or the stale grid when none is
+        left."""
         fusion = self._fusion
-        now = time.monotonic()
+        now = time.monotonic() if now is None else now
         dropped = False
         for n in self._names:
             if n in gone:
