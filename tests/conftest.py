@@ -49,14 +49,34 @@ SLOW = {
 }
 
 
+# The modules that take longest (over ~20 s of a worker's time each here), started first on
+# parallel workers (./dev test keeps each module on one worker): started last, one of them
+# would run on alone after the others had finished.
+LONG = (
+    "test_cli_messages.py",
+    "test_grid_properties.py",
+    "test_record.py",
+    "test_browser.py",
+    "test_drive_system.py",
+    "test_foxglove.py",
+    "test_soak.py",
+    "test_mapper_service.py",
+    "test_mapper_cost.py",
+    "test_fusion.py",
+)
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """Everything under tests/system is a system test (subprocesses, sessions, sockets, ptys);
-    the tests in :data:`SLOW` are slow too."""
+    the tests in :data:`SLOW` are slow too. The :data:`LONG` modules come first, in that
+    order, the rest as collected."""
     for item in items:
         if item.path.is_relative_to(SYSTEM):
             item.add_marker(pytest.mark.system)
         if f"{item.path.name}::{item.name.split('[')[0]}" in SLOW:
             item.add_marker(pytest.mark.slow)
+    rank = {name: i for i, name in enumerate(LONG)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(LONG)))  # (a stable sort)
 
 
 @pytest.fixture
