@@ -1,6 +1,7 @@
-"""A short soak: a few thousand scans at a high rate through the real scanner and mapper, with
-checksum corruption and one unplug/replug. Nothing lost or unexplained, no memory growth trend,
-no traceback. The full 100,000-scan soak runs from the benchmark command (bench/bench_e2e.py)."""
+"""A short soak: a thousand scans at 50 Hz (five times the device's rate) through the real
+scanner and mapper, with checksum corruption and one unplug/replug. Nothing lost or
+unexplained, no memory growth trend, no traceback. The full 100,000-scan soak runs from the
+benchmark command (bench/bench_e2e.py)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,8 @@ from tests.support.soak import run_soak
 
 
 def test_short_soak_accounts_for_every_scan(tmp_path: Path) -> None:
-    r = run_soak(tmp_path, 2000, period=0.01, corrupt_rate=0.01, unplug_every=8.0)
+    # (at 100 Hz, a machine shared with parallel tests starved the scanner into overflows)
+    r = run_soak(tmp_path, 1000, period=0.02, corrupt_rate=0.01, unplug_every=8.0)
     assert r.errors_in_logs == []
     if r.overflows:  # the machine starved the scanner: the device discarded unread output
         pytest.skip(f"the device overflowed {r.overflows} times; accounting not meaningful")
@@ -22,7 +24,7 @@ def test_short_soak_accounts_for_every_scan(tmp_path: Path) -> None:
     assert r.scanner.checksum_errors == r.corrupted_sent  # every corrupt scan dropped
     # every clean scan the device sent was published (a scan still in the pty when the cable
     # is pulled is the only allowed loss: at most one per unplug, the final one included)
-    assert r.clean_sent > 1800
+    assert r.clean_sent > 900
     assert 0 <= r.clean_sent - r.published <= r.unplugs + 1
     assert r.received <= r.published
     # the mapper mapped or counted every scan it received (one may sit in its mailbox when
