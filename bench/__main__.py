@@ -22,6 +22,7 @@ def main() -> int:
         ("bench_scip.py", ["--write"]),
         ("bench_grid.py", ["--write"]),
         ("bench_footprint.py", ["--write", *(["--seconds", "8"] if args.quick else [])]),
+        ("bench_burst.py", ["--write", *(["--bursts", "50"] if args.quick else [])]),
         ("bench_deskew.py", ["--write", *(["--quick"] if args.quick else [])]),
         ("bench_costmap.py", ["--write", *(["--repeat", "300"] if args.quick else [])]),
         ("bench_e2e.py", ["--write", *quick_e2e]),

@@ -58,7 +58,10 @@ def lost(batches: int, bursts: int) -> dict[str, int]:
 
     subs = [sub_s.declare_subscriber(f"burst/{k}", on) for k in SIZES]
     drop = zenoh.CongestionControl.DROP
-    pubs = {k: pub_s.declare_publisher(f"burst/{k}", congestion_control=drop) for k in SIZES}
+    pubs = {  # as the mapper declares them: express (not held back for batching), drop
+        k: pub_s.declare_publisher(f"burst/{k}", congestion_control=drop, express=True)
+        for k in SIZES
+    }
     try:
         for p in pubs.values():
             wait_matching(p)
@@ -119,6 +122,13 @@ def main() -> int:
         name = "Zenoh's default, 2" if batches == ZENOH_DEFAULT else f"ours, {batches}"
         med = [statistics.median(r[k] for r in out) for k in SIZES]
         lines.append(f"| {name} | " + " | ".join(f"{m:g} of {args.bursts}" for m in med) + " |")
+    lines += [
+        "",
+        "What is lost is the end of a burst: the grid and its age layer fit Zenoh's default "
+        "queue, the costmap after them waits for room, and under the drop policy it is dropped "
+        "when the sending thread has not made room within the wait Zenoh allows. A link that "
+        "really is too slow drops with either queue (docs/deploy.md).",
+    ]
     report(TITLE, lines, write=args.write)
     return 0
 
