@@ -70,6 +70,7 @@ class Counts:
     grid_stage_ms: list[float] = field(default_factory=list)
     scanner: ScannerStatus | None = None  # the latest status of each service
     mapper: MapperStatus | None = None
+    scanner_reports: int = 0  # how many scanner statuses have arrived
 
 
 def _child(name: str, args: list[str]) -> Child:
@@ -208,6 +209,7 @@ class Pipeline:
         with self._lock:
             if isinstance(typed, ScannerStatus):
                 self.counts.scanner = typed
+                self.counts.scanner_reports += 1
             elif isinstance(typed, MapperStatus):
                 self.counts.mapper = typed
             self._lock.notify_all()

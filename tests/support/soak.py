@@ -92,25 +92,21 @@ def run_soak(
             emu.wait_for(lambda cc: bool(cc.scans_sent > sent), timeout=5)  # noqa: B023
         faults.corrupt_rate = 0.0
         report.seconds = time.monotonic() - start
-        # stop the device, then wait for the scanner's count to settle in two status reports
+        # stop the device, then wait for the scanner's count to settle: the same in two
+        # status reports one after the other (on a loaded machine a report can come late, so
+        # each step waits for a new one rather than for a second)
         emu.unplug()
         report.clean_sent, report.received, _ = p.account()
         report.corrupted_sent = emu.stats.corrupted_scans
         report.overflows = emu.stats.overflows
-        settled: list[int] = []
-
-        def steady(cc: object) -> bool:
-            n = p.counts.scanner.scans if p.counts.scanner else -1
-            if not settled or settled[-1] != n:
-                settled.append(n)
-                return False
-            return True
-
-        for _ in range(5):
-            p.wait(lambda cc: cc.scanner is not None, timeout=5)
-            time.sleep(1.1)  # status comes once a second: let one more report arrive
-            if steady(None):
+        counted = -1
+        for _ in range(10):
+            seen = p.counts.scanner_reports
+            p.wait(lambda cc: cc.scanner_reports > seen, timeout=10)  # noqa: B023
+            scans_now = p.counts.scanner.scans if p.counts.scanner else -1
+            if scans_now == counted:
                 break
+            counted = scans_now
         report.scanner = p.counts.scanner or ScannerStatus()
         report.mapper = p.counts.mapper or MapperStatus()
         report.published = report.scanner.scans

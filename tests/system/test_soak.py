@@ -25,7 +25,7 @@ def test_short_soak_accounts_for_every_scan(tmp_path: Path) -> None:
     # every clean scan the device sent was published (a scan still in the pty when the cable
     # is pulled is the only allowed loss: at most one per unplug, the final one included)
     assert r.clean_sent > 900
-    assert 0 <= r.clean_sent - r.published <= r.unplugs + 1
+    assert 0 <= r.clean_sent - r.published <= r.unplugs + 1, (r.clean_sent, r.scanner)
     assert r.received <= r.published
     # the mapper mapped or counted every scan it received (one may sit in its mailbox when
     # the status snapshot is taken)
