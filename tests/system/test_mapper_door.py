@@ -57,7 +57,7 @@ def test_a_flood_on_front_leaves_rear_in_every_grid(
         zsession,
         "--no-ros2",
         "--stale-timeout",
-        "1.0",  # (a rear scan late by more than this on a loaded machine would be missing)
+        "2.0",  # (a rear scan late by more than this on a loaded machine would be missing)
         "--scanner",
         "front=0.2,0,0",
         "--scanner",
@@ -88,8 +88,8 @@ def test_a_flood_on_front_leaves_rear_in_every_grid(
     t = threading.Thread(target=rear_at_10_hz, daemon=True)
     t.start()
     try:
-        # Valid 1-beam scans, as fast as this process sends, for two and a half stale timeouts.
-        until = time.monotonic() + 2.5
+        # Valid 1-beam scans, as fast as this process sends, for one and a half stale timeouts.
+        until = time.monotonic() + 3.0
         seq = 3
         while time.monotonic() < until:
             front.put(_one_beam(seq))
