@@ -62,6 +62,12 @@ LONG = (
     "test_soak.py",
     "test_mapper_service.py",
     "test_mapper_cost.py",
+    "test_security.py",
+    "test_scanner_service.py",
+    "test_foxglove_hostile.py",
+    "test_multi_scanner.py",
+    "test_link.py",
+    "test_demo.py",
     "test_fusion.py",
 )
 
