@@ -370,9 +370,12 @@ def test_replay_into_a_fresh_mapper_gives_the_recorded_grids(live: Live) -> None
             continue  # a stale grid has no scan; a scan the fresh mapper dropped has no grid
         np.testing.assert_array_equal(replayed[stamp].data, original.data)
         matched += 1
-    # (a loaded machine makes the fresh mapper replace some scans in its mailbox by newer ones:
-    # those have no grid to compare; every grid that has one is the same, bit for bit)
-    assert matched >= 0.5 * live.grids, (matched, live.grids)
+    # Every grid the fresh mapper made of a recorded scan is the same, bit for bit, the last
+    # one's included. (How many it made depends on the machine: a replay that falls behind
+    # catches up at once, as the recording's timeline says, and the mapper then keeps the
+    # newest scans of the burst; the end-to-end counts are checked above.)
+    assert last in replayed and not replayed[last].stale
+    assert matched >= 5, (matched, live.grids)
 
 
 def test_replay_with_grids(live: Live) -> None:
