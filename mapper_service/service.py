@@ -280,10 +280,9 @@ class MapperService:
             due = min(last_valid[n] for n in self._due())
             wait = _POLL if self.stale else due + timeout - time.monotonic()
             taken, gone = mail.take(min(wait, _POLL))
-            # A scanner whose token went stays out until its token is back: a scan it sent
-            # before it went can arrive after the token's deletion (Zenoh sends declarations
-            # ahead of data), and must not bring it back into the grid nor turn the stale grid
-            # fresh again. (A publisher that never had a token is never judged by one.)
+            # A scanner whose token went stays out until its token is back: its scan sent before
+            # may arrive after the token's deletion (declarations go ahead of data) and must not
+            # bring it back nor turn the stale grid fresh (no token ever: never judged by one).
             if taken is not None and mail.alive(taken.source) is False:
                 who = taken.source or "the scanner"
                 self._reject("scanner_gone", f"a scan of {who} after its token went")
@@ -315,11 +314,7 @@ class MapperService:
         return self._fusion.held or self._names
 
     def _expire(
-        self,
-        gone: set[str],
-        last_valid: dict[str, float],
-        timeout: float,
-        now: float | None = None,
+        self, gone: set[str], last_valid: dict[str, float], timeout: float, now: float | None = None
     ) -> None:
         """Drop the scanners gone or silent for ``timeout`` (at ``now``, monotonic: by default
         this moment); publish the grid of the rest at once, or the stale grid when none is
