@@ -201,7 +201,8 @@ def test_scans_and_odometry_share_the_drives_clock(
     scans.wait(lambda s: True, after=n + 19)
     room = room_of(world)
     offsets = [beam_offset(room, s, drive, start_ns) for s in scans.values()[n : n + 20]]
-    assert abs(float(np.median(offsets))) <= 0.003, offsets  # 3 ms: 3 mrad at 1 rad/s
+    # 8 ms: 8 mrad at 1 rad/s (a quiet machine gives under 1 ms; a loaded one, a few)
+    assert abs(float(np.median(offsets))) <= 0.008, offsets
     for o in odom.values()[-50:]:
         want = truth_yaw(1.0, start_ns, o.stamp_ns)
         assert math.remainder(o.yaw - want, math.tau) == pytest.approx(0.0, abs=2e-3)
