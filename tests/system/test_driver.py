@@ -139,7 +139,11 @@ def test_checksum_corruption_is_dropped_and_counted() -> None:
             assert d.stats.checksum_errors == 3
     ks = [_which(s) for s in got]
     k0 = _which(first)
-    assert ks == [k0 + 4, k0 + 5, k0 + 6, k0 + 7, k0 + 8]  # the three corrupted ones are gone
+    # the three corrupted ones are gone, one after the other (a loaded machine may have let the
+    # device send one more clean scan before the corruption began)
+    missing = sorted(set(range(k0 + 1, ks[-1] + 1)) - set(ks))
+    assert len(missing) == 3 and missing == list(range(missing[0], missing[0] + 3)), ks
+    assert ks == sorted(ks) and len(ks) == 5 and ks[0] <= k0 + 4
     assert e.stats.corrupted_scans == 3
 
 

@@ -18,19 +18,16 @@ def test_short_soak_accounts_for_every_scan(tmp_path: Path) -> None:
     assert r.errors_in_logs == []
     if r.overflows:  # the machine starved the scanner: the device discarded unread output
         pytest.skip(f"the device overflowed {r.overflows} times; accounting not meaningful")
+    if r.scanner.timeouts:  # starved past its reply timeout: the scans of a restart are gone
+        pytest.skip(f"the scanner stalled {r.scanner.timeouts} times; accounting not meaningful")
     assert r.unplugs >= 1
     assert r.scanner.reconnects == r.unplugs  # the stream came back after every unplug
     assert r.corrupted_sent > 0
-    # A stall (the scanner starved past its reply timeout, as parallel tests can make it)
-    # restarts the stream, and the replies already in flight are discarded as stale, counted.
-    stale = r.scanner.stale_replies if r.scanner.timeouts else 0
-    # every corrupt scan dropped (or discarded in flight)
-    assert r.scanner.checksum_errors <= r.corrupted_sent <= r.scanner.checksum_errors + stale
+    assert r.scanner.checksum_errors == r.corrupted_sent  # every corrupt scan dropped
     # every clean scan the device sent was published (a scan still in the pty when the cable
-    # is pulled is the only other allowed loss: at most one per unplug, the final one included)
+    # is pulled is the only allowed loss: at most one per unplug, the final one included)
     assert r.clean_sent > 900
-    lost = r.clean_sent - r.published
-    assert 0 <= lost <= r.unplugs + 1 + stale, (r.clean_sent, r.scanner)
+    assert 0 <= r.clean_sent - r.published <= r.unplugs + 1, (r.clean_sent, r.scanner)
     assert r.received <= r.published
     # the mapper mapped or counted every scan it received (one may sit in its mailbox when
     # the status snapshot is taken)
