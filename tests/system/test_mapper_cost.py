@@ -122,7 +122,7 @@ def test_expensive_scans_do_not_starve_the_usual_10_hz_ones(
     # (after the wait above, the last cached scan may be older than the stale timeout, and a
     # costly scan would then be mapped, rightly, before the first good one came).
     threads = [_paced(0.1, FLOOD_S, good)]
-    r.grids.next(lambda g: g.scan_seq == 10_000, timeout=10)
+    r.grids.next(lambda g: g.scan_seq >= 10_000, timeout=10)  # (the first may be replaced)
     threads.append(_paced(period, FLOOD_S, hostile))
     for t in threads:
         t.join(FLOOD_S + 30)
