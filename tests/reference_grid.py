@@ -19,6 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from mapper_service.grid import GridSpec, effective_limits
+from tests.support.uncovered import uncovered_call
 
 _INF = math.inf
 
@@ -60,6 +61,7 @@ def _inside(spec: GridSpec, phi: float, r: float) -> bool:
     return odd
 
 
+@uncovered_call  # the oracle is not measured, and it is 3x slower under the tracer
 def reference_grid(
     ranges: Sequence[float] | npt.NDArray[np.floating],
     angles: Sequence[float] | npt.NDArray[np.floating],

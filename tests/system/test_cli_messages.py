@@ -1,44 +1,98 @@
 """What a user sees when a command is used wrongly: every command's help reads cleanly, and
 each mistake is one line on stderr naming the flag, file or value, exit 2 for bad input and 1
-for a runtime failure, never a traceback. Every check runs the real command as a subprocess
-(loopback only; no router unless the check needs one busy or absent)."""
+for a runtime failure, never a traceback.
+
+The help and bad-input checks call the command's own ``main`` in this process, as
+``python -m localmap`` does (``sys.exit(main())``), with stdout and stderr captured at their file
+descriptors: a process start per check cost the suite ~1.5 s of CPU each. What needs a process
+of its own runs as a subprocess: every check that opens a Zenoh session (no router, a busy
+port, what listens), and one of each kind (help, a bad flag) through the real entry point.
+Loopback only; no router unless the check needs one busy or absent."""
 
 from __future__ import annotations
 
 import os
 import re
+import signal
 import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
+import mapper_service.__main__
+import scanner_service.__main__
 from common.router import free_port
 from localmap.__main__ import COMMANDS
+from localmap.__main__ import main as localmap_main
 from tests.support.services import ROOT
 
 BIN = Path(sys.executable).parent
 HOW_TO = "start one with 'localmap router', or run 'localmap demo'"
+Main = Callable[[Sequence[str]], int]
 
 
-def _run(args: Sequence[str], cwd: Path, timeout: float = 20.0) -> subprocess.CompletedProcess[str]:
+@dataclass(frozen=True)
+class Ran:
+    """What a command did: its exit code and what it wrote."""
+
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+def _clean_env() -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith(("LOCALMAP_", "ZENOH_"))}
-    return subprocess.run(
+    return {**env, "PYTHONPATH": str(ROOT)}
+
+
+def _spawn(args: Sequence[str], cwd: Path, timeout: float = 20.0) -> Ran:
+    """``python -m localmap ARGS`` in its own process."""
+    p = subprocess.run(
         [sys.executable, "-m", "localmap", *args],
         check=False,
         cwd=cwd,
-        env={**env, "PYTHONPATH": str(ROOT)},
+        env=_clean_env(),
         capture_output=True,
         text=True,
         timeout=timeout,
     )
+    return Ran(p.returncode, p.stdout, p.stderr)
 
 
-def _one_line(p: subprocess.CompletedProcess[str], rc: int, *needles: str) -> str:
-    """The process exited ``rc`` with exactly one line on stderr holding every needle."""
+@pytest.fixture
+def run(
+    monkeypatch: pytest.MonkeyPatch, capfd: pytest.CaptureFixture[str], tmp_path: Path
+) -> Iterator[Callable[..., Ran]]:
+    """``run(args, main=localmap's)``: the command's ``main`` in this process, in ``tmp_path``,
+    with no LOCALMAP_/ZENOH_ variables; its exit code as the interpreter would give it."""
+    for key in list(os.environ):
+        if key.startswith(("LOCALMAP_", "ZENOH_")):
+            monkeypatch.delenv(key)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "argv", ["localmap"])
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def call(args: Sequence[str], main: Main = localmap_main) -> Ran:
+        capfd.readouterr()
+        try:
+            code = main(list(args))
+        except SystemExit as e:  # argparse's --help and its errors
+            code = e.code if isinstance(e.code, int) else int(e.code is not None)
+        out, err = capfd.readouterr()
+        return Ran(code, out, err)
+
+    yield call
+    for s, h in handlers.items():  # a command sets its own stop-on-signal handlers
+        signal.signal(s, h)
+
+
+def _one_line(p: Ran, rc: int, *needles: str) -> str:
+    """The command exited ``rc`` with exactly one line on stderr holding every needle."""
     err = p.stderr.strip()
     assert p.returncode == rc, (p.returncode, p.stderr)
     assert "Traceback" not in p.stderr
@@ -56,8 +110,8 @@ MARKUP = re.compile(r"``|:(class|func|meth|data|attr):|default: (None|False|\)|$
 
 
 @pytest.mark.parametrize("args", HELPS, ids=" ".join)
-def test_help_reads_cleanly(args: list[str], tmp_path: Path) -> None:
-    p = _run(args, tmp_path)
+def test_help_reads_cleanly(args: list[str], run: Callable[..., Ran]) -> None:
+    p = run(args)
     assert p.returncode == 0, p.stderr
     text = " ".join(p.stdout.split())
     assert not MARKUP.search(p.stdout), MARKUP.search(p.stdout)
@@ -70,14 +124,27 @@ def test_help_reads_cleanly(args: list[str], tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("cmd", ["view", "snapshot", "status", "record", "foxglove"])
-def test_the_mode_help_says_what_e_alone_does(cmd: str, tmp_path: Path) -> None:
-    text = " ".join(_run([cmd, "--help"], tmp_path).stdout.split())
+def test_the_mode_help_says_what_e_alone_does(cmd: str, run: Callable[..., Ran]) -> None:
+    text = " ".join(run([cmd, "--help"]).stdout.split())
     assert "default: peer, connecting to the router at tcp/127.0.0.1:7447 unless -e or -l)" in text
 
 
-def test_the_router_help_names_its_own_default(tmp_path: Path) -> None:
-    text = " ".join(_run(["router", "--help"], tmp_path).stdout.split())
+def test_the_router_help_names_its_own_default(run: Callable[..., Ran]) -> None:
+    text = " ".join(run(["router", "--help"]).stdout.split())
     assert "default: router, listening on tcp/127.0.0.1:7447)" in text
+
+
+@pytest.mark.parametrize("args", [["--help"], ["mapper", "--help"]], ids=["localmap", "mapper"])
+def test_the_entry_point_prints_what_main_does(
+    args: list[str], run: Callable[..., Ran], tmp_path: Path
+) -> None:
+    """The real ``python -m localmap`` writes the same help, and exits the same, as the
+    in-process calls the other checks make."""
+    own = _spawn(args, tmp_path)
+    here = run(args)
+    assert own.returncode == here.returncode == 0, own.stderr
+    assert own.stdout == here.stdout
+    assert "usage: " in own.stdout
 
 
 # --- settings files -----------------------------------------------------------------------------
@@ -99,10 +166,10 @@ SETTINGS_MISTAKES = [
     ("text", "needles"), SETTINGS_MISTAKES, ids=[t for t, _ in SETTINGS_MISTAKES]
 )
 def test_a_wrong_settings_file_is_one_line_exit_2(
-    text: str, needles: list[str], tmp_path: Path
+    text: str, needles: list[str], run: Callable[..., Ran], tmp_path: Path
 ) -> None:
     (tmp_path / "s.toml").write_text(text)
-    p = _run(["view", "--settings", "s.toml"], tmp_path)
+    p = run(["view", "--settings", "s.toml"])
     _one_line(p, 2, "localmap view: error:", "s.toml", *needles)
 
 
@@ -113,7 +180,7 @@ def test_a_key_of_another_section_is_no_mistake(tmp_path: Path) -> None:
         'unrelated = 1\n[scanner]\nport = "/dev/x"\n[mapper.scanners.a]\nx = 1\n'
     )
     port = free_port()
-    p = _run(
+    p = _spawn(
         [
             "snapshot",
             "--settings",
@@ -142,10 +209,10 @@ def test_a_key_of_another_section_is_no_mistake(tmp_path: Path) -> None:
 )
 @pytest.mark.parametrize("cmd", ["view", "snapshot", "status"])
 def test_a_missing_or_directory_file_is_one_line_exit_2(
-    cmd: str, args: list[str], needles: list[str], tmp_path: Path
+    cmd: str, args: list[str], needles: list[str], run: Callable[..., Ran], tmp_path: Path
 ) -> None:
     (tmp_path / "adir").mkdir()
-    _one_line(_run([cmd, *args], tmp_path), 2, f"localmap {cmd}: error:", *needles)
+    _one_line(run([cmd, *args]), 2, f"localmap {cmd}: error:", *needles)
 
 
 # --- Zenoh flags --------------------------------------------------------------------------------
@@ -164,11 +231,11 @@ def test_a_missing_or_directory_file_is_one_line_exit_2(
     ids=["cfg-value", "cfg-shape", "endpoint", "cfg-key", "file-syntax", "file-value"],
 )
 def test_a_bad_zenoh_flag_is_one_plain_line_exit_2(
-    args: list[str], needles: list[str], tmp_path: Path
+    args: list[str], needles: list[str], run: Callable[..., Ran], tmp_path: Path
 ) -> None:
     (tmp_path / "syntax.json5").write_text('{ mode: "client", \n bogus')
     (tmp_path / "value.json5").write_text('{ mode: "clint" }')
-    err = _one_line(_run(["status", *args], tmp_path), 2, *needles)
+    err = _one_line(run(["status", *args]), 2, *needles)
     for debris in ("Json5Err", "Message {", "Location", 'Str("', "-->", ".rs:"):
         assert debris not in err, err
 
@@ -186,7 +253,7 @@ def test_no_router_is_one_line_naming_it_and_how_to_start_one(
 ) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     t0 = time.monotonic()
-    p = _run([cmd, "-m", "client", "-e", endpoint, *wait], tmp_path)
+    p = _spawn([cmd, "-m", "client", "-e", endpoint, *wait], tmp_path)
     assert time.monotonic() - t0 < 10  # a one-shot tool gives up; it does not wait for ever
     err = _one_line(p, 1, f"no Zenoh router at {endpoint} ({HOW_TO})")
     assert "Unable to connect" not in err
@@ -202,12 +269,12 @@ def busy_port() -> Iterator[int]:
 
 def test_a_router_on_a_busy_port_is_one_plain_line_exit_1(busy_port: int, tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{busy_port}"
-    err = _one_line(_run(["router", "-l", endpoint], tmp_path), 1, f"{endpoint} is in use")
+    err = _one_line(_spawn(["router", "-l", endpoint], tmp_path), 1, f"{endpoint} is in use")
     assert ".rs:" not in err and "cargo" not in err
 
 
 def test_a_viewer_on_a_busy_port_is_one_line_exit_1(busy_port: int, tmp_path: Path) -> None:
-    p = _run(["view", "-m", "peer", "--http-port", str(busy_port)], tmp_path)
+    p = _spawn(["view", "-m", "peer", "--http-port", str(busy_port)], tmp_path)
     _one_line(p, 1, f"cannot serve on 127.0.0.1:{busy_port}", "--http-port 0")
 
 
@@ -223,24 +290,28 @@ def test_a_viewer_on_a_busy_port_is_one_line_exit_1(busy_port: int, tmp_path: Pa
     ids=["directory", "no-parent"],
 )
 def test_a_snapshot_that_could_not_be_written_is_bad_input_at_once(
-    out: str, needles: list[str], tmp_path: Path
+    out: str, needles: list[str], run: Callable[..., Ran], tmp_path: Path
 ) -> None:
     """Said before waiting for any grid: no router is needed to find this mistake."""
     (tmp_path / "adir").mkdir()
     port = free_port()
-    p = _run(["snapshot", "--out", out, "-m", "client", "-e", f"tcp/127.0.0.1:{port}"], tmp_path)
+    p = run(["snapshot", "--out", out, "-m", "client", "-e", f"tcp/127.0.0.1:{port}"])
     _one_line(p, 2, "localmap snapshot: error:", *needles)
 
 
 @pytest.mark.parametrize("sub", ["init", "show"])
-def test_certs_given_a_file_for_its_folder_is_one_line_exit_2(sub: str, tmp_path: Path) -> None:
+def test_certs_given_a_file_for_its_folder_is_one_line_exit_2(
+    sub: str, run: Callable[..., Ran], tmp_path: Path
+) -> None:
     (tmp_path / "f").write_text("x")
-    _one_line(_run(["certs", sub, "--dir", "f"], tmp_path), 2, "--dir f: is a file")
+    _one_line(run(["certs", sub, "--dir", "f"]), 2, "--dir f: is a file")
 
 
-def test_certs_show_on_an_empty_folder_says_how_to_make_them(tmp_path: Path) -> None:
+def test_certs_show_on_an_empty_folder_says_how_to_make_them(
+    run: Callable[..., Ran], tmp_path: Path
+) -> None:
     (tmp_path / "empty").mkdir()
-    p = _run(["certs", "show", "--dir", "empty"], tmp_path)
+    p = run(["certs", "show", "--dir", "empty"])
     _one_line(p, 1, "localmap certs: error: no certificates in empty", "certs init --dir empty")
 
 
@@ -260,11 +331,10 @@ def test_e_without_m_is_a_peer_listening_on_loopback_only(tmp_path: Path) -> Non
     """``-e`` alone leaves Zenoh's default mode, peer, which listens on every interface unless
     told: with no -l and no file it listens on 127.0.0.1 only."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("LOCALMAP_", "ZENOH_"))}
     proc = subprocess.Popen(
         [sys.executable, "-m", "localmap", "view", "-e", endpoint, "--http-port", "0"],
         cwd=tmp_path,
-        env={**env, "PYTHONPATH": str(ROOT)},
+        env=_clean_env(),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
@@ -281,19 +351,37 @@ def test_e_without_m_is_a_peer_listening_on_loopback_only(tmp_path: Path) -> Non
         proc.wait(10)
 
 
+MAINS: dict[str, Main] = {
+    "scanner": scanner_service.__main__.main,
+    "mapper": mapper_service.__main__.main,
+    "localmap": localmap_main,
+}
+
+
 @pytest.mark.parametrize(
-    "argv",
+    ("service", "argv"),
     [
-        ["-m", "scanner_service", "--port", "x", "--baudrate", "-5"],
-        ["-m", "mapper_service", "--stale-timeout", "inf"],
-        ["-m", "mapper_service", "--stale-timeout", "nan"],
-        ["-m", "mapper_service", "--resolution", "0"],
-        ["-m", "localmap", "view", "--http-port", "70000"],
+        ("scanner", ["--port", "x", "--baudrate", "-5"]),
+        ("mapper", ["--stale-timeout", "inf"]),
+        ("mapper", ["--stale-timeout", "nan"]),
+        ("mapper", ["--resolution", "0"]),
+        ("localmap", ["view", "--http-port", "70000"]),
     ],
 )
-def test_numeric_flags_are_range_checked(argv: list[str]) -> None:
+def test_numeric_flags_are_range_checked(
+    service: str, argv: list[str], run: Callable[..., Ran]
+) -> None:
+    _one_line(run(argv, MAINS[service]), 2, "error:")
+
+
+def test_a_service_process_given_a_bad_flag_exits_2_with_one_line() -> None:
     p = subprocess.run(
-        [sys.executable, *argv], capture_output=True, text=True, timeout=60, check=False
+        [sys.executable, "-m", "mapper_service", "--resolution", "0"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
     )
     assert p.returncode == 2, p.stderr
-    assert len(p.stderr.strip().splitlines()) == 1 and "error:" in p.stderr, p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1, p.stderr
+    assert p.stderr.startswith("localmap-mapper: error:") and "--resolution" in p.stderr, p.stderr

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import ROOT
+from tests.support.uncovered import uncovered_env
 
 PACKAGES = ("common", "scanner_service", "mapper_service", "localmap")
 REPO_ONLY = ("tests/", "bench/", "examples/", "docs/", "config/", "deploy/", "compose.yaml")
@@ -34,6 +35,7 @@ def dist(tmp_path_factory: pytest.TempPathFactory) -> Path:
             dst.write_bytes(src.read_bytes())
     p = subprocess.run(
         [sys.executable, "-m", "build", "--no-isolation", "--outdir", str(out), str(work)],
+        env=uncovered_env(),  # setuptools at work, none of the product
         capture_output=True,
         text=True,
         check=False,

@@ -57,6 +57,7 @@ from tests.ros2_support import (
 )
 from tests.support.samples import Samples, with_encoding
 from tests.support.services import MOUNT_ARGS, MOUNT_POSE
+from tests.support.uncovered import uncovered
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 
@@ -182,7 +183,7 @@ def test_mcap_ros2_decodes_it_too(live: Live) -> None:
     from mcap.reader import make_reader
 
     counts = {SCAN_TOPIC: 0, GRID_TOPIC: 0}
-    with live.path.open("rb") as f:
+    with live.path.open("rb") as f, uncovered():  # its decoder is pure Python, none of it ours
         reader = make_reader(f, decoder_factories=[decoder.DecoderFactory()])
         for _, channel, _, msg in reader.iter_decoded_messages():
             if channel.topic == TF_STATIC_TOPIC:
