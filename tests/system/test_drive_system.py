@@ -13,7 +13,7 @@ import pytest
 import zenoh
 
 from common.keys import Keys
-from common.messages import Scan, decode_grid, decode_scan, decode_status
+from common.messages import Grid, Scan, decode_grid, decode_scan, decode_status
 from common.odometry import Odometry, decode_odometry
 from common.settings import settings_of
 from scanner_service.emulator.drive import Drive, Driven, Odometer
@@ -233,16 +233,23 @@ def test_the_mapper_maps_the_driving_emulator_onto_the_worlds_surfaces(
     start_ns = driving_robot(tmp_path, router, spawn, keys, world=world, pattern=pattern, more=more)
     # judge the grids of the robot's motion after 2 s (memory in use, odometry flowing)
     grids.wait(lambda g: g.stamp_ns > start_ns + 2_000_000_000 and g.odom is not None, timeout=30)
-    n = grids.mark()
-    grids.wait(lambda g: True, after=n + 9)
+    # The next ten grids placed at a pose. On a loaded machine a scan whose odometry came
+    # later than one scan period gets a grid without one, as the mapper's policy says, and is
+    # counted (below); a scanner starved past the stale timeout gives a stale grid, which maps
+    # nothing. Neither may be more than a few.
+    maps: list[Grid] = []
+    i = first = grids.mark()
+    while sum(g.odom is not None for g in maps) < 10:
+        g = grids.wait_count(i + 1, timeout=30)[i]
+        i += 1
+        if not g.stale:
+            maps.append(g)
+    assert i - first - len(maps) <= 3, f"{i - first - len(maps)} stale grids"
+    placed = [g for g in maps if g.odom is not None]
+    assert len(maps) - len(placed) <= 2, [g.scan_seq for g in maps if g.odom is None]
     room = room_of(world)
     drive = Drive(pattern, turn_rate=1.0)
     near = []
-    window = grids.values()[n : n + 10]
-    # A scan whose odometry came later than one scan period (a loaded machine) gets a grid
-    # without a pose, as the mapper's policy says, and is counted (below): most have one.
-    placed = [g for g in window if g.odom is not None]
-    assert len(placed) >= 8, [g.scan_seq for g in window if g.odom is None]
     for g in placed:
         assert g.odom is not None and g.odom.frame_id == "odom"
         truth = drive.pose((g.stamp_ns - start_ns) / 1e9)  # the odometry is exact here
@@ -252,13 +259,13 @@ def test_the_mapper_maps_the_driving_emulator_onto_the_worlds_surfaces(
         pts = cell_centres(g.data, g.values.occupied, g.width, g.resolution)
         near.append(on_surfaces(room, pts, (pose.x, pose.y, pose.yaw), 1.5 * g.resolution))
     # a status from after the judged grids: it counts their scans
-    judged = grids.values()[n + 9].scan_seq
+    judged = maps[-1].scan_seq
     counted = status.wait(lambda s: s.fields.get("last_scan_seq", -1) >= judged)
     assert counted.fields["odom_in"] > 0
     assert (counted.fields["deskewed"] > 0) == deskew
     skipped = counted.fields["deskew_skipped"]
     assert set(skipped) <= {"stale_odometry", "no_odometry"}, skipped
-    assert sum(skipped.values()) >= len(window) - len(placed), skipped
+    assert sum(skipped.values()) >= len(maps) - len(placed), skipped
     if deskew:
         assert min(near) >= 0.98, near
     else:
