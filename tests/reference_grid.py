@@ -1,9 +1,11 @@
 """A slow, obviously correct grid builder: the test oracle for :mod:`mapper_service.grid`
 (kept with the tests: nothing ships or maps with it).
 
-No traversal at all: for every beam and every cell it asks, in exact rational arithmetic, over
-which stretch [lo, hi) of the beam the cell is the one the beam is in (a point on a boundary
-belongs to the cell the beam is heading into), and applies the rules to that stretch. The ray
+No traversal at all: for every beam and every cell it can reach it asks, in exact rational
+arithmetic, over which stretch [lo, hi) of the beam the cell is the one the beam is in (a point
+on a boundary belongs to the cell the beam is heading into), and applies the rules to that
+stretch. "Can reach": the cells of the beam's bounding box, one cell wider each way; any other
+cell's stretch starts beyond the beam's end, where no rule marks anything. The ray
 is the one the kernel uses: scanner position and direction in cell units as floats, taken
 exactly (``Fraction``), so the only difference left is the kernel's rounding of crossing
 distances. Pure Python; use it on small grids with few beams.
@@ -42,6 +44,21 @@ def cell_stretch(
     lo = max(ulo, vlo, Fraction(0))
     hi = min(uhi, vhi)
     return (lo, hi) if lo < hi else None
+
+
+def _reachable(
+    start: tuple[float, float], step: tuple[float, float], length: float, size: tuple[int, int]
+) -> tuple[range, range]:
+    """The columns and rows of the bounding box of the ray's t ∈ [0, length], one cell wider
+    each way (float rounding is far below a cell): the rules mark only cells whose stretch
+    starts at or before the beam's end, and that start lies on the segment."""
+    (u0, v0), (du, dv), (w, h) = start, step, size
+    if not math.isfinite(length):
+        return range(w), range(h)
+    u1, v1 = u0 + du * length, v0 + dv * length
+    c0, c1 = math.floor(min(u0, u1)) - 1, math.floor(max(u0, u1)) + 1
+    r0, r1 = math.floor(min(v0, v1)) - 1, math.floor(max(v0, v1)) + 1
+    return range(max(c0, 0), min(c1, w - 1) + 1), range(max(r0, 0), min(r1, h - 1) + 1)
 
 
 def _inside(spec: GridSpec, phi: float, r: float) -> bool:
@@ -92,8 +109,10 @@ def reference_grid(
         du = Fraction(math.cos(phi) / spec.resolution)
         dv = Fraction(math.sin(phi) / spec.resolution)
         rr = Fraction(r) if not no_echo else None
-        for row in range(h):
-            for col in range(w):
+        length = reach if no_echo else r
+        cols, rows = _reachable((u0f, v0f), (float(du), float(dv)), length, (w, h))
+        for row in rows:
+            for col in cols:
                 s = cell_stretch((u0, v0), (du, dv), col, row)
                 if s is None:
                     continue

@@ -25,6 +25,7 @@ from mapper_service.grid.classify import RANKS, by_rank
 from tests.reference_grid import reference_grid
 from tests.support.services import ROOT
 from tests.support.strategies import scans, specs
+from tests.support.uncovered import uncovered
 
 Cells = np.ndarray
 
@@ -71,12 +72,15 @@ def mounts(draw: st.DrawFn, spec: GridSpec, name: str) -> ScannerMount:
 def test_fused_grid_is_the_priority_union_of_the_exact_single_scanner_grids(
     data: st.DataObject,
 ) -> None:
-    base = data.draw(specs())
-    values = data.draw(st.sampled_from([CellValues(), PRESETS["ros"], CellValues(7, -3, 90, 12)]))
-    base = dataclasses.replace(base, values=values)
-    n = data.draw(st.integers(2, 3))
-    ms = [data.draw(mounts(base, f"s{i}")) for i in range(n)]
-    inputs = [ScanInput(*data.draw(scans(base))) for _ in ms]
+    with uncovered():  # hypothesis's drawing, half of this test's time under the tracer
+        base = data.draw(specs())
+        values = data.draw(
+            st.sampled_from([CellValues(), PRESETS["ros"], CellValues(7, -3, 90, 12)])
+        )
+        base = dataclasses.replace(base, values=values)
+        n = data.draw(st.integers(2, 3))
+        ms = [data.draw(mounts(base, f"s{i}")) for i in range(n)]
+        inputs = [ScanInput(*data.draw(scans(base))) for _ in ms]
     singles = [
         reference_grid(s.ranges, s.angles, s.range_min, s.range_max, source_spec(base, m))
         for m, s in zip(ms, inputs, strict=True)

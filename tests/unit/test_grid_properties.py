@@ -13,13 +13,15 @@ from common.pose import Pose
 from mapper_service.grid import GridSpec, TraversalCache, build_grid
 from tests.reference_grid import reference_grid
 from tests.support.strategies import scans, specs
+from tests.support.uncovered import uncovered
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.data())
 def test_kernel_equals_exact_reference(data: st.DataObject) -> None:
-    spec = data.draw(specs())
-    ranges, angles, rmin, rmax = data.draw(scans(spec))
+    with uncovered():  # hypothesis's drawing: a third of this test's time under the tracer
+        spec = data.draw(specs())
+        ranges, angles, rmin, rmax = data.draw(scans(spec))
     expected = reference_grid(ranges, angles, rmin, rmax, spec)
     cached = build_grid(ranges, angles, rmin, rmax, spec, cache=TraversalCache())
     np.testing.assert_array_equal(cached, expected)
