@@ -14,6 +14,7 @@ import zenoh
 
 from common.router import free_port
 from scanner_service.emulator import DeviceConfig, Emulator
+from tests.support.browser import BROWSER, Browser
 from tests.support.netns import Boards, NetnsUnavailable
 from tests.support.services import FIXTURES, ROOT, CaptureWorld, Router, Service
 from tests.support.sync import late_sample, matched_publisher
@@ -141,3 +142,16 @@ def spawn() -> Iterator[type[Service]]:
     yield _Tracked
     for s in started:
         s.stop()
+
+
+@pytest.fixture(scope="module")
+def browser(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Browser]:
+    """One headless Chromium for the module's tests, each opening its own page (skips where
+    there is none)."""
+    if BROWSER is None:
+        pytest.skip("no chromium binary found")
+    b = Browser(tmp_path_factory.mktemp("chromium") / "profile")
+    try:
+        yield b
+    finally:
+        b.close()

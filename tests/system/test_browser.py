@@ -6,15 +6,10 @@ Skipped when no Chromium binary is installed (Debian: ``apt-get install chromium
 
 from __future__ import annotations
 
-import contextlib
 import http.client
 import json
 import math
-import os
 import re
-import shutil
-import subprocess
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -22,67 +17,18 @@ from typing import Any
 import msgpack
 import numpy as np
 import numpy.typing as npt
-import pytest
 import zenoh
-from websockets.sync.client import connect
 
 from common.grid_age import GridAge, encode_grid_age
 from common.keys import Keys
 from common.messages import CellValues, Grid, encode_grid
 from localmap.render import BLACK, GREY, LIGHT_GREY, WHITE
 from tests.conftest import Router, Service
+from tests.support.browser import Browser, Page, needs_browser, one_shot_screenshot
 from tests.support.demo import Demo
-from tests.support.png import decode_png
 
-NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable", "chrome")
 PANEL = 290  # the side panel's width (280 px and its border), right of the map
-
-
-def _chromium() -> str | None:
-    if env := os.environ.get("LOCALMAP_CHROMIUM"):
-        return env
-    return next((p for n in NAMES if (p := shutil.which(n))), None)
-
-
-BROWSER = _chromium()
-pytestmark = pytest.mark.skipif(BROWSER is None, reason="no chromium binary found")
-
-
-def _flags(profile: Path, size: tuple[int, int] | None, budget: int | None = 3000) -> list[str]:
-    assert BROWSER is not None
-    flags = [
-        BROWSER,
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-quic",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-        "--hide-scrollbars",
-        f"--user-data-dir={profile}",
-    ]
-    if budget is not None:  # screenshot when the page's clock has run this many ms
-        flags.append(f"--virtual-time-budget={budget}")
-    if size is not None:
-        flags.append(f"--window-size={size[0]},{size[1]}")
-    return flags
-
-
-def _run(args: list[str]) -> subprocess.CompletedProcess[str]:
-    done = subprocess.run(args, capture_output=True, text=True, timeout=60, check=False)
-    assert done.returncode == 0, done.stderr[-2000:]
-    return done
-
-
-def screenshot(
-    url: str, tmp: Path, name: str, size: tuple[int, int] | None = (1000, 700)
-) -> npt.NDArray[np.uint8]:
-    out = tmp / f"{name}.png"
-    _run([*_flags(tmp / f"profile-{name}", size), f"--screenshot={out}", url])
-    img = decode_png(out.read_bytes())
-    return img[:, :, :3] if img.ndim == 3 else np.dstack([img] * 3)
+pytestmark = needs_browser
 
 
 def map_area(img: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
@@ -102,108 +48,35 @@ def _assert_palette(img: npt.NDArray[np.uint8], what: str) -> None:
     assert counts[BLACK] > 30, (what, counts)  # the walls and furniture
 
 
-def test_headless_chromium_shows_the_live_map(spawn: type[Service], tmp_path: Path) -> None:
+def test_headless_chromium_shows_the_live_map(
+    spawn: type[Service], browser: Browser, tmp_path: Path
+) -> None:
     demo = Demo(spawn)
-    seq0 = demo.wait_info(lambda i: i["grid"] is not None)["grid"]["seq"]
-
-    dom = _run([*_flags(tmp_path / "profile-dom", (1000, 700)), "--dump-dom", demo.url]).stdout
-    assert 'data-ready="true"' in dom, dom[:2000]
-    assert "<title>localmap · map " in dom
-
-    first = screenshot(demo.url, tmp_path, "first")
-    _assert_palette(first, "first")
-    seq1 = demo.info()["grid"]["seq"]
-    assert seq1 >= seq0
-    # Two seconds of maps later (the person walks 0.5 m/s), synchronised on the grid counter.
-    demo.wait_info(lambda i: i["grid"]["seq"] >= seq1 + 20, timeout=30)
-    second = screenshot(demo.url, tmp_path, "second")
-    _assert_palette(second, "second")
+    demo.wait_info(lambda i: i["grid"] is not None)
+    with browser.page(demo.url) as page:
+        page.wait_js("document.body.dataset.ready === 'true'")
+        assert str(page.js("document.title")).startswith("localmap · map ")
+        seq1 = int(page.js("document.body.dataset.gridSeq"))
+        first = page.screenshot()
+        _assert_palette(first, "first")
+        # Two seconds of maps later (the person walks 0.5 m/s), synchronised on the page's
+        # grid counter.
+        page.wait_js(f"Number(document.body.dataset.gridSeq) >= {seq1 + 20}", timeout=30)
+        second = page.screenshot()
+        _assert_palette(second, "second")
+        assert page.errors() == []
     changed = (map_area(first) != map_area(second)).any(axis=2).sum()
     assert changed > 200, f"only {changed} pixels of the map changed in 2 s"
 
-    # the browser's default window too (what a checker runs without --window-size)
-    _assert_palette(screenshot(demo.url, tmp_path, "default", size=None), "default window")
+    # what a checker runs by hand: the one-shot screenshot, in the browser's default window
+    _assert_palette(one_shot_screenshot(demo.url, tmp_path, "default", None), "default window")
     assert demo.proc.stop() == 0
 
 
-class DevTools:
-    """Just enough of the Chrome DevTools protocol: one page, commands, JS evaluation."""
-
-    def __init__(self, url: str, profile: Path, size: tuple[int, int]) -> None:
-        args = [*_flags(profile, size, None), "--remote-debugging-port=0", "about:blank"]
-        self.proc = subprocess.Popen(args, stderr=subprocess.PIPE, text=True)
-        assert self.proc.stderr is not None
-        for line in self.proc.stderr:  # the browser says where it listens: an event
-            if m := re.search(r"DevTools listening on (ws://\S+)", line):
-                break
-        else:
-            pytest.fail("chromium gave no DevTools address")
-        threading.Thread(target=self.proc.stderr.read, daemon=True).start()  # keep it drained
-        self._stack = contextlib.ExitStack()
-        self.ws = self._stack.enter_context(connect(m.group(1), max_size=2**26))
-        self.next_id = 0
-        self.events: list[dict[str, Any]] = []
-        target = self.call("Target.createTarget", url="about:blank")["targetId"]
-        self.session = self.call("Target.attachToTarget", targetId=target, flatten=True)[
-            "sessionId"
-        ]
-        self.call("Runtime.enable")
-        self.call("Log.enable")
-        self.call("Page.navigate", url=url)
-
-    def errors(self) -> list[dict[str, Any]]:
-        """Exceptions, console errors and browser log errors (CSP refusals among them)."""
-        bad = []
-        for e in self.events:
-            p, method = e.get("params", {}), e.get("method")
-            console_error = method == "Runtime.consoleAPICalled" and p.get("type") == "error"
-            if method == "Runtime.exceptionThrown" or console_error:
-                bad.append(p)
-            elif method == "Log.entryAdded" and p["entry"]["level"] == "error":
-                bad.append(p["entry"])
-        return bad
-
-    def call(self, method: str, **params: Any) -> dict[str, Any]:
-        self.next_id += 1
-        msg: dict[str, Any] = {"id": self.next_id, "method": method, "params": params}
-        if hasattr(self, "session"):
-            msg["sessionId"] = self.session
-        self.ws.send(json.dumps(msg))
-        while True:
-            reply = json.loads(self.ws.recv(timeout=30))
-            if "id" not in reply:
-                self.events.append(reply)
-            elif reply["id"] == self.next_id:
-                assert "error" not in reply, reply
-                result: dict[str, Any] = reply["result"]
-                return result
-
-    def js(self, expr: str) -> Any:
-        return self.call("Runtime.evaluate", expression=expr, returnByValue=True)["result"].get(
-            "value"
-        )
-
-    def wait_js(self, expr: str, timeout: float = 20.0) -> Any:
-        deadline = time.monotonic() + timeout
-        while not (value := self.js(expr)):
-            assert time.monotonic() < deadline, f"never true: {expr}"
-            time.sleep(0.05)
-        return value
-
-    def mouse(self, kind: str, x: float, y: float, **extra: Any) -> None:
-        self.call("Input.dispatchMouseEvent", type=kind, x=x, y=y, **extra)
-
-    def close(self) -> None:
-        self._stack.close()
-        self.proc.terminate()
-        self.proc.wait(10)
-
-
-def test_hover_readout_zoom_and_pan(spawn: type[Service], tmp_path: Path) -> None:
+def test_hover_readout_zoom_and_pan(spawn: type[Service], browser: Browser) -> None:
     demo = Demo(spawn)
     demo.wait_info(lambda i: i["grid"] is not None)
-    dt = DevTools(demo.url, tmp_path / "profile", (1000, 700))
-    try:
+    with browser.page(demo.url) as dt:
         dt.wait_js("document.body.dataset.ready === 'true'")
         w, h = dt.js(
             "[document.getElementById('map').width, document.getElementById('map').height]"
@@ -238,21 +111,18 @@ def test_hover_readout_zoom_and_pan(spawn: type[Service], tmp_path: Path) -> Non
         assert col == 150 - 40 // (zoom + 1), hover_text()
         dt.js("1")  # flush the events so far
         assert dt.errors() == []
-    finally:
-        dt.close()
     assert demo.proc.stop() == 0
 
 
 def test_two_scanners_both_drawn_each_from_its_own_mount(
-    spawn: type[Service], tmp_path: Path
+    spawn: type[Service], browser: Browser
 ) -> None:
     """``demo --scanners 2``: the page gets both scanners' scans and draws the rear one's echoes
     behind the robot, where the front scanner (240°, facing +x) cannot see: within 30° of -x
     only the rear scanner, drawn from its mount (x = -0.2 m, facing back), puts echoes."""
     demo = Demo(spawn, "--scanners", "2")
     demo.wait_info(lambda i: set(i["figures"]["scan_rates_hz"]) == {"front", "rear"})
-    dt = DevTools(demo.url, tmp_path / "profile", (1000, 700))
-    try:
+    with browser.page(demo.url) as dt:
         dt.wait_js("document.body.dataset.scanners === 'front,rear'")
         rate = dt.wait_js(
             "(t => /front/.test(t) && /rear/.test(t) && t)"
@@ -279,8 +149,6 @@ def test_two_scanners_both_drawn_each_from_its_own_mount(
         assert dt.wait_js(f"{behind} > 20"), "no rear echoes drawn behind the robot"
         dt.js("1")  # flush the events so far
         assert dt.errors() == []
-    finally:
-        dt.close()
     assert demo.proc.stop() == 0
 
 
@@ -332,7 +200,7 @@ def _viewer_with_a_grid(
     return viewer, url, pub
 
 
-def _first_grid_drawn(dt: DevTools) -> tuple[int, int, int]:
+def _first_grid_drawn(dt: Page) -> tuple[int, int, int]:
     """Once the page drew grid 1: the canvas's width and height, and the zoom it fits at."""
     dt.wait_js("document.body.dataset.gridSeq === '1'")
     w, h = dt.js("[document.getElementById('map').width, document.getElementById('map').height]")
@@ -340,7 +208,7 @@ def _first_grid_drawn(dt: DevTools) -> tuple[int, int, int]:
     return int(w), int(h), zoom
 
 
-def _cell_pixel(dt: DevTools, size: tuple[int, int, int], col: int, row: int) -> list[int]:
+def _cell_pixel(dt: Page, size: tuple[int, int, int], col: int, row: int) -> list[int]:
     """The RGB the page drew at the centre of cell (col, row) of a 40 x 30 grid fitted at
     ``size`` (canvas width, height, zoom: :func:`_first_grid_drawn`)."""
     w, h, zoom = size
@@ -354,12 +222,11 @@ def _cell_pixel(dt: DevTools, size: tuple[int, int, int], col: int, row: int) ->
 
 
 def test_after_each_hostile_grid_a_good_one_is_drawn_at_once(
-    spawn: type[Service], router: Router, zsession: zenoh.Session, tmp_path: Path
+    spawn: type[Service], router: Router, zsession: zenoh.Session, browser: Browser
 ) -> None:
     keys = Keys("hostilepage")
     viewer, url, pub = _viewer_with_a_grid(spawn, router, zsession, keys)
-    dt = DevTools(url, tmp_path / "profile", (1000, 700))
-    try:
+    with browser.page(url) as dt:
         w, h, zoom = _first_grid_drawn(dt)
         # the centre of cell (3, 3), away from the metre lines and the scanner's arrow
         px = round((w - 40 * zoom) / 2) + int(3.5 * zoom)
@@ -407,8 +274,6 @@ def test_after_each_hostile_grid_a_good_one_is_drawn_at_once(
             assert code == 200 and json.loads(body)["type"] == "info", name
         dt.js("1")
         assert [e for e in dt.errors() if "skipped a frame" not in str(e)] == []
-    finally:
-        dt.close()
     assert viewer.stop() == 0
 
 
@@ -448,15 +313,14 @@ def _get(url: str, path: str) -> tuple[int, str, bytes]:
 
 
 def test_remembered_cells_are_drawn_tinted(
-    spawn: type[Service], router: Router, zsession: zenoh.Session, tmp_path: Path
+    spawn: type[Service], router: Router, zsession: zenoh.Session, browser: Browser
 ) -> None:
     """The mapper's age layer (--memory) marks cells of a grid as remembered: the page draws
     them in their grey tinted blue, the others exactly as before, and counts them."""
     keys = Keys("agepage")
     ages = zsession.declare_publisher(keys.grid_age)
     viewer, url, pub = _viewer_with_a_grid(spawn, router, zsession, keys)
-    dt = DevTools(url, tmp_path / "profile", (1000, 700))
-    try:
+    with browser.page(url) as dt:
         size = _first_grid_drawn(dt)
 
         def pixel(col: int, row: int) -> list[int]:
@@ -478,13 +342,11 @@ def test_remembered_cells_are_drawn_tinted(
         dt.wait_js("document.body.dataset.gridSeq === '2'")
         assert pixel(3, 3) == [WHITE] * 3 and dt.js("document.body.dataset.remembered") == "0"
         assert dt.errors() == []
-    finally:
-        dt.close()
     assert viewer.stop() == 0
 
 
 def test_the_costmap_toggle_draws_the_costmap_over_the_map(
-    spawn: type[Service], router: Router, zsession: zenoh.Session, tmp_path: Path
+    spawn: type[Service], router: Router, zsession: zenoh.Session, browser: Browser
 ) -> None:
     """The mapper's costmap (``<prefix>/costmap``) reaches the page; the toggle draws it over
     the map in RViz's costmap colours at RViz's alpha, and hides it again."""
@@ -499,8 +361,7 @@ def test_the_costmap_toggle_draws_the_costmap_over_the_map(
     grid = _plain_grid(2, 0)
     grid.data[3 + 3 * 40] = 100  # one obstacle at cell (3, 3)
     inflater = Inflater(Inflation(inflation_radius=0.2, inscribed_radius=0.05), 40, 30, 0.04)
-    dt = DevTools(url, tmp_path / "profile", (1000, 700))
-    try:
+    with browser.page(url) as dt:
         size = _first_grid_drawn(dt)
         pub.put(encode_grid(grid))
         dt.wait_js("document.body.dataset.gridSeq === '2'")
@@ -526,6 +387,4 @@ def test_the_costmap_toggle_draws_the_costmap_over_the_map(
         assert pixel(3, 3) == [BLACK] * 3
         dt.js("1")
         assert dt.errors() == []
-    finally:
-        dt.close()
     assert viewer.stop() == 0

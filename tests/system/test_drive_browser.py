@@ -4,15 +4,11 @@ screenshot of the same)."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
-import pytest
-
 from tests.conftest import Service
+from tests.support.browser import Browser, needs_browser
 from tests.support.demo import Demo
-from tests.system.test_browser import BROWSER, DevTools
 
-pytestmark = pytest.mark.skipif(BROWSER is None, reason="no chromium binary found")
+pytestmark = needs_browser
 
 # Light, bluish pixels on the map canvas: the remembered cells' tint (grey mixed with blue).
 TINTED = """(() => {
@@ -25,15 +21,12 @@ TINTED = """(() => {
 
 
 def test_the_page_on_demo_drive_tints_the_remembered_blind_sector(
-    spawn: type[Service], tmp_path: Path
+    spawn: type[Service], browser: Browser
 ) -> None:
     demo = Demo(spawn, "--drive", "spin")
-    dt = DevTools(demo.url, tmp_path / "profile", (1000, 700))
-    try:
+    with browser.page(demo.url) as page:
         # The 120° behind the scanner, remembered as the robot turns: thousands of cells.
-        dt.wait_js("Number(document.body.dataset.remembered || 0) > 3000", timeout=60)
-        dt.wait_js(f"{TINTED} > 1000", timeout=20)  # ... and drawn tinted on the canvas
-        assert dt.errors() == []
-    finally:
-        dt.close()
+        page.wait_js("Number(document.body.dataset.remembered || 0) > 3000", timeout=60)
+        page.wait_js(f"{TINTED} > 1000", timeout=20)  # ... and drawn tinted on the canvas
+        assert page.errors() == []
     assert demo.proc.stop() == 0
