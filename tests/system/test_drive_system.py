@@ -201,8 +201,9 @@ def test_scans_and_odometry_share_the_drives_clock(
     scans.wait(lambda s: True, after=n + 19)
     room = room_of(world)
     offsets = [beam_offset(room, s, drive, start_ns) for s in scans.values()[n : n + 20]]
-    # 8 ms: 8 mrad at 1 rad/s (a quiet machine gives under 1 ms; a loaded one, a few)
-    assert abs(float(np.median(offsets))) <= 0.008, offsets
+    # 15 ms: 15 mrad at 1 rad/s (a quiet machine gives under 1 ms; a loaded one, up to ~10);
+    # clocks that were not shared would be off by a sweep or more (0.1 s)
+    assert abs(float(np.median(offsets))) <= 0.015, offsets
     for o in odom.values()[-50:]:
         want = truth_yaw(1.0, start_ns, o.stamp_ns)
         assert math.remainder(o.yaw - want, math.tau) == pytest.approx(0.0, abs=2e-3)

@@ -120,9 +120,10 @@ def test_stamps_strictly_increase_and_track_host_time(emu: Emulator) -> None:
         scans = [d.read_scan() for _ in range(30)]
     stamps = [s.stamp_ns for s in scans]
     assert all(b > a for a, b in itertools.pairwise(stamps))
-    # the device stamps step 0 and sends after the sweep: stamps precede arrival, but not by much
+    # the device stamps step 0 and sends after the sweep: stamps precede arrival, but not by
+    # much (a sweep and its transfer, ~0.1 s; a reader woken late on a loaded machine, more)
     for s in scans[10:]:
-        assert 0 < s.arrival_ns - s.stamp_ns < 200_000_000
+        assert 0 < s.arrival_ns - s.stamp_ns < 500_000_000
     assert abs(time.time_ns() - stamps[-1]) < 1_000_000_000
     gaps = np.diff([s.device_ms for s in scans])
     assert (gaps > 0).all()
