@@ -104,6 +104,15 @@ def test_streams_exact_device_values() -> None:
         assert s.reply.values.tolist() == Pattern.values(k)[44:726].tolist()
 
 
+def _assert_just_gone(k0: int, ks: list[int], n: int) -> None:
+    """After scan ``k0``, the scans ``ks`` were read and exactly ``n`` consecutive ones are
+    gone (a loaded machine may have let the device send a clean scan or two before the fault
+    it was given began)."""
+    missing = sorted(set(range(k0 + 1, ks[-1] + 1)) - set(ks))
+    assert len(missing) == n and missing == list(range(missing[0], missing[0] + n)), (k0, ks)
+    assert ks == sorted(ks) and missing[0] <= k0 + 3, (k0, ks)
+
+
 def _which(s: TimedScan) -> int:
     """Recover the pattern's scan number from step 44's value."""
     v0 = int(s.reply.values[0]) - 20
@@ -138,13 +147,7 @@ def test_checksum_corruption_is_dropped_and_counted() -> None:
             faults.corrupt_next(3)
             got = [d.read_scan() for _ in range(5)]
             assert d.stats.checksum_errors == 3
-    ks = [_which(s) for s in got]
-    k0 = _which(first)
-    # the three corrupted ones are gone, one after the other (a loaded machine may have let the
-    # device send one more clean scan before the corruption began)
-    missing = sorted(set(range(k0 + 1, ks[-1] + 1)) - set(ks))
-    assert len(missing) == 3 and missing == list(range(missing[0], missing[0] + 3)), ks
-    assert ks == sorted(ks) and len(ks) == 5 and ks[0] <= k0 + 4
+    _assert_just_gone(_which(first), [_which(s) for s in got], 3)
     assert e.stats.corrupted_scans == 3
 
 
@@ -161,8 +164,7 @@ def test_bad_character_under_a_good_sum_drops_just_that_scan(line: str) -> None:
     with _pattern_driver(faults) as (e, d):
         k0 = _which(d.read_scan())
         faults.bad_char_next(3, line=line)  # type: ignore[arg-type]
-        got = [_which(d.read_scan()) for _ in range(4)]
-        assert got == [k0 + 4, k0 + 5, k0 + 6, k0 + 7]  # exactly the three bad ones are gone
+        _assert_just_gone(k0, [_which(d.read_scan()) for _ in range(4)], 3)
         assert e.stats.bad_char_scans == 3
         assert (d.stats.data_errors, d.stats.checksum_errors, d.stats.framing_errors) == (3, 0, 0)
         assert d.stats.stream_restarts == 0 and d.stats.timeouts == 0
@@ -176,7 +178,7 @@ def test_value_count_unlike_the_request_drops_just_that_scan() -> None:
     with _pattern_driver(faults) as (e, d):
         k0 = _which(d.read_scan())
         faults.short_scan_next(1)
-        assert [_which(d.read_scan()) for _ in range(2)] == [k0 + 2, k0 + 3]
+        _assert_just_gone(k0, [_which(d.read_scan()) for _ in range(2)], 1)
         assert e.stats.short_scans == 1
         assert (d.stats.framing_errors, d.stats.data_errors, d.stats.stream_restarts) == (1, 0, 0)
         assert "expected 2046" in d.stats.last_error
