@@ -31,10 +31,20 @@ def wait_matching(entity: Any, timeout: float = 10.0) -> None:
 
 
 def matched_publisher(
-    session: zenoh.Session, key: str, encoding: zenoh.Encoding | None = None, wait: float = 10.0
+    session: zenoh.Session,
+    key: str,
+    encoding: zenoh.Encoding | None = None,
+    wait: float = 10.0,
+    *,
+    block: bool = False,
 ) -> zenoh.Publisher:
-    """A publisher on ``key`` that returns once a subscriber matches it."""
-    pub = session.declare_publisher(key, encoding=encoding or zenoh.Encoding.ZENOH_BYTES)
+    """A publisher on ``key`` that returns once a subscriber matches it; ``block``: one that
+    waits for room in Zenoh's queue rather than drop (a test whose every sample must arrive,
+    a large one among them, on a loaded machine)."""
+    congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+    pub = session.declare_publisher(
+        key, encoding=encoding or zenoh.Encoding.ZENOH_BYTES, congestion_control=congestion
+    )
     wait_matching(pub, wait)
     return pub
 

@@ -263,8 +263,13 @@ def test_hardware_error_in_stream_restarts_it(emu: Emulator) -> None:
     with UrgDriver(emu.path) as d:
         d.read_scan()
         emu.faults.hardware_error_next("50")
-        for _ in range(3):
+        # the device's next reply carries it (a loaded machine may read a scan or two sent
+        # before it first), then the stream restarts and scans flow again
+        for _ in range(6):
             d.read_scan()
+            if d.stats.stream_errors:
+                break
+        d.read_scan()
         assert d.stats.stream_errors == 1
         assert "50" in d.stats.last_error
         assert d.stats.stream_restarts == 1

@@ -427,10 +427,11 @@ def _grid(seq: int) -> Grid:
 def _bridge_with_a_grid_publisher(
     router: Router, spawn: type[Service], zsession: zenoh.Session
 ) -> tuple[Service, str, zenoh.Publisher]:
-    """``localmap foxglove`` on a fresh prefix, and a publisher its grid subscriber matches."""
+    """``localmap foxglove`` on a fresh prefix, and a publisher its grid subscriber matches
+    (one that blocks: each test's grids must all arrive, a 4 MB one among them)."""
     prefix = _prefix()
     fox, url = _foxglove(spawn, router, prefix, "--port", "0")
-    return fox, url, matched_publisher(zsession, Keys(prefix).grid, wait=WAIT)
+    return fox, url, matched_publisher(zsession, Keys(prefix).grid, wait=WAIT, block=True)
 
 
 @contextlib.contextmanager
