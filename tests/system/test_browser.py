@@ -26,6 +26,7 @@ from localmap.render import BLACK, GREY, LIGHT_GREY, WHITE
 from tests.conftest import Router, Service
 from tests.support.browser import Browser, Page, needs_browser, one_shot_screenshot
 from tests.support.demo import Demo
+from tests.support.sync import matched_publisher
 
 PANEL = 290  # the side panel's width (280 px and its border), right of the map
 pytestmark = needs_browser
@@ -195,7 +196,8 @@ def _viewer_with_a_grid(
         ["-m", "localmap.viewer", *router.client_args, "--prefix", keys.prefix, "--http-port", "0"]
     )
     url = viewer.wait_for(r"viewer ready: (http://\S+)").group(1)
-    pub = zsession.declare_publisher(keys.grid, congestion_control=zenoh.CongestionControl.BLOCK)
+    # (once the viewer's subscriber matches: a grid put before that reaches nobody)
+    pub = matched_publisher(zsession, keys.grid, block=True)
     pub.put(encode_grid(_plain_grid(1, 0)))
     return viewer, url, pub
 

@@ -699,6 +699,11 @@ def test_a_channel_and_a_transform_per_named_scanner(
                 lambda: any("scan:too_many_scanners 1" in s["message"] for s in c.statuses),
                 "the refused ninth name counted in the app's status",
             )
+            # (each advertisement comes on its own; the status may overtake the last of them)
+            c.until(
+                lambda: sum(t.startswith("/scan/") for t in c.channels) >= MAX_SCAN_CHANNELS + 2,
+                "every accepted name's channel",
+            )
             advertised = {t for t in c.channels if t.startswith("/scan/")}
             assert len(advertised) == MAX_SCAN_CHANNELS + 2, advertised
             assert f"/scan/x{MAX_SCAN_CHANNELS}" not in advertised
