@@ -1,9 +1,9 @@
 """Headless Chromium for the page's tests: one browser per test module, driven over the Chrome
-DevTools protocol, a page (a target of its own) per test; and the one-shot ``--screenshot`` a
-checker runs.
+DevTools protocol, a page (a target of its own) per test.
 
-A browser start costs a second or two of CPU, and the one-shot modes render the page flat out
-for their whole virtual-time budget: one browser per module (the ``browser`` fixture, in
+A browser start costs a second or two of CPU, and the one-shot modes (``--screenshot``,
+``--dump-dom``) render the page flat out for their whole virtual-time budget, and on a loaded
+machine could shoot before the first grid came: one browser per module (the ``browser`` fixture, in
 tests/conftest.py), waiting on the page's own state (its ``data-*`` attributes), does the same
 checks for a fraction of that.
 """
@@ -45,7 +45,7 @@ needs_browser = pytest.mark.skipif(BROWSER is None, reason="no chromium binary f
 
 def flags(profile: Path, size: tuple[int, int] | None, budget: int | None = 3000) -> list[str]:
     """Chromium's command line: headless, quiet, its own profile; ``budget``: screenshot when
-    the page's clock has run this many ms (one-shot modes)."""
+    the page's clock has run this many ms (the one-shot modes)."""
     assert BROWSER is not None
     out = [
         BROWSER,
@@ -70,17 +70,6 @@ def flags(profile: Path, size: tuple[int, int] | None, budget: int | None = 3000
 def rgb(png: bytes) -> npt.NDArray[np.uint8]:
     img = decode_png(png)
     return img[:, :, :3] if img.ndim == 3 else np.dstack([img] * 3)
-
-
-def one_shot_screenshot(
-    url: str, tmp: Path, name: str, size: tuple[int, int] | None
-) -> npt.NDArray[np.uint8]:
-    """``chromium --headless --screenshot URL``, as someone checking the page by hand runs it."""
-    out = tmp / f"{name}.png"
-    args = [*flags(tmp / f"profile-{name}", size), f"--screenshot={out}", url]
-    done = subprocess.run(args, capture_output=True, text=True, timeout=60, check=False)
-    assert done.returncode == 0, done.stderr[-2000:]
-    return rgb(out.read_bytes())
 
 
 class Browser:
@@ -118,8 +107,9 @@ class Browser:
                 return result
 
     @contextlib.contextmanager
-    def page(self, url: str, size: tuple[int, int] = (1000, 700)) -> Iterator[Page]:
-        """A new page of ``size`` CSS pixels loading ``url``; closed after the block."""
+    def page(self, url: str, size: tuple[int, int] | None = (1000, 700)) -> Iterator[Page]:
+        """A new page of ``size`` CSS pixels (None: the browser's default window) loading
+        ``url``; closed after the block."""
         page = Page(self, url, size)
         try:
             yield page
@@ -135,7 +125,7 @@ class Browser:
 class Page:
     """A page of a :class:`Browser`: JavaScript, input events, screenshots, its errors."""
 
-    def __init__(self, browser: Browser, url: str, size: tuple[int, int]) -> None:
+    def __init__(self, browser: Browser, url: str, size: tuple[int, int] | None) -> None:
         self.browser = browser
         self.target = browser.call("Target.createTarget", url="about:blank")["targetId"]
         self.session = browser.call("Target.attachToTarget", targetId=self.target, flatten=True)[
@@ -144,14 +134,14 @@ class Page:
         browser.events[self.session] = []
         self.call("Runtime.enable")
         self.call("Log.enable")
-        width, height = size
-        self.call(
-            "Emulation.setDeviceMetricsOverride",
-            width=width,
-            height=height,
-            deviceScaleFactor=1,
-            mobile=False,
-        )
+        if size is not None:
+            self.call(
+                "Emulation.setDeviceMetricsOverride",
+                width=size[0],
+                height=size[1],
+                deviceScaleFactor=1,
+                mobile=False,
+            )
         self.call("Page.navigate", url=url)
 
     def call(self, method: str, **params: Any) -> dict[str, Any]:

@@ -11,7 +11,6 @@ import json
 import math
 import re
 import time
-from pathlib import Path
 from typing import Any
 
 import msgpack
@@ -24,7 +23,7 @@ from common.keys import Keys
 from common.messages import CellValues, Grid, encode_grid
 from localmap.render import BLACK, GREY, LIGHT_GREY, WHITE
 from tests.conftest import Router, Service
-from tests.support.browser import Browser, Page, needs_browser, one_shot_screenshot
+from tests.support.browser import Browser, Page, needs_browser
 from tests.support.demo import Demo
 from tests.support.sync import matched_publisher
 
@@ -49,9 +48,7 @@ def _assert_palette(img: npt.NDArray[np.uint8], what: str) -> None:
     assert counts[BLACK] > 30, (what, counts)  # the walls and furniture
 
 
-def test_headless_chromium_shows_the_live_map(
-    spawn: type[Service], browser: Browser, tmp_path: Path
-) -> None:
+def test_headless_chromium_shows_the_live_map(spawn: type[Service], browser: Browser) -> None:
     demo = Demo(spawn)
     demo.wait_info(lambda i: i["grid"] is not None)
     with browser.page(demo.url) as page:
@@ -69,8 +66,10 @@ def test_headless_chromium_shows_the_live_map(
     changed = (map_area(first) != map_area(second)).any(axis=2).sum()
     assert changed > 200, f"only {changed} pixels of the map changed in 2 s"
 
-    # what a checker runs by hand: the one-shot screenshot, in the browser's default window
-    _assert_palette(one_shot_screenshot(demo.url, tmp_path, "default", None), "default window")
+    # the browser's default window too (what a checker gets without --window-size)
+    with browser.page(demo.url, size=None) as page:
+        page.wait_js("document.body.dataset.ready === 'true'")
+        _assert_palette(page.screenshot(), "default window")
     assert demo.proc.stop() == 0
 
 
