@@ -43,11 +43,10 @@ BROWSER = _chromium()
 needs_browser = pytest.mark.skipif(BROWSER is None, reason="no chromium binary found")
 
 
-def flags(profile: Path, size: tuple[int, int] | None, budget: int | None = 3000) -> list[str]:
-    """Chromium's command line: headless, quiet, its own profile; ``budget``: screenshot when
-    the page's clock has run this many ms (the one-shot modes)."""
+def flags(profile: Path) -> list[str]:
+    """Chromium's command line: headless, quiet, its own profile."""
     assert BROWSER is not None
-    out = [
+    return [
         BROWSER,
         "--headless",
         "--no-sandbox",
@@ -60,11 +59,6 @@ def flags(profile: Path, size: tuple[int, int] | None, budget: int | None = 3000
         "--hide-scrollbars",
         f"--user-data-dir={profile}",
     ]
-    if budget is not None:
-        out.append(f"--virtual-time-budget={budget}")
-    if size is not None:
-        out.append(f"--window-size={size[0]},{size[1]}")
-    return out
 
 
 def rgb(png: bytes) -> npt.NDArray[np.uint8]:
@@ -76,7 +70,7 @@ class Browser:
     """One headless Chromium on a DevTools WebSocket: commands, and each page's events."""
 
     def __init__(self, profile: Path) -> None:
-        args = [*flags(profile, None, None), "--remote-debugging-port=0", "about:blank"]
+        args = [*flags(profile), "--remote-debugging-port=0", "about:blank"]
         self.proc = subprocess.Popen(args, stderr=subprocess.PIPE, text=True)
         assert self.proc.stderr is not None
         for line in self.proc.stderr:  # the browser says where it listens: an event
