@@ -6,7 +6,6 @@ from __future__ import annotations
 import contextlib
 import itertools
 import math
-import os
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -20,6 +19,7 @@ from scanner_service.emulator import DeviceConfig, Emulator, Faults, ScipDevice
 from scanner_service.errors import DeviceFault, ScannerAbsent, ScannerDisconnected
 from scanner_service.geometry import Geometry
 from scanner_service.scan import build_scan
+from tests.support.leaks import Snapshot
 
 PERIOD = 0.02  # fast scans where the device's 100 ms does not matter
 
@@ -56,10 +56,6 @@ def emu(tmp_path: Path) -> Iterator[Emulator]:
         yield e
     finally:
         e.stop()
-
-
-def _fds() -> int:
-    return len(os.listdir("/proc/self/fd"))
 
 
 def test_geometry_and_angles_come_from_pp(emu: Emulator) -> None:
@@ -314,11 +310,11 @@ def test_unplug_raises_disconnected_and_replug_resumes(emu: Emulator) -> None:
 
 
 def test_close_stops_the_stream_and_leaks_nothing(emu: Emulator) -> None:
-    before = _fds()
+    before = Snapshot.take()
     for _ in range(3):
         with UrgDriver(emu.path) as d:
             d.read_scan()
-    assert _fds() == before
+    assert before.new_fds() == {} and before.new_threads() == []
     # QT reached the device: it is no longer streaming and the laser is off
     dev = emu.device
     assert isinstance(dev, ScipDevice)

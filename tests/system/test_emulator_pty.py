@@ -9,7 +9,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -24,6 +23,7 @@ from scanner_service.errors import DataError, ProtocolError
 from scanner_service.scip import InfoReply, Reply, ReplyParser, ScanReply, StreamAck
 from tests.conftest import FIXTURES, ROOT
 from tests.scip_support import replies_of
+from tests.support.leaks import Snapshot
 
 if TYPE_CHECKING:
     from tests.conftest import Service
@@ -84,10 +84,6 @@ def open_port() -> Iterator[OpenPort]:
     yield _open
     for p in ports:
         p.close()
-
-
-def fd_count() -> int:
-    return len(os.listdir("/proc/self/fd"))
 
 
 def test_pty_info_and_stream_through_a_symlink(tmp_path: Path, open_port: OpenPort) -> None:
@@ -172,7 +168,7 @@ def test_output_is_not_echoed_back_before_a_client_opens() -> None:
 
 
 def test_no_fd_or_thread_leak(tmp_path: Path) -> None:
-    fds, threads = fd_count(), threading.active_count()
+    before = Snapshot.take()
     for _ in range(3):
         emu = Emulator(FAST, link=tmp_path / "hokuyo")
         emu.start()
@@ -183,14 +179,14 @@ def test_no_fd_or_thread_leak(tmp_path: Path) -> None:
         port.close()
         emu.stop()
         emu.stop()
-    assert fd_count() == fds and threading.active_count() == threads
+    assert before.new_fds() == {} and before.new_threads() == []
     assert not os.path.lexists(tmp_path / "hokuyo")
 
 
 def test_constructor_is_cheap_and_lifecycle_is_checked() -> None:
-    fds = fd_count()
+    before = Snapshot.take()
     emu = Emulator()
-    assert fd_count() == fds and not emu.plugged
+    assert before.new_fds() == {} and not emu.plugged
     with pytest.raises(RuntimeError):
         emu.unplug()
     with pytest.raises(RuntimeError):
