@@ -471,7 +471,13 @@ def test_bad_grids_are_counted_logged_once_and_the_server_keeps_serving(
         assert "grid:array_size 3, grid:not_msgpack 1" in status["message"]
 
         pub.put(encode_grid(_grid(3)))  # still serving
-        got = next(r for r in c.messages() if r.topic == "/local_map").message
+        # Grid 2 may come again first: the new subscriber's resend of the latest grid, when
+        # the worker got to it after grid 2 had arrived.
+        got = next(
+            r.message
+            for r in c.messages()
+            if r.topic == "/local_map" and stamp_ns(r.message.timestamp) != good.stamp_ns
+        )
         assert stamp_ns(got.timestamp) == _grid(3).stamp_ns
     pub.undeclare()
     lines = [x for x in fox.lines if "ignored (grid:array_size)" in x]

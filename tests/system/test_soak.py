@@ -7,8 +7,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import pytest
-
 from tests.support.soak import run_soak
 
 
@@ -16,20 +14,30 @@ def test_short_soak_accounts_for_every_scan(tmp_path: Path) -> None:
     # (at 100 Hz, a machine shared with parallel tests starved the scanner into overflows)
     r = run_soak(tmp_path, 1000, period=0.02, corrupt_rate=0.01, unplug_every=8.0)
     assert r.errors_in_logs == []
-    if r.overflows:  # the machine starved the scanner: the device discarded unread output
-        pytest.skip(f"the device overflowed {r.overflows} times; accounting not meaningful")
-    if r.scanner.timeouts:  # starved past its reply timeout: the scans of a restart are gone
-        pytest.skip(f"the scanner stalled {r.scanner.timeouts} times; accounting not meaningful")
+    # Exact accounting needs a scanner that kept up. If the machine starved it, the device
+    # discarded unread output (overflows) or the driver restarted a stalled stream, dropping
+    # what it had not read (timeouts): those scans are gone uncounted, so the counts below
+    # become bounds.
+    exact = not r.overflows and not r.scanner.timeouts
+    starved = (r.overflows, r.scanner.timeouts, r.scanner)
     assert r.unplugs >= 1
-    assert r.scanner.reconnects == r.unplugs  # the stream came back after every unplug
+    # the stream came back after every unplug (and after a stall long enough to count as one)
+    assert r.scanner.reconnects >= r.unplugs, starved
+    if exact:
+        assert r.scanner.reconnects == r.unplugs
     assert r.corrupted_sent > 0
-    assert r.scanner.checksum_errors == r.corrupted_sent  # every corrupt scan dropped
+    # every corrupt scan dropped
+    assert 0 < r.scanner.checksum_errors <= r.corrupted_sent, starved
+    if exact:
+        assert r.scanner.checksum_errors == r.corrupted_sent
     # every clean scan the device sent was published: the scans still in the pty when the
     # cable is pulled are the only allowed loss (one on a quiet machine; a reader woken late
     # on a loaded one is a few behind: at most three per unplug, the final one included)
     assert r.clean_sent > 900
     lost = r.clean_sent - r.published
-    assert 0 <= lost <= 3 * (r.unplugs + 1), (lost, r.clean_sent, r.unplugs, r.scanner)
+    assert lost >= 0
+    if exact:
+        assert lost <= 3 * (r.unplugs + 1), (lost, r.clean_sent, r.unplugs, r.scanner)
     assert r.received <= r.published
     # the mapper mapped or counted every scan it received (one may sit in its mailbox when
     # the status snapshot is taken)
