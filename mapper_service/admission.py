@@ -9,14 +9,15 @@ from __future__ import annotations
 
 from common.messages import Scan
 
-__all__ = ["INT64_MAX", "MAX_AHEAD_NS", "refusal"]
+__all__ = ["INT64_MAX", "MAX_AHEAD_NS", "Refusal", "refusal"]
 
 INT64_MAX = 2**63 - 1
 MAX_AHEAD_NS = 24 * 3600 * 10**9  # a day: any clock offset between boards is far less
+Refusal = tuple[str, str]  # why a scan is refused: a rejection kind and its detail
 
 
-def refusal(scan: Scan, now_ns: int) -> tuple[str, str] | None:
-    """Why ``scan`` is refused (a rejection kind and detail), or None."""
+def refusal(scan: Scan, now_ns: int) -> Refusal | None:
+    """Why ``scan`` is refused, or None."""
     if not 0 <= scan.seq <= INT64_MAX:
         return "int_range", f"seq {scan.seq} is not within 0..2^63-1"
     if not 0 <= scan.stamp_ns <= INT64_MAX:

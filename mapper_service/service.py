@@ -52,7 +52,7 @@ from common.pubsub import RateMeter, undeclare_all
 from common.ratelimit import RateLimitedLog
 from common.ros2.keys import Ros2Keys
 from common.status import GridShape, MapperState, MapperStatus
-from mapper_service.admission import refusal
+from mapper_service.admission import Refusal, refusal
 from mapper_service.config import MapperSettings
 from mapper_service.costmap_out import CostmapOutput
 from mapper_service.filters import ScanFilters
@@ -98,8 +98,8 @@ class MapperService:
         # For a planner (both optional): scan filters, and the costmap of each grid.
         self._filters = ScanFilters(settings.shadow, settings.speckle)
         self._costmap = CostmapOutput.of(settings)
-        # Per scanner: when a scan last went through with its table cached (see _affordable).
-        self._last_cached_at: dict[str, float] = {}
+        self._last_cached_at: dict[str, float] = {}  # per scanner: its last cheap scan mapped
+        self._mapped_at = 0.0  # when the last valid scan was mapped (monotonic, as the above)
         self._newest: dict[str, Scan] = {}  # per scanner, its last scan mapped
         self._missing: dict[str, str] = {}  # scanners out of the fused grid, and why
         self._refused = 0  # scans refused as too costly since the last one mapped
@@ -288,23 +288,23 @@ class MapperService:
                 self._reject("scanner_gone", f"a scan of {who} after its token went")
                 taken = None
             if taken is not None:
-                # The loop can wake late (a loaded machine): what was silent for the timeout
-                # before this scan arrived goes missing (or stale) first, as on time.
-                waited = (time.perf_counter_ns() - taken.arrived_ns) / 1e9
-                self._expire(set(), last_valid, timeout, now=time.monotonic() - waited)
-            if taken is not None and self._map_idle(taken):
-                last_valid[taken.source] = time.monotonic()
+                # A late wake (a loaded machine) changes nothing: what was silent for the timeout
+                # before this scan arrived goes missing (or stale) first, its cost judged then.
+                at = time.monotonic() - (time.perf_counter_ns() - taken.arrived_ns) / 1e9
+                self._expire(set(), last_valid, timeout, now=at)
+                if self._map_idle(taken, at):
+                    last_valid[taken.source] = self._mapped_at
             self._expire(gone, last_valid, timeout)
 
     def _wait_idle(self) -> None:
         """(The table builder's pause) until no scan is being mapped, or at most a while."""
         self._idle.wait(_BUILD_YIELD)
 
-    def _map_idle(self, taken: Taken) -> bool:
+    def _map_idle(self, taken: Taken, at: float) -> bool:
         """:meth:`_map`, with any table build paused meanwhile."""
         self._idle.clear()
         try:
-            return self._map(taken.payload, taken.arrived_ns, taken.source)
+            return self._map(taken.payload, taken.arrived_ns, taken.source, at)
         finally:
             self._idle.set()
 
@@ -351,8 +351,8 @@ class MapperService:
             whys = "; ".join(f"{n}: {self._missing.get(n, '?')}" for n in self._names)
             self._go_stale(f"no scanner fresh ({whys}){refused}")
 
-    def _map(self, payload: bytes, arrived_ns: int, source: str = "") -> bool:
-        """Decode, map and publish one payload; True if it was a valid scan."""
+    def _map(self, payload: bytes, arrived_ns: int, source: str, at: float) -> bool:
+        """Decode, map and publish a payload that arrived ``at`` (monotonic); True if valid."""
         try:
             scan = decode_scan(payload)
         except MessageError as e:
@@ -365,7 +365,7 @@ class MapperService:
         fusion = self._fusion
         cache = fusion.caches[source]
         cached = fusion.cached(source, scan)
-        if (why := self._affordable(scan, cached, source)) is not None:
+        if (why := self._affordable(scan, cached, source, at)) is not None:
             self._refused += 1
             self._reject(*why)
             return False
@@ -382,8 +382,9 @@ class MapperService:
                     self.traced += 1
             # its table asked for now: the next scans of these angles will be cheap
             cached = cached or fusion.cached(source, scan)
+            self._mapped_at = time.monotonic()  # valid from now (and cheap, if cached)
             if cached:
-                self._last_cached_at[source] = time.monotonic()
+                self._last_cached_at[source] = self._mapped_at
             self._newest[source] = scan
             if self._missing.pop(source, None) is not None and len(self._names) > 1:
                 self._rl.log(f"back:{source}", logging.INFO, "scanner %s is back", source)
@@ -414,7 +415,7 @@ class MapperService:
             self.rejected[kind] = self.rejected.get(kind, 0) + 1
         self._rl.log(kind, logging.WARNING, "rejected scan (kind=%s): %s", kind, detail)
 
-    def _affordable(self, scan: Scan, cached: bool, source: str = "") -> tuple[str, str] | None:
+    def _affordable(self, scan: Scan, cached: bool, source: str, at: float) -> Refusal | None:
         """Why this scan is not worth its cost now (a rejection kind and detail), or None.
 
         A scan with more than ``max_beams`` beams is refused. A scan whose traversal table is
@@ -432,7 +433,7 @@ class MapperService:
         if cached:
             return None
         last = self._last_cached_at.get(source, -float("inf"))
-        if time.monotonic() - last < self.settings.stale_timeout:
+        if at - last < self.settings.stale_timeout:  # (at its arrival, as its staleness)
             why = (
                 f"scan {scan.seq}: {n} beams whose traversal is not cached, while scans with a "
                 "cached one keep arriving"

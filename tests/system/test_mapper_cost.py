@@ -170,13 +170,17 @@ def test_a_scanner_that_changes_its_angles_is_mapped_after_the_stale_timeout(
     first = seq = 10
     deadline = time.monotonic() + 5
     mapped: Grid | None = None
-    while mapped is None:  # at 20 Hz: refused at first, mapped within the stale timeout
+    went_stale = False
+    while mapped is None:  # at 20 Hz: refused at first, mapped after the stale timeout
         assert time.monotonic() < deadline, "the new angle set was never mapped"
         seq += 1
         r.send(encode_scan(make_scan(seq, angles=flipped)))
         if (g := r.grids.poll(timeout=0.05)) is not None:
+            went_stale |= g.stale
             mapped = g if g.scan_seq > first and not g.stale else None
     r.wait_status(lambda s: s.fields["rejected"].get("too_costly", 0) >= 1)
-    assert any(g.stale for g in r.grids.values()), "no stale grid while the new angles were refused"
+    # The stale grid first: the new angles' scans are judged at their arrival, so a mapper that
+    # wakes late does not let through a scan that came within the timeout.
+    assert went_stale, "the new angles were mapped before the stale grid"
     r.proc.wait_for(r"stale: no valid scan for 0.5 s \(\d+ refused as too costly\)")
     assert r.proc.stop() == 0
