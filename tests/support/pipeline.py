@@ -332,6 +332,22 @@ class Pipeline:
         got = sum(1 for i in sent if i in published)
         return len(sent), got, len(sent) - got
 
+    def lost_mid_session(self) -> list[tuple[int, int]]:
+        """The clean scans sent but never received that a later scan of the same plug session
+        overtook: not the ones still in the pty when the cable was pulled (a session's tail,
+        however late the reader was), so each is a loss nothing explains."""
+        with self._lock:
+            sent, received = list(self.sent_ids), set(self.published_ids)
+        last_received: dict[int, int] = {}  # plug session: the index of its last received
+        for i, scan in enumerate(sent):
+            if scan in received:
+                last_received[scan[0]] = i
+        return [
+            scan
+            for i, scan in enumerate(sent)
+            if scan not in received and i < last_received.get(scan[0], -1)
+        ]
+
     # --- waiting and measuring ---
 
     def wait(self, pred: Callable[[Counts], bool], timeout: float) -> None:

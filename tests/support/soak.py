@@ -26,6 +26,7 @@ class SoakReport:
     grids: int = 0
     unplugs: int = 0
     lost_at_unplug: int = 0
+    lost_mid_session: list[tuple[int, int]] = field(default_factory=list)  # see Pipeline's
     overflows: int = 0
     scanner: ScannerStatus = field(default_factory=ScannerStatus)  # their last status
     mapper: MapperStatus = field(default_factory=MapperStatus)
@@ -97,6 +98,7 @@ def run_soak(
         # each step waits for a new one rather than for a second)
         emu.unplug()
         report.clean_sent, report.received, _ = p.account()
+        report.lost_mid_session = p.lost_mid_session()
         report.corrupted_sent = emu.stats.corrupted_scans
         report.overflows = emu.stats.overflows
         counted = -1

@@ -31,13 +31,14 @@ def test_short_soak_accounts_for_every_scan(tmp_path: Path) -> None:
     if exact:
         assert r.scanner.checksum_errors == r.corrupted_sent
     # every clean scan the device sent was published: the scans still in the pty when the
-    # cable is pulled are the only allowed loss (one on a quiet machine; a reader woken late
-    # on a loaded one is a few behind: at most three per unplug, the final one included)
+    # cable is pulled are the only allowed loss (one on a quiet machine, a few behind a reader
+    # woken late on a loaded one), so each plug session loses at most its tail: no scan is
+    # missing that a later one of its session overtook
     assert r.clean_sent > 900
     lost = r.clean_sent - r.published
     assert lost >= 0
     if exact:
-        assert lost <= 3 * (r.unplugs + 1), (lost, r.clean_sent, r.unplugs, r.scanner)
+        assert r.lost_mid_session == [], (lost, r.clean_sent, r.unplugs, r.scanner)
     assert r.received <= r.published
     # the mapper mapped or counted every scan it received (one may sit in its mailbox when
     # the status snapshot is taken)
