@@ -48,19 +48,46 @@ def _assert_palette(img: npt.NDArray[np.uint8], what: str) -> None:
     assert counts[BLACK] > 30, (what, counts)  # the walls and furniture
 
 
+# Counts the stale grids the page is given (the title says so), from the first call on.
+_COUNT_STALE = """(() => {
+  if (window.staleShown === undefined) {
+    window.staleShown = 0;
+    const stale = () => document.title.endsWith("(stale)");
+    new MutationObserver(() => { if (stale()) window.staleShown++; })
+      .observe(document.querySelector("title"), {childList: true, characterData: true});
+  }
+  const shown = Number(document.body.dataset.gridSeq);
+  return [shown, document.title.endsWith("(stale)"), window.staleShown];
+})()"""
+
+
+def _shot_of_a_fresh_map(page: Page, after: int = -1) -> tuple[int, npt.NDArray[np.uint8]]:
+    """The page's screenshot while it shows a grid newer than ``after`` that is not stale (a
+    scanner starved on a loaded machine makes the demo's mapper publish an all-unknown stale
+    grid), and that grid's seq: taken again if a stale grid came during the shot."""
+    deadline = time.monotonic() + 30
+    while True:
+        assert time.monotonic() < deadline, f"no fresh grid after {after} shown"
+        seq, stale, stale_count = page.js(_COUNT_STALE)
+        if seq <= after or stale:
+            page.wait_js(f"{_COUNT_STALE}[0] > {after} && !{_COUNT_STALE}[1]", timeout=30)
+            continue
+        img = page.screenshot()
+        if page.js(_COUNT_STALE)[2] == stale_count:
+            return int(seq), img
+
+
 def test_headless_chromium_shows_the_live_map(spawn: type[Service], browser: Browser) -> None:
     demo = Demo(spawn)
     demo.wait_info(lambda i: i["grid"] is not None)
     with browser.page(demo.url) as page:
         page.wait_js("document.body.dataset.ready === 'true'")
         assert str(page.js("document.title")).startswith("localmap · map ")
-        seq1 = int(page.js("document.body.dataset.gridSeq"))
-        first = page.screenshot()
+        seq1, first = _shot_of_a_fresh_map(page)
         _assert_palette(first, "first")
         # Two seconds of maps later (the person walks 0.5 m/s), synchronised on the page's
         # grid counter.
-        page.wait_js(f"Number(document.body.dataset.gridSeq) >= {seq1 + 20}", timeout=30)
-        second = page.screenshot()
+        _, second = _shot_of_a_fresh_map(page, after=seq1 + 19)
         _assert_palette(second, "second")
         assert page.errors() == []
     changed = (map_area(first) != map_area(second)).any(axis=2).sum()
@@ -69,7 +96,7 @@ def test_headless_chromium_shows_the_live_map(spawn: type[Service], browser: Bro
     # the browser's default window too (what a checker gets without --window-size)
     with browser.page(demo.url, size=None) as page:
         page.wait_js("document.body.dataset.ready === 'true'")
-        _assert_palette(page.screenshot(), "default window")
+        _assert_palette(_shot_of_a_fresh_map(page)[1], "default window")
     assert demo.proc.stop() == 0
 
 
