@@ -147,15 +147,19 @@ class DeviceClock:
             self._latency_samples.append(lag)
             ordered = sorted(self._latency_samples)
             self._measured_ns = max(0, ordered[len(ordered) // 4])  # lower quartile: least jitter
-        return self.host_ns(device_ms)
+        return self.host_ns(device_ms, before=arrival_ns)
 
-    def host_ns(self, device_ms: int) -> int:
-        """Host UNIX ns of device time ``device_ms``, strictly increasing across calls."""
+    def host_ns(self, device_ms: int, before: int | None = None) -> int:
+        """Host UNIX ns of device time ``device_ms``, strictly increasing across calls, and
+        earlier than ``before`` (its scan's arrival: a fit pulled up by late arrivals, on a
+        loaded machine, must not stamp an early one after it came)."""
         if self._origin_ns is None:
             msg = "no arrival observed yet"
             raise ValueError(msg)
         predicted = self._origin_ns + int(self._fit.predict(float(device_ms)) * NS_PER_MS)
         stamp = predicted - self._latency_ns
+        if before is not None:
+            stamp = min(stamp, before - 1)
         if stamp <= self._last_stamp:
             stamp = self._last_stamp + 1
         self._last_stamp = stamp

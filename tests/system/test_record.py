@@ -333,9 +333,10 @@ def test_replay_into_a_fresh_mapper_gives_the_recorded_grids(live: Live) -> None
     try:
         grids = Samples(session, "again/grid", with_encoding)
         cdr = Samples(session, "scan", with_encoding)
-        mapper = Service(
-            ["-m", "mapper_service", "--prefix", "again", *MOUNT_ARGS, *live.router.client_args]
-        )
+        # (no scan-rate ceiling: a replay that falls behind catches up at once, and the door's
+        # throttle would rightly refuse the end of that burst, the last scan among them)
+        args = ["--prefix", "again", "--max-scan-rate", "0", *MOUNT_ARGS]
+        mapper = Service(["-m", "mapper_service", *args, *live.router.client_args])
         procs.append(mapper)
         mapper.wait_for("mapper ready")
         scans_in = recorded(live.path, SCAN_TOPIC)

@@ -66,6 +66,22 @@ def test_tm_calibration_measures_latency() -> None:
     assert abs(stamp - (base_ns + 5000 * 1_000_000)) < 2_000_000
 
 
+def test_a_stamp_is_never_after_its_scans_arrival() -> None:
+    # Fast scans with little latency, most arrivals late by up to 8 ms: the fit runs above the
+    # few early ones, which must still be stamped before they came.
+    rng = np.random.default_rng(3)
+    clock = DeviceClock(default_latency_s=0.001)
+    t = 1_700_000_000_000_000_000
+    early = 0
+    for k in range(300):
+        device_ms = 20 * k
+        late = int(rng.uniform(0, 8e6)) if k % 10 else 0
+        arrival = t + device_ms * 1_000_000 + 1_000_000 + late
+        early += late == 0
+        assert clock.observe(device_ms, arrival) < arrival, k
+    assert early == 30
+
+
 def test_stamps_strictly_increase_even_when_device_time_repeats_or_resets() -> None:
     clock = DeviceClock()
     t = 1_700_000_000_000_000_000
