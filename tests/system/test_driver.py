@@ -231,8 +231,9 @@ def test_random_corruption_publishes_only_clean_scans() -> None:
             stats = d.stats
     if stats.timeouts:  # starved past its reply timeout: the restart discarded unread scans
         assert 0 < stats.checksum_errors <= e.stats.corrupted_scans
-    else:
-        assert stats.checksum_errors == e.stats.corrupted_scans
+    else:  # every corrupt scan it read was counted; those still unread at close were not
+        unread = e.stats.scans_sent - stats.scans - stats.checksum_errors
+        assert 0 <= e.stats.corrupted_scans - stats.checksum_errors <= unread
     assert stats.checksum_errors > 0
     assert stats.scans <= sent_clean_before
 

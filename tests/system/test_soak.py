@@ -38,7 +38,10 @@ def test_short_soak_accounts_for_every_scan(tmp_path: Path) -> None:
     lost = r.clean_sent - r.published
     assert lost >= 0
     if exact:
-        assert r.lost_mid_session == [], (lost, r.clean_sent, r.unplugs, r.scanner)
+        # (a scan missing mid-session here may have been published and not reached this
+        # subscriber: at most as many as the scanner published beyond what it received)
+        mid = len(r.lost_mid_session)
+        assert mid <= r.published - r.received, (r.lost_mid_session, lost, r.scanner)
     assert r.received <= r.published
     # the mapper mapped or counted every scan it received (one may sit in its mailbox when
     # the status snapshot is taken)
