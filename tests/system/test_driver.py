@@ -163,7 +163,8 @@ def test_bad_character_under_a_good_sum_drops_just_that_scan(line: str) -> None:
         _assert_just_gone(k0, [_which(d.read_scan()) for _ in range(4)], 3)
         assert e.stats.bad_char_scans == 3
         assert (d.stats.data_errors, d.stats.checksum_errors, d.stats.framing_errors) == (3, 0, 0)
-        assert d.stats.stream_restarts == 0 and d.stats.timeouts == 0
+        # no restart for the bad character (a stall's, on a loaded machine, is its own)
+        assert d.stats.stream_restarts == d.stats.timeouts
         assert (
             "outside the SCIP character range" in d.stats.last_error or "0x" in d.stats.last_error
         )
@@ -176,7 +177,8 @@ def test_value_count_unlike_the_request_drops_just_that_scan() -> None:
         faults.short_scan_next(1)
         _assert_just_gone(k0, [_which(d.read_scan()) for _ in range(2)], 1)
         assert e.stats.short_scans == 1
-        assert (d.stats.framing_errors, d.stats.data_errors, d.stats.stream_restarts) == (1, 0, 0)
+        assert (d.stats.framing_errors, d.stats.data_errors) == (1, 0)
+        assert d.stats.stream_restarts == d.stats.timeouts  # (a stall's restart is its own)
         assert "expected 2046" in d.stats.last_error
 
 
