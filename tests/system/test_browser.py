@@ -50,14 +50,13 @@ def _assert_palette(img: npt.NDArray[np.uint8], what: str) -> None:
 
 # Counts the stale grids the page is given (the title says so), from the first call on.
 _COUNT_STALE = """(() => {
+  const stale = () => document.title.endsWith("(stale)");
   if (window.staleShown === undefined) {
     window.staleShown = 0;
-    const stale = () => document.title.endsWith("(stale)");
     new MutationObserver(() => { if (stale()) window.staleShown++; })
       .observe(document.querySelector("title"), {childList: true, characterData: true});
   }
-  const shown = Number(document.body.dataset.gridSeq);
-  return [shown, document.title.endsWith("(stale)"), window.staleShown];
+  return [Number(document.body.dataset.gridSeq), stale(), window.staleShown];
 })()"""
 
 
