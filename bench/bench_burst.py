@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing
 import statistics
 import sys
 import threading
@@ -22,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import zenoh
 
-from bench.common import machine, report
+from bench.common import Hogs, machine, report
 from common.router import free_port
 from common.zenoh_setup import TX_QUEUE, TX_QUEUE_BATCHES
 from tests.support.sync import wait_matching
@@ -87,11 +86,6 @@ def lost(batches: int, bursts: int) -> dict[str, int]:
             session.close()
 
 
-def _hog() -> None:
-    while True:
-        pass
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--bursts", type=int, default=200)
@@ -99,17 +93,11 @@ def main() -> int:
     ap.add_argument("--hogs", type=int, default=4, help="busy processes holding the CPUs")
     ap.add_argument("--write", action="store_true")
     args = ap.parse_args()
-    hogs = [multiprocessing.Process(target=_hog, daemon=True) for _ in range(args.hogs)]
-    for h in hogs:
-        h.start()
     runs: dict[int, list[dict[str, int]]] = {ZENOH_DEFAULT: [], TX_QUEUE_BATCHES: []}
-    try:
+    with Hogs(args.hogs):
         for _ in range(args.rounds):
             for batches, out in runs.items():
                 out.append(lost(batches, args.bursts))
-    finally:
-        for h in hogs:
-            h.terminate()
     lines = [
         f"Measured on {machine()}, with {args.hogs} busy processes; {args.bursts} bursts at "
         f"~40 Hz (a grid, its age layer, its costmap: the order the mapper puts them), through a "

@@ -3,6 +3,7 @@ writing a section of docs/benchmarks.md."""
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import platform
 import re
@@ -79,3 +80,26 @@ def report(title: str, lines: list[str], *, write: bool) -> None:
     print(body)
     if write:
         write_section(title, body)
+
+
+def _spin() -> None:
+    while True:
+        pass
+
+
+class Hogs:
+    """``count`` busy processes holding the CPUs while the block runs: a busy board."""
+
+    def __init__(self, count: int) -> None:
+        self._procs = [multiprocessing.Process(target=_spin, daemon=True) for _ in range(count)]
+
+    def __enter__(self) -> Hogs:
+        for p in self._procs:
+            p.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for p in self._procs:
+            p.terminate()
+        for p in self._procs:
+            p.join()
