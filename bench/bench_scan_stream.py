@@ -26,30 +26,18 @@ import zenoh
 from bench.common import Hogs, machine, report
 from common.messages import Scan, decode_scan, encode_scan
 from common.router import LoopbackRouter
+from tests.support.rig import ANGLES, make_scan
 from tests.support.sync import wait_matching
 
 TITLE = "A scan stream on a busy machine"
-BEAMS = 682
 RATES = (10.0, 200.0)  # the UG01's rate; the emulator's soak rate (tests/system/test_soak.py)
 POLICIES = {"drop": zenoh.CongestionControl.DROP, "block": zenoh.CongestionControl.BLOCK}
 
 
 def _scan(seq: int) -> bytes:
-    angles = np.linspace(-2.0944, 2.0944, BEAMS, dtype=np.float32)
-    return encode_scan(
-        Scan(
-            seq=seq,
-            stamp_ns=time.time_ns(),
-            angle_min=float(angles[0]),
-            angle_max=float(angles[-1]),
-            angle_increment=float(angles[1] - angles[0]),
-            range_min=0.02,
-            range_max=5.6,
-            ranges=np.full(BEAMS, 3.0, np.float32),
-            angles=angles,
-            raw=np.full(BEAMS, 3000, np.uint16),
-        )
-    )
+    """A UG01 scan as the scanner publishes it, its raw counts too."""
+    scan = make_scan(seq, stamp_ns=time.time_ns(), raw=np.full(ANGLES.size, 3000, np.uint16))
+    return encode_scan(scan)
 
 
 @dataclass
@@ -128,7 +116,7 @@ def main() -> int:
             for (rate, name), out in runs.items():
                 out.append(stream(rate, args.seconds, POLICIES[name]))
     lines = [
-        f"Measured on {machine()}, with {args.hogs} busy processes; {BEAMS}-beam scans "
+        f"Measured on {machine()}, with {args.hogs} busy processes; {ANGLES.size}-beam scans "
         f"({len(_scan(0)):,} bytes), {args.seconds:g} s a stream, from one client of a router "
         f"to another; medians of {args.rounds} runs taken in turns "
         f"(`python bench/bench_scan_stream.py`).",
