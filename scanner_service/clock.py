@@ -1,28 +1,27 @@
 """Device clock → host UNIX time.
 
 The URG stamps each scan with a 24-bit millisecond counter (wraps every ~4.66 h, reset by RS)
-taken at step 0. Host arrival times are jittered by USB and scheduling, so the mapping is a
-filter over many samples: exponentially-forgetting least squares of arrival time against device
-time (offset and drift), shifted by the pipeline latency measured against TM1 at start-up.
+taken at step 0. A scan's host arrival is its true time plus a fixed pipeline latency plus a
+delay that is never negative (USB, and the reading thread woken late on a loaded machine), so
+the offset is the lower envelope of arrival − device time, not its mean: a least-squares fit
+stamps every scan late by the mean delay, 20 ms on a busy board, 2 cm of wall at 1 m when the
+robot turns at 1 rad/s. The envelope (Olson, "A passive solution to the sensor synchronization
+problem", IROS 2010) drops to each arrival below it and rises no faster than clocks can drift
+apart, so it follows a drifting crystal and forgets no early arrival. The pipeline latency, the
+least arrival delay measured against TM1 at start-up, is taken off it.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 WRAP = 1 << 24  # the device's millisecond counter is 24 bits (docs/scip.md §8)
 NS_PER_MS = 1_000_000
 NS_PER_S = 1_000_000_000
-# Forgetting factor of the fit: a memory of about 1 / (1 − 0.995) = 200 scans, 20 s at 10 Hz;
-# long enough to average USB jitter out, short enough to follow a drifting crystal.
-FORGET = 0.995
-# A fitted rate further than this from 1 is no quartz clock (those are good to about 100 ppm):
-# the fit is ill-conditioned (too few or too close samples) and the nominal rate is used.
-MAX_DRIFT = 0.01
-MIN_VARIANCE = 1e-6  # ms²: below this the samples are too close together to fit a slope
-FIT_MIN_SAMPLES = 5  # before this many arrivals a clock warp cannot be told from jitter
+# How fast the envelope may rise: the rate two clocks can drift apart. A quartz crystal is good
+# to about 100 ppm and NTP slews the host clock by at most 500 ppm; past its rising, the envelope
+# waits at most (this rate × the time since the last prompt arrival) above the true offset.
+MAX_DRIFT = 1e-3
 LATENCY_SAMPLES = 50  # arrivals compared against the TM1 offset to measure the latency
-# An arrival this far from the fit's prediction means the host clock jumped (NTP step, suspend).
+# An arrival this far from the envelope means the host clock jumped (NTP step, suspend).
 # urg_node (ROS 1) calls 0.1 s a warp (docs/scip.md §8); 0.5 s leaves room for a stalled USB
 # transfer.
 WARP_NS = 500_000_000
@@ -52,37 +51,6 @@ class Unwrapper:
         return self._value
 
 
-@dataclass
-class _Fit:
-    """Recursive least squares on y = a + b·x with forgetting; x, y centred for precision."""
-
-    forget: float
-    n: float = 0.0
-    sx: float = 0.0
-    sy: float = 0.0
-    sxx: float = 0.0
-    sxy: float = 0.0
-
-    def add(self, x: float, y: float) -> None:
-        f = self.forget
-        self.n = self.n * f + 1.0
-        self.sx = self.sx * f + x
-        self.sy = self.sy * f + y
-        self.sxx = self.sxx * f + x * x
-        self.sxy = self.sxy * f + x * y
-
-    def predict(self, x: float) -> float:
-        if self.n == 0:
-            msg = "no samples"
-            raise ValueError(msg)
-        mx, my = self.sx / self.n, self.sy / self.n
-        var = self.sxx / self.n - mx * mx
-        b = (self.sxy / self.n - mx * my) / var if var > MIN_VARIANCE else 1.0
-        if not 1.0 - MAX_DRIFT < b < 1.0 + MAX_DRIFT:
-            b = 1.0
-        return my + b * (x - mx)
-
-
 class DeviceClock:
     """Estimates the host time (ns) of device millisecond stamps.
 
@@ -93,9 +61,9 @@ class DeviceClock:
 
     WARP_NS = WARP_NS
 
-    def __init__(self, default_latency_s: float = 0.0, forget: float = FORGET) -> None:
+    def __init__(self, default_latency_s: float = 0.0, max_drift: float = MAX_DRIFT) -> None:
         self._unwrap = Unwrapper()
-        self._forget = forget
+        self._max_drift = max_drift
         self.default_latency_s = default_latency_s  # used until TM1 samples measure it
         self._last_stamp = 0  # kept across resets: stamps never go back, even over reconnects
         self.reset()
@@ -103,11 +71,11 @@ class DeviceClock:
     def reset(self) -> None:
         """Forget everything (after RS or a reconnect: the device counter restarts)."""
         self._unwrap.reset()
-        self._fit = _Fit(self._forget)
-        self._origin_ns: int | None = None
+        self._offset_ns: int | None = None  # the envelope of arrival − device time
+        self._offset_at = 0  # the arrival it was last moved at
         self._calib: list[tuple[int, int, int]] = []  # (device ms, host ns, round trip ns)
         self._tm_offset_ns: int | None = None
-        self._latency_samples: list[int] = []
+        self._latency_samples = 0
         self._measured_ns: int | None = None
 
     def unwrap(self, raw_ms: int) -> int:
@@ -132,32 +100,27 @@ class DeviceClock:
 
     def observe(self, device_ms: int, arrival_ns: int) -> int:
         """Feed one scan's (unwrapped) device stamp and host arrival; return the step-0 host ns."""
-        if self._origin_ns is None:
-            self._origin_ns = arrival_ns - device_ms * NS_PER_MS
-        x = float(device_ms)
-        y = float(arrival_ns - self._origin_ns) / NS_PER_MS
-        if (
-            self._fit.n >= FIT_MIN_SAMPLES
-            and abs(self._fit.predict(x) - y) * NS_PER_MS > self.WARP_NS
-        ):
-            self._fit = _Fit(self._forget)  # clock warp: start the fit afresh
-        self._fit.add(x, y)
-        if self._tm_offset_ns is not None and len(self._latency_samples) < LATENCY_SAMPLES:
-            lag = arrival_ns - (self._tm_offset_ns + device_ms * NS_PER_MS)
-            self._latency_samples.append(lag)
-            ordered = sorted(self._latency_samples)
-            self._measured_ns = max(0, ordered[len(ordered) // 4])  # lower quartile: least jitter
+        sample = arrival_ns - device_ms * NS_PER_MS
+        if self._offset_ns is None:
+            self._offset_ns = sample
+        else:
+            risen = self._offset_ns + int(self._max_drift * max(0, arrival_ns - self._offset_at))
+            # far above the envelope: the host clock jumped, start afresh
+            self._offset_ns = sample if sample - risen > self.WARP_NS else min(sample, risen)
+        self._offset_at = arrival_ns
+        if self._tm_offset_ns is not None and self._latency_samples < LATENCY_SAMPLES:
+            lag = max(0, sample - self._tm_offset_ns)
+            self._latency_samples += 1
+            self._measured_ns = lag if self._measured_ns is None else min(self._measured_ns, lag)
         return self.host_ns(device_ms, before=arrival_ns)
 
     def host_ns(self, device_ms: int, before: int | None = None) -> int:
         """Host UNIX ns of device time ``device_ms``, strictly increasing across calls, and
-        earlier than ``before`` (its scan's arrival: a fit pulled up by late arrivals, on a
-        loaded machine, must not stamp an early one after it came)."""
-        if self._origin_ns is None:
+        earlier than ``before`` (its scan's arrival)."""
+        if self._offset_ns is None:
             msg = "no arrival observed yet"
             raise ValueError(msg)
-        predicted = self._origin_ns + int(self._fit.predict(float(device_ms)) * NS_PER_MS)
-        stamp = predicted - self._latency_ns
+        stamp = self._offset_ns + device_ms * NS_PER_MS - self._latency_ns
         if before is not None:
             stamp = min(stamp, before - 1)
         if stamp <= self._last_stamp:

@@ -52,6 +52,44 @@ def test_filter_tracks_offset_and_drift_through_jitter() -> None:
     assert max(errors) < 6_000_000
 
 
+def _stamp_errors_ms(jitter_ms: float, *, drift: float = 0.0, seed: int = 5) -> list[float]:
+    """A clock TM-calibrated (with no ``drift``) or told the latency (with): 100 calm scans
+    (delays of 0.5 ms on average), then 500 on a loaded machine (``jitter_ms`` on average, never
+    negative); its stamps' errors in the last 300, the device clock ``drift`` off the host's."""
+    rng = np.random.default_rng(seed)
+    base = 1_700_000_000_000_000_000
+    clock = DeviceClock(default_latency_s=0.1 if drift == 0 else 0.0043)
+    for i in range(8 if drift == 0 else 0):
+        clock.calibrate(5 + i, base + (5 + i) * 1_000_000 + int(rng.uniform(0, 1e6)), 300_000)
+    errors = []
+    for k in range(600):
+        device_ms = 1000 + 100 * k
+        true_step0 = base + int(device_ms * 1e6 * (1 + drift))
+        delay = rng.exponential(0.5e6 if k < 100 else jitter_ms * 1e6)
+        stamp = clock.observe(device_ms, true_step0 + 4_300_000 + int(delay))
+        if k >= 300:
+            errors.append((stamp - true_step0) / 1e6)
+    return errors
+
+
+def test_a_loaded_machine_s_late_arrivals_do_not_make_stamps_late() -> None:
+    # A fit of arrival times stamps every scan late by the mean delay (17 ms here): 1.7 cm of
+    # wall a metre away when the robot turns at 1 rad/s. The envelope keeps the prompt ones.
+    errors = _stamp_errors_ms(20.0)
+    assert abs(float(np.median(errors))) < 4.0, np.median(errors)
+    assert max(abs(e) for e in errors) < 8.0
+
+
+@pytest.mark.parametrize("drift", [-500e-6, 500e-6])
+def test_the_envelope_follows_a_drifting_clock(drift: float) -> None:
+    # 500 ppm: NTP's fastest slew, beyond any crystal; 30 s of it moves the offset 15 ms. (The
+    # latency measured at start-up takes in the drift of its first 5 s: 0.5 ms at a crystal's
+    # 100 ppm, so this clock is told the latency.)
+    errors = _stamp_errors_ms(2.0, drift=drift)
+    assert abs(float(np.median(errors))) < 3.0, np.median(errors)
+    assert max(abs(e) for e in errors) < 6.0
+
+
 def test_tm_calibration_measures_latency() -> None:
     base_ns = 1_700_000_000_000_000_000
     clock = DeviceClock(default_latency_s=0.0)
