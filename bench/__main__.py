@@ -20,6 +20,7 @@ def main() -> int:
     quick_e2e = ["--grids", "50", "--soak-scans", "3000"] if args.quick else []
     plan = [
         ("bench_scip.py", ["--write"]),
+        ("bench_stamps.py", ["--write", *(["--scans", "30"] if args.quick else [])]),
         ("bench_grid.py", ["--write"]),
         ("bench_footprint.py", ["--write", *(["--seconds", "8"] if args.quick else [])]),
         ("bench_burst.py", ["--write", *(["--bursts", "50"] if args.quick else [])]),

@@ -158,6 +158,11 @@ class ScipDevice:
         ms = self._clock_base + math.floor((now - self._clock_epoch) * 1000 + 1e-6)
         return ms & COUNTER_MASK
 
+    def counter_time(self, ms: int) -> float:
+        """When the counter (unwrapped since power-on or RS) began to read ``ms``, on the clock
+        ``now`` is on: the truth a host's stamp of that count is judged by."""
+        return self._clock_epoch + (ms - self._clock_base) / 1000
+
     # --- time ---
 
     def _scan_start(self, k: int) -> float:

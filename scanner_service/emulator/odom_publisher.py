@@ -23,9 +23,29 @@ from common.odometry import Odometry, encode_odometry
 from common.ratelimit import RateLimitedLog
 from scanner_service.emulator.drive import Driven, Odometer
 
-__all__ = ["OdometryPublisher"]
+__all__ = ["OdometryPublisher", "read_together"]
 
 log = logging.getLogger("scanner_service.emulator")
+
+
+TOGETHER_NS = 200_000  # two reads of the UNIX clock this close hold the device clock's
+TOGETHER_TRIES = 8
+
+
+def read_together(clock: Callable[[], float], unix_ns: Callable[[], int]) -> tuple[float, int]:
+    """``clock()`` and the UNIX time of that instant: the middle of two UNIX reads around it,
+    the closest pair of a few tries (a thread preempted between two reads, on a loaded machine,
+    would put the instant anywhere in the gap: 10 ms of a 20 ms preemption)."""
+    best = (2**63, 0.0, 0)  # (gap, clock, UNIX ns)
+    for _ in range(TOGETHER_TRIES):
+        before = unix_ns()
+        now = clock()
+        after = unix_ns()
+        if after - before < best[0]:
+            best = (after - before, now, (before + after) // 2)
+        if best[0] <= TOGETHER_NS:
+            break
+    return best[1], best[2]
 
 
 class OdometryPublisher:
@@ -71,10 +91,8 @@ class OdometryPublisher:
 
     def reading(self) -> Odometry:
         """The reading now: the pose at this instant on the device clock, stamped with this
-        instant on the UNIX clock (the middle of two reads around the device clock's)."""
-        before = self._unix_ns()
-        now = self._clock()
-        stamp = (before + self._unix_ns()) // 2
+        instant on the UNIX clock."""
+        now, stamp = read_together(self._clock, self._unix_ns)
         r = self._odometer.read(max(0.0, now - self._driven.start))  # before the start: still
         return Odometry(
             stamp_ns=stamp, x=r.pose.x, y=r.pose.y, yaw=r.pose.yaw, vx=r.vx, vy=0.0, wz=r.wz

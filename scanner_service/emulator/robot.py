@@ -28,7 +28,7 @@ from common.settings import (
     setting,
 )
 from scanner_service.emulator.drive import DRIVES, Drive, Driven, Odometer
-from scanner_service.emulator.odom_publisher import OdometryPublisher
+from scanner_service.emulator.odom_publisher import OdometryPublisher, read_together
 from scanner_service.emulator.world import World
 
 __all__ = ["Robot", "RobotSettings"]
@@ -118,7 +118,7 @@ class Robot:
         self.drive = None
         if settings.drive is not None:
             self.drive = Drive(settings.drive, speed=settings.speed, turn_rate=settings.turn_rate)
-        now, now_ns = clock(), unix_ns()
+        now, now_ns = read_together(clock, unix_ns)
         start_ns = settings.drive_start
         self.start = now if start_ns is None else now + (start_ns - now_ns) / 1e9
         self._settings, self._seed, self._clock, self._unix_ns = settings, seed, clock, unix_ns

@@ -17,7 +17,7 @@ from common.messages import Grid, Scan, decode_grid, decode_scan, decode_status
 from common.odometry import Odometry, decode_odometry
 from common.settings import settings_of
 from scanner_service.emulator.drive import Drive, Driven, Odometer
-from scanner_service.emulator.odom_publisher import OdometryPublisher
+from scanner_service.emulator.odom_publisher import OdometryPublisher, read_together
 from scanner_service.emulator.robot import Robot, RobotSettings
 from scanner_service.emulator.world import World, default_world
 from tests.conftest import Router, Service
@@ -77,6 +77,15 @@ def test_a_reading_is_the_pose_at_its_stamps_instant(zsession: zenoh.Session) ->
             assert (r.vx, r.vy, r.wz) == (0.5, 0.0, 0.5)
     finally:
         pub.stop()
+
+
+def test_the_clocks_are_read_together_past_a_preemption() -> None:
+    """A thread preempted between its UNIX reads (20 ms, twice) would stamp the device clock's
+    instant 10 ms off; the closest pair of reads is the one kept."""
+    ticks = iter([0, 20_000_000, 20_000_100, 40_000_000, 40_000_200, 40_000_300])
+    mono = iter([1.0, 2.0, 3.0])
+    now, stamp = read_together(lambda: next(mono), lambda: next(ticks))
+    assert (now, stamp) == (3.0, 40_000_250)
 
 
 def truth_yaw(rate: float, start_ns: int, stamp_ns: int) -> float:
