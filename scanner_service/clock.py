@@ -4,8 +4,8 @@ The URG stamps each scan with a 24-bit millisecond counter (wraps every ~4.66 h,
 taken at step 0. A scan's host arrival is its true time plus a fixed pipeline latency plus a
 delay that is never negative (USB, and the reading thread woken late on a loaded machine), so
 the offset is the lower envelope of arrival − device time, not its mean: a least-squares fit
-stamps every scan late by the mean delay, 20 ms on a busy board, 2 cm of wall at 1 m when the
-robot turns at 1 rad/s. The envelope (Olson, "A passive solution to the sensor synchronization
+stamps every scan late by the mean delay (20 ms of it is 2 cm of wall at 1 m when the robot
+turns at 1 rad/s). The envelope (Olson, "A passive solution to the sensor synchronization
 problem", IROS 2010) drops to each arrival below it and rises no faster than clocks can drift
 apart, so it follows a drifting crystal and forgets no early arrival. The pipeline latency, the
 least arrival delay measured against TM1 at start-up, is taken off it.
@@ -112,17 +112,15 @@ class DeviceClock:
             lag = max(0, sample - self._tm_offset_ns)
             self._latency_samples += 1
             self._measured_ns = lag if self._measured_ns is None else min(self._measured_ns, lag)
-        return self.host_ns(device_ms, before=arrival_ns)
+        return self.host_ns(device_ms)
 
-    def host_ns(self, device_ms: int, before: int | None = None) -> int:
-        """Host UNIX ns of device time ``device_ms``, strictly increasing across calls, and
-        earlier than ``before`` (its scan's arrival)."""
+    def host_ns(self, device_ms: int) -> int:
+        """Host UNIX ns of device time ``device_ms``, strictly increasing across calls. A scan's
+        is never after its arrival: the envelope is at or below it."""
         if self._offset_ns is None:
             msg = "no arrival observed yet"
             raise ValueError(msg)
         stamp = self._offset_ns + device_ms * NS_PER_MS - self._latency_ns
-        if before is not None:
-            stamp = min(stamp, before - 1)
         if stamp <= self._last_stamp:
             stamp = self._last_stamp + 1
         self._last_stamp = stamp
