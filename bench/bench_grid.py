@@ -83,7 +83,8 @@ def room(angles: F32, seed: int = 0) -> F32:
     r = best + rng.normal(0, 0.01, a.size)
     r[r >= RANGE_MAX] = np.inf
     r[rng.random(a.size) < 0.01] = np.nan
-    return r.astype(np.float32)
+    ranges: F32 = r.astype(np.float32)
+    return ranges
 
 
 def scattered(angles: F32, seed: int = 0) -> F32:

@@ -45,7 +45,8 @@ def _union(grids: list[Cells], values: CellValues) -> Cells:
     if not grids:
         return np.full(0, values.unknown, dtype=np.int8)
     best = np.maximum.reduce([_rank(g, values) for g in grids])
-    return order[best].astype(np.int8)
+    union: Cells = order[best].astype(np.int8)
+    return union
 
 
 @st.composite

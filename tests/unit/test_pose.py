@@ -23,7 +23,8 @@ def _matrix(p: Pose) -> np.ndarray:
     """The homogeneous 3 × 3 matrix of a planar pose: translate · rotate · mirror."""
     c, s = math.cos(p.yaw), math.sin(p.yaw)
     mirror = np.diag([1.0, -1.0 if p.upside_down else 1.0, 1.0])
-    return np.array([[c, -s, p.x], [s, c, p.y], [0.0, 0.0, 1.0]]) @ mirror
+    matrix: np.ndarray = np.array([[c, -s, p.x], [s, c, p.y], [0.0, 0.0, 1.0]]) @ mirror
+    return matrix
 
 
 def _moves(p: Pose, q: Pose, points: np.ndarray) -> None:
