@@ -19,12 +19,16 @@ RUN useradd --uid "${LOCALMAP_UID}" --user-group --groups dialout \
         --home-dir /nonexistent --no-create-home --shell /usr/sbin/nologin localmap
 
 WORKDIR /opt/localmap/src
+# The exact versions (and hashes) the demo and the tests ran, never whatever is newest that day;
+# then the project itself, built by the locked setuptools.
+COPY requirements.lock ./
+RUN pip install --require-hashes --no-deps -r requirements.lock
 COPY pyproject.toml README.md LICENSE ./
 COPY common ./common
 COPY scanner_service ./scanner_service
 COPY mapper_service ./mapper_service
 COPY localmap ./localmap
-RUN pip install . && rm -rf /opt/localmap/src/build
+RUN pip install --no-deps --no-build-isolation . && pip check && rm -rf /opt/localmap/src/build
 
 USER localmap
 WORKDIR /
