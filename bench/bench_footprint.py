@@ -21,16 +21,23 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.common import machine, report
 from bench.hops import router_process
-from common.zenoh_setup import SHM_COPIES
 from mapper_service.grid import GridSpec, TraversalCache, build_grid
 from tests.support.pipeline import ROOT, Pipeline
 from tests.support.rig import make_scan
 
-# (name, flags for both services): the default set-up, and beside it what it differs by
+# (name, flags for both services, behind a stock Zenoh router): the default set-up behind
+# `localmap router`, beside it what it differs by, and the same behind a router with Zenoh's
+# stock configuration (shared memory on), the services its clients (every scan through it).
 RUNS = (
-    ("default (ROS 2 bridge copy on, no ROS 2 subscriber)", ()),
-    ("--no-ros2", ("--no-ros2",)),
-    ("zenoh's own default: shared-memory copies on (before)", ("--cfg", f"{SHM_COPIES}:true")),
+    ("default (ROS 2 bridge copy on, no ROS 2 subscriber)", (), False),
+    ("--no-ros2", ("--no-ros2",), False),
+    ("--shared-memory (Zenoh's own default)", ("--shared-memory",), False),
+    ("behind a stock Zenoh router, its clients", (), True),
+    (
+        "behind a stock Zenoh router, its clients, --shared-memory (before)",
+        ("--shared-memory",),
+        True,
+    ),
 )
 IMPORTS = (
     ("python alone", "pass"),
@@ -61,10 +68,17 @@ def _floor_mb(endpoint: str, *extra: str) -> float:
     return float(out.stdout.split()[-1])
 
 
-def _service_run(flags: tuple[str, ...], seconds: float) -> dict[str, object]:
+def _service_run(flags: tuple[str, ...], stock: bool, seconds: float) -> dict[str, object]:
     with (
         tempfile.TemporaryDirectory() as tmp,
-        Pipeline(Path(tmp), period=0.1, router=True, direct=True, service_flags=flags) as p,
+        Pipeline(
+            Path(tmp),
+            period=0.1,
+            router=True,
+            direct=not stock,
+            service_flags=flags,
+            stock_router=stock,
+        ) as p,
     ):
         first = list(p.counts.grid_stage_ms[:5])  # the mapper's first scans, from its start
         usage = p.usage(seconds)
@@ -101,7 +115,7 @@ def _accounting(
         name: {n: u["rss"] for n, u in r["usage"].items()}  # type: ignore[attr-defined]
         for name, r in runs
     }
-    default, bare, before = (rss[name] for name, _ in RUNS)
+    default, bare, before, stock, stock_before = (rss[name] for name, _, _ in RUNS)
     base = parts["+ numpy, zenoh"]
     ours = parts["mapper_service's imports"] - base
     return [
@@ -114,12 +128,16 @@ def _accounting(
         f"rmw_zenoh, hashlib's OpenSSL) {default['mapper'] - bare['mapper']:.1f} MB (mapper) "
         f"and {default['scanner'] - bare['scanner']:.1f} MB (scanner), loaded only when a ROS 2 "
         f"output is on (`--no-ros2`: not at all); the mapper's traversal table {table:.1f} MB "
-        "(int32 cell indices) plus its grid buffers and status. Zenoh's own default adds "
-        f"{before['scanner'] - default['scanner']:.0f} MB (scanner) and "
+        "(int32 cell indices) plus its grid buffers and status. Zenoh's shared memory (its "
+        f"default) adds {before['scanner'] - default['scanner']:.0f} MB (scanner) and "
         f"{before['mapper'] - default['mapper']:.0f} MB (mapper), {floor_shm - floor:.0f} MB "
         "to the bare floor: it copies every message above 3 kB into a shared-memory pool of "
-        "its own (16 MB, mapped per link), which the services now turn off "
-        "(docs/deploy.md). On a Pi-class board (64-bit Raspberry Pi OS, the same wheels) expect "
+        "its own (16 MB, mapped per link), and maps the pool of whoever forwards it data that "
+        "way: behind a stock router, the mapper holds "
+        f"{stock_before['mapper']:.0f} MB with it and {stock['mapper']:.0f} MB without. The "
+        "services decline it unless `--shared-memory` or a config file asks "
+        "(docs/deploy.md), so their footprint is their own whatever the router's "
+        "configuration. On a Pi-class board (64-bit Raspberry Pi OS, the same wheels) expect "
         "the same figures within about 10 %: the interpreter, NumPy and Zenoh dominate, and "
         "none of it scales with the board.",
     ]
@@ -133,7 +151,7 @@ def main() -> None:
     parts = [(name, _python_mb(code)) for name, code in IMPORTS]
     with router_process() as ep:
         floor, floor_shm = _floor_mb(ep), _floor_mb(ep, "--zenoh-default")
-    runs = [(name, _service_run(flags, args.seconds)) for name, flags in RUNS]
+    runs = [(name, _service_run(flags, stock, args.seconds)) for name, flags, stock in RUNS]
     for name, r in runs:
         print(name, r, flush=True)
     cache = TraversalCache()
@@ -144,7 +162,9 @@ def main() -> None:
         f"Machine: {machine()}. `python bench/bench_footprint.py` (run by `./dev bench`): the "
         "emulator at 10 Hz in the benchmark process, `localmap router`, scanner and mapper as "
         "separate processes with the default set-up (peers of the router), medians of "
-        f"{args.seconds:g} s in 4 windows.",
+        f"{args.seconds:g} s in 4 windows; then the same behind a router with Zenoh's stock "
+        "configuration (`tests/support/stock_router.py`: shared memory on), the services its "
+        "clients, so every scan and grid goes through it.",
         "",
         "### Resident memory and CPU per service at 10 Hz",
         "",
@@ -168,7 +188,7 @@ def main() -> None:
         "|---|---:|",
         *[f"| {name} (a process that imports it and stops) | {mb:.1f} |" for name, mb in parts],
         f"| the floor: numpy + a Zenoh client publishing 90 kB at 10 Hz | {floor:.1f} |",
-        f"| the floor with zenoh's shared-memory copies on (its default) | {floor_shm:.1f} |",
+        f"| the floor with zenoh's shared memory on (its default) | {floor_shm:.1f} |",
         f"| the mapper's traversal table, 682 beams (UG01), 300 × 300 cells | "
         f"{cache.nbytes / 1e6:.1f} |",
         "",

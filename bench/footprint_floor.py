@@ -11,18 +11,22 @@ import time
 
 import numpy as np
 
-from common.zenoh_setup import SHM_COPIES, ZenohOptions, open_session
+from common.zenoh_setup import ZenohOptions, open_session
 from tests.support.pipeline import rss_mb
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(prog="python -m bench.footprint_floor")
     ap.add_argument("endpoint")
-    ap.add_argument("--zenoh-default", action="store_true", help="zenoh's shared-memory copies on")
+    ap.add_argument("--zenoh-default", action="store_true", help="zenoh's shared memory on")
     ap.add_argument("--seconds", type=float, default=8.0)
     ns = ap.parse_args()
-    cfg = (f"{SHM_COPIES}:true",) if ns.zenoh_default else ()
-    opts = ZenohOptions(mode="client", connect=(ns.endpoint,), multicast_scouting=False, cfg=cfg)
+    opts = ZenohOptions(
+        mode="client",
+        connect=(ns.endpoint,),
+        multicast_scouting=False,
+        shared_memory=True if ns.zenoh_default else None,
+    )
     with open_session(opts) as session:
         pub = session.declare_publisher("bench/floor", express=True)
         payload = np.zeros(90_000, np.int8).tobytes()

@@ -28,9 +28,12 @@ DEFAULT_ROUTER = f"tcp/{LOOPBACK}:{ROUTER_PORT}"
 # Where a peer or router listens when no -l flag or file says: this machine only.
 LOOPBACK_LISTEN = f"tcp/{LOOPBACK}:0"
 COMPRESSION = "transport/unicast/compression/enabled"
-# Zenoh copies every message above 3 kB into a 16 MB shared-memory pool of its own unless told
-# not to: ~27 MB of resident memory per process, on a board with 512 MB for everything. Our
-# payloads (7 kB scans, 90 kB grids) cross loopback TCP in well under a millisecond.
+# Zenoh's shared memory, off unless --shared-memory or a config file asks: with it, a session
+# copies every message above 3 kB into a 16 MB pool of its own (~27 MB of resident memory per
+# process, on a board with 512 MB for everything), and maps the pool of every peer or router that
+# forwards it data that way (a stock router's: +19 MB in the mapper). Our payloads (7 kB scans,
+# 90 kB grids) cross loopback TCP in well under a millisecond.
+SHARED_MEMORY = "transport/shared_memory/enabled"
 SHM_COPIES = "transport/shared_memory/transport_optimization/enabled"
 # Zenoh queues 2 batches of 64 kB per link for data, and drops what does not fit within 1 ms
 # (50 ms for a fragmented message) under the drop policy our publishers use. A grid's burst (the
@@ -53,6 +56,7 @@ class ZenohOptions:
     config: str | None = None
     multicast_scouting: bool | None = None
     cfg: Sequence[str] = field(default_factory=tuple)
+    shared_memory: bool | None = None
 
     def is_default(self, env: Mapping[str, str] = os.environ) -> bool:
         """No mode, endpoint or config file given: the local rendezvous applies."""
@@ -138,6 +142,18 @@ def zenoh_settings(default_mode: str = DEFAULT_MODE) -> tuple[Option, ...]:
             off_help="do not look for peers and routers by UDP multicast (the default)",
         ),
         Option(
+            "shared_memory",
+            str,
+            None,
+            "use Zenoh's shared memory: a pool of 16 MB per process for messages above 3 kB, "
+            "and the pools of the peers and routers that send it data that way",
+            flag=True,
+            shown="off unless a config file turns it on",
+            off_flags=("--no-shared-memory",),
+            off_help="no Zenoh shared memory at all (the default): each process's memory is its "
+            "own, whatever the router's configuration",
+        ),
+        Option(
             "cfg",
             str,
             (),
@@ -162,6 +178,7 @@ def zenoh_from(values: Mapping[str, Any]) -> ZenohOptions:
         config=values["zenoh_config"],
         multicast_scouting=values["multicast_scouting"],
         cfg=tuple(values["cfg"]),
+        shared_memory=values["shared_memory"],
     )
 
 
@@ -211,7 +228,8 @@ def zenoh_config(opts: ZenohOptions, env: Mapping[str, str] = os.environ) -> zen
         # LZ4 on the links this end opens, as in every shipped profile: a grid across boards
         # costs ~6 kB instead of 90 (used only where the other end enables it too).
         items.append((COMPRESSION, "true"))
-        items.append((SHM_COPIES, "false"))
+        if opts.shared_memory is None:
+            items.append((SHARED_MEMORY, "false"))
         items.append((TX_QUEUE, str(TX_QUEUE_BATCHES)))
     for name, eps in (("connect", opts.connect), ("listen", opts.listen)):
         for ep in eps:
@@ -222,6 +240,8 @@ def zenoh_config(opts: ZenohOptions, env: Mapping[str, str] = os.environ) -> zen
             items.append((f"{name}/endpoints", json.dumps(list(eps))))
     if opts.multicast_scouting is not None:
         items.append(("scouting/multicast/enabled", json.dumps(opts.multicast_scouting)))
+    if opts.shared_memory is not None:
+        items.append((SHARED_MEMORY, json.dumps(opts.shared_memory)))
     for kv in opts.cfg:
         key, sep, value = kv.partition(":")
         if not sep or not key:

@@ -24,8 +24,8 @@ decode take no place, so they cannot crowd out a real scanner.
 
 A :class:`Client` opens one Zenoh session with the same options as every localmap tool (a
 :class:`~common.zenoh_setup.ZenohOptions`, or the same fields as keywords: ``mode``,
-``connect``, ``listen``, ``config``, ``multicast_scouting``, ``cfg``; ``ZENOH_CONFIG`` is read
-as by the tools). Each :meth:`Client.scans` / :meth:`Client.grids` call declares one subscriber
+``connect``, ``listen``, ``config``, ``multicast_scouting``, ``cfg``, ``shared_memory``;
+``ZENOH_CONFIG`` is read as by the tools). Each :meth:`Client.scans` / :meth:`Client.grids` call declares one subscriber
 whose samples are decoded on Zenoh's thread and kept in a **bounded FIFO that drops the
 oldest**: a slow consumer sees the ``depth`` newest messages in order (``depth=1`` is
 latest-wins) and :attr:`Subscription.dropped` counts what it missed. A payload that does not
@@ -239,6 +239,7 @@ class Client:
         config: str | None = None,
         multicast_scouting: bool | None = None,
         cfg: Sequence[str] = (),
+        shared_memory: bool | None = None,
     ) -> None:
         fields = ZenohOptions(
             mode=mode,
@@ -247,6 +248,7 @@ class Client:
             config=config,
             multicast_scouting=multicast_scouting,
             cfg=tuple(cfg),
+            shared_memory=shared_memory,
         )
         if options is not None and fields != ZenohOptions():
             msg = "give Zenoh options either as a ZenohOptions or as keywords, not both"

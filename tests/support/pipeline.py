@@ -91,6 +91,7 @@ class Pipeline:
         scanners: int = 1,
         direct: bool = False,
         service_flags: tuple[str, ...] = (),
+        stock_router: bool = False,
     ) -> None:
         if scanners not in (1, 2):
             raise ValueError("the pipeline runs 1 or 2 scanners")
@@ -101,6 +102,9 @@ class Pipeline:
         # With the router: the services its clients (all data through it), or (direct) its
         # peers as with no flags at all (the router for discovery, data process to process).
         self.direct = direct
+        # The router with Zenoh's stock configuration (tests/support/stock_router.py) rather
+        # than `localmap router`: shared memory on, as somebody else's router may have it.
+        self.stock_router = stock_router
         self.service_flags = service_flags
         self.faults = faults or Faults()
         self.counts = Counts()
@@ -224,7 +228,10 @@ class Pipeline:
             rport = free_port()
             ep = f"tcp/127.0.0.1:{rport}"
             router = _child(
-                "router", ["-m", "localmap", "router", "-l", ep, "--no-multicast-scouting"]
+                "router",
+                ["-m", "tests.support.stock_router", ep]
+                if self.stock_router
+                else ["-m", "localmap", "router", "-l", ep, "--no-multicast-scouting"],
             )
             self.procs.append(router)
             router.wait_for("ready")

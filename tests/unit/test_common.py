@@ -8,6 +8,7 @@ import logging
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from common.keys import Keys
 from common.ratelimit import RateLimitedLog
@@ -220,3 +221,27 @@ def test_every_session_and_profile_has_room_for_a_grids_burst() -> None:
     for p in profiles:
         conf = zenoh_config(zenoh_options(_zparse(["-c", str(p)])), env={})
         assert json.loads(conf.get_json(TX_QUEUE)) == TX_QUEUE_BATCHES, p
+
+
+def test_shared_memory_is_off_unless_a_flag_or_a_file_asks(tmp_path: Path) -> None:
+    """Zenoh's shared memory maps a 16 MB pool per process and the pool of whoever forwards data
+    that way (a stock router's), so a service's footprint would be the router's choice."""
+    from common.zenoh_setup import SHARED_MEMORY
+
+    def shm(argv: list[str]) -> bool:
+        return bool(
+            json.loads(zenoh_config(zenoh_options(_zparse(argv)), env={}).get_json(SHARED_MEMORY))
+        )
+
+    assert json.loads(zenoh.Config().get_json(SHARED_MEMORY)) is True  # zenoh's own default
+    assert shm([]) is False
+    assert shm(["-m", "client", "-e", "tcp/127.0.0.1:1"]) is False
+    assert shm(["--shared-memory"]) is True
+    asks = tmp_path / "shm.json5"
+    asks.write_text("{ transport: { shared_memory: { enabled: true } } }")
+    assert shm(["-c", str(asks)]) is True  # the file decides
+    assert shm(["-c", str(asks), "--no-shared-memory"]) is False  # a flag over the file
+    config = Path(__file__).resolve().parents[2] / "config"
+    for p in sorted(config.rglob("*.json5")):
+        if p.name != "ros2-bridge.json5":  # the bridge is zenoh-bridge-ros2dds's, not ours
+            assert shm(["-c", str(p)]) is False, p
