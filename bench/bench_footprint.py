@@ -150,7 +150,9 @@ def main() -> None:
     args = ap.parse_args()
     parts = [(name, _python_mb(code)) for name, code in IMPORTS]
     with router_process() as ep:
-        floor, floor_shm = _floor_mb(ep), _floor_mb(ep, "--zenoh-default")
+        floor = _floor_mb(ep)
+    with router_process(stock=True) as ep:  # shared memory takes both ends
+        floor_shm = _floor_mb(ep, "--zenoh-default")
     runs = [(name, _service_run(flags, stock, args.seconds)) for name, flags, stock in RUNS]
     for name, r in runs:
         print(name, r, flush=True)
@@ -188,7 +190,8 @@ def main() -> None:
         "|---|---:|",
         *[f"| {name} (a process that imports it and stops) | {mb:.1f} |" for name, mb in parts],
         f"| the floor: numpy + a Zenoh client publishing 90 kB at 10 Hz | {floor:.1f} |",
-        f"| the floor with zenoh's shared memory on (its default) | {floor_shm:.1f} |",
+        "| the floor with zenoh's shared memory on (its default), behind a stock router | "
+        f"{floor_shm:.1f} |",
         f"| the mapper's traversal table, 682 beams (UG01), 300 × 300 cells | "
         f"{cache.nbytes / 1e6:.1f} |",
         "",

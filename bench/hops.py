@@ -22,12 +22,16 @@ GRID_BYTES = 90_000
 
 
 @contextmanager
-def router_process() -> Iterator[str]:
-    """``localmap router`` on a free loopback port, as the pipeline runs it: its endpoint."""
+def router_process(*, stock: bool = False) -> Iterator[str]:
+    """``localmap router`` on a free loopback port, as the pipeline runs it (``stock``: a router
+    with Zenoh's stock configuration instead, tests/support/stock_router.py): its endpoint."""
     ep = f"tcp/127.0.0.1:{free_port()}"
-    router = Child(
-        "router", ["-m", "localmap", "router", "-l", ep, "--no-multicast-scouting"], cwd=ROOT
-    ).start()
+    args = (
+        ["-m", "tests.support.stock_router", ep]
+        if stock
+        else ["-m", "localmap", "router", "-l", ep, "--no-multicast-scouting"]
+    )
+    router = Child("router", args, cwd=ROOT).start()
     try:
         router.wait_for("ready", 30)
         yield ep

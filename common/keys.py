@@ -94,6 +94,12 @@ class Keys:
         """The mapper's costmap (a Grid v1 of nav2 costs), with ``--inflation-radius``."""
         return f"{self.prefix}/costmap"
 
+    def stream_of(self, key: str) -> str:
+        """A key's name in a loss ledger (common.ledger): the key less the prefix (``scan``,
+        ``scan/front``, ``grid/age``); a key under no prefix of ours, as it is."""
+        head = f"{self.prefix}/"
+        return key[len(head) :] if key.startswith(head) else key
+
     def status(self, role: str) -> str:
         """``role`` is a role or a member (``scanner.front``)."""
         return f"{self.prefix}/status/{role}"

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar, Self
 
 from common.keys import member, role_of
+from common.ledger import StreamLedger
 from common.messages import DeviceInfo, Status, decode_status
 from common.pose import Pose
 
@@ -72,6 +73,9 @@ class RoleStatus:
 
     ROLE: ClassVar[str] = ""
     state: enum.StrEnum
+    # The loss ledger (common.ledger): per stream this service sends or receives, by the
+    # stream's key less the prefix, what went out, came in, never came, and was lost by cause.
+    streams: dict[str, StreamLedger] = field(default_factory=dict)
 
     def fields(self) -> dict[str, Any]:
         """The Status v1 ``fields`` map (plain msgpack types)."""

@@ -25,12 +25,18 @@ decode take no place, so they cannot crowd out a real scanner.
 A :class:`Client` opens one Zenoh session with the same options as every localmap tool (a
 :class:`~common.zenoh_setup.ZenohOptions`, or the same fields as keywords: ``mode``,
 ``connect``, ``listen``, ``config``, ``multicast_scouting``, ``cfg``, ``shared_memory``;
-``ZENOH_CONFIG`` is read as by the tools). Each :meth:`Client.scans` / :meth:`Client.grids` call declares one subscriber
-whose samples are decoded on Zenoh's thread and kept in a **bounded FIFO that drops the
-oldest**: a slow consumer sees the ``depth`` newest messages in order (``depth=1`` is
-latest-wins) and :attr:`Subscription.dropped` counts what it missed. A payload that does not
-decode is never raised into the iterator: it is counted by kind in
+``ZENOH_CONFIG`` is read as by the tools). Each :meth:`Client.scans` / :meth:`Client.grids`
+call declares one subscriber whose samples are decoded on Zenoh's thread and kept in a
+**bounded FIFO that drops the oldest**: a slow consumer sees the ``depth`` newest messages in
+order (``depth=1`` is latest-wins) and :attr:`Subscription.dropped` counts what it missed. A
+payload that does not decode is never raised into the iterator: it is counted by kind in
 :attr:`Subscription.malformed` (kinds are :class:`~common.messages.MessageError`'s).
+
+Nothing is lost uncounted: :meth:`Subscription.streams` (and :meth:`Client.streams`, over every
+open subscription) is the loss ledger of what came in (:mod:`common.ledger`), per stream (the
+key less the prefix: ``scan``, ``scan/front``, ``grid``): messages received, seq numbers that
+never came (``gaps``), publisher restarts, and what arrived but was not handed to you, by
+cause (``malformed``, ``dropped``: pushed out of the FIFO by newer ones).
 
 Timeouts raise the builtin :class:`TimeoutError` with one line naming the key and where the
 session went; a client that reaches no router is a :class:`ConnectionError`. Closing a
@@ -49,6 +55,7 @@ import zenoh
 
 from common.grid_age import GridAge, decode_grid_age
 from common.keys import DEFAULT_PREFIX, Keys
+from common.ledger import SeqLedger, StreamLedger
 from common.messages import Grid, MessageError, Scan, decode_grid, decode_scan
 from common.odometry import Odometry, decode_odometry, encode_odometry
 from common.pubsub import undeclare_all
@@ -89,6 +96,7 @@ class Subscription(Generic[T]):
         depth: int = DEFAULT_DEPTH,
         timeout: float | None = None,
         hint: str = "",
+        stream_of: Callable[[str], str] = str,
     ) -> None:
         if depth < 1:
             msg = f"depth {depth}: keep at least 1 message"
@@ -100,7 +108,10 @@ class Subscription(Generic[T]):
         self.dropped = 0  # good messages pushed out by newer ones before being read
         self.malformed: collections.Counter[str] = collections.Counter()
         self._decode = decode
-        self._items: collections.deque[T] = collections.deque(maxlen=depth)
+        self._stream_of = stream_of  # a key's name in the ledger
+        self._ledger = SeqLedger()
+        # (stream, message): a message pushed out is counted under its own stream
+        self._items: collections.deque[tuple[str, T]] = collections.deque(maxlen=depth)
         self._cond = threading.Condition()
         self._closed = False
         self._subscribers: list[zenoh.Subscriber[Any]] = []  # set by Client
@@ -113,24 +124,36 @@ class Subscription(Generic[T]):
     def offer(self, payload: bytes, key: str = "") -> None:
         """Decode one payload (that came on ``key``) and queue it; a malformed one is counted
         and dropped."""
+        stream = self._stream_of(key or self.key)
         try:
             item = self._decode_sample(key, payload)
         except MessageError as e:
             with self._cond:
                 self.received += 1
                 self.malformed[e.kind] += 1
+                self._ledger.lost(stream, "malformed")
             return
         with self._cond:
             self.received += 1
+            self._ledger.received(stream, self._seq_of(item))
             if self._closed:
                 return
             if len(self._items) == self._items.maxlen:
                 self.dropped += 1
-            self._items.append(item)
+                self._ledger.lost(self._items[0][0], "dropped")
+            self._items.append((stream, item))
             self._cond.notify_all()
 
     def _decode_sample(self, key: str, payload: bytes) -> T:
         return self._decode(payload)
+
+    def _seq_of(self, item: T) -> int:
+        return int(getattr(item, "seq", -1))
+
+    def streams(self) -> dict[str, StreamLedger]:
+        """The loss ledger of this subscription, by stream (see the module docstring)."""
+        with self._cond:
+            return self._ledger.snapshot()
 
     def next(self, timeout: float | None = None) -> T:
         """The oldest queued message, waiting up to ``timeout`` s (``None``: the subscription's
@@ -151,7 +174,7 @@ class Subscription(Generic[T]):
                     msg += f": {self.hint}" if self.hint else ""
                     raise TimeoutError(msg)
                 self._cond.wait(left)
-            return self._items.popleft()
+            return self._items.popleft()[1]
 
     def __iter__(self) -> Iterator[T]:
         while True:
@@ -201,6 +224,9 @@ class NamedScans(Subscription[tuple[str, Scan]]):
         except (MessageError, StatusError):
             with self._cond:
                 self.malformed["status"] += 1
+
+    def _seq_of(self, item: tuple[str, Scan]) -> int:
+        return item[1].seq
 
     @staticmethod
     def _unused(payload: bytes) -> tuple[str, Scan]:
@@ -386,6 +412,7 @@ class Client:
         """Feed ``sub`` from a subscriber on each of ``keys``."""
         session = self.session
         sub._on_close = self._forget
+        sub._stream_of = self.keys.stream_of
         with self._lock:
             self._subs.append(sub)
 
@@ -421,6 +448,17 @@ class Client:
         msg = f"no grid on {self.keys.grid} within {timeout:g} s: is the mapper running? "
         msg += f"({self.where})"
         raise TimeoutError(msg)
+
+    def streams(self) -> dict[str, StreamLedger]:
+        """The loss ledger over every open subscription, by stream: each subscription's counts
+        added up (two subscriptions on one key count its messages twice, as each got them)."""
+        with self._lock:
+            subs = list(self._subs)
+        total: dict[str, StreamLedger] = {}
+        for sub in subs:
+            for name, s in sub.streams().items():
+                total.setdefault(name, StreamLedger()).add(s)
+        return total
 
     @property
     def malformed(self) -> collections.Counter[str]:

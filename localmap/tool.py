@@ -6,14 +6,16 @@ from __future__ import annotations
 
 import argparse
 import logging
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import Any, Protocol, TypeVar
 
 import zenoh
 
 from common.cli import PREFIX, Command, Failed
 from common.keys import Keys
+from common.ledger import SeqLedger, StreamLedger
 from common.messages import Grid, MessageError, decode_grid
 from common.router import LOOPBACK
 from common.settings import Option, bind_address, tcp_port
@@ -78,7 +80,12 @@ class Serving:
     get_timeout: float = 2.0
 
 
-_M = TypeVar("_M")
+class _Numbered(Protocol):
+    @property
+    def seq(self) -> int: ...
+
+
+_M = TypeVar("_M", bound=_Numbered)
 
 
 class StackServer:
@@ -93,6 +100,14 @@ class StackServer:
         self.serving = serving
         self.bind = serving.bind
         self.port = serving.port  # the port bound, once serving (0 asks for any)
+        # What came in on each stream (Zenoh's threads write it, the status reads it).
+        self._ledger = SeqLedger()
+        self._ledger_lock = threading.Lock()
+
+    def streams(self) -> dict[str, StreamLedger]:
+        """The loss ledger of what this server received, for its status."""
+        with self._ledger_lock:
+            return self._ledger.snapshot()
 
     def _take_first_grid(self, grid: Grid) -> bool:
         """Show the queryable's grid; True if it was taken (else refused, counted)."""
@@ -107,12 +122,19 @@ class StackServer:
         raise NotImplementedError
 
     def _decoded(self, what: str, decode: Callable[[bytes], _M], sample: zenoh.Sample) -> _M | None:
-        """The sample's message, or None for a bad one (counted and logged by kind)."""
+        """The sample's message, or None for a bad one (counted and logged by kind); either
+        way in the loss ledger, under the sample's key."""
+        stream = self.keys.stream_of(str(sample.key_expr))
         try:
-            return decode(sample.payload.to_bytes())
+            message = decode(sample.payload.to_bytes())
         except MessageError as e:
+            with self._ledger_lock:
+                self._ledger.lost(stream, "malformed")
             self._reject(f"{what}:{e.kind}", e.detail)
             return None
+        with self._ledger_lock:
+            self._ledger.received(stream, message.seq)
+        return message
 
     def _on_grid(self, sample: zenoh.Sample) -> None:
         if (grid := self._decoded("grid", decode_grid, sample)) is not None:

@@ -18,6 +18,7 @@ import zenoh
 from common.cli import PREFIX
 from common.health import Heartbeat
 from common.keys import Keys, scanner_name
+from common.ledger import SeqLedger
 from common.messages import DeviceInfo, Scan, encode_scan
 from common.pubsub import RateMeter, undeclare_all
 from common.ratelimit import RateLimitedLog
@@ -151,6 +152,7 @@ class ScannerService:
         self._lock = threading.Lock()
         self.state = "starting"
         self.published = 0
+        self._ledger = SeqLedger()  # what went out on the scan key, and what could not
         self.reconnects = 0  # times the stream came back after the device was lost
         self.disconnects = 0
         self.device_faults = 0  # sessions abandoned because the device's answers were impossible
@@ -189,6 +191,7 @@ class ScannerService:
                 last_error=self.last_error or d.last_error,
                 device=self._device,
                 latency_s=round(self._driver.clock.latency_s, 4),
+                streams=self._ledger.snapshot(),
             )
 
     # --- main loop -----------------------------------------------------------------------
@@ -331,9 +334,17 @@ class ScannerService:
             device=self._device,
             no_echo_codes=self.settings.no_echo_codes,
         )
-        self._pub.put(encode_scan(scan))
+        stream = self.keys.stream_of(self.scan_key)
+        try:
+            self._pub.put(encode_scan(scan))
+        except zenoh.ZError as e:  # a closing session, a refused put: counted, never fatal
+            with self._lock:
+                self._ledger.lost(stream, "put_failed")
+            self._rl.log("put", logging.WARNING, "could not publish scan %d: %s", scan.seq, e)
+            return
         if self._ros2 is not None:
             self._ros2.put(scan, scan.seq)
         with self._lock:
             self.published += 1
+            self._ledger.published(stream, scan.seq)
             self._rate.tick()

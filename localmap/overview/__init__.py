@@ -104,7 +104,29 @@ def render(services: Iterable[Service], now: float, *, prefix: str, where: str =
     for s in rows:
         if why := problem(s, now):
             lines.append(printable(f"! {s.role}: {why}"))
+    lines += ledger_lines(rows)
     return "\n".join(lines) + "\n"
+
+
+def ledger_lines(rows: Iterable[Service]) -> list[str]:
+    """The loss ledger (common.ledger) of every service that reports one: a line per stream
+    and end, the stream first, so a stream's producer and its consumers stand together."""
+    entries = sorted(
+        (name, s.role, counts.describe())
+        for s in rows
+        if s.typed is not None
+        for name, counts in s.typed.streams.items()
+    )
+    if not entries:
+        return []
+    widths = [max(len(printable(e[i])) for e in entries) for i in range(2)]
+    return [
+        "streams (published / received / gaps / lost by cause):",
+        *(
+            printable(f"  {name.ljust(widths[0])}  {role.ljust(widths[1])}  {text}")
+            for name, role, text in entries
+        ),
+    ]
 
 
 # Bounds on what a network can make a consumer remember: roles under one prefix (scanners,

@@ -224,6 +224,7 @@ class Viewer(StackServer):
             rejected=rejected,
             rejected_total=sum(rejected.values()),
             errors=sum(errors.values()),
+            streams=self.streams(),
         )
 
     # --- HTTP ----------------------------------------------------------------------------

@@ -93,6 +93,10 @@ def test_scans_grids_and_latest_grid_from_the_running_services(
         assert latest.data.size == latest.width * latest.height
         assert latest.scan_seq >= got[0].seq
         assert sum(c.malformed.values()) == 0
+        ledger = c.streams()
+        assert set(ledger) >= {"scan", "grid"}, ledger
+        assert ledger["scan"].received >= 3 and ledger["grid"].received >= 1
+        assert ledger["scan"].last_seq >= got[-1].seq
 
 
 def test_latest_grid_comes_from_the_mappers_queryable(
@@ -196,6 +200,23 @@ def test_a_slow_consumer_gets_the_newest_messages_in_order() -> None:
     assert sub.dropped == 7
     with pytest.raises(TimeoutError, match="nothing on k/scan within 0 s"):
         sub.next(0)
+
+
+def test_the_ledger_counts_what_never_came_and_what_was_not_handed_over() -> None:
+    """Every message sent is received or a gap; every one received is read, dropped from the
+    FIFO, or malformed: nothing lost uncounted."""
+    sub = Subscription("lm/scan", decode_scan, depth=2, stream_of=lambda k: k.split("/", 1)[1])
+    sent = [0, 1, 2, 5, 6, 9]  # 3, 4, 7 and 8 are lost on the way
+    for seq in sent:
+        sub.offer(encode_scan(make_scan(seq)), "lm/scan")
+    sub.offer(b"\xc1 not msgpack", "lm/scan")
+    read = [sub.next(0).seq for _ in range(2)]
+    s = sub.streams()["scan"]
+    assert read == [6, 9]
+    assert (s.received, s.gaps, s.last_seq) == (6, 4, 9)
+    assert s.lost == {"dropped": 4, "malformed": 1}
+    assert s.received + s.gaps == sent[-1] - sent[0] + 1  # every seq from the first accounted
+    assert s.received == len(read) + s.lost["dropped"]
 
 
 def test_latest_wins_with_depth_one() -> None:

@@ -10,8 +10,16 @@ import pytest
 import zenoh
 
 from common.keys import Keys
+from common.ledger import StreamLedger
 from common.messages import Status, decode_status, encode_status
-from common.status import MapperState, MapperStatus, StatusError, parse_status, receive_status
+from common.status import (
+    MapperState,
+    MapperStatus,
+    ScannerStatus,
+    StatusError,
+    parse_status,
+    receive_status,
+)
 from localmap.overview import Service, key_figures, problem, render
 from tests.conftest import Router
 from tests.conftest import Service as Proc
@@ -117,6 +125,28 @@ def test_render_marks_what_is_wrong() -> None:
     assert "! recorder: no status yet" in lines
     assert problem(_svc("m", True, _st("m", "ok", {}), 10.0), now) == "status 40 s old"
     assert render([], now, prefix="stat") == "no localmap service found under prefix 'stat'\n"
+
+
+def test_render_lists_each_streams_ledger_by_stream_then_end() -> None:
+    scanner = ScannerStatus(streams={"scan": StreamLedger(published=120, last_seq=121)})
+    mapper = MapperStatus(
+        streams={
+            "scan": StreamLedger(received=118, gaps=2, lost={"replaced": 3, "throttled": 1}),
+            "grid": StreamLedger(published=114),
+        }
+    )
+    rows = [
+        _svc("scanner", True, scanner.to_status(1), 49.5),
+        _svc("mapper", True, mapper.to_status(1), 49.5),
+        _svc("viewer", True, _st("viewer", "idle", {}), 49.5),  # nothing counted yet
+    ]
+    lines = render(rows, 50.0, prefix="stat").splitlines()
+    at = lines.index("streams (published / received / gaps / lost by cause):")
+    assert [ln.split() for ln in lines[at + 1 :]] == [
+        ["grid", "mapper", "published", "114"],
+        ["scan", "mapper", "received", "118", "gaps", "2", "replaced", "3", "throttled", "1"],
+        ["scan", "scanner", "published", "120"],
+    ]
 
 
 def test_render_shows_control_characters_escaped() -> None:
