@@ -4,7 +4,8 @@ Every localmap message carries its publisher's ``seq`` (Scan v1, Grid v1, Grid a
 Odometry v1: docs/wire-format.md), numbered from 0 by each publisher's run. A consumer feeds
 each seq it receives to :class:`SeqLedger`, which counts, per stream (a key, or a source on it):
 
-- ``received``: messages that arrived and decoded;
+- ``received``: messages that arrived with a seq this end could read (a malformed message
+  whose seq can be read counts here, and under ``lost`` as ``malformed``);
 - ``gaps``: seq numbers that never came, however they were lost (in transit, or before the
   publisher could send them: a scan's seq counts scan periods, so a scan the scanner could not
   read is a gap too, and the scanner counts it on its side);
@@ -12,7 +13,8 @@ each seq it receives to :class:`SeqLedger`, which counts, per stream (a key, or 
   first numbers are gaps: every run starts at 0);
 - ``repeats``: a seq that came again (a late joiner's cached copy of what it already had);
 - ``lost``: messages that arrived and were not used, by cause (``malformed``, and whatever the
-  consumer names: ``replaced`` in a mailbox, ``throttled`` past a rate ceiling, ...).
+  consumer names: ``replaced`` in a mailbox, ``throttled`` past a rate ceiling, ``dropped``
+  from a full queue, ...).
 
 A producer fills the same record from its side: ``published`` (puts that went out) and
 ``lost`` by cause (``put_failed``: Zenoh refused the put). So a stream balances as

@@ -239,6 +239,23 @@ def _pack(message: _Message, fields: dict[str, Any]) -> bytes:
     return out
 
 
+def peek_seq(payload: bytes) -> int | None:
+    """A message's ``seq`` read without decoding the rest (a large field is skipped, not
+    copied), for counting a message that will not be decoded; None if there is none to read."""
+    unpacker = msgpack.Unpacker(max_buffer_size=len(payload) or 1)
+    unpacker.feed(payload)
+    try:
+        for _ in range(min(unpacker.read_map_header(), 64)):
+            if unpacker.unpack() == "seq":
+                seq = unpacker.unpack()
+                ok = isinstance(seq, int) and not isinstance(seq, bool)
+                return seq if ok and _INT64[0] <= seq <= _INT64[1] else None
+            unpacker.skip()
+    except (ValueError, msgpack.UnpackException, msgpack.ExtraData, TypeError):
+        return None
+    return None
+
+
 # ---------------------------------------------------------------------------------------------
 # Decoding
 

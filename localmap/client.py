@@ -56,7 +56,7 @@ import zenoh
 from common.grid_age import GridAge, decode_grid_age
 from common.keys import DEFAULT_PREFIX, Keys
 from common.ledger import SeqLedger, StreamLedger
-from common.messages import Grid, MessageError, Scan, decode_grid, decode_scan
+from common.messages import Grid, MessageError, Scan, decode_grid, decode_scan, peek_seq
 from common.odometry import Odometry, decode_odometry, encode_odometry
 from common.pubsub import undeclare_all
 from common.status import StatusError
@@ -131,6 +131,8 @@ class Subscription(Generic[T]):
             with self._cond:
                 self.received += 1
                 self.malformed[e.kind] += 1
+                if (seq := peek_seq(payload)) is not None:
+                    self._ledger.received(stream, seq)
                 self._ledger.lost(stream, "malformed")
             return
         with self._cond:

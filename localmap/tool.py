@@ -16,7 +16,7 @@ import zenoh
 from common.cli import PREFIX, Command, Failed
 from common.keys import Keys
 from common.ledger import SeqLedger, StreamLedger
-from common.messages import Grid, MessageError, decode_grid
+from common.messages import Grid, MessageError, decode_grid, peek_seq
 from common.router import LOOPBACK
 from common.settings import Option, bind_address, tcp_port
 
@@ -125,10 +125,13 @@ class StackServer:
         """The sample's message, or None for a bad one (counted and logged by kind); either
         way in the loss ledger, under the sample's key."""
         stream = self.keys.stream_of(str(sample.key_expr))
+        payload = sample.payload.to_bytes()
         try:
-            message = decode(sample.payload.to_bytes())
+            message = decode(payload)
         except MessageError as e:
             with self._ledger_lock:
+                if (seq := peek_seq(payload)) is not None:
+                    self._ledger.received(stream, seq)
                 self._ledger.lost(stream, "malformed")
             self._reject(f"{what}:{e.kind}", e.detail)
             return None

@@ -37,7 +37,8 @@ import zenoh
 import zenoh.ext
 
 from common.keys import Keys
-from common.messages import MessageError, decode_grid, decode_scan
+from common.ledger import SeqLedger, StreamLedger
+from common.messages import MessageError, decode_grid, decode_scan, peek_seq
 from common.ratelimit import RateLimitedLog
 from common.ros2.cdr import (
     CdrError,
@@ -88,8 +89,9 @@ class _Inbox:
     queue per kind (grids, scans of every scanner, the static transform), taken in arrival
     order across them. Each payload costs its length plus :data:`ENTRY_BYTES`."""
 
-    def __init__(self, budget: int) -> None:
+    def __init__(self, budget: int, on_drop: Callable[[str], None] | None = None) -> None:
         self.budget = budget
+        self._on_drop = on_drop  # told of the topic of each payload dropped, under the lock
         self._queues: dict[str, collections.deque[tuple[int, str, bytes, int]]] = {
             t: collections.deque() for t in (SCAN_TOPIC, GRID_TOPIC, COSTMAP_TOPIC, TF_STATIC_TOPIC)
         }
@@ -107,14 +109,19 @@ class _Inbox:
                 while q and self._bytes + cost > self.budget:
                     _, dropped, old, _ = q.popleft()
                     self._bytes -= len(old) + ENTRY_BYTES
-                    self.dropped[dropped] += 1
+                    self._drop(dropped)
             if self._bytes + cost > self.budget and topic != TF_STATIC_TOPIC:
-                self.dropped[topic] += 1  # larger than the whole budget
+                self._drop(topic)  # larger than the whole budget
                 return
             self._order += 1
             self._queues[_kind(topic)].append((self._order, topic, payload, received_ns))
             self._bytes += cost
             self._cond.notify()
+
+    def _drop(self, topic: str) -> None:
+        self.dropped[topic] += 1
+        if self._on_drop is not None:
+            self._on_drop(topic)
 
     def _pop(self) -> tuple[str, bytes, int] | None:
         heads = [(q[0][0], k) for k, q in self._queues.items() if q]
@@ -151,7 +158,10 @@ class Recorder:
         self.tf_static_key = Ros2Keys(ros2_namespace).tf_static
         self.writer = writer
         self._session = session
-        self._q = _Inbox(queue_bytes)
+        self._q = _Inbox(queue_bytes, self._on_drop)
+        # The loss ledger (common.ledger) of what came in, per stream: written, dropped,
+        # rejected, and the seq numbers that never came.
+        self._ledger = SeqLedger()
         self._subs: list[Any] = []
         self._rl = RateLimitedLog(log)
         self.rejected: Counter[str] = Counter()
@@ -178,10 +188,8 @@ class Recorder:
         )
 
     def _callback(self, topic: str) -> Callable[[zenoh.Sample], None]:
-        q = self._q
-
         def on_sample(sample: zenoh.Sample) -> None:
-            q.put(topic, sample.payload.to_bytes(), time.time_ns())
+            self._arrived(topic, sample.payload.to_bytes(), time.time_ns())
 
         return on_sample
 
@@ -198,7 +206,7 @@ class Recorder:
         if not self.slots.may_take(name):
             self._refuse("too_many_scanners", key)
             return
-        self._q.put(scan_topic_of(name), sample.payload.to_bytes(), time.time_ns())
+        self._arrived(scan_topic_of(name), sample.payload.to_bytes(), time.time_ns())
 
     def _on_mapper_status(self, sample: zenoh.Sample) -> None:
         """The mapper's status: the scanners it fuses are always recorded."""
@@ -206,6 +214,33 @@ class Recorder:
             self.slots.configure_from_status(str(sample.key_expr), sample.payload.to_bytes())
         except (MessageError, StatusError) as e:
             self._rl.log("status", logging.WARNING, "ignored a bad mapper status: %s", e)
+
+    def _stream(self, topic: str) -> str:
+        """A topic's stream in the ledger: the key it was recorded from, less the prefix."""
+        if topic == GRID_TOPIC:
+            return self.keys.stream_of(self.keys.grid)
+        if topic == COSTMAP_TOPIC:
+            return self.keys.stream_of(self.keys.costmap)
+        return self.keys.stream_of(self.keys.scan_of(topic[len(SCAN_TOPIC) + 1 :]))
+
+    def _arrived(self, topic: str, payload: bytes, received_ns: int) -> None:
+        """A message came (Zenoh's thread): in the ledger by its seq, in arrival order, before
+        it is queued for the writer (which decodes it, or finds it malformed)."""
+        if topic != TF_STATIC_TOPIC and (seq := peek_seq(payload)) is not None:
+            with self._rejected_lock:
+                self._ledger.received(self._stream(topic), seq)
+        self._q.put(topic, payload, received_ns)
+
+    def _on_drop(self, topic: str) -> None:
+        """A message the queue let go (the file fell behind): it came, and is counted so."""
+        if topic != TF_STATIC_TOPIC:
+            with self._rejected_lock:
+                self._ledger.lost(self._stream(topic), "dropped")
+
+    def streams(self) -> dict[str, StreamLedger]:
+        """The loss ledger of what arrived, per stream (the static transform has no seq)."""
+        with self._rejected_lock:
+            return self._ledger.snapshot()
 
     def _refuse(self, kind: str, key: str) -> None:
         with self._rejected_lock:
@@ -248,6 +283,8 @@ class Recorder:
                 name = topic[len(SCAN_TOPIC) + 1 :]
                 if not self.slots.take(name):  # the slots filled while it waited
                     self._refuse("too_many_scanners", self.keys.scan_of(name))
+                    with self._rejected_lock:
+                        self._ledger.lost(self._stream(topic), "too_many_scanners")
                     return 0
                 cdr, stamp = encode_laser_scan(laser_scan_from_scan(scan)), scan.stamp_ns
             elif topic == TF_STATIC_TOPIC:
@@ -261,6 +298,8 @@ class Recorder:
             kind = e.kind if isinstance(e, MessageError) else "cdr"
             with self._rejected_lock:
                 self.rejected[kind] += 1
+                if topic != TF_STATIC_TOPIC:
+                    self._ledger.lost(self._stream(topic), "malformed")
             self._rl.log(kind, logging.WARNING, "not recorded (%s on %s): %s", kind, topic, e)
             return 0
         self.writer.write(topic, cdr, log_time_ns=received_ns, publish_time_ns=max(stamp, 0))

@@ -1,11 +1,12 @@
 """``localmap record out.mcap``: record the scans and grids on the network until Ctrl-C.
 
 A progress line (messages, file size, duration) is redrawn on a terminal and printed once a
-second otherwise. The summary line counts what was rejected (not a valid message) and what was
+second otherwise. The summary line counts what was rejected (not a valid message), what was
 dropped (the queue to the file is bounded: when messages come faster than it takes them, the
-oldest waiting grids go first). Ctrl-C or SIGTERM finishes the file cleanly (summary and
-footer). An existing file is kept unless ``--force``. Errors exit 1 with a one-line reason; bad
-flags exit 2.
+oldest waiting grids go first) and what never came (gaps in each stream's seq numbers: lost on
+the way, or before its publisher could send it). Ctrl-C or SIGTERM finishes the file cleanly
+(summary and footer). An existing file is kept unless ``--force``. Errors exit 1 with a
+one-line reason; bad flags exit 2.
 """
 
 from __future__ import annotations
@@ -118,6 +119,9 @@ def _record(inv: Invocation) -> int:
         if dropped := sum(recorder.dropped.values()):
             what = ", ".join(f"{n} on {t}" for t, n in sorted(recorder.dropped.items()))
             extra += f", {dropped} dropped (arriving faster than the file took them: {what})"
+        if gaps := {k: v.gaps for k, v in sorted(recorder.streams().items()) if v.gaps}:
+            what = ", ".join(f"{n} on {k}" for k, n in gaps.items())
+            extra += f", {sum(gaps.values())} never came (gaps in the seq numbers: {what})"
         summary = f"wrote {out}: {_progress(writer, time.monotonic() - start)}{extra}"
         if failure is None and not any(writer.counts.values()):
             failure = (

@@ -739,4 +739,5 @@ def test_record_under_a_flood_of_large_grids_stays_bounded_and_says_what_it_drop
     grids, dropped = int(summary.group(2)), int(summary.group(3))
     assert grids == len(recorded(out, GRID_TOPIC))
     assert grids + dropped == FLOOD and dropped > 0, (grids, dropped)
+    assert "never came" not in stdout, stdout  # a grid the queue dropped is no gap in the seq
     assert peak_kb / 1024 < RECORD_PEAK_MB, f"peak {peak_kb / 1024:.0f} MB"
