@@ -351,10 +351,12 @@ class FoxgloveBridge(StackServer):
         replaced = sum(self.latest.replaced.values())
         front = dict(self.front.counts) if self.front is not None else {}
         refused = sum(n for k, n in front.items() if k.startswith("refused:"))
+        gaps = sum(s.gaps for s in self.streams().values())  # the loss ledger (common.ledger)
         return (
             f"clients {self._listener.clients()} | grids {sent.get('grid', 0)} | "
             f"scans {sent.get('scan', 0)} | transforms {sent.get('tf', 0)} | "
-            f"replaced {replaced} | rejected {rejected} | connections refused {refused}"
+            f"replaced {replaced} | rejected {rejected} | never came {gaps} | "
+            f"connections refused {refused}"
         )
 
     def _send(self, kind: str, send: Callable[[Any], None], item: Any) -> None:
