@@ -14,7 +14,11 @@ are a preset. A recorded costmap (``/local_costmap``) goes out with the grids, a
 ROS 2 output is off.
 
 Timing follows the messages' ``log_time`` (when the recorder received them), divided by
-``rate``, which lies in :data:`RATES` (1/1000 to 1000 times the recorded pace). A message whose
+``rate``, which lies in :data:`RATES` (1/1000 to 1000 times the recorded pace). A replay that
+falls behind (a slow disk, a loaded machine) never catches up in a burst: its clock slips by the
+delay, so no two messages go out closer together than they were recorded (at ``rate``), and a
+mapper's scan-rate ceiling is never tripped by a replay of a scanner that kept under it; the
+total slip is :attr:`Player.behind_s`, and the closing line says it. A message whose
 ``log_time`` is more than :data:`MAX_SPAN_S` (30 days) after the first one's cannot be scheduled
 (the longest wait is then 30 days x 1000, well within what a timer holds): the pass stops there
 with a :class:`ScheduleError`, as at damage, and what came before has been played.
@@ -46,7 +50,7 @@ from common.settings import InvalidValue, positive
 from localmap.record.bag import COSTMAP_TOPIC, GRID_TOPIC, SCAN_TOPIC, TF_STATIC_TOPIC, BagMessage
 from localmap.scanner_slots import ScannerSlots
 
-__all__ = ["MAX_SPAN_S", "RATES", "PlayOptions", "Player", "ScheduleError", "rate_factor"]
+__all__ = ["MAX_SPAN_S", "RATES", "Pace", "PlayOptions", "Player", "ScheduleError", "rate_factor"]
 
 log = logging.getLogger("localmap.replay")
 _PAIRED = 64  # recent grid stamps kept for pairing costmaps with their grids
@@ -63,6 +67,35 @@ def rate_factor(text: str) -> float:
         msg = f"{text} is outside {low:g} to {high:g}"
         raise InvalidValue(msg)
     return v
+
+
+class Pace:
+    """When each message of a pass goes out: at its ``log_time`` after the first one's, divided
+    by ``rate``; a message found late slips the clock by its delay instead of going out in a
+    burst with the next ones (see the module docstring). No clock read: the caller says when
+    it asks."""
+
+    def __init__(self, rate: float) -> None:
+        self.rate = rate
+        self.behind_s = 0.0  # the clock's slip so far
+        self._first: int | None = None
+        self._t0 = 0.0
+
+    def span_s(self, log_time_ns: int) -> float:
+        """Recorded seconds from the pass's first message (0 for the first)."""
+        return 0.0 if self._first is None else (log_time_ns - self._first) / 1e9
+
+    def wait_s(self, log_time_ns: int, now: float) -> float:
+        """How long to wait at ``now`` (s, monotonic) before sending the message logged at
+        ``log_time_ns``: 0 if it is due or late (and then the clock slips by the lateness)."""
+        if self._first is None:
+            self._first, self._t0 = log_time_ns, now
+        delay = self._t0 + self.span_s(log_time_ns) / self.rate - now
+        if delay >= 0:
+            return delay
+        self._t0 -= delay
+        self.behind_s -= delay
+        return 0.0
 
 
 class ScheduleError(ValueError):
@@ -112,6 +145,7 @@ class Player:
         self._pubs: dict[str, Any] = {}
         self._rl = RateLimitedLog(log)
         self.sent: Counter[str] = Counter()
+        self.behind_s = 0.0  # how far the replay's clock slipped behind the recording's pace
         self.skipped: Counter[str] = Counter()
         self._scan_seqs: Counter[str] = Counter()  # each scanner counts its own (as live)
         # Named scanners' publishers, by the live consumers' rule on the recorded clock: at
@@ -253,25 +287,22 @@ class Player:
         """One pass at the recorded pace; how many messages were published. Returns early
         (with what was sent so far) once ``stop`` is set; raises :class:`ScheduleError` at a
         message more than :data:`MAX_SPAN_S` after the first."""
-        rate = self.options.rate
-        first_log: int | None = None
-        t0 = 0.0
+        pace = Pace(self.options.rate)
         sent = 0
         for m in messages:
             if stop.is_set():
                 break
             if m.topic not in self.topics:
                 continue
-            if first_log is None:
-                first_log, t0 = m.log_time_ns, time.monotonic()
-            span = (m.log_time_ns - first_log) / 1e9
+            span = pace.span_s(m.log_time_ns)
             if span > MAX_SPAN_S:
                 reason = (
                     f"a message's log_time {m.log_time_ns} ns is {span:.3g} s after the first "
                     f"one's, more than the {MAX_SPAN_S // 86400} days a replay schedules"
                 )
                 raise ScheduleError(reason, messages=sent)
-            delay = t0 + span / rate - time.monotonic()
+            delay = pace.wait_s(m.log_time_ns, time.monotonic())
+            self.behind_s = pace.behind_s
             if delay > 0 and stop.wait(delay):
                 break
             sent += self._publish(m)

@@ -153,7 +153,10 @@ def _replay(inv: Invocation) -> int:
     skipped = sum(player.skipped.values())
     if skipped:
         parts.append(f"{skipped} skipped")
-    print(f"replayed {', '.join(parts)} in {time.monotonic() - start:.1f} s", flush=True)
+    behind = (
+        f" ({player.behind_s:.1f} s behind the recorded pace)" if player.behind_s >= 0.05 else ""
+    )
+    print(f"replayed {', '.join(parts)} in {time.monotonic() - start:.1f} s{behind}", flush=True)
     if damaged is not None:
         raise Failed(
             f"{path} is damaged after {damaged.messages} messages "

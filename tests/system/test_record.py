@@ -33,9 +33,10 @@ import zstandard
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from common.messages import Grid, Scan, decode_grid, decode_scan, encode_grid
+from common.messages import Grid, Scan, decode_grid, decode_scan, decode_status, encode_grid
 from common.ros2.messages import LASER_SCAN, OCCUPANCY_GRID
 from common.ros2.messages import TF_MESSAGE as TF
+from common.status import MapperStatus
 from localmap.record.bag import (
     CHUNK_LIMIT,
     GRID_TOPIC,
@@ -55,7 +56,7 @@ from tests.ros2_support import (
     check_tf_message,
     rclpy_class,
 )
-from tests.support.samples import Samples, with_encoding
+from tests.support.samples import Samples, decoded, with_encoding
 from tests.support.services import MOUNT_ARGS, MOUNT_POSE
 from tests.support.uncovered import uncovered
 
@@ -328,14 +329,17 @@ def replay(live: Live, *args: str) -> Service:
 
 
 def test_replay_into_a_fresh_mapper_gives_the_recorded_grids(live: Live) -> None:
+    """The fresh mapper runs with its defaults, the scan-rate ceiling included: a replay that
+    falls behind slips its clock instead of catching up in a burst (which the ceiling would
+    rightly throttle, the last scan among them), so every replayed scan is mapped or counted
+    by the mapper under its cause, and every grid it made is the recorded one, bit for bit."""
     session = live.router.client()
     procs: list[Service] = []
     try:
         grids = Samples(session, "again/grid", with_encoding)
         cdr = Samples(session, "scan", with_encoding)
-        # (no scan-rate ceiling: a replay that falls behind catches up at once, and the door's
-        # throttle would rightly refuse the end of that burst, the last scan among them)
-        args = ["--prefix", "again", "--max-scan-rate", "0", *MOUNT_ARGS]
+        status = Samples(session, "again/status/mapper", decoded(decode_status))
+        args = ["--prefix", "again", *MOUNT_ARGS]
         mapper = Service(["-m", "mapper_service", *args, *live.router.client_args])
         procs.append(mapper)
         mapper.wait_for("mapper ready")
@@ -354,6 +358,8 @@ def test_replay_into_a_fresh_mapper_gives_the_recorded_grids(live: Live) -> None
         assert player.wait_for(r"^replayed (\d+) scans in").group(1) == str(live.scans)
         assert took >= span / 2 * 0.9, (took, span)  # the recorded pace, twice as fast
         grids.wait(lambda s: decode_grid(s[0]).stamp_ns == last)
+        # The mapper's own account, once it has taken every replayed scan in.
+        counts = status.wait(lambda st: MapperStatus.parse(st).received >= live.scans, timeout=20)
         mapper.stop()
     finally:
         for p in procs:
@@ -362,22 +368,28 @@ def test_replay_into_a_fresh_mapper_gives_the_recorded_grids(live: Live) -> None
 
     # The recorded LaserScan bytes went out on the bridge key as they were.
     assert [p for p, _ in cdr.values()] == [m.data for m in scans_in]
-    # The same scan stamps give the same cells, bit for bit.
-    replayed = {g.stamp_ns: g for g in (decode_grid(p) for p, _ in grids.values())}
-    matched = 0
+    fresh = MapperStatus.parse(counts)
+    assert fresh.received == live.scans
+    # Every scan was mapped, or counted as not mapped with its cause (replaced by a newer one
+    # in the mailbox on a loaded machine; refused or throttled by kind).
+    made = {g.stamp_ns: g for g in (decode_grid(p) for p, _ in grids.values()) if not g.stale}
+    not_mapped = fresh.dropped + fresh.rejected_total
+    assert len(made) == live.scans - not_mapped, (len(made), live.scans, fresh)
+    # The same scan stamps give the same cells, bit for bit; a recorded grid the fresh mapper
+    # did not make is one of the scans it counted.
+    missing = 0
+    replayed = {_stamp(m) for m in scans_in}
     for m in recorded(live.path, GRID_TOPIC):
         stamp = _stamp(m)
         original = live.msgpack_grids[stamp]
         if original.stale or stamp not in replayed:
-            continue  # a stale grid has no scan; a scan the fresh mapper dropped has no grid
-        np.testing.assert_array_equal(replayed[stamp].data, original.data)
-        matched += 1
-    # Every grid the fresh mapper made of a recorded scan is the same, bit for bit, the last
-    # one's included. (How many it made depends on the machine: a replay that falls behind
-    # catches up at once, as the recording's timeline says, and the mapper then keeps the
-    # newest scans of the burst; the end-to-end counts are checked above.)
-    assert last in replayed and not replayed[last].stale
-    assert matched >= 5, (matched, live.grids)
+            continue  # a stale grid has no scan; the recorder joined after this one's scan
+        if stamp not in made:
+            missing += 1
+            continue
+        np.testing.assert_array_equal(made[stamp].data, original.data)
+    assert missing <= not_mapped, (missing, fresh)
+    assert last in made
 
 
 def test_replay_with_grids(live: Live) -> None:
