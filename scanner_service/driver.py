@@ -30,6 +30,7 @@ from scanner_service.errors import (
     SettingMismatch,
 )
 from scanner_service.geometry import Geometry, check_crop
+from scanner_service.port import Port
 from scanner_service.scip import (
     InfoReply,
     Reply,
@@ -46,7 +47,7 @@ log = logging.getLogger(__name__)
 
 # Timings. The URG spec gives no reply deadlines, so these are generous bounds of our own,
 # well above what the emulator and the recorded sessions show (docs/scanner.md states them).
-READ_POLL_S = 0.05  # pyserial read timeout: how long one read waits for a first byte
+READ_POLL_S = 0.05  # how long one read waits for a first byte (scanner_service/port.py)
 WRITE_TIMEOUT_S = 1.0  # a port that takes longer to accept 20 bytes is gone
 COMMAND_TIMEOUT_S = 0.5  # VV/PP/II/TM replies: ~100 bytes, several ms each
 START_TIMEOUT_S = 1.0  # MD's ack can wait behind a scan already in flight (docs/scip.md §5)
@@ -159,7 +160,7 @@ class UrgDriver:
         self.baudrate = baudrate
         self._reply_timeout = reply_timeout
         self._calibration_samples = calibration_samples
-        self._port: serial.Serial | None = None
+        self._port: Port | None = None
         self._parser = ReplyParser()
         self.clock = DeviceClock()
         self.stats = DriverStats()
@@ -182,8 +183,8 @@ class UrgDriver:
     def open(self) -> None:
         """Open the port and bring the device to a known state, whatever it was doing."""
         try:
-            self._port = serial.serial_for_url(
-                self.url, baudrate=self.baudrate, timeout=READ_POLL_S, write_timeout=WRITE_TIMEOUT_S
+            self._port = Port(
+                self.url, baudrate=self.baudrate, poll_s=READ_POLL_S, write_timeout=WRITE_TIMEOUT_S
             )
         except (serial.SerialException, OSError, ValueError) as e:
             self._port = None
@@ -208,10 +209,7 @@ class UrgDriver:
         self._streaming = False
         self._parser.clear()
         if port is not None:
-            try:
-                port.close()
-            except (serial.SerialException, OSError):
-                log.debug("close failed", exc_info=True)
+            port.close()
 
     def __enter__(self) -> UrgDriver:
         self.open()
@@ -452,23 +450,20 @@ class UrgDriver:
                 self._parser.feed(data, time.time_ns())
         return reply
 
-    def _read_some(self, port: serial.Serial) -> bytes:
+    def _read_some(self, port: Port) -> bytes:
         try:
-            waiting = port.in_waiting
-            data = port.read(max(1, waiting))
+            return port.read()
         except (serial.SerialException, OSError) as e:
             raise ScannerDisconnected(f"{self.url}: {e}") from e
-        return bytes(data)
 
     def _write(self, data: bytes) -> None:
         port = self._require_port()
         try:
             port.write(data)
-            port.flush()
         except (serial.SerialException, OSError) as e:
             raise ScannerDisconnected(f"{self.url}: {e}") from e
 
-    def _require_port(self) -> serial.Serial:
+    def _require_port(self) -> Port:
         if self._port is None:
             raise ScannerDisconnected(f"{self.url} is not open")
         return self._port

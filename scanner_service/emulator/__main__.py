@@ -1,7 +1,9 @@
-"""``python -m scanner_service.emulator``: run the emulator on a pty until SIGINT/SIGTERM.
+"""``python -m scanner_service.emulator``: run the emulator on a pty (or, with ``--tcp
+HOST:PORT``, on TCP) until SIGINT/SIGTERM.
 
-Prints exactly one line, ``emulator ready: <slave path>[ link: <link>]``, once the pty is
-open, so scripts and tests can wait for it. Bad flags exit 2 with a one-line reason.
+Prints exactly one line, ``emulator ready: <slave path or socket:// URL>[ link: <link>]``, once
+the pty is open or the port listens, so scripts and tests can wait for it. Bad flags exit 2
+with a one-line reason.
 """
 
 from __future__ import annotations
@@ -27,10 +29,12 @@ from common.settings import (
 from scanner_service.emulator.config import (
     DEFAULT_SERIAL,
     INITIAL_STATES,
+    MODEL_NAMES,
     DeviceConfig,
     firmware_version,
 )
 from scanner_service.emulator.faults import Faults
+from scanner_service.emulator.models import DEFAULT_MODEL, model_named
 from scanner_service.emulator.robot import Robot, RobotSettings
 from scanner_service.emulator.server import Emulator
 from scanner_service.emulator.world import default_world, load_world, pose_from_dict
@@ -77,12 +81,41 @@ def _firmware(text: str) -> str:
     return text
 
 
+def _model(text: str) -> str:
+    try:
+        return model_named(text).name
+    except ValueError as e:
+        raise InvalidValue(str(e)) from None
+
+
+def _tcp(text: str) -> tuple[str, int]:
+    """``HOST:PORT`` (port 0: a free one) → (HOST, PORT)."""
+    host, colon, port = text.rpartition(":")
+    if not colon or not host or not port.isdigit() or int(port) > 65535:
+        raise InvalidValue(f"{text!r} is not HOST:PORT (e.g. 127.0.0.1:10940; port 0: any free)")
+    return host, int(port)
+
+
 def _device(name: str) -> object:
     return default_of(DeviceConfig, name)
 
 
 # Each flag's default is the device's or the faults' own (DeviceConfig, Faults): written there.
 OPTIONS = (
+    Option(
+        "model",
+        _model,
+        default_of(DeviceConfig, "model"),
+        "the Hokuyo to emulate: " + ", ".join(MODEL_NAMES),
+        metavar="MODEL",
+    ),
+    Option(
+        "tcp",
+        _tcp,
+        None,
+        "serve on TCP instead of a pty, as an Ethernet model does (port 0: any free one)",
+        metavar="HOST:PORT",
+    ),
     Option("link", Path, None, "keep this symlink at the pty", metavar="PATH"),
     Option("world", Path, None, "JSON world (default: built-in)", metavar="FILE"),
     Option(
@@ -103,9 +136,10 @@ OPTIONS = (
     Option(
         "firmware",
         _firmware,
-        _device("firmware"),
-        "the firmware VV reports; before 3.2.00 HS is refused",
+        None,
+        "the firmware VV reports (default: the model's); on a URG before 3.2.00 HS is refused",
         metavar="VERSION",
+        shown=model_named(DEFAULT_MODEL).firmware,
     ),
     Option(
         "replay_file",
@@ -116,7 +150,13 @@ OPTIONS = (
         metavar="BIN",
     ),
     Option("replay_host", Path, None, "host-to-sensor lines for --replay", metavar="TXT"),
-    Option("period", finite, _device("period"), "scan period (s)", metavar="S"),
+    Option(
+        "period",
+        finite,
+        None,
+        "scan period (s; default: the model's, 0.1 on a URG, 0.025 on a UTM or UST)",
+        metavar="S",
+    ),
     Option("clock_start", _whole, _device("clock_start"), "ms counter at power-on", metavar="MS"),
     Option(
         "corrupt_rate",
@@ -162,7 +202,7 @@ OPTIONS = (
 
 COMMAND = Command(
     prog=PROG,
-    description="Emulate a Hokuyo URG-04LX-UG01 (SCIP 2.0) on a pty.",
+    description="Emulate a Hokuyo SCIP 2.0 scanner (URG, UTM, UST) on a pty or on TCP.",
     section="emulator",
     options=OPTIONS,
     zenoh=True,  # a session opens only with --odom: the SCIP side never needs one
@@ -177,11 +217,15 @@ def _build(args: argparse.Namespace, robot: Robot) -> Emulator:
         if robot.drive is not None:
             raise ValueError("--drive cannot be combined with --replay (a recording cannot move)")
         try:
+            if args.tcp is not None or args.model != DEFAULT_MODEL:
+                raise ValueError("--tcp and --model cannot be combined with --replay")
             return Emulator.replay(args.replay_file, args.replay_host, link=args.link)
         except OSError as e:
             raise ValueError(f"cannot read replay file: {e.filename}: {e.strerror}") from None
     if args.replay_host is not None:
         raise ValueError("--replay-host needs --replay")
+    if args.tcp is not None and args.link is not None:
+        raise ValueError("--link names a pty: it cannot be combined with --tcp")
     world = load_world(args.world) if args.world is not None else None
     if args.pose is not None:
         world = dataclasses.replace(world or default_world(), pose=args.pose)
@@ -189,6 +233,7 @@ def _build(args: argparse.Namespace, robot: Robot) -> Emulator:
         world = robot.place(world or default_world())
     config = DeviceConfig(
         world=world,
+        model=args.model,
         period=args.period,
         clock_start=args.clock_start,
         initial_state=args.initial_state,
@@ -204,7 +249,7 @@ def _build(args: argparse.Namespace, robot: Robot) -> Emulator:
         bad_char_scans=args.bad_char_scans,
         bad_pp=args.bad_pp,
     )
-    return Emulator(config, link=args.link, faults=faults)
+    return Emulator(config, link=args.link, faults=faults, listen=args.tcp)
 
 
 def _emulate(inv: Invocation) -> int:

@@ -1,6 +1,7 @@
-"""What the emulated URG-04LX-UG01 is and how it behaves: the identity it reports (VV, PP),
-the bit rates it takes, and :class:`DeviceConfig`, the plain values a test or the command line
-sets. Kept apart from the state machine (:mod:`.device`) so the facts read as a table."""
+"""How the emulated scanner behaves: the bit rates it takes, and :class:`DeviceConfig`, the
+plain values a test or the command line sets. The identity each model reports (VV, PP) is in
+:mod:`.models`. Kept apart from the state machine (:mod:`.device`) so the facts read as a
+table."""
 
 from __future__ import annotations
 
@@ -8,47 +9,24 @@ import re
 from dataclasses import dataclass
 from typing import Literal, get_args
 
+from scanner_service.emulator.models import DEFAULT_MODEL, MODELS, model_named
 from scanner_service.emulator.requests import parse_request
-from scanner_service.emulator.world import (
-    AFRT,
-    AMAX,
-    AMIN,
-    ARES,
-    DMAX_MM,
-    DMIN_MM,
-    RangeSource,
-)
+from scanner_service.emulator.world import RangeSource
 
 InitialState = Literal["idle", "streaming", "time_adjust", "scip1"]
 INITIAL_STATES: tuple[str, ...] = get_args(InitialState)
+MODEL_NAMES: tuple[str, ...] = tuple(MODELS)
 
 # The VV SERI value: printable ASCII up to the ';' that ends a SCIP info field.
 _SERIAL = re.compile(r"[!-:<-~]{1,32}")
 DEFAULT_SERIAL = "H1000001"
 
 COUNTER_MASK = 0xFFFFFF  # the device's 24-bit millisecond counter
-MODEL = "URG-04LX-UG01(Simple-URG)(Hokuyo Automatic Co.,Ltd.)"
-VERSION = {
-    "VEND": "Hokuyo Automatic Co.,Ltd.",
-    "PROD": "SOKUIKI Sensor URG-04LX-UG01(Simple-URG)",
-    "FIRM": "3.4.03(17/Dec./2012)",
-    "PROT": "SCIP 2.0",
-}
-PARAMETERS = {
-    "MODL": MODEL,
-    "DMIN": str(DMIN_MM),
-    "DMAX": str(DMAX_MM),
-    "ARES": str(ARES),
-    "AMIN": str(AMIN),
-    "AMAX": str(AMAX),
-    "AFRT": str(AFRT),
-    "SCAN": "600",
-}
 # CR levels 1..10 slow the motor by this fraction each (unverified: the spec names ten levels,
 # not their speeds); 00 and 99 are the default speed.
 MOTOR_SLOWDOWN = 0.01
-HS_SINCE = (3, 2, 0)  # HS needs firmware 3.2.00 or later (URG-04LX spec, HS command)
-_FIRMWARE = re.compile(r"(\d+)\.(\d+)\.(\d+)[!-:<-~]{0,40}")  # VV FIRM: 3.4.03(17/Dec./2012)
+# VV FIRM: 3.4.03(17/Dec./2012); the UTM-30LX's P.1.05(17/Apr./2009) [real] has a letter first.
+_FIRMWARE = re.compile(r"(?:(\d+)|[A-Z])\.(\d+)\.(\d+)[!-:<-~]{0,40}")
 BIT_RATES = frozenset({19200, 38400, 57600, 115200, 250000, 500000, 750000})
 DEFAULT_BIT_RATE = 19200
 
@@ -58,18 +36,22 @@ class DeviceConfig:
     """How the emulated device behaves. All fields are plain values, so tests can build one.
 
     ``world`` is anything with a ``measure()`` (:class:`~.world.RangeSource`; default
-    :func:`~.world.default_world`). ``period`` is the scan period in seconds (0.1 on the real
-    device; shorter for fast tests: the ms counter still advances in real milliseconds).
+    :func:`~.world.default_world`). ``model`` names the Hokuyo model
+    (:data:`~.models.MODELS`): its VV/PP replies, sweep, missing commands and boot protocol.
+    ``period`` is the scan period in seconds (None: the model's own, 0.1 s on the UG01;
+    shorter for fast tests: the ms counter still advances in real milliseconds).
     ``clock_start`` is the counter value at power-on (and never again: RS zeroes it).
     ``initial_state`` picks what a previous process left behind: ``"streaming"`` runs
     ``stale_command`` from power-on; ``"time_adjust"`` is inside TM0; ``"scip1"`` boots in
-    SCIP 1.1 like a classic URG-04LX. ``qt_inflight`` is the chance that a QT stopping a stream
-    is preceded by one more scan. ``noise=False`` gives exact geometry. ``firmware`` is
-    what VV reports as FIRM; before 3.2.00 HS is refused (status 03).
+    SCIP 1.1 like a classic URG-04LX (the URG-04LX model does so at every power-on).
+    ``qt_inflight`` is the chance that a QT stopping a stream is preceded by one more scan.
+    ``noise=False`` gives exact geometry. ``firmware`` is what VV reports as FIRM (None: the
+    model's); on a model with HS, firmware before its HS version is refused HS (status 03).
     """
 
     world: RangeSource | None = None
-    period: float = 0.1
+    model: str = DEFAULT_MODEL
+    period: float | None = None
     clock_start: int = 0
     initial_state: InitialState = "idle"
     seed: int | None = 0
@@ -77,10 +59,11 @@ class DeviceConfig:
     qt_inflight: float = 0.25
     serial: str = DEFAULT_SERIAL
     stale_command: str = "MD0044072501000"
-    firmware: str = VERSION["FIRM"]
+    firmware: str | None = None
 
     def __post_init__(self) -> None:
-        if not self.period > 0:
+        model_named(self.model)
+        if self.period is not None and not self.period > 0:
             raise ValueError(f"scan period {self.period} s must be positive")
         if not 0 <= self.clock_start <= COUNTER_MASK:
             raise ValueError(f"clock start {self.clock_start} is not a 24-bit value")
@@ -91,7 +74,8 @@ class DeviceConfig:
         if not _SERIAL.fullmatch(self.serial):
             msg = f"serial {self.serial!r}: use 1-32 printable ASCII characters, no ';' or space"
             raise ValueError(msg)
-        firmware_version(self.firmware)
+        if self.firmware is not None:
+            firmware_version(self.firmware)
         body = self.stale_command.split(";", 1)[0]
         req = parse_request(body[:2], body[2:], 13) if body[:2] in ("MD", "MS") else "0E"
         if isinstance(req, str):
@@ -99,9 +83,10 @@ class DeviceConfig:
 
 
 def firmware_version(text: str) -> tuple[int, ...]:
-    """(3, 4, 3) for VV's ``3.4.03(17/Dec./2012)``; a ``ValueError`` for anything else."""
+    """(3, 4, 3) for VV's ``3.4.03(17/Dec./2012)``, (0, 1, 5) for ``P.1.05(17/Apr./2009)``;
+    a ``ValueError`` for anything else."""
     m = _FIRMWARE.fullmatch(text)
     if m is None:
         msg = f"firmware {text!r}: use MAJOR.MINOR.PATCH, e.g. 3.1.04(02/Aug./2007)"
         raise ValueError(msg)
-    return tuple(int(n) for n in m.groups())
+    return tuple(int(n or 0) for n in m.groups())

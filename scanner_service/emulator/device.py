@@ -1,4 +1,5 @@
-"""The emulated URG-04LX-UG01, sans-I/O: host bytes in, device bytes out, time passed in.
+"""The emulated Hokuyo (a URG-04LX-UG01 unless the config names another model), sans-I/O:
+host bytes in, device bytes out, time passed in.
 
 Nothing here reads a clock or a file descriptor, so the same object runs under the pty
 server, in unit tests with a hand-driven clock, and in the fuzzer. All reply bytes come from
@@ -24,15 +25,12 @@ from scanner_service.emulator.config import (
     BIT_RATES,
     COUNTER_MASK,
     DEFAULT_BIT_RATE,
-    HS_SINCE,
-    MODEL,
     MOTOR_SLOWDOWN,
-    PARAMETERS,
-    VERSION,
     DeviceConfig,
     firmware_version,
 )
 from scanner_service.emulator.faults import Faults, Stats
+from scanner_service.emulator.models import model_named, world_for
 from scanner_service.emulator.requests import (
     HANDLERS,
     LineSplitter,
@@ -45,7 +43,6 @@ from scanner_service.emulator.requests import (
 from scanner_service.emulator.world import (
     IntArray,
     RangeSource,
-    default_world,
     merge_clusters,
 )
 from scanner_service.scip.writer import (
@@ -55,13 +52,14 @@ from scanner_service.scip.writer import (
     encode_time_reply,
 )
 
-UNSUPPORTED = frozenset({"ME", "HD", "ND"})  # intensity / multi-echo: not on this model
+UNSUPPORTED = frozenset({"ME", "HD", "ND"})  # intensity / multi-echo: not emulated (yet)
 _TAG = re.compile(r"[A-Za-z0-9 ._+@]*")
 _EPS = 1e-9
 
 
 class ScipDevice:
-    """A URG-04LX-UG01 speaking SCIP 2.0. See the module docstring for the timing model.
+    """A Hokuyo speaking SCIP 2.0 (``config.model``). See the module docstring for the timing
+    model.
 
     ``now`` is the power-on time on whatever clock the caller passes to :meth:`receive` and
     :meth:`poll` (the pty server uses ``time.monotonic()``; tests start at 0).
@@ -78,12 +76,16 @@ class ScipDevice:
         self.config = cfg = config or DeviceConfig()
         self.faults = faults if faults is not None else Faults()
         self.stats = stats if stats is not None else Stats()
-        self._world: RangeSource = cfg.world if cfg.world is not None else default_world()
+        self.model = model = model_named(cfg.model)
+        self._world: RangeSource = world_for(model, cfg.world)
+        self._firmware = cfg.firmware if cfg.firmware is not None else model.firmware
+        self._base_period = cfg.period if cfg.period is not None else model.period
+        self._last_step = model.sweep.steps - 1
         noise_seed, behaviour_seed = np.random.SeedSequence(cfg.seed).spawn(2)
         self._noise = np.random.default_rng(noise_seed) if cfg.noise else None
         self._rng = np.random.default_rng(behaviour_seed)
         self._t0 = now
-        self._period = cfg.period
+        self._period = self._base_period
         self._clock_epoch = now
         self._clock_base = cfg.clock_start
         self._splitter = LineSplitter()
@@ -94,7 +96,9 @@ class ScipDevice:
         self._merge_next = False  # the previous reply lost its final LF
         self._laser = False
         self._tm = cfg.initial_state == "time_adjust"
-        self._scip1 = cfg.initial_state == "scip1"
+        self._scip1 = cfg.initial_state == "scip1" or (
+            cfg.initial_state == "idle" and model.scip1_at_boot
+        )
         self._wedged = False
         self._stream: Stream | None = None
         self._pending: PendingScan | None = None
@@ -104,7 +108,7 @@ class ScipDevice:
         self._cache: tuple[int, IntArray] | None = None
         if cfg.initial_state == "streaming":
             body, sep, tag = cfg.stale_command.partition(";")
-            req = parse_request(body[:2], body[2:], 13)
+            req = parse_request(body[:2], body[2:], 13, self._last_step)
             assert isinstance(req, Request)  # checked by DeviceConfig
             self._stream = Stream(req, body[2:13], sep + tag, req.scans, 0)
             self._laser = True
@@ -238,6 +242,9 @@ class ScipDevice:
             self._status(echo, "0E", t)  # already in SCIP 2.0 / refused in time-adjust mode
             return
         handler = self._handlers.get(name)
+        if name in self.model.lacks:
+            self._status(echo, self.model.lacks[name], t)
+            return
         if handler is None:
             self._status(echo, "0E", t)
             if name in UNSUPPORTED and self.faults.wedge_on_unsupported:
@@ -326,26 +333,27 @@ class ScipDevice:
 
     def _vv(self, params: str, echo: str, t: float) -> None:
         if not self._arity(params, 0, echo, t):
-            fields = {**VERSION, "FIRM": self.config.firmware, "SERI": self.config.serial}
+            fields = self.model.version(self._firmware, self.config.serial)
             self._emit(encode_info_reply(echo, "00", fields), t)
 
     def _pp(self, params: str, echo: str, t: float) -> None:
         if self._arity(params, 0, echo, t):
             return
-        bad = self.faults.bad_pp_fields(PARAMETERS)
+        parameters = self.model.parameters()
+        bad = self.faults.bad_pp_fields(parameters)
         if bad is not None:
             with self.stats.update() as c:
                 c.bad_pp_replies += 1
-        self._emit(encode_info_reply(echo, "00", PARAMETERS if bad is None else bad), t)
+        self._emit(encode_info_reply(echo, "00", parameters if bad is None else bad), t)
 
     def _ii(self, params: str, echo: str, t: float) -> None:
         if self._arity(params, 0, echo, t):
             return
-        default = "<-Default setting by user"
+        default, rpm = "<-Default setting by user", self.model.rpm
         fields = {
-            "MODL": MODEL,
+            "MODL": self.model.modl,
             "LASR": "ON" if self._laser else "OFF",
-            "SCSP": f"Initial(600[rpm]){default}" if self._motor == 0 else f"Level {self._motor}",
+            "SCSP": f"Level {self._motor}" if self._motor else f"Initial({rpm}[rpm]){default}",
             "MESM": "CLASSIC" if self._laser else "IDLE",
             "SBPS": f"{self._bit_rate}[bps]" + (default if self._bit_rate == 19200 else ""),
             "TIME": f"{self.counter(t):06X}",
@@ -445,13 +453,14 @@ class ScipDevice:
         k = self._scan_at(t) + 1
         boundary = self._scan_start(k)
         self._motor = level
-        self._period = self.config.period / (1 - MOTOR_SLOWDOWN * level)
+        self._period = self._base_period / (1 - MOTOR_SLOWDOWN * level)
         self._t0 = boundary - k * self._period
 
     def _hs_cmd(self, params: str, echo: str, t: float) -> None:
         if self._arity(params, 1, echo, t):
             return
-        if firmware_version(self.config.firmware) < HS_SINCE:
+        since = self.model.hs_since
+        if since is not None and firmware_version(self._firmware) < since:
             status = "03"  # incompatible: as the UTM-30LX, which lacks CR, answers CR
         elif params not in ("0", "1"):
             status = "01"
@@ -462,7 +471,7 @@ class ScipDevice:
         self._status(echo, status, t)
 
     def _gd(self, params: str, echo: str, t: float) -> None:
-        req = parse_request(echo[:2], params, 10)
+        req = parse_request(echo[:2], params, 10, self._last_step)
         if isinstance(req, str):
             self._status(echo, req, t)
         elif not self._laser:
@@ -471,7 +480,7 @@ class ScipDevice:
             self._pending = PendingScan(req, echo, self._scan_at(t))
 
     def _md(self, params: str, echo: str, t: float) -> None:
-        req = parse_request(echo[:2], params, 13)
+        req = parse_request(echo[:2], params, 13, self._last_step)
         if isinstance(req, str):
             self._status(echo, req, t)
             return

@@ -93,7 +93,7 @@ def all_digits(s: str) -> bool:
     return s.isascii() and s.isdigit()
 
 
-def parse_request(head: str, params: str, n: int) -> Request | str:
+def parse_request(head: str, params: str, n: int, last_step: int = LAST_STEP) -> Request | str:
     """GD/GS (``n`` = 10) or MD/MS (13) parameters, or the status code that refuses them."""
     if len(params) != n:
         return "0C" if len(params) < n else "0F"
@@ -102,7 +102,7 @@ def parse_request(head: str, params: str, n: int) -> Request | str:
         if f and not all_digits(f):
             return code
     start, end = int(fields[0]), int(fields[1])
-    if end > LAST_STEP:
+    if end > last_step:
         return "04"
     if end < start:
         return "05"

@@ -1,26 +1,26 @@
-"""The emulator's I/O: a pseudo-terminal whose far end behaves like the scanner's ttyACM.
+"""The emulator's I/O: a pseudo-terminal whose far end behaves like the scanner's ttyACM, or
+a TCP listener like a UST's or UTM-EW's Ethernet port (:mod:`.links`).
 
 The device side is sans-I/O (:mod:`.device`); this module only moves bytes. One background
-thread per "plug" polls the pty master and a wake-up pipe, feeds what the client wrote into
-the device and writes back what the device says, waking for the device's next deadline.
+thread per "plug" polls the link and a wake-up pipe, feeds what the client wrote into the
+device and writes back what the device says, waking for the device's next deadline.
 
-The emulator keeps its own slave fd open so the master never sees EIO/HUP when a client
-closes the port (a real device does not vanish when the host closes it). ``unplug()`` closes
-both ends: the client then gets EOF/EIO like a yanked USB cable. ``replug()`` opens a fresh pty
-(a new /dev/pts/N) with a freshly powered-on device and moves the symlink to it.
+``unplug()`` closes the link: a pty's client gets EOF/EIO like a yanked USB cable, a TCP
+client sees its connection closed and new ones refused. ``replug()`` opens a fresh pty (a new
+/dev/pts/N; the symlink moves to it) or listens on the same port again, with a freshly
+powered-on device. ``silence()`` leaves a TCP connection half-open.
 """
 
 from __future__ import annotations
 
+import collections
 import contextlib
-import errno
 import logging
 import math
 import os
 import select
 import threading
 import time
-import tty
 from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
@@ -29,6 +29,7 @@ from typing import Protocol
 from scanner_service.emulator.config import DeviceConfig
 from scanner_service.emulator.device import ScipDevice
 from scanner_service.emulator.faults import Counters, Faults, Stats
+from scanner_service.emulator.links import Link, PtyLink, TcpLink
 from scanner_service.emulator.replay import ReplayDevice
 
 log = logging.getLogger(__name__)
@@ -59,26 +60,22 @@ MAX_BACKLOG = 256 * 1024  # bytes held for a client that does not read; newer ou
 
 
 class _Plug:
-    """One pty pair, one device and the thread that serves them."""
+    """One link (a pty pair or a TCP listener), one device and the thread that serves them."""
 
-    def __init__(self, device: Device, tap: Tap | None = None) -> None:
+    def __init__(self, device: Device, link: Link, tap: Tap | None = None) -> None:
         self._tap = tap
-        master, slave = os.openpty()
-        fds = [master, slave]
+        self.link = link
         try:
-            tty.setraw(slave)
-            os.set_blocking(master, False)
-            self.path = os.ttyname(slave)
             wake_r, wake_w = os.pipe()
-            fds += [wake_r, wake_w]
-            os.set_blocking(wake_r, False)
-            os.set_blocking(wake_w, False)
         except BaseException:
-            for fd in fds:
-                os.close(fd)
+            link.close()
             raise
-        self._master, self._slave, self._wake_r, self._wake_w = master, slave, wake_r, wake_w
+        os.set_blocking(wake_r, False)
+        os.set_blocking(wake_w, False)
+        self.path = link.path
+        self._wake_r, self._wake_w = wake_r, wake_w
         self.device = device
+        self._calls: collections.deque[Callable[[], None]] = collections.deque()
         self._stopping = False
         self._thread = threading.Thread(
             target=self._run, name=f"scip-emulator {self.path}", daemon=True
@@ -88,19 +85,34 @@ class _Plug:
     def close(self) -> None:
         """Stop the thread, then close every fd of this plug."""
         self._stopping = True
+        self.wake()
+        self._thread.join()
+        self.link.close()
+        os.close(self._wake_r)
+        os.close(self._wake_w)
+
+    def wake(self) -> None:
         with contextlib.suppress(BlockingIOError):
             os.write(self._wake_w, b"x")
-        self._thread.join()
-        for fd in (self._master, self._slave, self._wake_r, self._wake_w):
-            os.close(fd)
+
+    def call(self, fn: Callable[[], None]) -> None:
+        """Run ``fn`` on the I/O thread, which owns the link, before its next poll."""
+        self._calls.append(fn)
+        self.wake()
 
     def _run(self) -> None:
-        poller = select.poll()
-        poller.register(self._wake_r, select.POLLIN)
         out = bytearray()
         try:
             while not self._stopping:
-                poller.register(self._master, select.POLLIN | (select.POLLOUT if out else 0))
+                while self._calls:
+                    self._calls.popleft()()
+                poller = select.poll()
+                poller.register(self._wake_r, select.POLLIN)
+                data_fd = self.link.data_fd
+                for fd in self.link.fds():
+                    poller.register(
+                        fd, select.POLLIN | (select.POLLOUT if out and fd == data_fd else 0)
+                    )
                 deadline = self.device.next_deadline()
                 timeout = None
                 if deadline is not None:
@@ -109,13 +121,13 @@ class _Plug:
                     if fd == self._wake_r:
                         with contextlib.suppress(BlockingIOError):
                             os.read(self._wake_r, 64)
-                    elif ev & select.POLLIN:
-                        data = self._read()
+                    elif ev & (select.POLLIN | select.POLLHUP):
+                        data = self.link.ready(fd)
                         if data:
                             log.debug("%s <- %r", self.path, data)
                             out += self.device.receive(data, time.monotonic())
                     elif ev & (select.POLLERR | select.POLLNVAL):
-                        log.error("%s: pty master failed (poll events %#x)", self.path, ev)
+                        log.error("%s: link failed (poll events %#x)", self.path, ev)
                         return
                 out += self.device.poll(time.monotonic())
                 if out:
@@ -130,20 +142,9 @@ class _Plug:
         except Exception:
             log.exception("%s: emulator loop failed", self.path)
 
-    def _read(self) -> bytes:
-        try:
-            return os.read(self._master, 4096)
-        except BlockingIOError:
-            return b""
-        except OSError as e:
-            if e.errno != errno.EIO:
-                raise
-            return b""
-
     def _write(self, out: bytearray) -> None:
-        try:
-            n = os.write(self._master, out)
-        except BlockingIOError:
+        n = self.link.write(out)
+        if not n:
             return
         log.debug("%s -> %d bytes", self.path, n)
         if self._tap is not None:
@@ -152,10 +153,11 @@ class _Plug:
 
 
 class Emulator:
-    """A URG-04LX-UG01 on a pty. Cheap to construct; :meth:`start` opens the pty.
+    """A Hokuyo (``config.model``) on a pty, or on TCP with ``listen=(host, port)`` (port 0: a
+    free one, kept across replugs). Cheap to construct; :meth:`start` opens the link.
 
-    ``config`` shapes the device (period, clock start, initial state, world...); ``link`` is a
-    symlink kept pointing at the current pty, replaced atomically like udev's /dev/hokuyo.
+    ``config`` shapes the device (model, period, clock start, initial state, world...); ``link``
+    is a symlink kept pointing at the current pty, replaced atomically like udev's /dev/hokuyo.
     ``faults`` arms faults from any thread; :attr:`stats` counts what was sent, across
     replugs. ``factory`` replaces the device altogether (see :meth:`replay`). ``tap`` is
     called on the I/O thread with every chunk written to the host and the UNIX ns time the
@@ -170,8 +172,12 @@ class Emulator:
         faults: Faults | None = None,
         factory: DeviceFactory | None = None,
         tap: Tap | None = None,
+        listen: tuple[str, int] | None = None,
     ) -> None:
+        if listen is not None and link is not None:
+            raise ValueError("a symlink names a pty: it cannot be combined with a TCP listener")
         self.config = config or DeviceConfig()
+        self.listen = listen
         self.link = Path(link) if link is not None else None
         self.faults = faults if faults is not None else Faults()
         self._stats = Stats()
@@ -221,11 +227,22 @@ class Emulator:
             self._pull_out()
 
     def replug(self) -> None:
-        """Plug in again: a new pty, a device fresh from power-on, the symlink moved to it."""
+        """Plug in again: a new pty (the symlink moved to it) or the same TCP port listening
+        again, and a device fresh from power-on: a reboot."""
         with self._lock:
             self._require_started()
             self._pull_out()
             self._plug_in()
+
+    def silence(self) -> None:
+        """TCP: the current connection goes half-open, silent both ways with no FIN or RST;
+        the device carries on and serves the next connection."""
+        with self._lock:
+            self._require_started()
+            plug = self._plug
+            if plug is None or not isinstance(plug.link, TcpLink):
+                raise RuntimeError("silence() needs a plugged-in TCP emulator")
+            plug.call(plug.link.silence)
 
     def __enter__(self) -> Emulator:
         return self.start()
@@ -273,7 +290,14 @@ class Emulator:
             raise RuntimeError("emulator is not started")
 
     def _plug_in(self) -> None:
-        plug = _Plug(self._factory(time.monotonic()), self._tap)
+        where: Link
+        if self.listen is not None:
+            tcp = TcpLink(*self.listen)
+            self.listen = (tcp.host, tcp.port)  # a replug listens on the same port again
+            where = tcp
+        else:
+            where = PtyLink()
+        plug = _Plug(self._factory(time.monotonic()), where, self._tap)
         try:
             if self.link is not None:
                 self._point_link(plug.path)

@@ -45,6 +45,23 @@ CODE_NEIGHBOURS = 7  # an error step whose two neighbours are errors too
 CODE_UNMEASURABLE = 19  # steps outside AMIN..AMAX (behaviour of the real device unverified)
 
 
+@dataclass(frozen=True, slots=True)
+class Sweep:
+    """What one scan covers, as PP says it: ``steps`` values (0..steps-1), ARES steps a turn,
+    step AFRT ahead, AMIN..AMAX measurable, DMIN..DMAX mm. The default is the URG-04LX's."""
+
+    ares: int = ARES
+    amin: int = AMIN
+    amax: int = AMAX
+    afrt: int = AFRT
+    steps: int = STEPS
+    dmin_mm: int = DMIN_MM
+    dmax_mm: int = DMAX_MM
+
+
+URG_SWEEP = Sweep()
+
+
 class RangeSource(Protocol):
     """Anything that can produce one scan of raw device values (mm and error codes)."""
 
@@ -174,6 +191,8 @@ class World:
     # With a robot, ``pose`` is where the scanner sits on it (the robot at the world's origin
     # facing +x): each beam is cast from the scanner's pose at the beam's own time.
     robot: Motion | None = None
+    # The steps, resolution and range of the scanner looking (the model's PP numbers).
+    sweep: Sweep = URG_SWEEP
     # Flattened geometry for the raycast, derived once from the shapes above.
     _seg: FloatArray = field(init=False, repr=False, compare=False)
     _seg_dark: npt.NDArray[np.bool_] = field(init=False, repr=False, compare=False)
@@ -195,9 +214,9 @@ class World:
         object.__setattr__(self, "_circ_dark", np.array([c.dark for c in self.circles], bool))
 
     @staticmethod
-    def step_angles(steps: npt.ArrayLike) -> FloatArray:
+    def step_angles(steps: npt.ArrayLike, sweep: Sweep = URG_SWEEP) -> FloatArray:
         """Beam angle (rad) of each step in the scanner's frame: 0 at AFRT, CCW positive."""
-        return (np.asarray(steps, dtype=np.float64) - AFRT) * (2 * math.pi / ARES)
+        return (np.asarray(steps, dtype=np.float64) - sweep.afrt) * (2 * math.pi / sweep.ares)
 
     def origins(self, times: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """The scanner's world pose (x, y, heading) at each of ``times``: arrays like
@@ -269,35 +288,38 @@ class World:
         return Hit(best, dark, cosi)
 
     def measure(self, t0: float, period: float, rng: np.random.Generator | None = None) -> IntArray:
-        """Raw device values for steps 0..768 of the scan starting at ``t0``.
+        """Raw device values for steps 0..768 (the :attr:`sweep`'s steps) of the scan starting
+        at ``t0``.
 
         ``rng=None`` gives the exact geometry (no noise, no random dropouts); the deterministic
         codes (0 beyond range, 6/7 on dark surfaces and at grazing incidence) remain.
         """
-        steps = np.arange(STEPS)
-        hit = self.raycast(self.step_angles(steps), t0 + steps * (period / ARES))
+        sw = self.sweep
+        n = sw.steps
+        steps = np.arange(n)
+        hit = self.raycast(self.step_angles(steps, sw), t0 + steps * (period / sw.ares))
         mm = hit.distance * 1000.0
         if rng is not None:
             finite = np.isfinite(mm)
             tol = np.where(mm <= 1000.0, 30.0, 0.03 * np.where(finite, mm, 0.0))
             mm = mm + np.clip(rng.normal(0.0, 1.0, mm.shape) * tol / 2, -tol, tol)
-        mm = np.where(np.isfinite(mm), mm, DMAX_MM + 1)
+        mm = np.where(np.isfinite(mm), mm, sw.dmax_mm + 1)
         values = np.rint(mm).astype(np.int64)
         dark = hit.dark
         if rng is not None:
-            dark = dark & (rng.random(STEPS) >= self.optics.dark_return)
+            dark = dark & (rng.random(n) >= self.optics.dark_return)
         weak = dark | (hit.cos_incidence < math.cos(math.radians(self.optics.grazing_deg)))
         if rng is not None and self.optics.dropout > 0:
-            weak |= rng.random(STEPS) < self.optics.dropout
-        far = values > DMAX_MM
-        values[weak | (values < DMIN_MM)] = CODE_OTHER
+            weak |= rng.random(n) < self.optics.dropout
+        far = values > sw.dmax_mm
+        values[weak | (values < sw.dmin_mm)] = CODE_OTHER
         values[far] = CODE_NO_ECHO
         err = values < DMIN_MM
-        both = np.zeros(STEPS, dtype=bool)
+        both = np.zeros(n, dtype=bool)
         both[1:-1] = err[:-2] & err[2:]
         values[(values == CODE_OTHER) & both] = CODE_NEIGHBOURS
-        values[:AMIN] = CODE_UNMEASURABLE
-        values[AMAX + 1 :] = CODE_UNMEASURABLE
+        values[: sw.amin] = CODE_UNMEASURABLE
+        values[sw.amax + 1 :] = CODE_UNMEASURABLE
         return values
 
     def to_dict(self) -> dict[str, Any]:

@@ -61,6 +61,8 @@ EXAMPLES = {
     "listen": "tcp/127.0.0.1:0",
     "cfg": "transport/link/tx/lease:2000",
     "firmware": "3.1.04(02/Aug./2007)",
+    "model": "UST-10LX",
+    "tcp": "127.0.0.1:0",
     "allow_origin": "https://studio.example",
 }
 CANDIDATES = ("example", "2", "0.5", "7", "19200")

@@ -1,0 +1,164 @@
+"""The Hokuyo models the emulator serves, each declared once: what VV and PP say, the sweep
+the optics model casts, the commands the model lacks, and how it boots.
+
+The driver knows none of this by name: it reads steps, resolution, front step, range limits
+and speed from PP and the identity from VV (docs/scip.md §10 lists each fact's source). This
+table is the emulator's side only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from types import MappingProxyType
+
+from scanner_service.emulator.world import RangeSource, Sweep, World, default_world
+
+VENDOR = "Hokuyo Automatic Co.,Ltd."
+
+
+@dataclass(frozen=True, slots=True)
+class Model:
+    """One scanner model. ``sweep`` holds PP's numbers; ``rpm`` is PP's SCAN.
+
+    ``product`` and ``firmware`` are VV's PROD and FIRM; ``modl`` is PP's and II's MODL.
+    ``lacks`` lists the mode commands the model does not have, with the status it answers
+    them with (``04`` for CR on a UTM [real], ``0E`` where the command is not defined at all).
+    ``hs_since`` is the firmware HS needs, on the models that have HS. ``scip1_at_boot``: the
+    classic URG-04LX powers on speaking SCIP 1.1 and needs ``SCIP2.0``. ``port`` is how it is
+    reached out of the box: a USB ACM device or Hokuyo's factory TCP address.
+    """
+
+    name: str
+    product: str
+    firmware: str
+    modl: str
+    sweep: Sweep
+    rpm: int
+    lacks: MappingProxyType[str, str]
+    hs_since: tuple[int, int, int] | None = None
+    scip1_at_boot: bool = False
+    port: str = "/dev/ttyACM0"
+
+    @property
+    def period(self) -> float:
+        """The scan period (s) at the default motor speed."""
+        return 60.0 / self.rpm
+
+    def version(self, firmware: str, serial: str) -> dict[str, str]:
+        """VV's fields."""
+        return {
+            "VEND": VENDOR,
+            "PROD": self.product,
+            "FIRM": firmware,
+            "PROT": "SCIP 2.0",
+            "SERI": serial,
+        }
+
+    def parameters(self) -> dict[str, str]:
+        """PP's fields."""
+        s = self.sweep
+        return {
+            "MODL": self.modl,
+            "DMIN": str(s.dmin_mm),
+            "DMAX": str(s.dmax_mm),
+            "ARES": str(s.ares),
+            "AMIN": str(s.amin),
+            "AMAX": str(s.amax),
+            "AFRT": str(s.afrt),
+            "SCAN": str(self.rpm),
+        }
+
+
+ETHERNET = "socket://192.168.0.10:10940"  # the UST's and UTM-EW's factory address
+_URG = Sweep()  # ARES 1024, steps 44..725 of 0..768, 20..5600 mm
+_UTM = Sweep(ares=1440, amin=0, amax=1080, afrt=540, steps=1081, dmin_mm=23, dmax_mm=60000)
+_UST10 = Sweep(ares=1440, amin=0, amax=1080, afrt=540, steps=1081, dmin_mm=20, dmax_mm=30000)
+_UST20 = Sweep(ares=1440, amin=0, amax=1080, afrt=540, steps=1081, dmin_mm=20, dmax_mm=60000)
+_NO_CR_HS = MappingProxyType({"CR": "04", "HS": "0E"})
+
+MODELS: MappingProxyType[str, Model] = MappingProxyType(
+    {
+        m.name: m
+        for m in (
+            Model(
+                name="URG-04LX-UG01",
+                product="SOKUIKI Sensor URG-04LX-UG01(Simple-URG)",
+                firmware="3.4.03(17/Dec./2012)",
+                modl=f"URG-04LX-UG01(Simple-URG)({VENDOR})",
+                sweep=_URG,
+                rpm=600,
+                lacks=MappingProxyType({}),
+                hs_since=(3, 2, 0),
+            ),
+            Model(
+                name="URG-04LX",
+                product="SOKUIKI Sensor URG-04LX",
+                firmware="3.1.04(02/Aug./2007)",  # [real] before 3.2.00: HS answers 03
+                modl=f"URG-04LX({VENDOR})",
+                sweep=_URG,
+                rpm=600,
+                lacks=MappingProxyType({}),
+                hs_since=(3, 2, 0),
+                scip1_at_boot=True,
+            ),
+            Model(
+                name="UTM-30LX",
+                product="SOKUIKI Sensor TOP-URG UTM-30LX",
+                firmware="P.1.05(17/Apr./2009)",
+                modl=f"UTM-30LX({VENDOR})",
+                sweep=_UTM,
+                rpm=2400,
+                lacks=_NO_CR_HS,
+            ),
+            Model(
+                name="UTM-30LX-EW",
+                product="SOKUIKI Sensor TOP-URG UTM-30LX-EW",
+                firmware="1.1.04(18/Sep./2013)",
+                modl="UTM-30LX-EW",
+                sweep=_UTM,
+                rpm=2400,
+                lacks=_NO_CR_HS,
+                port=ETHERNET,
+            ),
+            Model(
+                name="UST-10LX",
+                product="SOKUIKI Sensor UST-10LX",
+                firmware="1.1.04(18/Sep./2014)",
+                modl="UST-10LX",
+                sweep=_UST10,
+                rpm=2400,
+                lacks=_NO_CR_HS,
+                port=ETHERNET,
+            ),
+            Model(
+                name="UST-20LX",
+                product="SOKUIKI Sensor UST-20LX",
+                firmware="1.1.04(18/Sep./2014)",
+                modl="UST-20LX",
+                sweep=_UST20,
+                rpm=2400,
+                lacks=_NO_CR_HS,
+                port=ETHERNET,
+            ),
+        )
+    }
+)
+DEFAULT_MODEL = "URG-04LX-UG01"
+
+
+def model_named(name: str) -> Model:
+    """The model called ``name`` (case-insensitive); ``ValueError`` naming the choices."""
+    for key, model in MODELS.items():
+        if key.lower() == name.lower():
+            return model
+    msg = f"unknown model {name!r}: choose one of {', '.join(MODELS)}"
+    raise ValueError(msg)
+
+
+def world_for(model: Model, world: RangeSource | None) -> RangeSource:
+    """``world`` (None: the built-in room) as ``model`` sees it: with the model's sweep."""
+    seen = world if world is not None else default_world()
+    if isinstance(seen, World) and seen.sweep != model.sweep:
+        seen = dataclasses.replace(seen, sweep=model.sweep)
+    return seen
