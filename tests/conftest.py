@@ -65,6 +65,7 @@ LONG = (
     "test_mapper_cost.py",
     "test_security.py",
     "test_scanner_service.py",
+    "test_models.py",
     "test_foxglove_hostile.py",
     "test_multi_scanner.py",
     "test_link.py",
