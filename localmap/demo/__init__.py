@@ -33,10 +33,11 @@ from common.keys import Keys
 from common.messages import MessageError, Scan, decode_grid, decode_scan
 from common.pose import Pose
 from common.pubsub import RateMeter
-from common.router import DEFAULT_PORT, LOOPBACK, LoopbackRouter, port_free
+from common.router import DEFAULT_PORT, LOOPBACK, LoopbackRouter, free_port, port_free
 from localmap.demo.supervise import Child, ChildFailed
 from localmap.tool import VIEWER_PORT
 from mapper_service.fusion import ScannerMount
+from scanner_service.emulator.models import DEFAULT_MODEL, MODELS, Model
 
 DEFAULT_HTTP_PORT = VIEWER_PORT
 FIGURES_EVERY = 5.0  # s between the demo's own figure lines
@@ -141,8 +142,40 @@ def open_browser(url: str) -> None:
     threading.Thread(target=go, name="browser", daemon=True).start()
 
 
+def model_lines() -> list[str]:
+    """What ``localmap demo --model`` lists: each model, how it connects, what it scans."""
+    out = []
+    for m in MODELS.values():
+        s = m.sweep
+        fov = (s.amax - s.amin) * 360 / s.ares
+        link = "Ethernet" if m.port.startswith("socket://") else "USB"
+        out.append(
+            f"{m.name:<14} {link:<8} --port {m.port:<28} {s.amax - s.amin + 1} steps over "
+            f"{fov:.0f}°, rated {m.rated_m:g} m (PP: DMAX {s.dmax_mm / 1000:g} m), "
+            f"{1 / m.period:g} Hz"
+        )
+    return out
+
+
+def _where(tmp: Path, name: str, model: Model) -> tuple[list[str], str]:
+    """The emulator's flags for ``model`` and the port the scanner opens: a pty behind a link
+    for a USB model, a free loopback TCP port for an Ethernet one (as the real ones connect)."""
+    flags = ["--model", model.name]
+    if model.port.startswith("socket://"):
+        port = free_port()
+        return [*flags, "--tcp", f"{LOOPBACK}:{port}"], f"socket://{LOOPBACK}:{port}"
+    link = tmp / name
+    return [*flags, "--link", str(link)], str(link)
+
+
 def _children(
-    tmp: Path, zflags: list[str], http_port: int, scanners: int = 1, drive: Driving | None = None
+    tmp: Path,
+    zflags: list[str],
+    http_port: int,
+    scanners: int = 1,
+    drive: Driving | None = None,
+    *,
+    model: Model = MODELS[DEFAULT_MODEL],
 ) -> list[Child]:
     """The demo's processes: emulator(s) first, then scanner(s), the mapper, the viewer."""
     viewer = [
@@ -163,24 +196,24 @@ def _children(
         return [] if drive is None else drive.emulator_args(zflags, odometry=first)
 
     if scanners == 1:
-        link = tmp / "hokuyo"
-        emulator = ["-m", "scanner_service.emulator", "--link", str(link), *moving(True)]
+        where, port = _where(tmp, "hokuyo", model)
+        emulator = ["-m", "scanner_service.emulator", *where, *moving(True)]
         return [
             Child("emulator", emulator, echo=True),
-            Child("scanner", [*scanner, "--port", str(link)], echo=True),
+            Child("scanner", [*scanner, "--port", port], echo=True),
             Child("mapper", mapper, echo=True),
             Child("viewer", viewer, echo=True),
         ]
     emulators, services, fused = [], [], []
     for i, (m, serial) in enumerate(zip(DEMO_SCANNERS[:scanners], DEMO_SERIALS, strict=False)):
-        link = tmp / m.name
+        where, port = _where(tmp, m.name, model)
         pose = f"{m.pose.x!r},{m.pose.y!r},{math.degrees(m.pose.yaw)!r}"
-        emulator = ["-m", "scanner_service.emulator", "--link", str(link), f"--pose={pose}"]
+        emulator = ["-m", "scanner_service.emulator", *where, f"--pose={pose}"]
         emulator += ["--serial", serial]  # two devices, two serials (VV), as on a real robot
         emulator += moving(i == 0)
         emulators.append(Child(f"emulator_{m.name}", emulator, echo=True))
         services.append(
-            Child(f"scanner_{m.name}", [*scanner, "--port", str(link), "--name", m.name], echo=True)
+            Child(f"scanner_{m.name}", [*scanner, "--port", port, "--name", m.name], echo=True)
         )
         fused += ["--scanner", f"{m.name}={m.pose.x!r},{m.pose.y!r},{m.pose.yaw!r}"]
     return [
@@ -214,10 +247,12 @@ def run_demo(
     browser: bool = True,
     scanners: int = 1,
     drive: str | None = None,
+    model: str = DEFAULT_MODEL,
 ) -> int:
     """Run until ``stop`` (SIGINT/SIGTERM) or ``duration`` seconds; returns the exit code.
     ``scanners``: 1, or 2 (front and rear, fused). ``drive``: a drive pattern of the emulator
-    (``--drive``), with odometry and the mapper's memory."""
+    (``--drive``), with odometry and the mapper's memory. ``model``: the Hokuyo emulated (on a
+    pty for a USB model, on loopback TCP for an Ethernet one)."""
     if scanners not in (1, 2):
         msg = f"{scanners} scanners: the demo runs 1 or 2"
         raise ValueError(msg)
@@ -235,7 +270,9 @@ def run_demo(
             first = keys.scan_of(DEMO_SCANNERS[0].name) if scanners > 1 else keys.scan
             router.session.declare_subscriber(first, figures.on_sample)
             router.session.declare_subscriber(keys.grid, figures.on_grid)
-            children = _children(Path(tmp), router.peer_args, http_port, scanners, driving)
+            hokuyo = MODELS[model]
+            zflags = router.peer_args
+            children = _children(Path(tmp), zflags, http_port, scanners, driving, model=hokuyo)
             emulators, scanner_services = children[:scanners], children[scanners : 2 * scanners]
             mapper, viewer = children[-2:]
             for e in emulators:
@@ -250,8 +287,8 @@ def run_demo(
             mapper.wait_for(r"mapper ready", stop=stop)
             for c in scanner_services:
                 c.wait_for(r"scanner ready", stop=stop)
-            links = " and ".join(e.args[e.args.index("--link") + 1] for e in emulators)
-            what = "URG-04LX" if scanners == 1 else "URG-04LXs (front, rear)"
+            links = " and ".join(c.args[c.args.index("--port") + 1] for c in scanner_services)
+            what = hokuyo.name if scanners == 1 else f"{hokuyo.name}s (front, rear)"
             moves = "" if drive is None else f"  the robot drives: {drive}, with odometry; "
             moves += "" if drive is None else f"the mapper remembers {DRIVE_MEMORY_S:g} s\n"
             print(

@@ -8,9 +8,21 @@ import sys
 from collections.abc import Sequence
 
 from common.cli import Command, Invocation, run
-from common.settings import choice, int_in, positive, tcp_port
-from localmap.demo import DEFAULT_HTTP_PORT, DRIVE_MEMORY_S, run_demo
+from common.settings import InvalidValue, choice, int_in, positive, tcp_port
+from localmap.demo import DEFAULT_HTTP_PORT, DRIVE_MEMORY_S, model_lines, run_demo
 from scanner_service.emulator.drive import DRIVES
+from scanner_service.emulator.models import DEFAULT_MODEL, MODELS, model_named
+
+LIST = ""  # --model with no name: list the models
+
+
+def _model(text: str) -> str:
+    if text == LIST:
+        return LIST
+    try:
+        return model_named(text).name
+    except ValueError as e:
+        raise InvalidValue(str(e)) from None
 
 
 def _arguments(p: argparse.ArgumentParser) -> None:
@@ -39,11 +51,21 @@ def _arguments(p: argparse.ArgumentParser) -> None:
         help="the robot drives: " + ", ".join(DRIVES) + " (default with no PATTERN: loop), "
         f"with odometry, and the mapper remembers {DRIVE_MEMORY_S:g} s of what it saw",
     )
+    p.add_argument(
+        "--model",
+        nargs="?",
+        const=LIST,
+        default=DEFAULT_MODEL,
+        type=_model,
+        metavar="MODEL",
+        help=f"the Hokuyo to emulate (default {DEFAULT_MODEL}): " + ", ".join(MODELS) + "; "
+        "an Ethernet model on loopback TCP; with no MODEL, list them and how each connects",
+    )
 
 
 COMMAND = Command(
     prog="localmap demo",
-    description="Run an emulated URG-04LX, the scanner service, the mapper and the live web "
+    description="Run an emulated Hokuyo, the scanner service, the mapper and the live web "
     "viewer on loopback; print the viewer's URL and open a browser.",
     section="demo",
     zenoh=False,
@@ -53,6 +75,9 @@ COMMAND = Command(
 
 def _demo(inv: Invocation) -> int:
     ns = inv.args
+    if ns.model == LIST:
+        print("\n".join(model_lines()))
+        return 0
     return run_demo(
         inv.stop,
         ns.duration,
@@ -60,6 +85,7 @@ def _demo(inv: Invocation) -> int:
         browser=not ns.no_browser,
         scanners=ns.scanners,
         drive=ns.drive,
+        model=ns.model,
     )
 
 

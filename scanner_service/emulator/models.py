@@ -26,7 +26,8 @@ class Model:
     them with (``04`` for CR on a UTM [real], ``0E`` where the command is not defined at all).
     ``hs_since`` is the firmware HS needs, on the models that have HS. ``scip1_at_boot``: the
     classic URG-04LX powers on speaking SCIP 1.1 and needs ``SCIP2.0``. ``port`` is how it is
-    reached out of the box: a USB ACM device or Hokuyo's factory TCP address.
+    reached out of the box: a USB ACM device or Hokuyo's factory TCP address. ``rated_m`` is
+    the spec sheet's guaranteed range (PP's DMAX is further: what the device may report).
     """
 
     name: str
@@ -36,6 +37,7 @@ class Model:
     sweep: Sweep
     rpm: int
     lacks: MappingProxyType[str, str]
+    rated_m: float
     hs_since: tuple[int, int, int] | None = None
     scip1_at_boot: bool = False
     port: str = "/dev/ttyACM0"
@@ -89,6 +91,7 @@ MODELS: MappingProxyType[str, Model] = MappingProxyType(
                 sweep=_URG,
                 rpm=600,
                 lacks=MappingProxyType({}),
+                rated_m=4,
                 hs_since=(3, 2, 0),
             ),
             Model(
@@ -99,6 +102,7 @@ MODELS: MappingProxyType[str, Model] = MappingProxyType(
                 sweep=_URG,
                 rpm=600,
                 lacks=MappingProxyType({}),
+                rated_m=4,
                 hs_since=(3, 2, 0),
                 scip1_at_boot=True,
             ),
@@ -110,6 +114,7 @@ MODELS: MappingProxyType[str, Model] = MappingProxyType(
                 sweep=_UTM,
                 rpm=2400,
                 lacks=_NO_CR_HS,
+                rated_m=30,
             ),
             Model(
                 name="UTM-30LX-EW",
@@ -119,6 +124,7 @@ MODELS: MappingProxyType[str, Model] = MappingProxyType(
                 sweep=_UTM,
                 rpm=2400,
                 lacks=_NO_CR_HS,
+                rated_m=30,
                 port=ETHERNET,
             ),
             Model(
@@ -129,6 +135,7 @@ MODELS: MappingProxyType[str, Model] = MappingProxyType(
                 sweep=_UST10,
                 rpm=2400,
                 lacks=_NO_CR_HS,
+                rated_m=10,
                 port=ETHERNET,
             ),
             Model(
@@ -139,6 +146,7 @@ MODELS: MappingProxyType[str, Model] = MappingProxyType(
                 sweep=_UST20,
                 rpm=2400,
                 lacks=_NO_CR_HS,
+                rated_m=20,
                 port=ETHERNET,
             ),
         )

@@ -19,9 +19,12 @@ class Demo:
         found = self.proc.wait_for(r"demo: processes (.*)").group(1)
         self.pids = {k: int(v) for k, v in re.findall(r"(\w+)=(\d+)", found)}
         self.url = self.proc.wait_for(r"live map is at (http://\S+)", timeout=60).group(1)
-        # "emulated URG-04LX on LINK," or, with --scanners 2, "URG-04LXs (front, rear) on A and B,"
-        ready = r"emulated URG-04LXs? (?:\([\w, ]+\) )?on (\S+)(?:,| and)"
-        self.link = Path(self.proc.wait_for(ready).group(1))
+        # "emulated URG-04LX-UG01 on LINK," or, with --scanners 2, "URG-04LX-UG01s (front, rear)
+        # on A and B,"; with an Ethernet --model, "emulated UST-10LX on socket://HOST:PORT,"
+        ready = r"emulated ([\w-]+?)s? (?:\([\w, ]+\) )?on (\S+)(?:,| and)"
+        said = self.proc.wait_for(ready)
+        self.model, self.port_url = said.group(1), said.group(2)
+        self.link = Path(self.port_url)  # the pty's link (a USB model)
 
     def info(self) -> dict[str, Any]:
         with urllib.request.urlopen(self.url + "info.json", timeout=5) as r:

@@ -104,3 +104,26 @@ def test_demo_drive_maps_a_moving_robot_with_memory(spawn: type[Service]) -> Non
     demo.wait_info(deskewing, timeout=60)
     assert demo.proc.stop(signal.SIGINT) == 0
     _assert_all_gone(demo)
+
+
+def test_demo_model_lists_the_models_and_how_each_connects(spawn: type[Service]) -> None:
+    from scanner_service.emulator.models import MODELS
+
+    p = spawn(["-m", "localmap", "demo", "--model"])
+    assert p.wait(20) == 0
+    p.stop()
+    rows = {ln.split()[0]: ln for ln in p.lines if ln.split()}
+    assert set(rows) == set(MODELS)
+    assert "--port socket://192.168.0.10:10940" in rows["UST-10LX"]
+    assert "--port /dev/ttyACM0" in rows["URG-04LX-UG01"]
+
+
+def test_demo_runs_the_whole_stack_on_an_ethernet_model(spawn: type[Service]) -> None:
+    demo = Demo(spawn, "--model", "UST-10LX")
+    assert demo.model == "UST-10LX" and demo.port_url.startswith("socket://127.0.0.1:")
+    info = demo.wait_info(lambda i: i["grid"] is not None and i["figures"]["scan_rate_hz"] > 0)
+    assert (info["grid"]["width"], info["grid"]["height"]) == (300, 300)
+    demo.proc.wait_for(r"\[scanner\] .*streaming from socket://127\.0\.0\.1:\d+: UST-10LX")
+    assert demo.proc.stop(signal.SIGINT) == 0
+    left = {name: pid for name, pid in demo.pids.items() if _alive(pid)}
+    assert not left, f"processes left behind: {left}"
