@@ -23,7 +23,7 @@ class Model:
 
     ``product`` and ``firmware`` are VV's PROD and FIRM; ``modl`` is PP's and II's MODL.
     ``lacks`` lists the mode commands the model does not have, with the status it answers
-    them with (``04`` for CR on a UTM [real], ``0E`` where the command is not defined at all).
+    them with (``04`` for CR on a UTM [real]; docs/scip.md §10).
     ``hs_since`` is the firmware HS needs, on the models that have HS. ``scip1_at_boot``: the
     classic URG-04LX powers on speaking SCIP 1.1 and needs ``SCIP2.0``. ``port`` is how it is
     reached out of the box: a USB ACM device or Hokuyo's factory TCP address. ``rated_m`` is
@@ -77,7 +77,11 @@ _URG = Sweep()  # ARES 1024, steps 44..725 of 0..768, 20..5600 mm
 _UTM = Sweep(ares=1440, amin=0, amax=1080, afrt=540, steps=1081, dmin_mm=23, dmax_mm=60000)
 _UST10 = Sweep(ares=1440, amin=0, amax=1080, afrt=540, steps=1081, dmin_mm=20, dmax_mm=30000)
 _UST20 = Sweep(ares=1440, amin=0, amax=1080, afrt=540, steps=1081, dmin_mm=20, dmax_mm=60000)
-_NO_CR_HS = MappingProxyType({"CR": "04", "HS": "0E"})
+# CR on a UTM-30LX answers 04 [real]; HS 03, its "not supported", by analogy [unverified].
+_UTM_LACKS = MappingProxyType({"CR": "04", "HS": "03"})
+# A UST's "command not supported" is 0F (hokuyolx's status table); that HS and CR get it is
+# [unverified].
+_UST_LACKS = MappingProxyType({"CR": "0F", "HS": "0F"})
 
 MODELS: MappingProxyType[str, Model] = MappingProxyType(
     {
@@ -113,7 +117,7 @@ MODELS: MappingProxyType[str, Model] = MappingProxyType(
                 modl=f"UTM-30LX({VENDOR})",
                 sweep=_UTM,
                 rpm=2400,
-                lacks=_NO_CR_HS,
+                lacks=_UTM_LACKS,
                 rated_m=30,
             ),
             Model(
@@ -123,7 +127,7 @@ MODELS: MappingProxyType[str, Model] = MappingProxyType(
                 modl="UTM-30LX-EW",
                 sweep=_UTM,
                 rpm=2400,
-                lacks=_NO_CR_HS,
+                lacks=_UTM_LACKS,
                 rated_m=30,
                 port=ETHERNET,
             ),
@@ -134,7 +138,7 @@ MODELS: MappingProxyType[str, Model] = MappingProxyType(
                 modl="UST-10LX",
                 sweep=_UST10,
                 rpm=2400,
-                lacks=_NO_CR_HS,
+                lacks=_UST_LACKS,
                 rated_m=10,
                 port=ETHERNET,
             ),
@@ -145,7 +149,7 @@ MODELS: MappingProxyType[str, Model] = MappingProxyType(
                 modl="UST-20LX",
                 sweep=_UST20,
                 rpm=2400,
-                lacks=_NO_CR_HS,
+                lacks=_UST_LACKS,
                 rated_m=20,
                 port=ETHERNET,
             ),

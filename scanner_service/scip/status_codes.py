@@ -11,10 +11,12 @@ COMMON: dict[str, str] = {
     "0C": "parameters missing (type 1)",
     "0D": "undefined command (type 1)",
     "0E": "undefined command (type 2)",
-    "0F": "parameters missing (type 2)",
+    "0F": "parameters missing (type 2); on a UST: command not supported",
     "0G": "string longer than 16 characters",
     "0H": "invalid characters in the string",
     "0I": "firmware-update mode: only VV, II, RS and SCIP2.0 are accepted",
+    "0L": "abnormal state (UST)",
+    "0M": "unstable (UST)",
 }
 
 _SCAN_PARAMS: dict[str, str] = {
@@ -101,8 +103,10 @@ class Outcome(enum.Enum):
 # (URG-04LX spec; the real URG-04LX answers CR00 with 03, the UTM-30LX CR00 with 04).
 _ALREADY = {"CR": "03", "HS": "02", "SS": "03", "BM": "02"}
 _UNSUPPORTED = {"CR": "04", "HS": "03", "SS": "04"}
-# Undefined command: a firmware older than the command (HS before 3.2.00) may say so instead.
-_UNDEFINED = frozenset({"0D", "0E"})
+# Undefined command: a firmware older than the command (HS before 3.2.00) may say so instead;
+# a UST says 0F, "command not supported" (hokuyolx's status table; docs/scip.md §10). The
+# driver's mode commands are always well formed, so 0F's URG meaning cannot be theirs.
+_UNDEFINED = frozenset({"0D", "0E", "0F"})
 
 
 def outcome(command: str, code: str) -> Outcome:
