@@ -114,12 +114,19 @@ def run(command: list[str], seconds: float, model: str) -> dict[str, float]:
     }
 
 
-def main() -> int:
+def _args() -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--seconds", type=float, default=15.0, help="measured window per run")
-    ap.add_argument("--rounds", type=int, default=2, help="turns of each reader")
-    ap.add_argument("--write", action="store_true")
-    args = ap.parse_args()
+    for flag, kind, default, what in (
+        ("--seconds", float, 15.0, "measured window per run"),
+        ("--rounds", int, 2, "turns of each row"),
+    ):
+        ap.add_argument(flag, type=kind, default=default, help=what)
+    ap.add_argument("--write", action="store_true", help="rewrite its docs/benchmarks.md section")
+    return ap.parse_args()
+
+
+def main() -> int:
+    args = _args()
     results: dict[str, list[dict[str, float]]] = {name: [] for name, _, _ in RUNS}
     for _ in range(args.rounds):
         for name, model, command in RUNS:

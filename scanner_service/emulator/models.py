@@ -83,76 +83,67 @@ _UTM_LACKS = MappingProxyType({"CR": "04", "HS": "03"})
 # [unverified].
 _UST_LACKS = MappingProxyType({"CR": "0F", "HS": "0F"})
 
+_UG01 = Model(
+    name="URG-04LX-UG01",
+    product="SOKUIKI Sensor URG-04LX-UG01(Simple-URG)",
+    firmware="3.4.03(17/Dec./2012)",
+    modl=f"URG-04LX-UG01(Simple-URG)({VENDOR})",
+    sweep=_URG,
+    rpm=600,
+    lacks=MappingProxyType({}),
+    rated_m=4,
+    hs_since=(3, 2, 0),
+)
+_UTM30 = Model(
+    name="UTM-30LX",
+    product="SOKUIKI Sensor TOP-URG UTM-30LX",  # [real], as its firmware
+    firmware="P.1.05(17/Apr./2009)",
+    modl=f"UTM-30LX({VENDOR})",
+    sweep=_UTM,
+    rpm=2400,
+    lacks=_UTM_LACKS,
+    rated_m=30,
+)
+
+
+def _like(base: Model, name: str, **changes: object) -> Model:
+    """``base`` under another name: PROD and MODL follow the name unless given."""
+    named = {"name": name, "product": f"SOKUIKI Sensor {name}", "modl": name}
+    return dataclasses.replace(base, **{**named, **changes})  # type: ignore[arg-type]
+
+
+_UST10LX = _like(
+    _UTM30,
+    "UST-10LX",
+    firmware="1.1.04(18/Sep./2014)",  # [unverified], as the EW's
+    sweep=_UST10,
+    lacks=_UST_LACKS,
+    rated_m=10,
+    port=ETHERNET,
+)
 MODELS: MappingProxyType[str, Model] = MappingProxyType(
     {
         m.name: m
         for m in (
-            Model(
-                name="URG-04LX-UG01",
-                product="SOKUIKI Sensor URG-04LX-UG01(Simple-URG)",
-                firmware="3.4.03(17/Dec./2012)",
-                modl=f"URG-04LX-UG01(Simple-URG)({VENDOR})",
-                sweep=_URG,
-                rpm=600,
-                lacks=MappingProxyType({}),
-                rated_m=4,
-                hs_since=(3, 2, 0),
-            ),
-            Model(
-                name="URG-04LX",
-                product="SOKUIKI Sensor URG-04LX",
-                firmware="3.1.04(02/Aug./2007)",  # [real] before 3.2.00: HS answers 03
+            _UG01,
+            # [real] PROD, FIRM (before 3.2.00: HS answers 03) and MODL of the fixtures' device
+            _like(
+                _UG01,
+                "URG-04LX",
+                firmware="3.1.04(02/Aug./2007)",
                 modl=f"URG-04LX({VENDOR})",
-                sweep=_URG,
-                rpm=600,
-                lacks=MappingProxyType({}),
-                rated_m=4,
-                hs_since=(3, 2, 0),
                 scip1_at_boot=True,
             ),
-            Model(
-                name="UTM-30LX",
-                product="SOKUIKI Sensor TOP-URG UTM-30LX",
-                firmware="P.1.05(17/Apr./2009)",
-                modl=f"UTM-30LX({VENDOR})",
-                sweep=_UTM,
-                rpm=2400,
-                lacks=_UTM_LACKS,
-                rated_m=30,
-            ),
-            Model(
-                name="UTM-30LX-EW",
+            _UTM30,
+            _like(
+                _UTM30,
+                "UTM-30LX-EW",
                 product="SOKUIKI Sensor TOP-URG UTM-30LX-EW",
                 firmware="1.1.04(18/Sep./2013)",
-                modl="UTM-30LX-EW",
-                sweep=_UTM,
-                rpm=2400,
-                lacks=_UTM_LACKS,
-                rated_m=30,
                 port=ETHERNET,
             ),
-            Model(
-                name="UST-10LX",
-                product="SOKUIKI Sensor UST-10LX",
-                firmware="1.1.04(18/Sep./2014)",
-                modl="UST-10LX",
-                sweep=_UST10,
-                rpm=2400,
-                lacks=_UST_LACKS,
-                rated_m=10,
-                port=ETHERNET,
-            ),
-            Model(
-                name="UST-20LX",
-                product="SOKUIKI Sensor UST-20LX",
-                firmware="1.1.04(18/Sep./2014)",
-                modl="UST-20LX",
-                sweep=_UST20,
-                rpm=2400,
-                lacks=_UST_LACKS,
-                rated_m=20,
-                port=ETHERNET,
-            ),
+            _UST10LX,
+            _like(_UST10LX, "UST-20LX", sweep=_UST20, rated_m=20),
         )
     }
 )

@@ -22,12 +22,18 @@ def host(model: str, **kw: object) -> Host:
     return Host(ScipDevice(cfg))
 
 
+def in_scip2(name: str) -> Host:
+    """The model just powered on and, if it boots in SCIP 1.1, switched to 2.0."""
+    h = host(name)
+    if MODELS[name].scip1_at_boot:
+        h.send("SCIP2.0")
+    return h
+
+
 @pytest.mark.parametrize("name", list(MODELS))
 def test_pp_and_vv_describe_the_model(name: str) -> None:
     m = MODELS[name]
-    h = host(name)
-    if m.scip1_at_boot:
-        h.send("SCIP2.0")
+    h = in_scip2(name)
     pp, vv = h.one("PP"), h.one("VV")
     assert isinstance(pp, InfoReply) and isinstance(vv, InfoReply)
     assert pp.fields == m.parameters()
@@ -55,9 +61,7 @@ def test_utm_pp_is_the_real_devices_byte_for_byte() -> None:
 @pytest.mark.parametrize("name", list(MODELS))
 def test_a_stream_covers_the_models_steps_at_its_period(name: str) -> None:
     m = MODELS[name]
-    h = host(name)
-    if m.scip1_at_boot:
-        h.send("SCIP2.0")
+    h = in_scip2(name)
     last = m.sweep.steps - 1
     assert isinstance(h.one(f"MD{0:04d}{last + 1:04d}01000"), StatusReply)  # beyond: 04
     h.send(f"MD{m.sweep.amin:04d}{m.sweep.amax:04d}01003", at=0.0)
