@@ -242,6 +242,18 @@ def test_cli_runs_until_sigint_and_removes_its_link(
     assert svc.lines == [m.group(0)]  # exactly one line of output
 
 
+def test_cli_serves_a_model_on_tcp(spawn: type[Service], open_port: OpenPort) -> None:
+    svc = spawn(["-m", "scanner_service.emulator", "--model", "ust-10lx", "--tcp", "127.0.0.1:0"])
+    url = svc.wait_for(r"^emulator ready: (socket://127\.0\.0\.1:\d+)$").group(1)
+    port = open_port(url)
+    vv, pp = ask(port, b"VV\nPP\n", 2)
+    assert isinstance(vv, InfoReply) and vv.fields["PROD"].endswith("UST-10LX")
+    assert isinstance(pp, InfoReply) and (pp.fields["AMAX"], pp.fields["SCAN"]) == ("1080", "2400")
+    assert ask(port, b"SCIP2.0\n")[0].status == "0E"
+    assert svc.stop(signal.SIGINT) == 0
+    assert len(svc.lines) == 1
+
+
 def test_cli_serial_is_what_vv_reports(spawn: type[Service], open_port: OpenPort) -> None:
     svc = spawn(["-m", "scanner_service.emulator", "--serial", "H1000002", "--period", "0.02"])
     port = open_port(svc.wait_for(r"^emulator ready: (/dev/pts/\d+)$").group(1))
@@ -308,6 +320,11 @@ def test_cli_bad_flag_is_one_line_on_stderr() -> None:
         (["--replay", "/nonexistent.bin"], "cannot read replay file"),
         (["--serial", "H1;2"], "serial 'H1;2'"),
         (["--replay", "x.bin", "--serial", "H2"], "cannot be combined with --replay"),
+        (["--model", "LMS111"], "unknown model 'LMS111'"),
+        (["--tcp", "10940"], "is not HOST:PORT"),
+        (["--tcp", "127.0.0.1:70000"], "is not HOST:PORT"),
+        (["--tcp", "127.0.0.1:0", "--link", "x"], "cannot be combined with --tcp"),
+        (["--replay", "x.bin", "--model", "UST-10LX"], "cannot be combined with --replay"),
     ],
 )
 def test_cli_rejects_bad_flags(
