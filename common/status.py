@@ -145,6 +145,8 @@ class StreamCounters:
     """Replies to some other command or an older stream, skipped."""
     stream_restarts: int = 0
     """QT + MD after a stall or a stream error; the port stayed open."""
+    discarded: int = 0
+    """Whole scans thrown away unread by a restart's drain (sent by the device meanwhile)."""
 
     def counters(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in _fields(StreamCounters)}

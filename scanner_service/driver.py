@@ -68,6 +68,19 @@ STREAM_TAG = "lm"  # MD requests carry ";lm<N>", so replies to an older stream a
 STREAM_IDS = 1000  # N runs 0..999 and wraps; SCIP 2.0 tags take at most 16 characters
 
 
+def _scans_in(parser: ReplyParser) -> int:
+    """How many whole, good scan replies ``parser`` holds (taken out of it)."""
+    n = 0
+    while True:
+        try:
+            reply = parser.next_reply()
+        except ProtocolError:
+            continue  # spoilt on the way: no scan to lose
+        if reply is None:
+            return n
+        n += isinstance(reply, ScanReply)
+
+
 @dataclass(kw_only=True)
 class DriverStats(StreamCounters):
     """Counters the service reports; every dropped reply is counted somewhere here."""
@@ -291,17 +304,22 @@ class UrgDriver:
             self._command(commands.TM2, "TM2", accept_any=True)
 
     def _drain(self) -> None:
-        """Discard whatever the device is still sending (a leftover stream, half a reply)."""
+        """Discard whatever the device is still sending (a leftover stream, half a reply);
+        the whole scans among it are counted (``discarded``), as nothing goes uncounted."""
         port = self._require_port()
         deadline = time.monotonic() + DRAIN_MAX_S
         quiet_since = time.monotonic()
+        drained = self._parser  # what it had buffered, then what comes
         while time.monotonic() < deadline:
             data = self._read_some(port)
             now = time.monotonic()
             if data:
                 quiet_since = now
+                drained.feed(data)
             elif now - quiet_since >= DRAIN_QUIET_S:
                 break
+            self.stats.discarded += _scans_in(drained)
+        self.stats.discarded += _scans_in(drained)
         self._parser.clear()
 
     def _info(self, cmd: bytes, name: str) -> dict[str, str]:
@@ -440,11 +458,15 @@ class UrgDriver:
 
     def _next_reply(self, deadline: float) -> Reply:
         port = self._require_port()
+        late = False
         while (reply := self._parser.next_reply()) is None:
-            if time.monotonic() >= deadline:
+            if late:
                 tail = self._parser.buffered
                 msg = f"no complete reply from {self.url} in time ({tail} bytes pending)"
                 raise ScannerTimeout(msg)
+            # Past the deadline, one more read first: a reader woken late (a loaded machine)
+            # finds the rest of the reply waiting, and that is no stall.
+            late = time.monotonic() >= deadline
             data = self._read_some(port)
             if data:
                 self._parser.feed(data, time.time_ns())

@@ -7,8 +7,10 @@ import contextlib
 import itertools
 import math
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -249,6 +251,69 @@ def test_dropped_terminator_loses_two_scans_then_resyncs(emu: Emulator) -> None:
             d.read_scan()
         assert d.stats.framing_errors + d.stats.checksum_errors >= 1
         assert d.stats.scans == before + 5
+
+
+class _HeldUpClock:
+    """The driver's ``time`` module, with a monotonic clock the test can move forward: the
+    reading thread not scheduled for a while, without the test sleeping."""
+
+    def __init__(self) -> None:
+        self.skipped = 0.0
+
+    def monotonic(self) -> float:
+        return time.monotonic() + self.skipped
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(time, name)
+
+
+def test_a_reader_woken_late_is_no_stall(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The reading thread is held up past the stall timeout with half a reply read and the
+    rest waiting (a loaded machine): the driver reads what is waiting before it calls it a
+    stall, so nothing is restarted and no scan is lost. (It used to time out there and
+    restart the stream, discarding the scans the device had sent meanwhile.)"""
+    clock = _HeldUpClock()
+    monkeypatch.setattr("scanner_service.driver.time", clock)
+    with _pattern_driver(Faults()) as (_, d):
+        k0 = _which(d.read_scan())
+        real = d._read_some
+        held = bytearray()
+
+        def late_reader(port: Any) -> bytes:
+            if held:  # what sat in the OS buffer while the thread was held up
+                out = bytes(held)
+                held.clear()
+                return out
+            data = real(port)
+            if len(data) > 1 and not clock.skipped:
+                held.extend(data[len(data) // 2 :])
+                clock.skipped = 0.4  # past the 0.3 s stall timeout
+                return data[: len(data) // 2]
+            return data
+
+        d._read_some = late_reader  # type: ignore[method-assign]
+        ks = [_which(d.read_scan()) for _ in range(5)]
+        assert clock.skipped
+        assert (d.stats.timeouts, d.stats.stream_restarts) == (0, 0), d.stats.last_error
+    assert ks == list(range(k0 + 1, k0 + 6))  # none lost: the device's output waited for it
+
+
+def test_a_restart_counts_the_whole_scans_it_throws_away() -> None:
+    """Scans the device sent that the driver had not read when it restarted the stream are
+    not lost uncounted: the drain counts them (``discarded``)."""
+    with _pattern_driver(Faults()) as (e, d):
+        d.read_scan()
+        read = d.stats.scans
+        sent = e.stats.scans_sent
+        assert e.wait_for(lambda c: c.scans_sent >= sent + 4)  # four more wait unread
+        waiting = e.stats.scans_sent - read
+        d.restart()
+        after = e.stats.scans_sent
+        # every one sent before QT took effect is thrown away and counted: those waiting at
+        # least, at most those sent until the new stream began (one may be cut mid-reply)
+        assert waiting - 1 <= d.stats.discarded <= after - read, (waiting, after, d.stats)
+        assert d.stats.discarded >= 3
+        d.read_scan()  # and the stream goes on
 
 
 def test_stall_times_out_and_restarts_the_stream(emu: Emulator) -> None:
