@@ -210,9 +210,12 @@ def test_scans_and_odometry_share_the_drives_clock(
     scans.wait(lambda s: True, after=n + 19)
     room = room_of(world)
     offsets = [beam_offset(room, s, drive, start_ns) for s in scans.values()[n : n + 20]]
-    # 15 ms: 15 mrad at 1 rad/s (a quiet machine gives under 1 ms; a loaded one, up to ~10);
-    # clocks that were not shared would be off by a sweep or more (0.1 s)
-    assert abs(float(np.median(offsets))) <= 0.015, offsets
+    # 5 ms: 5 mrad at 1 rad/s. The scanner's clock keeps the lower envelope of arrival less
+    # device time, so a loaded machine's late arrivals do not move the stamps (bench_stamps:
+    # +0.35 ms median idle, +0.72 ms with four busy processes; the clock's simulation, 2.1 ms
+    # median, 4.4 ms at worst, under 20 ms average delays); clocks that were not shared would
+    # be off by a sweep or more (0.1 s)
+    assert abs(float(np.median(offsets))) <= 0.005, offsets
     for o in odom.values()[-50:]:
         want = truth_yaw(1.0, start_ns, o.stamp_ns)
         assert math.remainder(o.yaw - want, math.tau) == pytest.approx(0.0, abs=2e-3)
