@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import re
 import sys
 import threading
 import time
@@ -103,11 +104,23 @@ class Command:
         return p
 
 
+# An error line shows at most this much of any one word of what it was given: a 300-digit
+# number or a 100 kB argument is named by its start and its length, not repeated.
+ECHO_CHARS = 100
+_LONG_WORD = re.compile(rf"\S{{{ECHO_CHARS + 1},}}")
+
+
+def shorten(message: str) -> str:
+    """``message`` with each word longer than :data:`ECHO_CHARS` cut to its start and its
+    length (``1000000000…(301 characters)``)."""
+    return _LONG_WORD.sub(lambda m: f"{m[0][: ECHO_CHARS // 2]}…({len(m[0])} characters)", message)
+
+
 class _OneLineParser(argparse.ArgumentParser):
     """argparse, with its errors as the one line every other bad input gets."""
 
     def error(self, message: str) -> NoReturn:
-        self.exit(USAGE, f"{self.prog}: error: {message}\n")
+        self.exit(USAGE, f"{self.prog}: error: {shorten(message)}\n")
 
 
 class Invocation:
@@ -189,7 +202,7 @@ Body = Callable[[Invocation], int | None]
 def fail(prog: str, code: int, message: str) -> int:
     """Print the one-line reason and give the exit code back."""
     first = message.strip().splitlines()[0] if message.strip() else "failed"
-    sys.stderr.write(f"{prog}: error: {first}\n")
+    sys.stderr.write(f"{prog}: error: {shorten(first)}\n")
     sys.stderr.flush()
     return code
 

@@ -22,6 +22,9 @@ _SERIAL = re.compile(r"[!-:<-~]{1,32}")
 DEFAULT_SERIAL = "H1000001"
 
 COUNTER_MASK = 0xFFFFFF  # the device's 24-bit millisecond counter
+# The scan periods it takes: 250 Hz at most (what it and two services keep up with on two
+# cores; below a millisecond it would only spin and answer nothing), one scan in 10 s at least.
+MIN_PERIOD_S, MAX_PERIOD_S = 0.004, 10.0
 # CR levels 1..10 slow the motor by this fraction each (unverified: the spec names ten levels,
 # not their speeds); 00 and 99 are the default speed.
 MOTOR_SLOWDOWN = 0.01
@@ -65,6 +68,12 @@ class DeviceConfig:
         model_named(self.model)
         if self.period is not None and not self.period > 0:
             raise ValueError(f"scan period {self.period} s must be positive")
+        if self.period is not None and not MIN_PERIOD_S <= self.period <= MAX_PERIOD_S:
+            msg = (
+                f"scan period {self.period:.6g} s is not in {MIN_PERIOD_S:g}..{MAX_PERIOD_S:g} s "
+                "(the emulator sends at most 250 scans a second)"
+            )
+            raise ValueError(msg)
         if not 0 <= self.clock_start <= COUNTER_MASK:
             raise ValueError(f"clock start {self.clock_start} is not a 24-bit value")
         if self.initial_state not in INITIAL_STATES:

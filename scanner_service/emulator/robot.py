@@ -24,7 +24,6 @@ from common.settings import (
     finite,
     in_range,
     int_in,
-    non_negative,
     setting,
 )
 from scanner_service.emulator.drive import DRIVES, Drive, Driven, Odometer
@@ -35,6 +34,10 @@ __all__ = ["Robot", "RobotSettings"]
 
 MAX_ODOM_RATE_HZ = 1000.0
 MAX_SPEED = 5.0  # m/s: beyond it, a typo rather than an indoor robot
+# Odometry a wheel encoder could give: beyond a metre (or radian) of noise per reading, or a
+# radian a second of drift, it is no odometry, and 1e308 overflows the dead reckoning.
+MAX_ODOM_NOISE = 1.0
+MAX_ODOM_DRIFT = 1.0
 
 
 def _turn_rate(text: str) -> float:
@@ -84,14 +87,14 @@ class RobotSettings:
     )
     odom_noise: float = setting(
         default_of(Odometer, "noise"),
-        "odometry noise: σ of each reading (m on x and y, rad on yaw)",
-        parse=non_negative,
+        "odometry noise: σ of each reading (m on x and y, rad on yaw; at most 1)",
+        parse=in_range(0.0, MAX_ODOM_NOISE, "(m on x and y, rad on yaw)"),
         metavar="SIGMA",
     )
     odom_drift: float = setting(
         default_of(Odometer, "drift"),
-        "odometry heading drift (rad/s; the position is dead-reckoned along it)",
-        parse=finite,
+        "odometry heading drift (rad/s, at most ±1; the position is dead-reckoned along it)",
+        parse=in_range(-MAX_ODOM_DRIFT, MAX_ODOM_DRIFT, "rad/s"),
         metavar="RAD/S",
     )
 

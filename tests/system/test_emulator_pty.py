@@ -309,6 +309,14 @@ def test_cli_bad_flag_is_one_line_on_stderr() -> None:
     [
         (["--bogus"], "unrecognized arguments"),
         (["--period", "0"], "must be positive"),
+        (["--period", "1e-9"], "is not in 0.004..10 s"),  # it spun and answered nothing
+        (["--period", "11"], "is not in 0.004..10 s"),
+        (
+            ["--drive", "spin", "--odom", "--odom-noise", "1" + "0" * 300],
+            "--odom-noise: 1" + "0" * 49 + "…(301 characters) is not a number",
+        ),
+        (["--drive", "spin", "--odom", "--odom-noise", "1e308"], "not a number in 0..1"),
+        (["--drive", "spin", "--odom", "--odom-drift", "-5"], "not a number in -1..1 rad/s"),
         (["--clock-start", str(1 << 24)], "24-bit"),
         (["--corrupt-rate", "2"], "probability"),
         (["--bad-char-scans", "0"], "scan numbers start at 1"),
