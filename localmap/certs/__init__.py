@@ -3,8 +3,8 @@
 The secured Zenoh profile (``config/secure/``) runs TLS with mutual authentication: the router
 and every service present a certificate signed by the robot CA, and the router's access control
 tells the services apart by the certificate's common name (CN). So the CN is the role the
-router's ACL knows: ``scanner``, ``mapper``, ``viewer``, ``ros2-bridge``; ``router`` for the
-router itself. A board gets the CA certificate plus the pairs of the services it runs; the CA
+router's ACL knows: ``scanner``, ``mapper``, ``viewer``, ``base`` (the robot base's odometry),
+``ros2-bridge``; ``router`` for the router itself. A board gets the CA certificate plus the pairs of the services it runs; the CA
 key stays on the machine that issues certificates.
 
 Files, all PEM, in one folder:
@@ -35,7 +35,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 CA_NAME = "ca"
 CA_COMMON_NAME = "localmap robot CA"
-ROBOT_SET = ("router", "scanner", "mapper", "viewer")
+ROBOT_SET = ("router", "scanner", "mapper", "viewer", "base")
 ROUTER_HOSTS = ("router", "localhost", "127.0.0.1", "::1")  # compose's service name, loopback
 CA_DAYS = 3650
 LEAF_DAYS = 1825

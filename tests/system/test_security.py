@@ -21,6 +21,7 @@ import pytest
 import zenoh
 import zenoh.ext
 
+from common.grid_age import decode_grid_age
 from common.keys import Keys
 from common.messages import decode_grid, decode_status
 from common.ros2.cdr import decode_tf_message
@@ -174,6 +175,8 @@ FORGERIES = [
     ("scanner", KEYS.status("mapper"), KEYS.status("scanner")),  # nor speak for the mapper
     ("mapper", KEYS.scan, KEYS.grid),  # the mapper may not publish scans
     ("mapper", KEYS.status("scanner"), "local_map"),
+    ("scanner", KEYS.odom, KEYS.scan),  # odometry is the base's alone: no scanner ...
+    ("mapper", KEYS.odom, KEYS.grid),  # ... nor mapper may move the robot's pose
 ]
 
 
@@ -199,6 +202,33 @@ def test_a_forbidden_put_is_dropped_at_the_router(
     inboxes[allowed_key if allowed_key in inboxes else "localmap/**"].wait(b"marker".__eq__)
     everything = [(a.key, a.value) for box in inboxes.values() for a in box.arrivals()]
     assert (forged_key, b"forged") not in everything, everything
+
+
+def test_a_viewers_certificate_cannot_put_odometry(
+    pki: Pki, router: SecureRouter, sessions: list[zenoh.Session]
+) -> None:
+    """The mapper subscribes to odometry on every key form; a viewer's odometry is dropped at
+    the router (the viewer is not even told of the subscriber), the base's gets through, and
+    the base may put nothing else."""
+    mapper = router.client("mapper", pki.robot)
+    viewer = router.client("viewer", pki.robot)
+    base = router.client("base", pki.robot)
+    sessions += [mapper, viewer, base]
+    keys = (KEYS.odom, "odom", "0/odom/nav_msgs::msg::dds_::Odometry_/RIHS01_x")
+    inboxes = [Samples(mapper, k, raw) for k in keys]
+    grids = Samples(mapper, KEYS.grid, raw)
+    for key, box in zip(keys, inboxes, strict=True):
+        viewer.declare_publisher(key).put(b"forged")
+        # a query after it on the viewer's link: once answered, the router has handled the put
+        viewer.get(KEYS.grid, timeout=5.0)
+        matched_publisher(base, key).put(b"marker")
+        box.wait(b"marker".__eq__)
+    assert all(b"forged" not in box.values() for box in inboxes), [b.values() for b in inboxes]
+    # The base's put on a grid key is dropped too: its marker on odometry comes after it.
+    base.declare_publisher(KEYS.grid).put(b"forged grid")
+    base.declare_publisher(KEYS.odom).put(b"marker 2")
+    inboxes[0].wait(b"marker 2".__eq__)
+    assert grids.values() == []
 
 
 def test_only_the_mapper_may_answer_grid_queries(
@@ -291,6 +321,34 @@ def test_the_services_run_under_the_acl(
     finally:
         viewer.close()
         emulator.stop()
+
+
+def test_a_moving_robot_under_the_acl_deskews_remembers_and_costs(
+    pki: Pki, router: SecureRouter, spawn: type[Service], tmp_path: Path
+) -> None:
+    """The robot base's odometry (the emulator's, with the base's certificate), the scanner and
+    the mapper with memory and a costmap, each with its own certificate: the grids are placed
+    by the odometry (deskewed), the age layer and the costmap reach a viewer."""
+    link = tmp_path / "hokuyo"
+    viewer = router.client("viewer", pki.robot)
+    try:
+        grids = Samples(viewer, KEYS.grid, decoded(decode_grid))
+        ages = Samples(viewer, KEYS.grid_age, decoded(decode_grid_age))
+        costmaps = Samples(viewer, KEYS.costmap, decoded(decode_grid))
+        mapper = ["--memory", "3", "--inflation-radius", "0.3", "--status-every", "1"]
+        spawn(["-m", "mapper_service", *mapper, *router.service_args("mapper", pki.robot)])
+        robot = ["--link", str(link), "--drive", "spin", "--odom", "--no-noise"]
+        emulator = ["-m", "scanner_service.emulator", *robot]
+        spawn([*emulator, *router.service_args("base", pki.robot)]).wait_for("emulator ready")
+        scanner = ["-m", "scanner_service", "--port", str(link)]
+        spawn([*scanner, *router.service_args("scanner", pki.robot)]).wait_for("scanner ready")
+        placed = grids.wait(lambda g: g.odom is not None and not g.stale, timeout=30)
+        assert placed.odom is not None and placed.odom.frame_id
+        age = ages.wait(lambda a: bool((a.age > 0).any()), timeout=20)  # cells remembered
+        assert (age.width, age.height) == (placed.width, placed.height)
+        assert costmaps.wait(lambda c: c.width == placed.width, timeout=20)
+    finally:
+        viewer.close()
 
 
 def test_named_scanners_and_the_static_transform_pass_the_acl(
@@ -398,7 +456,7 @@ def test_certs_init_makes_a_ca_and_one_pair_per_role(
     d = tmp_path / "certs"
     assert localmap_main(["certs", "init", "--dir", str(d), "--router-host", "board-a.local",
                           "--router-host", "192.168.1.10"]) == 0  # fmt: skip
-    for name in ("ca", "router", "scanner", "mapper", "viewer"):
+    for name in ("ca", "router", "scanner", "mapper", "viewer", "base"):
         assert stat.S_IMODE(os.stat(d / f"{name}.key").st_mode) == 0o600
         assert (d / f"{name}.pem").exists()
     infos = {i.path.stem: i for i in inspect(d)}
@@ -408,6 +466,7 @@ def test_certs_init_makes_a_ca_and_one_pair_per_role(
         "scanner",
         "mapper",
         "viewer",
+        "base",
     }
     assert {"board-a.local", "192.168.1.10", "127.0.0.1", "localhost", "router"} <= set(
         infos["router"].hosts
