@@ -47,7 +47,7 @@ def test_each_set_up_has_a_file_per_role() -> None:
     names = {_rel(p) for p in ALL_CONFIGS}
     expected = {"config/router.json5", "config/ros2-bridge.json5", "config/secure/router.json5"}
     expected |= {f"config/{d}/{r}.json5" for d in ("client", "peer", "secure") for r in ROLES}
-    expected |= {"config/secure/ros2-bridge.json5"}
+    expected |= {"config/secure/ros2-bridge.json5", "config/secure/base.json5"}
     assert names == expected
 
 
