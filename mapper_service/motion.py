@@ -1,28 +1,22 @@
 """The mapper's view of the robot's motion: odometry in (any thread), and per scan the beams'
-poses (deskew) and the memory of what the scan cannot see. The service holds one
-:class:`Motion` and calls it at few places: :meth:`Motion.open` (the odometry subscribers, the
-age layer's publisher), :meth:`Motion.grid` instead of the bare kernel, :meth:`Motion.publish_age`
-after a grid, and :meth:`Motion.status_fields` for its status.
+poses (deskew) and the memory of what the scan cannot see. Sans-I/O: no Zenoh, no clock (each
+odometry sample comes with the time it arrived), no logging (a refusal is returned as a
+:class:`~mapper_service.notes.Note`). The core (:mod:`mapper_service.core`) holds one
+:class:`RobotMotion` and calls :meth:`RobotMotion.grid` instead of the bare kernel.
 """
 
 from __future__ import annotations
 
 import logging
 import threading
-import time
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
-import zenoh
 
-from common.grid_age import GridAge, encode_grid_age
-from common.keys import Keys
-from common.messages import Grid, MessageError, OdomPose, Scan
+from common.messages import MessageError, OdomPose, Scan
 from common.odometry import Odometry, decode_odometry
 from common.pose import Pose
-from common.pubsub import undeclare_all
-from common.ratelimit import RateLimitedLog
 from common.trajectory import relative, wrap
 from mapper_service.config import MapperSettings
 from mapper_service.deskew import BeamMotion
@@ -30,14 +24,11 @@ from mapper_service.fusion import Fusion
 from mapper_service.grid import F64, Cells, GridSpec
 from mapper_service.grid.scan import ScanLike, prepare
 from mapper_service.grid.traversal import kept_beams
-from mapper_service.memory import AGE_UNIT_S, Ages, Memory
-from mapper_service.odom_input import subscribe_odometry
+from mapper_service.memory import Ages, Memory
+from mapper_service.notes import Note
 from mapper_service.odometry import OdometryBuffer
 
-if TYPE_CHECKING:
-    from common.ros2.rmw_zenoh import RmwNode
-
-__all__ = ["Motion", "MotionCounters", "ScanMotion", "end_points"]
+__all__ = ["MotionCounters", "RobotMotion", "ScanMotion", "end_points"]
 
 _DEFAULT_PERIOD_S = 0.1  # a scan period, when a scan does not say its own
 
@@ -94,13 +85,12 @@ class MotionCounters:
     memory_points: int = 0
 
 
-class Motion:
+class RobotMotion:
     """Odometry, deskew and memory for one mapper (the service's settings choose which)."""
 
-    def __init__(self, settings: MapperSettings, rate_limited: RateLimitedLog) -> None:
+    def __init__(self, settings: MapperSettings) -> None:
         spec, memory_s = settings.spec, settings.memory
         self.deskew = settings.deskew
-        self._rl = rate_limited
         self._lock = threading.Lock()  # guards the buffer and the counters
         self._buffer = OdometryBuffer()
         self._memory = Memory(spec, memory_s) if memory_s > 0 else None
@@ -108,45 +98,41 @@ class Motion:
         # several scanners: each one's newest scan, and the pose its beams were placed from
         self._held: dict[str, tuple[Scan, Pose | None]] = {}
         self._counts = MotionCounters()
-        self._handles: list[Any] = []
-        self._age_pub: Any = None
 
     @property
     def remembers(self) -> bool:
         return self._memory is not None
 
-    # --- odometry in (Zenoh's threads) ----------------------------------------------------
+    # --- odometry in (any thread) ------------------------------------------------------
 
-    def odometry_payload(self, payload: bytes) -> None:
-        """An Odometry v1 payload from ``<prefix>/odom``."""
+    def odometry_payload(self, payload: bytes, now_ns: int) -> Note | None:
+        """An Odometry v1 payload from ``<prefix>/odom``, arrived at ``now_ns`` (UNIX ns); what
+        to log if it is refused."""
         try:
             odom = decode_odometry(payload)
         except MessageError as e:
-            self._refuse(e.kind, e.detail)
-            return
-        self.odometry(odom)
+            return self.refuse(e.kind, e.detail)
+        return self.odometry(odom, now_ns)
 
-    def odometry(self, odom: Odometry, now_ns: int | None = None) -> None:
-        """One odometry sample, judged against the ones before (mapper_service/odometry.py)."""
-        now = time.time_ns() if now_ns is None else now_ns
+    def odometry(self, odom: Odometry, now_ns: int) -> Note | None:
+        """One odometry sample, arrived at ``now_ns`` (UNIX ns), judged against the ones before
+        (mapper_service/odometry.py); what to log if it is refused."""
         with self._lock:
-            kind = self._buffer.add(odom, now)
+            kind = self._buffer.add(odom, now_ns)
             self._counts.odom_resets = self._buffer.resets
             if kind is None:
                 self._counts.odom_in += 1
         if kind is not None:
-            self._refuse(kind, f"odometry stamped {odom.stamp_ns} at {now}")
+            return self.refuse(kind, f"odometry stamped {odom.stamp_ns} at {now_ns}")
+        return None
 
-    def refuse(self, kind: str, detail: str) -> None:
-        """An odometry message that could not be read (a ROS 2 copy, say)."""
-        self._refuse(kind, detail)
-
-    def _refuse(self, kind: str, detail: str) -> None:
+    def refuse(self, kind: str, detail: str) -> Note:
+        """An odometry message that could not be read (a ROS 2 copy, say): counted."""
         with self._lock:
             c = self._counts.odom_rejected
             c[kind] = c.get(kind, 0) + 1
-        self._rl.log(
-            f"odom:{kind}", logging.WARNING, "rejected odometry (kind=%s): %s", kind, detail
+        return Note(
+            f"odom:{kind}", logging.WARNING, "rejected odometry (kind=%s): %s", (kind, detail)
         )
 
     # --- per scan (the mapping thread) ----------------------------------------------------
@@ -231,45 +217,6 @@ class Motion:
             self._counts.memory_cells = out.remembered
             self._counts.memory_points = memory.points
         return out.data, out.age
-
-    # --- Zenoh: the odometry subscribers and the age layer's publisher ----------------------
-
-    def open(
-        self, session: zenoh.Session, keys: Keys, settings: MapperSettings, node: RmwNode | None
-    ) -> None:
-        """Subscribe to odometry (as the ROS 2 mode chooses; on rmw_zenoh as ``node``'s
-        subscription); with memory, declare the age layer's publisher on
-        ``<prefix>/grid/age``."""
-        self._handles = subscribe_odometry(
-            session,
-            self,
-            keys,
-            bridge_namespace=settings.ros2_namespace if settings.ros2 else None,
-            rmw=settings.rmw_zenoh,
-            node=node,
-        )
-        if self._memory is not None:
-            self._age_pub = session.declare_publisher(
-                keys.grid_age, encoding=zenoh.Encoding(GridAge.ENCODING), express=True
-            )
-            self._handles.append(self._age_pub)
-
-    def publish_age(self, grid: Grid, age: Ages) -> None:
-        """The age layer of ``grid``."""
-        if self._age_pub is not None:
-            layer = GridAge(
-                seq=grid.seq,
-                stamp_ns=grid.stamp_ns,
-                width=grid.width,
-                height=grid.height,
-                unit_s=AGE_UNIT_S,
-                age=age,
-            )
-            self._age_pub.put(encode_grid_age(layer))
-
-    def undeclare(self) -> None:
-        handles, self._handles, self._age_pub = self._handles, [], None
-        undeclare_all(*handles)
 
     def status_fields(self) -> dict[str, Any]:
         """The counters as MapperStatus fields (common/status.py declares the same names)."""

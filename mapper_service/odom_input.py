@@ -1,25 +1,34 @@
 """Where the mapper's odometry comes from: Odometry v1 on ``<prefix>/odom``, and, as the
 ``--ros2`` mode chooses, ``nav_msgs/msg/Odometry`` (CDR) on the bridge key ``odom``
 (``NS/odom``) and on rmw_zenoh's key for ``/odom``. Every sample goes to one
-:class:`~mapper_service.motion.Motion`, which judges it; a payload that is not an odometry
-message is counted by kind there too.
+:class:`OdometrySink` (the service, which hands it to the core, which judges it); a payload
+that is not an odometry message is counted by kind there too.
 """
 
 from __future__ import annotations
 
 import logging
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import zenoh
 
 from common.keys import Keys
+from common.odometry import Odometry
 from common.ros2.options import RmwZenoh
 
 if TYPE_CHECKING:
     from common.ros2.rmw_zenoh import RmwNode
-    from mapper_service.motion import Motion
 
-__all__ = ["odometry_keys", "subscribe_odometry"]
+__all__ = ["OdometrySink", "odometry_keys", "subscribe_odometry"]
+
+
+class OdometrySink(Protocol):
+    """Where the odometry subscribers hand what they receive (on Zenoh's threads)."""
+
+    def odometry_payload(self, payload: bytes) -> None: ...
+    def odometry(self, odom: Odometry) -> None: ...
+    def odometry_refused(self, kind: str, detail: str) -> None: ...
+
 
 log = logging.getLogger("mapper_service")
 
@@ -38,7 +47,7 @@ def odometry_keys(
 
 def subscribe_odometry(
     session: zenoh.Session,
-    motion: Motion,
+    sink: OdometrySink,
     keys: Keys,
     *,
     bridge_namespace: str | None,
@@ -49,13 +58,13 @@ def subscribe_odometry(
     own, cdr = odometry_keys(keys, bridge_namespace=bridge_namespace, rmw=rmw, node=node)
 
     def on_odometry(sample: zenoh.Sample) -> None:
-        motion.odometry_payload(sample.payload.to_bytes())
+        sink.odometry_payload(sample.payload.to_bytes())
 
     subs = [session.declare_subscriber(own, on_odometry)]
     if cdr:
         from mapper_service.odom_ros2 import cdr_receiver  # noqa: PLC0415
 
-        on_cdr = cdr_receiver(motion.odometry, motion.refuse)
+        on_cdr = cdr_receiver(sink.odometry, sink.odometry_refused)
         subs += [session.declare_subscriber(k, on_cdr) for k in cdr]
     log.info("odometry from %s", ", ".join([own, *cdr]))
     return subs

@@ -5,12 +5,15 @@ Threads, and who owns what:
 - Zenoh's callback thread runs :meth:`MapperService._on_scan`. It only copies the payload into
   its scanner's :class:`~mapper_service.mailbox.Mailbox` (two slots per scanner, the newest
   win; a scanner above ``--max-scan-rate`` is throttled there) and wakes the mapper.
-- The mapping thread (the caller of :meth:`MapperService.run`) takes the payload, decodes it
+- The mapping thread (the caller of :meth:`MapperService.run`) takes the payload and hands it,
+  with its arrival, to the sans-I/O :class:`~mapper_service.core.MapperCore`, which decodes it
   (a malformed one is counted by its ``MessageError`` kind and logged once per kind, rate
-  limited), builds the grid with the pure kernel and publishes it. It also keeps time: after
-  ``stale_timeout`` without a valid scan, or when the scanner's liveliness token goes away, it
-  publishes one all-unknown grid marked stale, and resumes with the next valid scan (after a
-  token went, once the token is back).
+  limited), maps it and says what to publish; this thread publishes it. It also keeps time:
+  it ticks the core, which after ``stale_timeout`` without a valid scan, or when the scanner's
+  liveliness token goes away, asks for one all-unknown grid marked stale, and resumes with the
+  next valid scan (after a token went, once the token is back).
+- The table builder's thread (``tables``) builds the traversal tables the core asks for, and
+  pauses while a scan is being mapped.
 - A queryable on ``<prefix>/grid`` answers every ``get`` with the latest grid.
 - Unless ROS 2 output is off, each grid also goes out as a CDR ``nav_msgs/msg/OccupancyGrid``
   on the zenoh-bridge-ros2dds key ``local_map`` (``NS/local_map``), through an
@@ -40,26 +43,24 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-import numpy.typing as npt
 import zenoh
 import zenoh.ext
 
+from common.grid_age import GridAge, encode_grid_age
 from common.health import Heartbeat
 from common.keys import Keys, member
-from common.messages import Grid, MessageError, OdomPose, Scan, decode_scan, encode_grid
+from common.messages import Grid, encode_grid
+from common.odometry import Odometry
 from common.pubsub import RateMeter, undeclare_all
 from common.ratelimit import RateLimitedLog
 from common.ros2.keys import Ros2Keys
 from common.status import GridShape, MapperState, MapperStatus
-from mapper_service.admission import Refusal, refusal
 from mapper_service.config import MapperSettings
+from mapper_service.core import MapperCore, Publish, Step
 from mapper_service.costmap_out import CostmapOutput
-from mapper_service.filters import ScanFilters
-from mapper_service.fusion import Fusion
 from mapper_service.mailbox import Mailbox, Taken
-from mapper_service.motion import Motion
-from mapper_service.tf_options import FUSED_FRAME
+from mapper_service.notes import Note
+from mapper_service.odom_input import subscribe_odometry
 from mapper_service.timings import Timings
 
 if TYPE_CHECKING:
@@ -85,50 +86,30 @@ class MapperService:
         self.spec = settings.spec
         self.keys = Keys(settings.prefix)
         self._session = session
-        scanners = settings.scanners
-        # One scanner is a fusion of one: the unnamed scanner "" at the spec's own mount. Its
-        # tables are built on a thread of their own: meanwhile the scans are traced, so no scan
-        # waits behind a build (the first scans after start, a scanner's new angle set).
+        # The tables are built on a thread of their own: meanwhile the scans are traced, so no
+        # scan waits behind a build (the first scans after start, a scanner's new angle set).
         self._builder = ThreadPoolExecutor(1, thread_name_prefix="tables")
         self._idle = threading.Event()  # clear while a scan is mapped: a build waits then
         self._idle.set()
-        self._fusion = Fusion(self.spec, scanners, builder=self._builder, pause=self._wait_idle)
-        self._names = tuple(self._fusion.mounts)
+        self._core = MapperCore(
+            settings, stopwatch=time.perf_counter_ns, builder=self._builder, pause=self._wait_idle
+        )
+        self._names = self._core.names
         self._mail = Mailbox(self._names, slots=_SLOTS, max_rate=settings.max_scan_rate)
-        # For a planner (both optional): scan filters, and the costmap of each grid.
-        self._filters = ScanFilters(settings.shadow, settings.speckle)
+        self._told: dict[str, bool] = {}  # each scanner's token as the core was last told
+        # For a planner (optional): the costmap of each grid.
         self._costmap = CostmapOutput.of(settings)
-        self._last_cached_at: dict[str, float] = {}  # per scanner: its last cheap scan mapped
-        self._mapped_at = 0.0  # when the last valid scan was mapped (monotonic, as the above)
-        self._newest: dict[str, Scan] = {}  # per scanner, its last scan mapped
-        self._missing: dict[str, str] = {}  # scanners out of the fused grid, and why
-        self._refused = 0  # scans refused as too costly since the last one mapped
         self._rl = RateLimitedLog(log)
-        self._motion = Motion(settings, self._rl)  # odometry, deskew, memory: a moving robot
         self._lock = threading.Lock()  # guards the counters below for snapshot()
-        self.scans_in = 0
         self.grids_out = 0
-        self.rejected: dict[str, int] = {}
-        self.errors = 0
-        self.traced = 0  # scans answered by tracing while their table was being built
-        self._built_seen = 0
-        self.stale = False
-        self.stale_reason = ""
-        self._grid_seq = -1
-        self._last_scan_seq = -1
-        self._build_ns = Timings()  # the kernel's time per scan, the last scans only
+        self.put_errors = 0
         self._map_ns = Timings()  # arrival to grid sent
         self._rate = RateMeter()
         self._latest: bytes | None = None  # the last grid, encoded, for the queryable
         self._pub: Any = None
+        self._age_pub: Any = None
         self._ros2: MapperRos2 | None = None
         self.ros2_key = Ros2Keys(settings.ros2_namespace).local_map if settings.ros2 else None
-        # A fused grid is in the robot's frame, whatever frame each scan is in; one unnamed
-        # scanner's grids are in its scans' frame unless --frame-id names one.
-        self._frame_id = settings.frame_id or (FUSED_FRAME if scanners else "laser")
-        self._frame_of_scan = not (settings.frame_id or scanners)
-        ox, oy = self.spec.origin
-        self._position = (ox, oy, 0.0)
 
     # --- status --------------------------------------------------------------------------
 
@@ -140,53 +121,39 @@ class MapperService:
         # The scanner's token; with several, False if one is gone, True once all were seen.
         alive = False if False in tokens else (None if None in tokens else True)
         spec = self.spec
+        core = self._core.status_fields()
+        rejected: dict[str, int] = core.pop("rejected")
+        if throttled:
+            rejected["too_fast"] = throttled
+        if core["stale"]:
+            state = MapperState.STALE
+        else:
+            state = MapperState.MAPPING if core["scans_in"] else MapperState.WAITING
         with self._lock:
-            rejected = dict(self.rejected)
-            if throttled:
-                rejected["too_fast"] = throttled
-            if self.stale:
-                state = MapperState.STALE
-            else:
-                state = MapperState.MAPPING if self.scans_in else MapperState.WAITING
-            return MapperStatus(
-                state=state,
-                received=received,
-                scans_in=self.scans_in,
-                grids_out=self.grids_out,
-                dropped=dropped,
-                rejected=rejected,
-                rejected_total=sum(rejected.values()),
-                errors=self.errors,
-                ros2_sent=self._ros2.map.sent if self._ros2 else 0,
-                ros2_skipped=self._ros2.map.skipped if self._ros2 else 0,
-                build_ms_p50=self._build_ns.percentile_ms(50),
-                build_ms_p99=self._build_ns.percentile_ms(99),
-                map_ms_p50=self._map_ns.percentile_ms(50),
-                map_ms_p99=self._map_ns.percentile_ms(99),
-                traced=self.traced,
-                tables_built=sum(c.built for c in self._fusion.caches.values()),
-                rate_hz=round(self._rate.rate(), 2),
-                stale=self.stale,
-                stale_reason=self.stale_reason,
-                scanner_alive=alive,
-                last_scan_seq=self._last_scan_seq,
-                grid_seq=self._grid_seq,
-                grid=GridShape(width=spec.width, height=spec.height, resolution=spec.resolution),
-                mount=dataclasses.replace(spec.mount, z=self.settings.mount_z),
-                mounts={
-                    m.name: dataclasses.replace(m.pose, z=self.settings.mount_z)
-                    for m in self.settings.scanners
-                },
-                sources=self._sources(),
-                **self._motion.status_fields(),
-                **self._filters.status(),
-                **(self._costmap.status() if self._costmap is not None else {}),
-            )
-
-    def _sources(self) -> dict[str, str]:
-        """Each named scanner: "fresh" (its newest scan is in the grid) or "missing"."""
-        held = self._fusion.held
-        return {n: "fresh" if n in held else "missing" for n in self._names if n}
+            grids_out, put_errors, rate = self.grids_out, self.put_errors, self._rate.rate()
+        core["errors"] += put_errors
+        return MapperStatus(
+            state=state,
+            received=received,
+            grids_out=grids_out,
+            dropped=dropped,
+            rejected=rejected,
+            rejected_total=sum(rejected.values()),
+            ros2_sent=self._ros2.map.sent if self._ros2 else 0,
+            ros2_skipped=self._ros2.map.skipped if self._ros2 else 0,
+            map_ms_p50=self._map_ns.percentile_ms(50),
+            map_ms_p99=self._map_ns.percentile_ms(99),
+            rate_hz=round(rate, 2),
+            scanner_alive=alive,
+            grid=GridShape(width=spec.width, height=spec.height, resolution=spec.resolution),
+            mount=dataclasses.replace(spec.mount, z=self.settings.mount_z),
+            mounts={
+                m.name: dataclasses.replace(m.pose, z=self.settings.mount_z)
+                for m in self.settings.scanners
+            },
+            **core,
+            **(self._costmap.status() if self._costmap is not None else {}),
+        )
 
     # --- Zenoh callbacks (Zenoh's threads) -------------------------------------------------
 
@@ -211,6 +178,17 @@ class MapperService:
             query.reply(self.keys.grid, latest, encoding=zenoh.Encoding(Grid.ENCODING))
         except Exception as e:  # a selector that does not intersect our key, a closed session
             self._rl.log("query", logging.WARNING, "could not answer a grid query: %s", e)
+
+    # (the odometry subscribers' sink: mapper_service.odom_input.OdometrySink)
+
+    def odometry_payload(self, payload: bytes) -> None:
+        self._log(self._core.odometry_payload(payload, wall_ns=time.time_ns()).notes)
+
+    def odometry(self, odom: Odometry) -> None:
+        self._log(self._core.odometry(odom, wall_ns=time.time_ns()).notes)
+
+    def odometry_refused(self, kind: str, detail: str) -> None:
+        self._log(self._core.odometry_refused(kind, detail).notes)
 
     # --- main loop -----------------------------------------------------------------------
 
@@ -240,10 +218,21 @@ class MapperService:
                 )
             )
         node = self._ros2.map.node if self._ros2 is not None else None
-        self._motion.open(s, self.keys, self.settings, node)
-        heartbeat = Heartbeat(
-            s, self.keys, self.snapshot, logger=log, log_every=self.settings.status_every
+        settings = self.settings
+        subs += subscribe_odometry(
+            s,
+            self,
+            self.keys,
+            bridge_namespace=settings.ros2_namespace if settings.ros2 else None,
+            rmw=settings.rmw_zenoh,
+            node=node,
         )
+        if settings.memory > 0:  # the age layer of each grid, on <prefix>/grid/age
+            self._age_pub = s.declare_publisher(
+                self.keys.grid_age, encoding=zenoh.Encoding(GridAge.ENCODING), express=True
+            )
+        every = settings.status_every
+        heartbeat = Heartbeat(s, self.keys, self.snapshot, logger=log, log_every=every)
         heartbeat.open()
         if self._costmap is not None:  # (closed with the other outputs)
             self._costmap.open(s, node, self._rl)
@@ -259,242 +248,91 @@ class MapperService:
             spec.width,
             spec.height,
             spec.resolution,
-            self.settings.stale_timeout,
+            settings.stale_timeout,
         )
         try:
             self._loop(stop)
         finally:
             undeclare_all(*subs, queryable)
             heartbeat.close()
-            undeclare_all(self._pub, self._motion, self._costmap)
+            undeclare_all(self._pub, self._age_pub, self._costmap)
             if self._ros2 is not None:
                 self._ros2.close()
             self._builder.shutdown(wait=False, cancel_futures=True)
 
     def _loop(self, stop: threading.Event) -> None:
-        mail = self._mail
-        timeout = self.settings.stale_timeout
-        start = time.monotonic()
-        last_valid = dict.fromkeys(self._names, start)  # start-up counts as a valid scan
+        """Mailbox to core, core to outputs: each wake turns what came into the core's events
+        (tokens first, then the scan, then a tick) and publishes what they return."""
+        core, mail = self._core, self._mail
+        core.start(time.perf_counter_ns())
         while not stop.is_set():
-            due = min(last_valid[n] for n in self._due())
-            wait = _POLL if self.stale else due + timeout - time.monotonic()
-            taken, gone = mail.take(min(wait, _POLL))
-            # A scanner whose token went stays out until its token is back: its scan sent before
-            # may arrive after the token's deletion (declarations go ahead of data) and must not
-            # bring it back nor turn the stale grid fresh (no token ever: never judged by one).
-            if taken is not None and mail.alive(taken.source) is False:
-                who = taken.source or "the scanner"
-                self._reject("scanner_gone", f"a scan of {who} after its token went")
-                taken = None
+            wait = core.wait_s(time.perf_counter_ns())
+            taken, gone = mail.take(_POLL if wait is None else min(wait, _POLL))
+            now, wall = time.perf_counter_ns(), time.time_ns()
+            self._emit(self._tokens(gone, now, wall))
             if taken is not None:
-                # A late wake (a loaded machine) changes nothing: what was silent for the timeout
-                # before this scan arrived goes missing (or stale) first, its cost judged then.
-                at = time.monotonic() - (time.perf_counter_ns() - taken.arrived_ns) / 1e9
-                self._expire(set(), last_valid, timeout, now=at)
-                if self._map_idle(taken, at):
-                    last_valid[taken.source] = self._mapped_at
-            self._expire(gone, last_valid, timeout)
+                self._emit(self._scan(taken, now, wall), taken)
+            self._emit(core.tick(now_ns=time.perf_counter_ns(), wall_ns=time.time_ns()))
+
+    def _tokens(self, gone: set[str], now: int, wall: int) -> Step:
+        """The tokens that went (``gone``) or came since the last wake, as the core's events."""
+        step = Step()
+        for n in self._names:
+            if n in gone:
+                step.extend(self._core.token(n, False, now_ns=now, wall_ns=wall))
+                self._told[n] = False
+            if self._mail.alive(n) and not self._told.get(n, False):
+                step.extend(self._core.token(n, True, now_ns=now, wall_ns=wall))
+                self._told[n] = True
+        return step
+
+    def _scan(self, taken: Taken, now: int, wall: int) -> Step:
+        """The core's scan event, with any table build paused meanwhile."""
+        self._idle.clear()
+        try:
+            return self._core.scan(
+                taken.payload, taken.source, arrived_ns=taken.arrived_ns, now_ns=now, wall_ns=wall
+            )
+        finally:
+            self._idle.set()
 
     def _wait_idle(self) -> None:
         """(The table builder's pause) until no scan is being mapped, or at most a while."""
         self._idle.wait(_BUILD_YIELD)
 
-    def _map_idle(self, taken: Taken, at: float) -> bool:
-        """:meth:`_map`, with any table build paused meanwhile."""
-        self._idle.clear()
-        try:
-            return self._map(taken.payload, taken.arrived_ns, taken.source, at)
-        finally:
-            self._idle.set()
+    def _emit(self, step: Step, taken: Taken | None = None) -> None:
+        """Publish what the core asked for, then log its notes."""
+        if step.tables_built:
+            _release_memory()  # building a table peaks at ~3x its size; give that back
+        for out in step.grids:
+            self._publish(out)
+        if step.mapped and taken is not None:
+            self._map_ns.add(time.perf_counter_ns() - taken.arrived_ns)
+        self._log(step.notes)
 
-    def _due(self) -> tuple[str, ...]:
-        """The scanners whose staleness the loop waits for: those in the grid (all of them
-        while none is)."""
-        return self._fusion.held or self._names
+    def _log(self, notes: list[Note]) -> None:
+        for n in notes:
+            self._rl.log(n.key, n.level, n.msg, *n.args)
 
-    def _expire(
-        self, gone: set[str], last_valid: dict[str, float], timeout: float, now: float | None = None
-    ) -> None:
-        """Drop the scanners gone or silent for ``timeout`` (at ``now``, monotonic: by default
-        this moment); publish the grid of the rest at once, or the stale grid when none is
-        left."""
-        fusion = self._fusion
-        now = time.monotonic() if now is None else now
-        dropped = False
-        for n in self._names:
-            if n in gone:
-                why = (
-                    "its liveliness token went away"
-                    if n
-                    else "the scanner's liveliness token went away"
-                )
-            elif now - last_valid[n] >= timeout and n not in self._missing:
-                why = f"no valid scan for {timeout:g} s"
-            else:
-                continue
-            self._missing[n] = why
-            if n in fusion.held:
-                fusion.drop(n)
-                dropped = True
-                if n:  # (the one unnamed scanner's absence is the stale grid's reason)
-                    self._rl.log(f"missing:{n}", logging.WARNING, "scanner %s missing: %s", n, why)
-        refused = f" ({self._refused} refused as too costly)" if self._refused else ""
-        if fusion.held:
-            if dropped:
-                newest = max((self._newest[n] for n in fusion.held), key=lambda s: s.stamp_ns)
-                self._publish(newest, fusion.grid())
-        elif self._names == ("",):  # the unnamed scanner: its own reason
-            if gone or (not self.stale and "" in self._missing):
-                self._go_stale(self._missing[""] + ("" if gone else refused))
-        elif not self.stale and (gone or all(n in self._missing for n in self._names)):
-            whys = "; ".join(f"{n}: {self._missing.get(n, '?')}" for n in self._names)
-            self._go_stale(f"no scanner fresh ({whys}){refused}")
-
-    def _map(self, payload: bytes, arrived_ns: int, source: str, at: float) -> bool:
-        """Decode, map and publish a payload that arrived ``at`` (monotonic); True if valid."""
+    def _publish(self, out: Publish) -> None:
+        """Put one grid (its age layer first, so a viewer holds a grid's layer when the grid
+        comes) on every output; a failure (e.g. the session closing) is counted and logged."""
+        grid = out.grid
         try:
-            scan = decode_scan(payload)
-        except MessageError as e:
-            self._reject(e.kind, e.detail)
-            return False
-        if (why := refusal(scan, time.time_ns())) is not None:
-            self._reject(*why)
-            return False
-        scan = self._filters.apply(scan)  # mixed pixels and speckles: no data
-        fusion = self._fusion
-        cache = fusion.caches[source]
-        cached = fusion.cached(source, scan)
-        if (why := self._affordable(scan, cached, source, at)) is not None:
-            self._refused += 1
-            self._reject(*why)
-            return False
-        try:
-            t0 = time.perf_counter_ns()
-            traced = cache.traced
-            data, odom, age = self._motion.grid(scan, fusion, source)
-            t1 = time.perf_counter_ns()
-            if (built := sum(c.built for c in fusion.caches.values())) != self._built_seen:
-                self._built_seen = built
-                _release_memory()  # building a table peaks at ~3x its size; give that back
-            if cache.traced != traced:
-                with self._lock:
-                    self.traced += 1
-            # its table asked for now: the next scans of these angles will be cheap
-            cached = cached or fusion.cached(source, scan)
-            self._mapped_at = time.monotonic()  # valid from now (and cheap, if cached)
-            if cached:
-                self._last_cached_at[source] = self._mapped_at
-            self._newest[source] = scan
-            if self._missing.pop(source, None) is not None and len(self._names) > 1:
-                self._rl.log(f"back:{source}", logging.INFO, "scanner %s is back", source)
-            self._publish(scan, data, odom, age)
-        except Exception as e:  # a bug must not stop the map: count it and carry on
+            payload = encode_grid(grid)
+            self._latest = payload
+            if out.age is not None and self._age_pub is not None:
+                self._age_pub.put(encode_grid_age(out.age))
+            self._pub.put(payload)
+            if self._ros2 is not None:
+                self._ros2.put(grid)
+            if self._costmap is not None:
+                self._costmap.put(grid)
+        except Exception as e:
             with self._lock:
-                self.errors += 1
-            self._rl.log("error", logging.ERROR, "could not map scan %d: %r", scan.seq, e)
-            log.debug("mapping failed", exc_info=True)
-            return False
-        t2 = time.perf_counter_ns()
-        self._refused = 0
-        with self._lock:
-            self.scans_in += 1
-            self._build_ns.add(t1 - t0)
-            self._map_ns.add(t2 - arrived_ns)
-            resumed = self.stale
-            self.stale = False
-            self.stale_reason = ""
-        if resumed:
-            self._rl.log(
-                "resumed", logging.INFO, "resumed: mapping scans again (scan %d)", scan.seq
-            )
-        return True
-
-    def _reject(self, kind: str, detail: str) -> None:
-        with self._lock:
-            self.rejected[kind] = self.rejected.get(kind, 0) + 1
-        self._rl.log(kind, logging.WARNING, "rejected scan (kind=%s): %s", kind, detail)
-
-    def _affordable(self, scan: Scan, cached: bool, source: str, at: float) -> Refusal | None:
-        """Why this scan is not worth its cost now (a rejection kind and detail), or None.
-
-        A scan with more than ``max_beams`` beams is refused. A scan whose traversal table is
-        cached costs a millisecond or so; one that needs tracing (a new angle set, new limits,
-        or a table too large to keep) costs up to seconds, and while it is traced the scans
-        arriving meanwhile are replaced in the mailbox. So it is mapped only when no scan with a
-        cached table went through within the stale timeout: a scanner that changes its angles
-        (or the first scan) waits at most that long, while a flood of costly scans from another
-        source never starves the usual one. With several named scanners, each is judged on its
-        own scans (a first scan from the rear is not refused for the front's cached ones).
-        """
-        n, limit = int(scan.ranges.size), self.settings.max_beams
-        if n > limit:
-            return "too_many_beams", f"{n} beams (limit {limit}: --max-beams)"
-        if cached:
-            return None
-        last = self._last_cached_at.get(source, -float("inf"))
-        if at - last < self.settings.stale_timeout:  # (at its arrival, as its staleness)
-            why = (
-                f"scan {scan.seq}: {n} beams whose traversal is not cached, while scans with a "
-                "cached one keep arriving"
-            )
-            return "too_costly", why
-        return None
-
-    def _publish(
-        self,
-        scan: Scan | None,
-        data: npt.NDArray[np.int8],
-        odom: OdomPose | None = None,
-        age: npt.NDArray[np.uint16] | None = None,
-    ) -> None:
-        """Publish the grid of ``scan`` (placed at odometry pose ``odom``, with the age layer
-        ``age``), or (None) an all-unknown stale grid."""
-        with self._lock:
-            self._grid_seq += 1
-            if scan is not None:
-                self._last_scan_seq = scan.seq
-                if self._frame_of_scan:
-                    self._frame_id = scan.frame_id
-        grid = Grid(
-            seq=self._grid_seq,
-            stamp_ns=scan.stamp_ns if scan is not None else time.time_ns(),
-            frame_id=self._frame_id,
-            resolution=self.spec.resolution,
-            width=self.spec.width,
-            height=self.spec.height,
-            position=self._position,
-            data=data,
-            values=self.spec.values,
-            scan_seq=self._last_scan_seq,
-            stale=scan is None,
-            sources=self._sources(),
-            odom=odom,
-        )
-        payload = encode_grid(grid)
-        self._latest = payload
-        if age is not None:  # first, so a viewer holds a grid's age layer when the grid comes
-            self._motion.publish_age(grid, age)
-        self._pub.put(payload)
-        if self._ros2 is not None:
-            self._ros2.put(grid)
-        if self._costmap is not None:
-            self._costmap.put(grid)
+                self.put_errors += 1
+            self._rl.log("error", logging.ERROR, "could not publish grid %d: %r", grid.seq, e)
+            return
         with self._lock:
             self.grids_out += 1
             self._rate.tick()
-
-    def _go_stale(self, reason: str) -> None:
-        """Publish one all-unknown stale grid (once per stale spell; a later reason is noted)."""
-        with self._lock:
-            was, self.stale, self.stale_reason = self.stale, True, reason
-        if was:
-            return
-        try:
-            self._publish(None, np.full(self.spec.size, self.spec.values.unknown, dtype=np.int8))
-        except Exception as e:  # e.g. the session is closing
-            with self._lock:
-                self.errors += 1
-            self._rl.log("error", logging.ERROR, "could not publish the stale grid: %r", e)
-            return
-        self._rl.log("stale", logging.WARNING, "stale: %s; published an all-unknown grid", reason)

@@ -1,10 +1,9 @@
 """Every beam where it was measured: a moving stand-in UG01 (tests/moving_world.py) in a known
-room, mapped through the mapper's own Motion (odometry buffer, per-beam poses, kernel)."""
+room, mapped through the mapper's own RobotMotion (odometry buffer, per-beam poses, kernel)."""
 
 from __future__ import annotations
 
 import dataclasses
-import logging
 import math
 
 import numpy as np
@@ -13,12 +12,11 @@ import pytest
 from common.messages import Scan
 from common.odometry import encode_odometry
 from common.pose import Pose
-from common.ratelimit import RateLimitedLog
 from mapper_service.config import MapperSettings
 from mapper_service.deskew import BeamMotion, FanCache, build_deskewed, is_still
 from mapper_service.fusion import Fusion, ScannerMount, build_fused
 from mapper_service.grid import GridSpec, build_grid
-from mapper_service.motion import Motion
+from mapper_service.motion import RobotMotion
 from tests.support.moving_world import (
     Room,
     Trajectory,
@@ -40,11 +38,11 @@ WORLD = room()
 OCCUPIED = SPEC.values.occupied
 
 
-def motion_for(settings: MapperSettings | None = None) -> Motion:
-    return Motion(settings or MapperSettings(), RateLimitedLog(logging.getLogger("test")))
+def motion_for(settings: MapperSettings | None = None) -> RobotMotion:
+    return RobotMotion(settings or MapperSettings())
 
 
-def feed(motion: Motion, path: Trajectory, t0: float, t1: float, rate: float = 50.0) -> None:
+def feed(motion: RobotMotion, path: Trajectory, t0: float, t1: float, rate: float = 50.0) -> None:
     """Odometry samples from t0 to t1 s, as a base publishing at ``rate`` Hz."""
     for t in np.arange(t0, t1 + 1e-9, 1.0 / rate):
         motion.odometry(odometry_at(path, float(t)), now_ns=stamp_of(float(t)))
@@ -211,8 +209,8 @@ def test_bad_odometry_never_changes_a_map_and_is_counted() -> None:
         ]
         for wrong in bad:
             mixed.odometry(wrong, now_ns=now)
-        mixed.odometry_payload(b"\xc1 not msgpack")
-        mixed.odometry_payload(encode_odometry(o).replace(b"yaw", b"yay"))
+        mixed.odometry_payload(b"\xc1 not msgpack", now)
+        mixed.odometry_payload(encode_odometry(o).replace(b"yaw", b"yay"), now)
     scan = scan_at(WORLD, path, t_scan)
     a, pose_a, _ = good.grid(scan, Fusion(good.spec))
     b, pose_b, _ = mixed.grid(scan, Fusion(mixed.spec))

@@ -1,11 +1,10 @@
 """``--memory SECONDS``: what the scan cannot see is kept, carried with the robot's motion,
 and forgotten after SECONDS; what it sees follows the seed's rule. Through the mapper's own
-Motion, on the moving stand-in of tests/moving_world.py."""
+RobotMotion, on the moving stand-in of tests/moving_world.py."""
 
 from __future__ import annotations
 
 import dataclasses
-import logging
 import math
 from typing import Any
 
@@ -15,13 +14,12 @@ import pytest
 
 from common.grid_age import OBSERVED, UNKNOWN_AGE
 from common.pose import Pose
-from common.ratelimit import RateLimitedLog
 from common.settings import SettingsError
 from mapper_service.config import MapperSettings
 from mapper_service.fusion import Fusion
 from mapper_service.grid import GridSpec, build_grid
 from mapper_service.memory import Memory
-from mapper_service.motion import Motion
+from mapper_service.motion import RobotMotion
 from tests.support.moving_world import (
     Trajectory,
     cell_centres,
@@ -41,9 +39,9 @@ PILLAR = WORLD.pillars[0]  # (1.5, 1.2), r 0.15
 OCCUPIED = SPEC.values.occupied
 
 
-def motion_with(seconds: float, spec: GridSpec = SPEC) -> Motion:
+def motion_with(seconds: float, spec: GridSpec = SPEC) -> RobotMotion:
     settings = MapperSettings(spec=spec, memory=seconds)
-    return Motion(settings, RateLimitedLog(logging.getLogger("test")))
+    return RobotMotion(settings)
 
 
 def pillar_cells(
@@ -57,11 +55,11 @@ def pillar_cells(
     return out
 
 
-def run(motion: Motion, path: Trajectory, scans: int, dt: float = 0.1) -> list[dict[str, Any]]:
+def run(motion: RobotMotion, path: Trajectory, scans: int, dt: float = 0.1) -> list[dict[str, Any]]:
     """Map ``scans`` scans (odometry at 50 Hz); per scan: what the grid and its layer hold, and
     the grid the same mapper makes without memory (``scan``)."""
     out: list[dict[str, Any]] = []
-    alone = Motion(MapperSettings(spec=motion.spec), RateLimitedLog(logging.getLogger("test")))
+    alone = RobotMotion(MapperSettings(spec=motion.spec))
     fusion, alone_fusion = Fusion(motion.spec), Fusion(motion.spec)
     for k in range(scans):
         t = k * dt
