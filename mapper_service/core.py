@@ -35,13 +35,14 @@ from typing import Any
 import numpy as np
 
 from common.grid_age import GridAge
-from common.messages import Grid, MessageError, OdomPose, Scan, decode_scan
+from common.messages import Grid, OdomPose, Scan
 from common.odometry import Odometry
-from mapper_service.admission import Refusal, refusal
+from mapper_service.admission import Admission
 from mapper_service.config import MapperSettings
 from mapper_service.filters import ScanFilters
 from mapper_service.fusion import Fusion
 from mapper_service.grid import Cells
+from mapper_service.grid.scan import prepare
 from mapper_service.memory import AGE_UNIT_S, Ages
 from mapper_service.motion import RobotMotion
 from mapper_service.notes import Note
@@ -106,15 +107,16 @@ class MapperCore:
         self.settings = settings
         self.spec = spec = settings.spec
         self._stopwatch = stopwatch
+        self._timeout_ns = round(settings.stale_timeout * 1e9)
         self.fusion = Fusion(spec, settings.scanners, builder=builder, pause=pause)
         self.names = tuple(self.fusion.mounts)
         self._lone = self.names == ("",)  # the one unnamed scanner: its absence is the stale's
+        self.admission = Admission(
+            self.names, max_beams=settings.max_beams, timeout_ns=self._timeout_ns
+        )
         self.filters = ScanFilters(settings.shadow, settings.speckle)
         self.motion = RobotMotion(settings)  # odometry, deskew, memory: a moving robot
-        self._timeout_ns = round(settings.stale_timeout * 1e9)
         self._last_valid = dict.fromkeys(self.names, 0)  # per scanner, its last valid scan
-        self._last_cached_at: dict[str, int] = {}  # per scanner: its last cheap scan mapped
-        self._alive: dict[str, bool | None] = dict.fromkeys(self.names)
         self._newest: dict[str, Scan] = {}  # per scanner, its last scan mapped
         self._missing: dict[str, str] = {}  # scanners out of the fused grid, and why
         self._refused = 0  # scans refused as too costly since the last one mapped
@@ -156,7 +158,7 @@ class MapperCore:
     def token(self, source: str, present: bool, *, now_ns: int, wall_ns: int) -> Step:
         """Scanner ``source``'s liveliness token appeared (True) or went away (False): gone, it
         drops out at once and stays out until its token is back."""
-        self._alive[source] = present
+        self.admission.token(source, present)
         return Step() if present else self._expire({source}, now_ns, wall_ns)
 
     # --- odometry (any thread) -----------------------------------------------------------
@@ -176,12 +178,6 @@ class MapperCore:
         self, payload: bytes, source: str, *, arrived_ns: int, now_ns: int, wall_ns: int
     ) -> Step:
         """Scanner ``source``'s payload, arrived at ``arrived_ns``, taken at ``now_ns``."""
-        # A scanner whose token went stays out until its token is back: its scan sent before
-        # may arrive after the token's deletion (declarations go ahead of data) and must not
-        # bring it back nor turn the stale grid fresh (no token ever: never judged by one).
-        if self._alive[source] is False:
-            who = source or "the scanner"
-            return self._reject("scanner_gone", f"a scan of {who} after its token went")
         # A late take (a loaded machine) changes nothing: what was silent for the timeout
         # before this scan arrived goes missing (or stale) first, its cost judged then.
         step = self._expire(set(), arrived_ns, wall_ns)
@@ -191,46 +187,36 @@ class MapperCore:
         return step
 
     def _map(self, payload: bytes, taken: _Taken, wall_ns: int, step: Step) -> int | None:
-        """admit → filter → place → fuse → layers → outputs; when the scan was mapped (on the
-        monotonic clock), None if it was not valid."""
-        source, at = taken.source, taken.arrived_ns
-        try:
-            scan = decode_scan(payload)
-        except MessageError as e:
-            step.extend(self._reject(e.kind, e.detail))
+        """One scan through :data:`STAGES`; when it was mapped (on the monotonic clock), None
+        if it was refused or could not be mapped."""
+        source, fusion = taken.source, self.fusion
+        # admit
+        scan = self.admission.admit(payload, source, wall_ns)
+        if isinstance(scan, tuple):
+            step.extend(self._reject(*scan))
             return None
-        if (why := refusal(scan, wall_ns)) is not None:
-            step.extend(self._reject(*why))
-            return None
-        scan = self.filters.apply(scan)  # mixed pixels and speckles: no data
-        fusion = self.fusion
         cache = fusion.caches[source]
         cached = fusion.cached(source, scan)
-        if (why := self._affordable(scan, cached, source, at)) is not None:
+        if (why := self.admission.affordable(scan, cached, source, taken.arrived_ns)) is not None:
             self._refused += 1
             step.extend(self._reject(*why))
             return None
         try:
+            # filter: mixed pixels and speckles become no data
+            scan = self.filters.apply(scan)
             t0 = self._stopwatch()
             traced = cache.traced
-            data, odom, age = self.motion.grid(scan, fusion, source)
+            # place: each beam by its time and its scanner's mount (prepared once for its spec)
+            spec = fusion.spec_of(source)
+            ready = prepare(scan, spec)
+            placed = self.motion.place(scan)
+            # fuse: with every other fresh scanner's newest
+            data = self.motion.fuse(fusion, source, scan, placed, ready)
+            # layers: memory fills in what the scan cannot see
+            data, age = self.motion.remember(ready, scan.stamp_ns, spec, data, placed)
             t1 = self._stopwatch()
-            if (built := sum(c.built for c in fusion.caches.values())) != self._built_seen:
-                self._built_seen = built
-                step.tables_built = True  # building a table peaks at ~3x its size
-            if cache.traced != traced:
-                with self._lock:
-                    self.traced += 1
-            # its table asked for now: the next scans of these angles will be cheap
-            cached = cached or fusion.cached(source, scan)
-            mapped_at = taken.now_ns + (t1 - taken.started)  # valid from now (cheap if cached)
-            if cached:
-                self._last_cached_at[source] = mapped_at
-            self._newest[source] = scan
-            if self._missing.pop(source, None) is not None and not self._lone:
-                back = Note(f"back:{source}", logging.INFO, "scanner %s is back", (source,))
-                step.notes.append(back)
-            step.grids.append(self._grid(scan, data, odom, age))
+            # outputs: the grid and its age layer
+            step.grids.append(self._grid(scan, data, placed.odom_pose(), age))
         except Exception as e:  # a bug must not stop the map: count it and carry on
             with self._lock:
                 self.errors += 1
@@ -238,10 +224,21 @@ class MapperCore:
                 Note("error", logging.ERROR, "could not map scan %d: %r", (scan.seq, e))
             )
             return None
+        if (built := sum(c.built for c in fusion.caches.values())) != self._built_seen:
+            self._built_seen = built
+            step.tables_built = True  # building a table peaks at ~3x its size
+        mapped_at = taken.now_ns + (t1 - taken.started)  # valid from now (cheap if cached)
+        # its table asked for now: the next scans of these angles will be cheap
+        if cached or fusion.cached(source, scan):
+            self.admission.mapped_cheap(source, mapped_at)
+        self._newest[source] = scan
+        if self._missing.pop(source, None) is not None and not self._lone:
+            step.notes.append(Note(f"back:{source}", logging.INFO, "scanner %s is back", (source,)))
         self._refused = 0
         step.mapped = True
         with self._lock:
             self.scans_in += 1
+            self.traced += cache.traced != traced
             self._build_ns.add(t1 - t0)
             resumed = self.stale
             self.stale = False
@@ -256,32 +253,6 @@ class MapperCore:
         with self._lock:
             self.rejected[kind] = self.rejected.get(kind, 0) + 1
         return _noted(Note(kind, logging.WARNING, "rejected scan (kind=%s): %s", (kind, detail)))
-
-    def _affordable(self, scan: Scan, cached: bool, source: str, at: int) -> Refusal | None:
-        """Why this scan is not worth its cost now (a rejection kind and detail), or None.
-
-        A scan with more than ``max_beams`` beams is refused. A scan whose traversal table is
-        cached costs a millisecond or so; one that needs tracing (a new angle set, new limits,
-        or a table too large to keep) costs up to seconds, and while it is traced the scans
-        arriving meanwhile are replaced in the mailbox. So it is mapped only when no scan with a
-        cached table went through within the stale timeout: a scanner that changes its angles
-        (or the first scan) waits at most that long, while a flood of costly scans from another
-        source never starves the usual one. With several named scanners, each is judged on its
-        own scans (a first scan from the rear is not refused for the front's cached ones).
-        """
-        n, limit = int(scan.ranges.size), self.settings.max_beams
-        if n > limit:
-            return "too_many_beams", f"{n} beams (limit {limit}: --max-beams)"
-        if cached:
-            return None
-        last = self._last_cached_at.get(source)
-        if last is not None and at - last < self._timeout_ns:  # (at its arrival, as staleness)
-            why = (
-                f"scan {scan.seq}: {n} beams whose traversal is not cached, while scans with a "
-                "cached one keep arriving"
-            )
-            return "too_costly", why
-        return None
 
     # --- scanners dropping out -----------------------------------------------------------
 

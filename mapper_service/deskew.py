@@ -40,7 +40,7 @@ import numpy.typing as npt
 from common.pose import Pose
 from mapper_service.grid import F64, Cells, GridSpec, Ints, TraversalCache
 from mapper_service.grid.build import grid_of
-from mapper_service.grid.scan import ScanLike, prepare
+from mapper_service.grid.scan import Beams, ScanLike, prepare
 from mapper_service.grid.tables import SortedLists, group_unions, sorted_lists
 from mapper_service.grid.traversal import kept_beams, trace_beams
 
@@ -212,11 +212,13 @@ def build_deskewed(
     motion: BeamMotion | None,
     fans: FanCache,
     cache: TraversalCache | None = None,
+    ready: Beams | None = None,
 ) -> Cells:
     """The grid of one scan whose beam i was measured from pose ``motion[i]``: int8,
     ``spec.size`` cells. No motion, or a still one, gives
-    :func:`~mapper_service.grid.build_grid`'s grid (with ``cache``)."""
-    ready = prepare(scan, spec)
+    :func:`~mapper_service.grid.build_grid`'s grid (with ``cache``). ``ready``: the scan
+    already :func:`prepared <mapper_service.grid.scan.prepare>` for ``spec``."""
+    ready = prepare(scan, spec) if ready is None else ready
     if motion is not None and motion.x.shape != ready.ranges.shape:
         msg = f"{ready.ranges.shape} ranges for {motion.x.shape} poses"
         raise ValueError(msg)

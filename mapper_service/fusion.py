@@ -3,9 +3,10 @@ combined by the kernel's priority rule (occupied > free > probably free > unknow
 is a fusion of one, so the mapper has a single way to map. Pure NumPy, like the kernel: no
 Zenoh, no clock, no logging.
 
-How: every source runs the ordinary kernel (:func:`~mapper_service.grid.build_grid`) with its
-own :class:`~mapper_service.grid.GridSpec` (the shared grid, its own mount) and its own
-traversal cache. With several sources the kernel writes each cell's priority rank (0..3) as its
+How: every source runs the kernel (:func:`~mapper_service.deskew.build_deskewed`: the
+ordinary :func:`~mapper_service.grid.build_grid` when the robot is still) with its own
+:class:`~mapper_service.grid.GridSpec` (the shared grid, its own mount) and its own traversal
+cache. With several sources the kernel writes each cell's priority rank (0..3) as its
 value, so combining sources is one ``np.maximum`` per extra source, and one byte look-up table
 turns the winners back into the grid's values. A lone source writes the grid's own values. A
 source's output is kept until its next scan, so a grid made on one scanner's scan maps that
@@ -29,7 +30,7 @@ from common.pose import Pose
 from mapper_service.deskew import BeamMotion, FanCache, build_deskewed
 from mapper_service.grid import Cells, GridSpec, TraversalCache
 from mapper_service.grid.classify import RANKS, by_rank
-from mapper_service.grid.scan import ScanLike
+from mapper_service.grid.scan import Beams, ScanLike
 
 __all__ = ["Fusion", "ScannerMount", "build_fused", "source_spec"]
 
@@ -121,15 +122,24 @@ class Fusion:
         """Scanner ``name``'s grid spec: the shared grid with its mount."""
         return self._specs[name]
 
-    def update(self, name: str, scan: ScanLike, *, motion: BeamMotion | None = None) -> None:
+    def update(
+        self,
+        name: str,
+        scan: ScanLike,
+        *,
+        motion: BeamMotion | None = None,
+        ready: Beams | None = None,
+    ) -> None:
         """Map scanner ``name``'s new scan (replacing its previous one); with ``motion``, each
-        beam from the robot's pose at its own time (mapper_service/deskew.py)."""
+        beam from the robot's pose at its own time (mapper_service/deskew.py); ``ready``: the
+        scan already prepared for :meth:`spec_of` ``(name)``."""
         out = build_deskewed(
             scan,
             self._specs[name],
             motion=motion,
             fans=self.fans[name],
             cache=self.caches[name],
+            ready=ready,
         )
         self._held[name] = out.view(np.uint8)
         self._fresh = True

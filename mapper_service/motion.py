@@ -22,7 +22,7 @@ from mapper_service.config import MapperSettings
 from mapper_service.deskew import BeamMotion
 from mapper_service.fusion import Fusion
 from mapper_service.grid import F64, Cells, GridSpec
-from mapper_service.grid.scan import ScanLike, prepare
+from mapper_service.grid.scan import Beams, ScanLike, prepare
 from mapper_service.grid.traversal import kept_beams
 from mapper_service.memory import Ages, Memory
 from mapper_service.notes import Note
@@ -33,10 +33,13 @@ __all__ = ["MotionCounters", "RobotMotion", "ScanMotion", "end_points"]
 _DEFAULT_PERIOD_S = 0.1  # a scan period, when a scan does not say its own
 
 
-def end_points(scan: ScanLike, spec: GridSpec, motion: BeamMotion | None) -> tuple[F64, F64]:
+def end_points(
+    scan: ScanLike | Beams, spec: GridSpec, motion: BeamMotion | None
+) -> tuple[F64, F64]:
     """The grid-frame end points (metres) of the scan's hits, each from its scanner's pose at
-    its own time (``motion``) or from the mount (None): what the memory keeps as obstacles."""
-    ready = prepare(scan, spec)
+    its own time (``motion``) or from the mount (None): what the memory keeps as obstacles.
+    A scan already prepared for ``spec`` is not prepared nor classified again."""
+    ready = scan if isinstance(scan, Beams) else prepare(scan, spec)
     beams = kept_beams(ready.angles, spec)
     r, hit, _ = ready.classify(beams)
     beams, r = beams[hit], r[hit]
@@ -137,9 +140,9 @@ class RobotMotion:
 
     # --- per scan (the mapping thread) ----------------------------------------------------
 
-    def for_scan(self, scan: Scan) -> ScanMotion:
-        """The pose at the scan's stamp and, with deskew on, each beam's pose relative to it
-        (beam i measured at ``stamp_ns + i · time_increment``)."""
+    def place(self, scan: Scan) -> ScanMotion:
+        """(The place stage) the pose at the scan's stamp and, with deskew on, each beam's pose
+        relative to it (beam i measured at ``stamp_ns + i · time_increment``)."""
         n = int(scan.ranges.size)
         extra = scan.scan_time if scan.scan_time > 0 else _DEFAULT_PERIOD_S
         offsets = np.arange(n + 1, dtype=np.float64) * scan.time_increment
@@ -169,10 +172,18 @@ class RobotMotion:
             poses = self._buffer.poses(scan.stamp_ns, offsets, extra)
         return None if poses is None else BeamMotion(*relative(*poses, ref))
 
-    def _fuse(self, fusion: Fusion, source: str, scan: Scan, motion: ScanMotion) -> Cells:
-        """The fused grid, every scanner's beams placed from the robot's pose at this scan's
-        stamp (a held scan is re-placed only when the robot moved since it was last placed)."""
-        fusion.update(source, scan, motion=motion.beams)
+    def fuse(
+        self,
+        fusion: Fusion,
+        source: str,
+        scan: Scan,
+        motion: ScanMotion,
+        ready: Beams | None = None,
+    ) -> Cells:
+        """(The fuse stage) the fused grid, every scanner's beams placed from the robot's pose
+        at this scan's stamp (a held scan is re-placed only when the robot moved since it was
+        last placed); ``ready``: the scan prepared for its scanner's spec."""
+        fusion.update(source, scan, motion=motion.beams, ready=ready)
         self._held[source] = (scan, motion.pose)
         ref = motion.pose
         if ref is not None and motion.beams is not None:
@@ -197,22 +208,25 @@ class RobotMotion:
         """The grid of ``scan`` (scanner ``source`` of ``fusion``; one scanner is a fusion of
         one): each beam by its own time when the odometry allows, remembered cells filled in
         with memory; with the odometry pose it was placed at and its age layer (None: none)."""
-        motion = self.for_scan(scan)
-        data = self._fuse(fusion, source, scan, motion)
-        data, age = self.remember(scan, fusion.spec_of(source), data, motion)
+        spec = fusion.spec_of(source)
+        ready = prepare(scan, spec)  # once: the kernel and the memory share it
+        motion = self.place(scan)
+        data = self.fuse(fusion, source, scan, motion, ready)
+        data, age = self.remember(ready, scan.stamp_ns, spec, data, motion)
         return data, motion.odom_pose(), age
 
     def remember(
-        self, scan: Scan, spec: GridSpec, data: Cells, motion: ScanMotion
+        self, ready: Beams, stamp_ns: int, spec: GridSpec, data: Cells, motion: ScanMotion
     ) -> tuple[Cells, Ages | None]:
-        """With memory: the grid with remembered cells filled in, and its age layer (``spec``
-        is the scan's scanner's: its hits become the remembered obstacles). Without memory, or
-        without a pose for the scan: the grid as the scan made it, and no layer."""
+        """With memory: the grid with remembered cells filled in, and its age layer (``ready``
+        is the scan stamped ``stamp_ns``, prepared for its scanner's ``spec``: its hits become
+        the remembered obstacles). Without memory, or without a pose for the scan: the grid as
+        the scan made it, and no layer."""
         memory = self._memory
         if memory is None or motion.pose is None:
             return data, None
-        hits = end_points(scan, spec, motion.beams)
-        out = memory.apply(data, motion.pose, scan.stamp_ns, hits, motion.frame_id)
+        hits = end_points(ready, spec, motion.beams)
+        out = memory.apply(data, motion.pose, stamp_ns, hits, motion.frame_id)
         with self._lock:
             self._counts.memory_cells = out.remembered
             self._counts.memory_points = memory.points

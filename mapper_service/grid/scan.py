@@ -7,7 +7,7 @@ kernel (:func:`~mapper_service.grid.build_grid`), the moving robot's
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
@@ -57,6 +57,10 @@ class Beams:
     rmin: float
     rmax: float
     reach: float
+    # every beam's (ranges, hit, no_echo), once the first classify() made them (read-only)
+    _classes: list[tuple[F64, Mask, Mask]] = field(
+        default_factory=list, init=False, repr=False, compare=False
+    )
 
     @property
     def depth(self) -> float:
@@ -64,9 +68,19 @@ class Beams:
         return max(self.rmax, self.reach)
 
     def classify(self, beams: npt.NDArray[np.intp] | None = None) -> tuple[F64, Mask, Mask]:
-        """(ranges, hit, no_echo) of the ``beams`` given (all by default), as float64."""
-        r: F64 = (self.ranges if beams is None else self.ranges[beams]).astype(np.float64)
-        return (r, *classify(r, self.rmin, self.rmax, self.reach))
+        """(ranges, hit, no_echo) of the ``beams`` given (all by default), as float64. The scan
+        is classified once, at the first call: the kernel and the memory share it (the arrays
+        of all beams are read-only; those of some beams are the caller's own)."""
+        if not self._classes:
+            r: F64 = self.ranges.astype(np.float64)
+            hit, no_echo = classify(r, self.rmin, self.rmax, self.reach)
+            for a in (r, hit, no_echo):
+                a.flags.writeable = False
+            self._classes.append((r, hit, no_echo))
+        r, hit, no_echo = self._classes[0]
+        if beams is None:
+            return r, hit, no_echo
+        return r[beams], hit[beams], no_echo[beams]
 
 
 def prepare(scan: ScanLike, spec: GridSpec) -> Beams:
