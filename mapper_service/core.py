@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import logging
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from typing import Any
@@ -43,13 +43,14 @@ from mapper_service.filters import ScanFilters
 from mapper_service.fusion import Fusion
 from mapper_service.grid import Cells
 from mapper_service.grid.scan import prepare
+from mapper_service.layers import Layer, Mapped, layers_of
 from mapper_service.memory import AGE_UNIT_S, Ages
 from mapper_service.motion import RobotMotion
 from mapper_service.notes import Note
 from mapper_service.tf_options import FUSED_FRAME
 from mapper_service.timings import Timings
 
-__all__ = ["STAGES", "MapperCore", "Publish", "Step"]
+__all__ = ["STAGES", "MapperCore", "Publish", "Step", "map_scan"]
 
 # A scan's way through the mapper, in order (docs/architecture.md draws the same list).
 STAGES = ("admit", "filter", "place", "fuse", "layers", "outputs")
@@ -115,7 +116,8 @@ class MapperCore:
             self.names, max_beams=settings.max_beams, timeout_ns=self._timeout_ns
         )
         self.filters = ScanFilters(settings.shadow, settings.speckle)
-        self.motion = RobotMotion(settings)  # odometry, deskew, memory: a moving robot
+        self.motion = RobotMotion(settings)  # odometry and deskew: a moving robot
+        self.layers = layers_of(settings)
         self._last_valid = dict.fromkeys(self.names, 0)  # per scanner, its last valid scan
         self._newest: dict[str, Scan] = {}  # per scanner, its last scan mapped
         self._missing: dict[str, str] = {}  # scanners out of the fused grid, and why
@@ -206,17 +208,11 @@ class MapperCore:
             scan = self.filters.apply(scan)
             t0 = self._stopwatch()
             traced = cache.traced
-            # place: each beam by its time and its scanner's mount (prepared once for its spec)
-            spec = fusion.spec_of(source)
-            ready = prepare(scan, spec)
-            placed = self.motion.place(scan)
-            # fuse: with every other fresh scanner's newest
-            data = self.motion.fuse(fusion, source, scan, placed, ready)
-            # layers: memory fills in what the scan cannot see
-            data, age = self.motion.remember(ready, scan.stamp_ns, spec, data, placed)
+            mapped = map_scan(self.motion, fusion, self.layers, source, scan)
             t1 = self._stopwatch()
             # outputs: the grid and its age layer
-            step.grids.append(self._grid(scan, data, placed.odom_pose(), age))
+            odom = mapped.placed.odom_pose()
+            step.grids.append(self._grid(scan, mapped.data, odom, mapped.age))
         except Exception as e:  # a bug must not stop the map: count it and carry on
             with self._lock:
                 self.errors += 1
@@ -377,7 +373,26 @@ class MapperCore:
             }
         fields["tables_built"] = sum(c.built for c in self.fusion.caches.values())
         fields["sources"] = self.sources()
+        for layer in self.layers:
+            fields |= layer.status()
         return fields | self.motion.status_fields() | self.filters.status()
+
+
+def map_scan(
+    motion: RobotMotion, fusion: Fusion, layers: Sequence[Layer], source: str, scan: Scan
+) -> Mapped:
+    """The middle of :data:`STAGES` for one admitted, filtered scan of scanner ``source``."""
+    # place: each beam by its time and its scanner's mount (the scan prepared once for its spec)
+    spec = fusion.spec_of(source)
+    ready = prepare(scan, spec)
+    placed = motion.place(scan)
+    # fuse: with every other fresh scanner's newest
+    data = motion.fuse(fusion, source, scan, placed, ready)
+    # layers: each in turn over the fused grid
+    mapped = Mapped(data, scan.stamp_ns, ready, spec, placed)
+    for layer in layers:
+        layer.update(mapped)
+    return mapped
 
 
 def _noted(note: Note | None) -> Step:

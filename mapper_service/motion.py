@@ -1,8 +1,10 @@
 """The mapper's view of the robot's motion: odometry in (any thread), and per scan the beams'
-poses (deskew) and the memory of what the scan cannot see. Sans-I/O: no Zenoh, no clock (each
+poses (deskew: the place stage), and the end points of its hits (what the memory layer keeps,
+mapper_service/layers.py). Sans-I/O: no Zenoh, no clock (each
 odometry sample comes with the time it arrived), no logging (a refusal is returned as a
 :class:`~mapper_service.notes.Note`). The core (:mod:`mapper_service.core`) holds one
-:class:`RobotMotion` and calls :meth:`RobotMotion.grid` instead of the bare kernel.
+:class:`RobotMotion`: :meth:`RobotMotion.place` places a scan, :meth:`RobotMotion.fuse` maps
+it into the fusion.
 """
 
 from __future__ import annotations
@@ -24,7 +26,6 @@ from mapper_service.fusion import Fusion
 from mapper_service.grid import F64, Cells, GridSpec
 from mapper_service.grid.scan import Beams, ScanLike, prepare
 from mapper_service.grid.traversal import kept_beams
-from mapper_service.memory import Ages, Memory
 from mapper_service.notes import Note
 from mapper_service.odometry import OdometryBuffer
 
@@ -84,27 +85,20 @@ class MotionCounters:
     odom_resets: int = 0
     deskewed: int = 0
     deskew_skipped: dict[str, int] = field(default_factory=dict)
-    memory_cells: int = 0
-    memory_points: int = 0
 
 
 class RobotMotion:
-    """Odometry, deskew and memory for one mapper (the service's settings choose which)."""
+    """Odometry and deskew for one mapper (the service's settings choose whether to deskew):
+    the place stage, and the re-placing of held scans in the fuse stage."""
 
     def __init__(self, settings: MapperSettings) -> None:
-        spec, memory_s = settings.spec, settings.memory
         self.deskew = settings.deskew
         self._lock = threading.Lock()  # guards the buffer and the counters
         self._buffer = OdometryBuffer()
-        self._memory = Memory(spec, memory_s) if memory_s > 0 else None
-        self.spec = spec
+        self.spec = settings.spec
         # several scanners: each one's newest scan, and the pose its beams were placed from
         self._held: dict[str, tuple[Scan, Pose | None]] = {}
         self._counts = MotionCounters()
-
-    @property
-    def remembers(self) -> bool:
-        return self._memory is not None
 
     # --- odometry in (any thread) ------------------------------------------------------
 
@@ -202,36 +196,6 @@ class RobotMotion:
         c[why] = c.get(why, 0) + 1
         return ScanMotion(None, None)
 
-    def grid(
-        self, scan: Scan, fusion: Fusion, source: str = ""
-    ) -> tuple[Cells, OdomPose | None, Ages | None]:
-        """The grid of ``scan`` (scanner ``source`` of ``fusion``; one scanner is a fusion of
-        one): each beam by its own time when the odometry allows, remembered cells filled in
-        with memory; with the odometry pose it was placed at and its age layer (None: none)."""
-        spec = fusion.spec_of(source)
-        ready = prepare(scan, spec)  # once: the kernel and the memory share it
-        motion = self.place(scan)
-        data = self.fuse(fusion, source, scan, motion, ready)
-        data, age = self.remember(ready, scan.stamp_ns, spec, data, motion)
-        return data, motion.odom_pose(), age
-
-    def remember(
-        self, ready: Beams, stamp_ns: int, spec: GridSpec, data: Cells, motion: ScanMotion
-    ) -> tuple[Cells, Ages | None]:
-        """With memory: the grid with remembered cells filled in, and its age layer (``ready``
-        is the scan stamped ``stamp_ns``, prepared for its scanner's ``spec``: its hits become
-        the remembered obstacles). Without memory, or without a pose for the scan: the grid as
-        the scan made it, and no layer."""
-        memory = self._memory
-        if memory is None or motion.pose is None:
-            return data, None
-        hits = end_points(ready, spec, motion.beams)
-        out = memory.apply(data, motion.pose, stamp_ns, hits, motion.frame_id)
-        with self._lock:
-            self._counts.memory_cells = out.remembered
-            self._counts.memory_points = memory.points
-        return out.data, out.age
-
     def status_fields(self) -> dict[str, Any]:
         """The counters as MapperStatus fields (common/status.py declares the same names)."""
         c = self.counters()
@@ -242,8 +206,6 @@ class RobotMotion:
             "odom_resets": c.odom_resets,
             "deskewed": c.deskewed,
             "deskew_skipped": c.deskew_skipped,
-            "memory_cells": c.memory_cells,
-            "memory_points": c.memory_points,
         }
 
     def counters(self) -> MotionCounters:
@@ -255,6 +217,4 @@ class RobotMotion:
                 odom_resets=c.odom_resets,
                 deskewed=c.deskewed,
                 deskew_skipped=dict(c.deskew_skipped),
-                memory_cells=c.memory_cells,
-                memory_points=c.memory_points,
             )

@@ -19,6 +19,7 @@ from mapper_service.config import MapperSettings
 from mapper_service.core import STAGES, MapperCore, Step
 from mapper_service.fusion import ScannerMount
 from mapper_service.grid import GridSpec
+from mapper_service.layers import Mapped, Output, layers_of
 from mapper_service.mailbox import Mailbox
 from tests.support.rig import make_scan
 
@@ -346,3 +347,42 @@ def test_the_newest_payloads_replace_the_oldest_before_the_core_sees_them() -> N
         )
         seqs += [p.grid.scan_seq for p in step.grids]
     assert seqs == [4, 5]
+
+
+# --- the layers -----------------------------------------------------------------------------
+
+
+class Marker:
+    """A layer of the test's: marks one cell occupied, counts the scans it saw."""
+
+    name = "marker"
+    feeds: tuple[Output, ...] = ("grid",)
+
+    def __init__(self) -> None:
+        self.seen = 0
+
+    def update(self, mapped: Mapped) -> None:
+        mapped.data = mapped.data.copy()
+        mapped.data[0] = SPEC.values.occupied
+        self.seen += 1
+
+    def status(self) -> dict[str, Any]:
+        return {"memory_points": self.seen}  # (a MapperStatus field, for the test)
+
+
+def test_a_layer_runs_over_the_fused_grid_and_reports_its_status() -> None:
+    run = Run()
+    ranges = make_scan(1).ranges
+    plain = run.scan(0.0, 1, ranges=ranges).grids[0].grid.data
+    marker = Marker()
+    run.core.layers = (marker,)
+    marked = run.scan(0.1, 2, ranges=ranges).grids[0].grid.data
+    assert plain[0] != SPEC.values.occupied and marked[0] == SPEC.values.occupied
+    assert (plain[1:] == marked[1:]).all()  # the same scan's cells otherwise
+    assert marker.seen == 1 and run.status("memory_points") == 1
+
+
+def test_the_layers_settings_ask_for_say_what_they_feed() -> None:
+    assert layers_of(MapperSettings(spec=SPEC)) == ()
+    (memory,) = layers_of(MapperSettings(spec=SPEC, memory=1.0))
+    assert memory.name == "memory" and memory.feeds == ("grid", "age")

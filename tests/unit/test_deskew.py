@@ -1,5 +1,6 @@
 """Every beam where it was measured: a moving stand-in UG01 (tests/moving_world.py) in a known
-room, mapped through the mapper's own RobotMotion (odometry buffer, per-beam poses, kernel)."""
+room, mapped through the mapper's own stages (tests/support/stages.py: odometry buffer,
+per-beam poses, kernel)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,6 @@ from mapper_service.config import MapperSettings
 from mapper_service.deskew import BeamMotion, FanCache, build_deskewed, is_still
 from mapper_service.fusion import Fusion, ScannerMount, build_fused
 from mapper_service.grid import GridSpec, build_grid
-from mapper_service.motion import RobotMotion
 from tests.support.moving_world import (
     Room,
     Trajectory,
@@ -31,6 +31,7 @@ from tests.support.moving_world import (
     stamp_of,
     still,
 )
+from tests.support.stages import Stages
 
 SPEC = GridSpec()
 TOLERANCE = 1.5 * SPEC.resolution
@@ -38,11 +39,11 @@ WORLD = room()
 OCCUPIED = SPEC.values.occupied
 
 
-def motion_for(settings: MapperSettings | None = None) -> RobotMotion:
-    return RobotMotion(settings or MapperSettings())
+def motion_for(settings: MapperSettings | None = None) -> Stages:
+    return Stages(settings or MapperSettings())
 
 
-def feed(motion: RobotMotion, path: Trajectory, t0: float, t1: float, rate: float = 50.0) -> None:
+def feed(motion: Stages, path: Trajectory, t0: float, t1: float, rate: float = 50.0) -> None:
     """Odometry samples from t0 to t1 s, as a base publishing at ``rate`` Hz."""
     for t in np.arange(t0, t1 + 1e-9, 1.0 / rate):
         motion.odometry(odometry_at(path, float(t)), now_ns=stamp_of(float(t)))

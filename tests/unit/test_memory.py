@@ -1,6 +1,6 @@
 """``--memory SECONDS``: what the scan cannot see is kept, carried with the robot's motion,
 and forgotten after SECONDS; what it sees follows the seed's rule. Through the mapper's own
-RobotMotion, on the moving stand-in of tests/moving_world.py."""
+stages (tests/support/stages.py), on the moving stand-in of tests/moving_world.py."""
 
 from __future__ import annotations
 
@@ -19,7 +19,6 @@ from mapper_service.config import MapperSettings
 from mapper_service.fusion import Fusion
 from mapper_service.grid import GridSpec, build_grid
 from mapper_service.memory import Memory
-from mapper_service.motion import RobotMotion
 from tests.support.moving_world import (
     Trajectory,
     cell_centres,
@@ -31,6 +30,7 @@ from tests.support.moving_world import (
     stamp_of,
     to_world,
 )
+from tests.support.stages import Stages
 from tests.unit.test_mapper_config import settings
 
 SPEC = GridSpec()
@@ -39,9 +39,9 @@ PILLAR = WORLD.pillars[0]  # (1.5, 1.2), r 0.15
 OCCUPIED = SPEC.values.occupied
 
 
-def motion_with(seconds: float, spec: GridSpec = SPEC) -> RobotMotion:
+def motion_with(seconds: float, spec: GridSpec = SPEC) -> Stages:
     settings = MapperSettings(spec=spec, memory=seconds)
-    return RobotMotion(settings)
+    return Stages(settings)
 
 
 def pillar_cells(
@@ -55,11 +55,11 @@ def pillar_cells(
     return out
 
 
-def run(motion: RobotMotion, path: Trajectory, scans: int, dt: float = 0.1) -> list[dict[str, Any]]:
+def run(motion: Stages, path: Trajectory, scans: int, dt: float = 0.1) -> list[dict[str, Any]]:
     """Map ``scans`` scans (odometry at 50 Hz); per scan: what the grid and its layer hold, and
     the grid the same mapper makes without memory (``scan``)."""
     out: list[dict[str, Any]] = []
-    alone = RobotMotion(MapperSettings(spec=motion.spec))
+    alone = Stages(MapperSettings(spec=motion.spec))
     fusion, alone_fusion = Fusion(motion.spec), Fusion(motion.spec)
     for k in range(scans):
         t = k * dt
