@@ -6,10 +6,8 @@ resolved with the others.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
-import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -23,7 +21,6 @@ from common.settings import (
     STATUS_EVERY,
     Option,
     SettingsError,
-    add_options,
     angle,
     default_of,
     finite,
@@ -33,7 +30,6 @@ from common.settings import (
     options_of,
     parse_bool,
     positive,
-    resolve,
     setting,
     settings_of,
 )
@@ -388,11 +384,6 @@ def _no_twice(scanners: Sequence[ScannerMount]) -> None:
         raise SettingsError(msg)
 
 
-def scanner_arguments(p: argparse.ArgumentParser) -> None:
-    """``--scanner`` alone (a parser that has the other options already)."""
-    add_options(p, (SCANNERS,), settings_file=False)
-
-
 def parse_scanner(text: str) -> ScannerMount:
     """``NAME=X,Y,YAW[,upside-down]`` → a mount; ValueError with a one-line reason."""
     name, eq, pose = text.strip().partition("=")
@@ -458,17 +449,3 @@ SCANNERS = Option(
     sep=";",
     table=_scanner_tables,
 )
-SCANNERS_ENV = SCANNERS.env
-
-
-def scanners_from(
-    ns: argparse.Namespace, env: Mapping[str, str] = os.environ
-) -> tuple[ScannerMount, ...]:
-    """The named scanners alone: every ``--scanner`` flag, else ``LOCALMAP_SCANNERS``, else the
-    settings file's ``[mapper.scanners.NAME]`` tables (or top-level ``[scanners.NAME]``).
-    Raises SettingsError with a one-line reason."""
-    found: tuple[ScannerMount, ...] = resolve(ns, (SCANNERS,), section="mapper", env=env)[
-        "scanners"
-    ]
-    _no_twice(found)
-    return found

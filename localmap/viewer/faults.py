@@ -23,7 +23,7 @@ def _short(text: str) -> str:
     return text if len(text) <= DETAIL_CHARS else text[: DETAIL_CHARS - 1] + "…"
 
 
-class Faults:
+class ViewerFaults:
     def __init__(self, logger: logging.Logger) -> None:
         self._log = logger
         self._rl = RateLimitedLog(logger)

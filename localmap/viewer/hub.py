@@ -19,7 +19,7 @@ KINDS = ("grid", "costmap", "scan", "info")  # the order a writer sends them in
 
 
 @dataclass(eq=False, slots=True)
-class Client:
+class Page:
     slots: dict[str, Frame] = field(default_factory=dict)
     ready: asyncio.Event = field(default_factory=asyncio.Event)
     sent: int = 0
@@ -46,7 +46,7 @@ class Hub:
         self._loop = loop
         self._latest: dict[str, Frame] = {}
         self._arrived: dict[str, asyncio.Event] = {}
-        self.clients: set[Client] = set()
+        self.clients: set[Page] = set()
         self.sent = 0
         self.skipped = 0
 
@@ -80,15 +80,15 @@ class Hub:
                 )
         return self._latest.get(kind)
 
-    def join(self) -> Client:
+    def join(self) -> Page:
         """A new client, primed with the latest frame of each kind so it can draw at once."""
-        c = Client()
+        c = Page()
         for kind, frame in self._latest.items():
             c.put(kind, frame)
         self.clients.add(c)
         return c
 
-    def leave(self, c: Client) -> None:
+    def leave(self, c: Page) -> None:
         self.clients.discard(c)
         self.sent += c.sent
         self.skipped += c.skipped

@@ -3,7 +3,7 @@
 Threads, and who owns what:
 
 - Zenoh's callback threads decode grids, scans, status and liveliness, update the
-  :class:`~localmap.viewer.state.ViewerState` and encode the binary frames there, then hand
+  :class:`~localmap.viewer.state.ViewerModel` and encode the binary frames there, then hand
   them to the event loop (:meth:`Hub.publish_threadsafe`).
 - The asyncio loop (the caller of :meth:`Viewer.serve`) runs the ``websockets`` server: plain
   GETs get the page's files (read once from the package, no CDN) and ``/map.png``; ``/ws``
@@ -37,11 +37,10 @@ from common.keys import MAX_SCANNERS, Keys
 from common.messages import Grid, MessageError, decode_scan
 from common.ratelimit import RateLimitedLog
 from common.settings import Option
-from common.status import StatusError, ViewerStatus, receive_status
-from common.status import ViewerState as ViewerRunState
+from common.status import StatusError, ViewerState, ViewerStatus, receive_status
 from localmap.render import encode_png, grey_image
 from localmap.tool import VIEWER_PORT, Serving, StackServer, bind_option, port_option
-from localmap.viewer.faults import Faults
+from localmap.viewer.faults import ViewerFaults
 from localmap.viewer.frames import (
     encode_age_frame,
     encode_grid_frame,
@@ -50,7 +49,7 @@ from localmap.viewer.frames import (
 )
 from localmap.viewer.hosts import HostPolicy, host_names
 from localmap.viewer.hub import Hub
-from localmap.viewer.state import ViewerState
+from localmap.viewer.state import ViewerModel
 
 log = logging.getLogger("localmap.viewer")
 ws_log = logging.getLogger("localmap.viewer.ws")  # the websockets library's own lines
@@ -123,10 +122,10 @@ PAGE = ViewerServing()  # 127.0.0.1, on the viewer's port
 class Viewer(StackServer):
     def __init__(self, session: zenoh.Session, keys: Keys, serving: ViewerServing = PAGE) -> None:
         super().__init__(session, keys, serving)
-        self.state = ViewerState()
+        self.state = ViewerModel()
         self._static = load_static()
         self._rl = RateLimitedLog(log)
-        self.faults = Faults(log)
+        self.faults = ViewerFaults(log)
         self.hosts = HostPolicy(serving.bind, serving.allow_hosts)
         self._hub: Hub | None = None
         self._png_lock = threading.Lock()
@@ -214,7 +213,7 @@ class Viewer(StackServer):
         sent, skipped = hub.totals() if hub else (0, 0)
         rejected, errors = self.faults.totals()
         return ViewerStatus(
-            state=ViewerRunState.SERVING if clients else ViewerRunState.IDLE,
+            state=ViewerState.SERVING if clients else ViewerState.IDLE,
             url=self.url,
             clients=clients,
             grids_in=self.state.grids_in,

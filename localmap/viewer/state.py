@@ -35,7 +35,7 @@ _Role = TypeVar("_Role", ScannerStatus, MapperStatus)
 RATE_WINDOW = 21  # events a rate is taken over: two seconds at 10 Hz, for a lively figure
 
 
-class ViewerState:
+class ViewerModel:
     def __init__(
         self,
         *,

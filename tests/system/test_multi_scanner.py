@@ -20,13 +20,6 @@ from common.keys import Keys, member, role_of
 from common.messages import Grid, Scan, decode_grid, decode_scan, decode_status
 from common.pose import Pose
 from common.status import ScannerStatus, receive_status
-from mapper_service.config import (
-    OPTIONS,
-    parse_scanner,
-    scanner_arguments,
-    scanners_from,
-    settings_from,
-)
 from mapper_service.fusion import Fusion, ScannerMount
 from mapper_service.grid import GridSpec
 from scanner_service.emulator import DeviceConfig, Emulator, Faults
@@ -145,51 +138,6 @@ def test_bad_scanner_options_exit_2_with_one_line(
     p.stop()
     assert len(p.lines) == 1, p.lines
     assert p.lines[0].startswith("localmap-mapper: error:") and says in p.lines[0]
-
-
-def _ns(*argv: str) -> Any:
-    import argparse
-
-    from common.settings import add_options
-
-    parser = argparse.ArgumentParser()
-    scanner_arguments(parser)
-    add_options(parser, OPTIONS)
-    return parser.parse_args(argv)
-
-
-def test_scanners_from_flags_env_and_settings_file(tmp_path: Path) -> None:
-    toml = tmp_path / "robot.toml"
-    toml.write_text(
-        "[mapper.scanners.front]\nx = 0.2\n\n"
-        '[mapper.scanners.rear]\nx = -0.2\nyaw = 3.14159\nupside_down = true\nframe_id = "r"\n'
-    )
-    from_file = scanners_from(_ns("--settings", str(toml)), env={})
-    assert from_file == (
-        ScannerMount("front", Pose(0.2)),
-        ScannerMount("rear", Pose(-0.2, 0.0, 3.14159, upside_down=True), frame_id="r"),
-    )
-    env = {"LOCALMAP_SCANNERS": "left=0,0.1,1.5; right=0,-0.1,-1.5,upside-down"}
-    from_env = scanners_from(_ns("--settings", str(toml)), env=env)
-    assert [m.name for m in from_env] == ["left", "right"] and from_env[1].pose.upside_down
-    flags = scanners_from(_ns("--scanner", "a=1,2,3", "--settings", str(toml)), env=env)
-    assert flags == (ScannerMount("a", Pose(1.0, 2.0, 3.0)),)  # flags beat the rest, whole
-    assert scanners_from(_ns(), env={}) == ()  # none: one unnamed scanner, as before
-    toml.write_text("[mapper.scanners.front]\nx = 0.2\nheight = 1\n")
-    with pytest.raises(ValueError, match="unknown key 'height'"):
-        scanners_from(_ns("--settings", str(toml)), env={})
-    toml.write_text('[mapper.scanners.front]\nx = "ahead"\n')
-    with pytest.raises(ValueError, match=r"scanners.front.x must be a number"):
-        scanners_from(_ns("--settings", str(toml)), env={})
-    assert parse_scanner(" rear = -0.2, 0, 3.14, upside-down ").pose.upside_down
-    settings = settings_from(_resolved(), [FRONT, REAR])
-    assert settings.scanners == (FRONT, REAR)
-
-
-def _resolved() -> dict[str, Any]:
-    from common.settings import resolve
-
-    return resolve(_ns(), OPTIONS, section="mapper", env={})
 
 
 # --- two scanners, one map --------------------------------------------------------------------

@@ -32,7 +32,7 @@ from localmap.record.bag import BagWriter
 from localmap.scanner_slots import IDLE_S, MAX_CONFIGURED, ScannerSlots
 from localmap.viewer.frames import SCAN_MAGIC
 from localmap.viewer.server import Viewer, ViewerServing
-from localmap.viewer.state import ViewerState
+from localmap.viewer.state import ViewerModel
 from tests.conftest import Router, matched_publisher
 from tests.support.frames import decode_scan_frame
 from tests.support.rig import make_scan
@@ -144,7 +144,7 @@ def test_a_mapper_status_configures_the_slots() -> None:
 
 def test_the_viewer_state_keeps_the_mapper_s_scanners_and_forgets_idle_ones() -> None:
     clock = FakeClock()
-    state = ViewerState(clock=clock)
+    state = ViewerModel(clock=clock)
     mounts = {"front": Mount(x=0.2)}
     state.on_status(MapperStatus(state=MapperState.MAPPING, mounts=mounts).to_status(1))
     assert state.on_scan(GOOD, "front") and state.on_scan(GOOD, "ghost")

@@ -12,7 +12,8 @@ from common.messages import ROS_VALUES, CellValues
 from common.pose import Pose
 from common.settings import SettingsError, resolve
 from mapper_service.__main__ import COMMAND
-from mapper_service.config import OPTIONS, MapperSettings, settings_from
+from mapper_service.config import OPTIONS, MapperSettings, parse_scanner, settings_from
+from mapper_service.fusion import ScannerMount
 from mapper_service.grid import GridSpec
 
 
@@ -128,3 +129,40 @@ def test_planner_options_reach_the_filters_and_the_costmap() -> None:
     assert (s.inflation.inscribed_radius, s.inflation.cost_scaling_factor) == (0.0, 10.0)
     poly = settings([], {"LOCALMAP_FOOTPRINT": "-0.3,-0.2; 0.3,-0.2; 0.3,0.2; -0.3,0.2"})
     assert poly.spec.footprint == ((-0.3, -0.2), (0.3, -0.2), (0.3, 0.2), (-0.3, 0.2))
+
+
+def scanners(argv: list[str], env: dict[str, str]) -> tuple[ScannerMount, ...]:
+    """The named scanners the mapper's own command (flags, environment, settings file) gives."""
+    ns = COMMAND.parser().parse_args(argv)
+    return settings_from(resolve(ns, COMMAND.options, section="mapper", env=env)).scanners
+
+
+def test_scanners_from_flags_env_and_settings_file(tmp_path: Path) -> None:
+    toml = tmp_path / "robot.toml"
+    toml.write_text(
+        "[mapper.scanners.front]\nx = 0.2\n\n"
+        '[mapper.scanners.rear]\nx = -0.2\nyaw = 3.14159\nupside_down = true\nframe_id = "r"\n'
+    )
+    from_file = scanners(["--settings", str(toml)], env={})
+    assert from_file == (
+        ScannerMount("front", Pose(0.2)),
+        ScannerMount("rear", Pose(-0.2, 0.0, 3.14159, upside_down=True), frame_id="r"),
+    )
+    env = {"LOCALMAP_SCANNERS": "left=0,0.1,1.5; right=0,-0.1,-1.5,upside-down"}
+    from_env = scanners(["--settings", str(toml)], env=env)
+    assert [m.name for m in from_env] == ["left", "right"] and from_env[1].pose.upside_down
+    flags = scanners(["--scanner", "a=1,2,3", "--settings", str(toml)], env=env)
+    assert flags == (ScannerMount("a", Pose(1.0, 2.0, 3.0)),)  # flags beat the rest, whole
+    assert scanners([], env={}) == ()  # none: one unnamed scanner, as before
+    toml.write_text("[mapper.scanners.front]\nx = 0.2\nheight = 1\n")
+    with pytest.raises(ValueError, match="unknown key 'height'"):
+        scanners(["--settings", str(toml)], env={})
+    toml.write_text('[mapper.scanners.front]\nx = "ahead"\n')
+    with pytest.raises(ValueError, match=r"scanners.front.x must be a number"):
+        scanners(["--settings", str(toml)], env={})
+    assert parse_scanner(" rear = -0.2, 0, 3.14, upside-down ").pose.upside_down
+    front, rear = ScannerMount("front", Pose(0.2)), ScannerMount("rear", Pose(-0.2))
+    given = settings_from(
+        resolve(COMMAND.parser().parse_args([]), OPTIONS, section="mapper", env={}), [front, rear]
+    )
+    assert given.scanners == (front, rear)

@@ -13,7 +13,7 @@ from common.keys import MAX_SCANNERS
 from common.messages import Grid, Status
 from common.status import StatusError
 from localmap.viewer.hub import Hub
-from localmap.viewer.state import ViewerState
+from localmap.viewer.state import ViewerModel
 from tests.support.messages import _scan
 
 
@@ -44,13 +44,13 @@ def _status(role: str, state: str = "ok", **fields: object) -> Status:
     return Status(role=role, stamp_ns=0, state=state, fields=dict(fields))
 
 
-def _texts(state: ViewerState) -> list[str]:
+def _texts(state: ViewerModel) -> list[str]:
     return [b["text"] for b in state.banners()]
 
 
 def test_quiet_when_everything_is_fine() -> None:
     clock = Clock()
-    s = ViewerState(clock=clock, wall_ns=lambda: 0)
+    s = ViewerModel(clock=clock, wall_ns=lambda: 0)
     for role in ("scanner", "mapper"):
         s.on_alive(role, True)
     s.on_status(_status("scanner", "streaming", rate_hz=10.0))
@@ -65,7 +65,7 @@ def test_quiet_when_everything_is_fine() -> None:
 
 def test_missing_services_and_map_are_reported_after_the_grace_period() -> None:
     clock = Clock()
-    s = ViewerState(clock=clock, grace=3.0)
+    s = ViewerModel(clock=clock, grace=3.0)
     assert s.banners() == []  # still starting
     clock.t += 3.5
     assert _texts(s) == [
@@ -77,7 +77,7 @@ def test_missing_services_and_map_are_reported_after_the_grace_period() -> None:
 
 def test_stale_map_and_lost_liveliness_are_errors() -> None:
     clock = Clock()
-    s = ViewerState(clock=clock, wall_ns=lambda: 0)
+    s = ViewerModel(clock=clock, wall_ns=lambda: 0)
     s.on_alive("scanner", True)
     s.on_alive("mapper", True)
     s.on_status(_status("mapper", "stale", stale=True, stale_reason="no valid scan for 0.5 s"))
@@ -95,7 +95,7 @@ def test_stale_map_and_lost_liveliness_are_errors() -> None:
 
 def test_no_new_map_and_silent_status() -> None:
     clock = Clock()
-    s = ViewerState(clock=clock, wall_ns=lambda: 0, no_map_after=2.0)
+    s = ViewerModel(clock=clock, wall_ns=lambda: 0, no_map_after=2.0)
     s.on_alive("scanner", True)
     s.on_alive("mapper", True)
     s.on_status(_status("scanner", "reconnecting", last_error="device unplugged"))
@@ -113,7 +113,7 @@ def test_no_new_map_and_silent_status() -> None:
 def test_info_figures() -> None:
     clock = Clock()
     wall = [10_000_000_000]
-    s = ViewerState(clock=clock, wall_ns=lambda: wall[0])
+    s = ViewerModel(clock=clock, wall_ns=lambda: wall[0])
     s.on_status(
         _status("scanner", "streaming", dropped=2, checksum_errors=1, reconnects=3, rate_hz=9.5)
     )
@@ -139,7 +139,7 @@ def test_info_figures() -> None:
 
 
 def test_mount_from_the_mappers_status() -> None:
-    s = ViewerState()
+    s = ViewerModel()
     assert (s.mount().x, s.mount().yaw) == (0.0, 0.0)
     with pytest.raises(StatusError):  # a status that does not fit the mapper's is refused whole
         s.on_status(_status("mapper", "mapping", mount={"x": 0.5, "y": "bad", "yaw": 1.0}))
@@ -172,7 +172,7 @@ def test_hub_gives_a_slow_client_the_latest_frame_only() -> None:
 
 def test_several_scanners_rates_mounts_and_the_cap() -> None:
     clock = Clock()
-    s = ViewerState(clock=clock, wall_ns=lambda: 0)
+    s = ViewerModel(clock=clock, wall_ns=lambda: 0)
     mounts = {
         "front": {"x": 0.2, "y": 0.0, "yaw": 0.0},
         "rear": {"x": -0.2, "y": 0.1, "yaw": 3.0, "upside_down": True},
