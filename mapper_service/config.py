@@ -1,7 +1,9 @@
-"""The mapper's settings: every option once (flag, LOCALMAP_* variable, TOML key), and the one
-function that turns resolved values into :class:`MapperSettings`. The repeatable ``--scanner``
-is an option too (:data:`SCANNERS`: ``LOCALMAP_SCANNERS``, ``[mapper.scanners.NAME]`` tables),
-resolved with the others.
+"""The mapper's settings: every option once (flag, LOCALMAP_* variable, TOML key), declared one
+way, as the scanner's are: a ``setting()`` field of a settings dataclass (:class:`MapperSettings`
+itself; :class:`GridOptions`, which build its ``spec``; :class:`PlannerOptions`, which build its
+filters and inflation), and the one function that turns resolved values into
+:class:`MapperSettings`. The repeatable ``--scanner`` is its field ``scanners`` (:data:`SCANNERS`:
+``LOCALMAP_SCANNERS``, ``[mapper.scanners.NAME]`` tables), resolved with the others.
 """
 
 from __future__ import annotations
@@ -13,13 +15,11 @@ from dataclasses import dataclass
 from typing import Any
 
 from common.cli import LOG_LEVEL, PREFIX
-from common.messages import MAX_BEAMS, MAX_CELLS, MAX_SOURCES, PRESETS, CellValues
+from common.messages import MAX_BEAMS, MAX_CELLS, PRESETS, CellValues
 from common.pose import Pose
 from common.ros2.options import RmwZenoh, ros2_options, ros2_output
 from common.settings import (
-    MAX_ANGLE,
     STATUS_EVERY,
-    Option,
     SettingsError,
     angle,
     default_of,
@@ -28,7 +28,6 @@ from common.settings import (
     int_in,
     non_negative,
     options_of,
-    parse_bool,
     positive,
     setting,
     settings_of,
@@ -40,6 +39,7 @@ from mapper_service.fusion import ScannerMount, source_spec
 from mapper_service.grid import GridSpec
 from mapper_service.mailbox import MAX_SCAN_RATE
 from mapper_service.memory import MAX_MEMORY_S, MAX_RASTER_BITS, raster_bits
+from mapper_service.scanner_options import SCANNER_FORM, no_twice, parse_scanner, scanner_tables
 from mapper_service.tf_options import TF_OPTIONS
 
 # Beams a scan may have by default: every 2-D scanner we know of has fewer (URG-04LX 682,
@@ -98,81 +98,91 @@ def _mount(name: str) -> Any:
     return default_of(Pose, name)
 
 
-GRID_OPTIONS = (
-    Option("width", _cells, _grid("width"), "grid width in cells (along +x)"),
-    Option("height", _cells, _grid("height"), "grid height in cells (along +y)"),
-    Option("resolution", positive, _grid("resolution"), "cell size in metres", metavar="M"),
-    Option(
-        "values",
-        _preset,
+@dataclass(frozen=True, slots=True)
+class GridOptions:
+    """The grid's options, declared once as the settings' fields are (they build
+    :attr:`MapperSettings.spec`; GridSpec and Pose hold the defaults, shown here)."""
+
+    width: int = setting(_grid("width"), "grid width in cells (along +x)", parse=_cells)
+    height: int = setting(_grid("height"), "grid height in cells (along +y)", parse=_cells)
+    resolution: float = setting(
+        _grid("resolution"), "cell size in metres", parse=positive, metavar="M"
+    )
+    values: str = setting(  # (a preset name, parsed to CellValues)
         "default",
         "cell value preset: default (free 0, occupied 100, unknown 50, probably free 25) "
         "or ros (unknown -1)",
+        parse=_preset,
         metavar="PRESET",
-    ),
-    Option(
-        "free", _cell_value, "preset", "value of a free cell (overrides the preset)", metavar="V"
-    ),
-    Option("occupied", _cell_value, "preset", "value of an occupied cell", metavar="V"),
-    Option("unknown", _cell_value, "preset", "value of an unknown cell", metavar="V"),
-    Option("probably_free", _cell_value, "preset", "value along no-echo beams", metavar="V"),
-    Option(
-        "no_echo_range",
-        _no_echo,
+    )
+    free: int | None = setting(
+        "preset", "value of a free cell (overrides the preset)", parse=_cell_value, metavar="V"
+    )
+    occupied: int | None = setting(
+        "preset", "value of an occupied cell", parse=_cell_value, metavar="V"
+    )
+    unknown: int | None = setting(
+        "preset", "value of an unknown cell", parse=_cell_value, metavar="V"
+    )
+    probably_free: int | None = setting(
+        "preset", "value along no-echo beams", parse=_cell_value, metavar="V"
+    )
+    no_echo_range: float | None = setting(
         "max",
         "how far no-echo beams mark probably free, in metres; 'max' = the scan's range_max, "
         "0 = not at all",
+        parse=_no_echo,
         metavar="M",
-    ),
-    Option("mount_x", finite, _mount("x"), "scanner position in the map frame, x (m)", metavar="M"),
-    Option("mount_y", finite, _mount("y"), "scanner position in the map frame, y (m)", metavar="M"),
-    Option(
-        "mount_yaw",
-        angle,
+    )
+    mount_x: float = setting(
+        _mount("x"), "scanner position in the map frame, x (m)", parse=finite, metavar="M"
+    )
+    mount_y: float = setting(
+        _mount("y"), "scanner position in the map frame, y (m)", parse=finite, metavar="M"
+    )
+    mount_yaw: float = setting(
         _mount("yaw"),
         "scanner heading in the map frame (rad, within ±2π)",
+        parse=angle,
         metavar="RAD",
-    ),
-    Option(
-        "upside_down", str, _mount("upside_down"), "scanner mounted upside down (θ → −θ)", flag=True
-    ),
-    Option(
-        "min_range",
-        non_negative,
+    )
+    upside_down: bool = setting(
+        _mount("upside_down"), "scanner mounted upside down (θ → −θ)", flag=True
+    )
+    min_range: float = setting(
         _grid("min_range"),
         "ignore readings nearer than this (m)",
+        parse=non_negative,
         metavar="M",
-    ),
-    Option(
-        "max_range",
-        _unbounded(positive),
+    )
+    max_range: float = setting(
         _grid("max_range"),
         "readings at or beyond this count as no echo (m)",
+        parse=_unbounded(positive),
         metavar="M",
-    ),
-    Option(
-        "angle_min",
-        _unbounded(angle),
+    )
+    angle_min: float = setting(
         _grid("angle_min"),
         "ignore beams below this scanner angle (rad, within ±2π)",
+        parse=_unbounded(angle),
         metavar="RAD",
-    ),
-    Option(
-        "angle_max",
-        _unbounded(angle),
+    )
+    angle_max: float = setting(
         _grid("angle_max"),
         "ignore beams above this scanner angle (rad, within ±2π)",
+        parse=_unbounded(angle),
         metavar="RAD",
-    ),
-    Option(
-        "footprint",
-        parse_footprint,
+    )
+    footprint: str = setting(  # (parsed to a Footprint)
         "none",
         f"robot footprint in the map frame, {FOOTPRINT_FORMS}: never marked, and readings "
         "ending inside it are dropped as no data",
+        parse=parse_footprint,
         metavar="BOX|POLYGON",
-    ),
-)
+    )
+
+
+GRID_OPTIONS = options_of(GridOptions)
 MOUNT_Z, SCANNER_FRAME_ID = TF_OPTIONS
 
 
@@ -190,28 +200,43 @@ _beams0 = int_in(0, 1000, "beams")
 # For a planner: the scan filters (laser_filters' parameters, docs/mapper.md) and the costmap.
 # Each default is the filter's or the inflation's own (default_of): written there only.
 _SH, _SP, _IN = ShadowFilter, SpeckleFilter, Inflation
-_PLANNER = (  # option, parser, (owner, field), help, metavar
-    ("shadow_angle", _angle, (_SH, "angle"), "a shadow: a line this near the beam", "DEG"),
-    ("shadow_window", _beams, (_SH, "window"), "neighbours the shadow test sees", "N"),
-    ("shadow_neighbors", _beams0, (_SH, "neighbors"), "dropped if farther, each side", "N"),
-    ("speckle_range_difference", positive, (_SP, "max_range_difference"), "run's spread (m)", "M"),
-    ("speckle_window", _beams, (_SP, "window"), "readings in a run that keeps them", "N"),
-    ("speckle_max_range", positive, (_SP, "max_range"), "never drop beyond this (m)", "M"),
-    ("inscribed_radius", non_negative, (_IN, "inscribed_radius"), "costmap: 99 within (m)", "M"),
-    ("cost_scaling_factor", non_negative, (_IN, "cost_scaling_factor"), "costmap decay rate", "K"),
-)
-PLANNER_OPTIONS = (
-    Option("shadow_filter", str, False, "drop mixed pixels at depth edges (veiling)", flag=True),
-    Option("speckle_filter", str, False, "drop isolated returns (speckles)", flag=True),
-    Option(
-        "inflation_radius",
-        non_negative,
+
+
+def _own(owner: Any, name: str, help: str, parse: Callable[[str], Any], metavar: str) -> Any:
+    """A setting whose default is ``owner``'s own ``name`` (written there only)."""
+    return setting(default_of(owner, name), help, parse=parse, metavar=metavar)
+
+
+@dataclass(frozen=True, slots=True)
+class PlannerOptions:
+    """The scan filters' and the costmap's options, declared once as the settings' fields are
+    (they build :attr:`MapperSettings.shadow`, ``speckle`` and ``inflation``)."""
+
+    shadow_filter: bool = setting(False, "drop mixed pixels at depth edges (veiling)", flag=True)
+    speckle_filter: bool = setting(False, "drop isolated returns (speckles)", flag=True)
+    inflation_radius: float = setting(
         0.0,
         "also publish a costmap (nav2's inflation) out to this distance (m); 0: none",
+        parse=non_negative,
         metavar="M",
-    ),
-    *(Option(n, p, default_of(*at), text, metavar=m) for n, p, at, text, m in _PLANNER),
-)
+    )
+    shadow_angle: float = _own(_SH, "angle", "a shadow: a line this near the beam", _angle, "DEG")
+    shadow_window: int = _own(_SH, "window", "neighbours the shadow test sees", _beams, "N")
+    shadow_neighbors: int = _own(_SH, "neighbors", "dropped if farther, each side", _beams0, "N")
+    speckle_range_difference: float = _own(
+        _SP, "max_range_difference", "run's spread (m)", positive, "M"
+    )
+    speckle_window: int = _own(_SP, "window", "readings in a run that keeps them", _beams, "N")
+    speckle_max_range: float = _own(_SP, "max_range", "never drop beyond this (m)", positive, "M")
+    inscribed_radius: float = _own(
+        _IN, "inscribed_radius", "costmap: 99 within (m)", non_negative, "M"
+    )
+    cost_scaling_factor: float = _own(
+        _IN, "cost_scaling_factor", "costmap decay rate", non_negative, "K"
+    )
+
+
+PLANNER_OPTIONS = options_of(PlannerOptions)
 
 
 @dataclass(frozen=True, slots=True)
@@ -247,8 +272,20 @@ class MapperSettings:
     rmw_zenoh: RmwZenoh | None = None  # also (or only) on rmw_zenoh's key, as a ROS 2 node
     mount_z: float = MOUNT_Z.field()  # for the static transform (mapper_service.tf)
     scanner_frame_id: str = SCANNER_FRAME_ID.field()
-    # Several named scanners fused into one grid (--scanner); empty: one unnamed scanner.
-    scanners: tuple[ScannerMount, ...] = dataclasses.field(default=())
+    # Several named scanners fused into one grid; empty: one unnamed scanner.
+    scanners: tuple[ScannerMount, ...] = setting(
+        (),
+        "fuse the scans of scanner NAME (on PREFIX/scan/NAME), mounted at X, Y (m) with "
+        "heading YAW (rad) in the grid's frame; repeat for each scanner (';' between scanners "
+        "in the environment; settings file: [mapper.scanners.NAME] tables with x, y, yaw, "
+        "upside_down, frame_id)",
+        parse=parse_scanner,
+        flags=("--scanner",),
+        metavar=SCANNER_FORM,
+        repeat=True,
+        sep=";",
+        table=scanner_tables,
+    )
     # A moving robot (odometry on PREFIX/odom; docs/mapper.md, "On a moving robot").
     no_deskew: bool = setting(
         False, "with fresh odometry, still place every beam at the scan's stamp", flag=True
@@ -260,7 +297,7 @@ class MapperSettings:
         parse=in_range(0, MAX_MEMORY_S, "s"),
         metavar="S",
     )
-    # For a planner (PLANNER_OPTIONS): scan filters (None: off), the costmap's inflation
+    # For a planner (PlannerOptions): scan filters (None: off), the costmap's inflation
     # (None: no costmap).
     shadow: ShadowFilter | None = None
     speckle: SpeckleFilter | None = None
@@ -274,7 +311,9 @@ class MapperSettings:
 
 # The settings class's own options (prefix first, then its other fields, in order): a new
 # field of MapperSettings made with setting() is a new option with no other edit.
-_OWN = [o for o in options_of(MapperSettings) if o not in TF_OPTIONS]
+_OWN = [o for o in options_of(MapperSettings) if o not in TF_OPTIONS and o.name != "scanners"]
+# --scanner: the command adds it after the others (mapper_service/__main__.py)
+(SCANNERS,) = (o for o in options_of(MapperSettings) if o.name == "scanners")
 OPTIONS = (
     _OWN[0],
     *GRID_OPTIONS,
@@ -320,7 +359,7 @@ def settings_from(
             "give each scanner its pose there"
         )
         raise SettingsError(msg)
-    _no_twice(scanners)
+    no_twice(scanners)
     if v["memory"] and raster_bits(spec) > MAX_RASTER_BITS:
         msg = f"--memory: a {spec.width} x {spec.height} grid is too large to remember"
         raise SettingsError(msg)
@@ -365,87 +404,3 @@ def _planner(v: Mapping[str, Any], resolution: float) -> dict[str, Any]:
             )
             raise ValueError(msg)
     return {"shadow": shadow, "speckle": speckle, "inflation": inflation}
-
-
-# --- several scanners ------------------------------------------------------------------------
-
-SCANNER_FORM = "NAME=X,Y,YAW[,upside-down]"
-_TABLE_KEYS = {"x", "y", "yaw", "upside_down", "frame_id"}
-
-
-def _no_twice(scanners: Sequence[ScannerMount]) -> None:
-    """No name twice, and no more scanners than a grid can name (its ``sources``)."""
-    if len(scanners) > MAX_SOURCES:
-        msg = f"{len(scanners)} scanners: a grid names at most {MAX_SOURCES} (its sources)"
-        raise SettingsError(msg)
-    names = [m.name for m in scanners]
-    if dup := sorted({n for n in names if names.count(n) > 1}):
-        msg = f"scanner {dup[0]!r} is given twice"
-        raise SettingsError(msg)
-
-
-def parse_scanner(text: str) -> ScannerMount:
-    """``NAME=X,Y,YAW[,upside-down]`` → a mount; ValueError with a one-line reason."""
-    name, eq, pose = text.strip().partition("=")
-    parts = [p.strip() for p in pose.split(",")]
-    if not eq or len(parts) not in (3, 4):
-        msg = f"scanner {text!r}: expected {SCANNER_FORM}"
-        raise ValueError(msg)
-    flip = len(parts) == 4
-    if flip and parts[3].lower() not in ("upside-down", "upside_down"):
-        msg = f"scanner {text!r}: the fourth part can only be 'upside-down', not {parts[3]!r}"
-        raise ValueError(msg)
-    try:
-        x, y = (finite(p) for p in parts[:2])
-        yaw = angle(parts[2])
-    except ValueError as e:
-        msg = f"scanner {text!r}: {e}"
-        raise ValueError(msg) from None
-    return ScannerMount(name.strip(), Pose(x, y, yaw, upside_down=flip))
-
-
-def _from_table(name: str, t: Any, where: str) -> ScannerMount:
-    if not isinstance(t, dict):
-        msg = f"{where}: scanners.{name} must be a table ([mapper.scanners.{name}])"
-        raise ValueError(msg)
-    if unknown := sorted(set(t) - _TABLE_KEYS):
-        msg = f"{where}: scanners.{name}: unknown key {unknown[0]!r} (use {sorted(_TABLE_KEYS)})"
-        raise ValueError(msg)
-    pose: dict[str, float] = {}
-    for k in ("x", "y", "yaw"):
-        v = t.get(k, 0.0)
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            msg = f"{where}: scanners.{name}.{k} must be a number, not {v!r}"
-            raise ValueError(msg)
-        pose[k] = float(v)
-    if not -MAX_ANGLE <= pose["yaw"] <= MAX_ANGLE:
-        msg = f"{where}: scanners.{name}.yaw {pose['yaw']:g} is not within ±2π rad"
-        raise ValueError(msg)
-    flip = t.get("upside_down", False)
-    flip = flip if isinstance(flip, bool) else parse_bool(str(flip))
-    frame = t.get("frame_id", "")
-    if not isinstance(frame, str):
-        msg = f"{where}: scanners.{name}.frame_id must be a string"
-        raise ValueError(msg)
-    return ScannerMount(name, Pose(**pose, upside_down=flip), frame_id=frame)
-
-
-def _scanner_tables(tables: Mapping[str, Any], where: str) -> tuple[ScannerMount, ...]:
-    return tuple(_from_table(n, t, where) for n, t in tables.items())
-
-
-# Declared after the functions it needs; a field of MapperSettings (filled by settings_from).
-SCANNERS = Option(
-    "scanners",
-    parse_scanner,
-    (),
-    "fuse the scans of scanner NAME (on PREFIX/scan/NAME), mounted at X, Y (m) with "
-    "heading YAW (rad) in the grid's frame; repeat for each scanner (';' between scanners in "
-    "the environment; settings file: [mapper.scanners.NAME] tables with x, y, yaw, "
-    "upside_down, frame_id)",
-    flags=("--scanner",),
-    metavar=SCANNER_FORM,
-    repeat=True,
-    sep=";",
-    table=_scanner_tables,
-)

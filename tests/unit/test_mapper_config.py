@@ -12,9 +12,10 @@ from common.messages import ROS_VALUES, CellValues
 from common.pose import Pose
 from common.settings import SettingsError, resolve
 from mapper_service.__main__ import COMMAND
-from mapper_service.config import OPTIONS, MapperSettings, parse_scanner, settings_from
+from mapper_service.config import OPTIONS, MapperSettings, settings_from
 from mapper_service.fusion import ScannerMount
 from mapper_service.grid import GridSpec
+from mapper_service.scanner_options import parse_scanner
 
 
 def settings(argv: list[str], env: dict[str, str] | None = None) -> MapperSettings:
