@@ -3,6 +3,7 @@ module of each, are the core's."""
 
 from __future__ import annotations
 
+import ast
 import re
 from pathlib import Path
 
@@ -22,3 +23,36 @@ def test_each_stage_has_a_row_naming_a_module_that_exists() -> None:
     assert tuple(stage for stage, _ in rows) == STAGES
     for _, module in rows:
         assert (ROOT / module).is_file(), module
+
+
+def _imports(path: Path) -> set[str]:
+    """The top-level packages a module imports (anywhere in it, deferred imports too)."""
+    out: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            out |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            out.add(node.module.split(".")[0])
+    return out
+
+
+MAPPER = sorted((ROOT / "mapper_service").rglob("*.py"))
+
+
+def test_no_mapper_module_that_opens_zenoh_imports_numpy() -> None:
+    io = [p for p in MAPPER if "zenoh" in _imports(p)]
+    assert ROOT / "mapper_service" / "service.py" in io
+    assert [p.name for p in io if "numpy" in _imports(p)] == []
+
+
+# The core and every stage it runs: no Zenoh, no threads of their own, no clock (the table
+# builder's executor is given to the core, and locks guard what other threads read).
+SANS_IO = ("core", "admission", "filters", "motion", "odometry", "fusion", "deskew", "layers")
+
+
+def test_the_core_and_its_stages_do_no_io_and_read_no_clock() -> None:
+    for name in SANS_IO:
+        path = ROOT / "mapper_service" / f"{name}.py"
+        assert not _imports(path) & {"zenoh", "time", "socket"}, name
+        text = path.read_text(encoding="utf-8")
+        assert "threading.Thread" not in text and "ThreadPoolExecutor(" not in text, name
