@@ -386,8 +386,9 @@ def map_scan(
     spec = fusion.spec_of(source)
     ready = prepare(scan, spec)
     placed = motion.place(scan)
+    again = motion.replace(source, scan, placed, fusion.held)
     # fuse: with every other fresh scanner's newest
-    data = motion.fuse(fusion, source, scan, placed, ready)
+    data = fusion.fuse(source, scan, motion=placed.beams, ready=ready, again=again)
     # layers: each in turn over the fused grid
     mapped = Mapped(data, scan.stamp_ns, ready, spec, placed)
     for layer in layers:

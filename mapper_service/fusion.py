@@ -144,6 +144,22 @@ class Fusion:
         self._held[name] = out.view(np.uint8)
         self._fresh = True
 
+    def fuse(
+        self,
+        name: str,
+        scan: ScanLike,
+        *,
+        motion: BeamMotion | None,
+        ready: Beams | None,
+        again: Iterable[tuple[str, ScanLike, BeamMotion]] = (),
+    ) -> Cells:
+        """(The fuse stage) the grid with scanner ``name``'s new scan (see :meth:`update`) and
+        the held scans of ``again`` placed anew (the robot moved since they were placed)."""
+        self.update(name, scan, motion=motion, ready=ready)
+        for other, held, beams in again:
+            self.update(other, held, motion=beams)
+        return self.grid()
+
     def drop(self, name: str) -> None:
         """Leave scanner ``name`` out of the grid until its next scan."""
         self._held.pop(name, None)

@@ -3,14 +3,15 @@ poses (deskew: the place stage), and the end points of its hits (what the memory
 mapper_service/layers.py). Sans-I/O: no Zenoh, no clock (each
 odometry sample comes with the time it arrived), no logging (a refusal is returned as a
 :class:`~mapper_service.notes.Note`). The core (:mod:`mapper_service.core`) holds one
-:class:`RobotMotion`: :meth:`RobotMotion.place` places a scan, :meth:`RobotMotion.fuse` maps
-it into the fusion.
+:class:`RobotMotion`: :meth:`RobotMotion.place` places a scan, :meth:`RobotMotion.replace` says
+which other scanners' held scans to place again at its pose.
 """
 
 from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -22,8 +23,7 @@ from common.pose import Pose
 from common.trajectory import relative, wrap
 from mapper_service.config import MapperSettings
 from mapper_service.deskew import BeamMotion
-from mapper_service.fusion import Fusion
-from mapper_service.grid import F64, Cells, GridSpec
+from mapper_service.grid import F64, GridSpec
 from mapper_service.grid.scan import Beams, ScanLike, prepare
 from mapper_service.grid.traversal import kept_beams
 from mapper_service.notes import Note
@@ -89,7 +89,7 @@ class MotionCounters:
 
 class RobotMotion:
     """Odometry and deskew for one mapper (the service's settings choose whether to deskew):
-    the place stage, and the re-placing of held scans in the fuse stage."""
+    the place stage."""
 
     def __init__(self, settings: MapperSettings) -> None:
         self.deskew = settings.deskew
@@ -166,30 +166,25 @@ class RobotMotion:
             poses = self._buffer.poses(scan.stamp_ns, offsets, extra)
         return None if poses is None else BeamMotion(*relative(*poses, ref))
 
-    def fuse(
-        self,
-        fusion: Fusion,
-        source: str,
-        scan: Scan,
-        motion: ScanMotion,
-        ready: Beams | None = None,
-    ) -> Cells:
-        """(The fuse stage) the fused grid, every scanner's beams placed from the robot's pose
-        at this scan's stamp (a held scan is re-placed only when the robot moved since it was
-        last placed); ``ready``: the scan prepared for its scanner's spec."""
-        fusion.update(source, scan, motion=motion.beams, ready=ready)
+    def replace(
+        self, source: str, scan: Scan, motion: ScanMotion, held: Iterable[str]
+    ) -> list[tuple[str, Scan, BeamMotion]]:
+        """(The place stage, with several scanners) ``source``'s ``scan`` was placed as
+        ``motion``: the other ``held`` scanners' newest scans to place again from the robot's
+        pose at its stamp, each with its beams' poses (only those placed from a pose the robot
+        has since moved from, and still covered by the odometry)."""
         self._held[source] = (scan, motion.pose)
-        ref = motion.pose
-        if ref is not None and motion.beams is not None:
-            for other in fusion.held:
-                held, placed = self._held.get(other, (None, None))
-                if other == source or held is None or placed is None or _near(placed, ref):
-                    continue
-                beams = self._seen_from(held, ref)
-                if beams is not None:
-                    fusion.update(other, held, motion=beams)
-                    self._held[other] = (held, ref)
-        return fusion.grid()
+        ref, out = motion.pose, list[tuple[str, Scan, BeamMotion]]()
+        if ref is None or motion.beams is None:
+            return out
+        for other in held:
+            before, placed = self._held.get(other, (None, None))
+            if other == source or before is None or placed is None or _near(placed, ref):
+                continue
+            if (beams := self._seen_from(before, ref)) is not None:
+                out.append((other, before, beams))
+                self._held[other] = (before, ref)
+        return out
 
     def _skip(self, why: str) -> ScanMotion:
         c = self._counts.deskew_skipped
