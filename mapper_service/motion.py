@@ -1,51 +1,46 @@
 """The mapper's view of the robot's motion: odometry in (any thread), and per scan the beams'
-poses (deskew) and the memory of what the scan cannot see. The service holds one
-:class:`Motion` and calls it at few places: :meth:`Motion.open` (the odometry subscribers, the
-age layer's publisher), :meth:`Motion.grid` instead of the bare kernel, :meth:`Motion.publish_age`
-after a grid, and :meth:`Motion.status_fields` for its status.
+poses (deskew: the place stage), and the end points of its hits (what the memory layer keeps,
+mapper_service/layers.py). Sans-I/O: no Zenoh, no clock (each
+odometry sample comes with the time it arrived), no logging (a refusal is returned as a
+:class:`~mapper_service.notes.Note`). The core (:mod:`mapper_service.core`) holds one
+:class:`RobotMotion`: :meth:`RobotMotion.place` places a scan, :meth:`RobotMotion.replace` says
+which other scanners' held scans to place again at its pose.
 """
 
 from __future__ import annotations
 
 import logging
 import threading
-import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
-import zenoh
 
-from common.grid_age import GridAge, encode_grid_age
-from common.keys import Keys
-from common.messages import Grid, MessageError, OdomPose, Scan
+from common.messages import MessageError, OdomPose, Scan
 from common.odometry import Odometry, decode_odometry
 from common.pose import Pose
-from common.pubsub import undeclare_all
-from common.ratelimit import RateLimitedLog
 from common.trajectory import relative, wrap
 from mapper_service.config import MapperSettings
 from mapper_service.deskew import BeamMotion
-from mapper_service.fusion import Fusion
-from mapper_service.grid import F64, Cells, GridSpec
-from mapper_service.grid.scan import ScanLike, prepare
+from mapper_service.grid import F64, GridSpec
+from mapper_service.grid.scan import Beams, ScanLike, prepare
 from mapper_service.grid.traversal import kept_beams
-from mapper_service.memory import AGE_UNIT_S, Ages, Memory
-from mapper_service.odom_input import subscribe_odometry
+from mapper_service.notes import Note
 from mapper_service.odometry import OdometryBuffer
 
-if TYPE_CHECKING:
-    from common.ros2.rmw_zenoh import RmwNode
-
-__all__ = ["Motion", "MotionCounters", "ScanMotion", "end_points"]
+__all__ = ["MotionCounters", "RobotMotion", "ScanMotion", "end_points"]
 
 _DEFAULT_PERIOD_S = 0.1  # a scan period, when a scan does not say its own
 
 
-def end_points(scan: ScanLike, spec: GridSpec, motion: BeamMotion | None) -> tuple[F64, F64]:
+def end_points(
+    scan: ScanLike | Beams, spec: GridSpec, motion: BeamMotion | None
+) -> tuple[F64, F64]:
     """The grid-frame end points (metres) of the scan's hits, each from its scanner's pose at
-    its own time (``motion``) or from the mount (None): what the memory keeps as obstacles."""
-    ready = prepare(scan, spec)
+    its own time (``motion``) or from the mount (None): what the memory keeps as obstacles.
+    A scan already prepared for ``spec`` is not prepared nor classified again."""
+    ready = scan if isinstance(scan, Beams) else prepare(scan, spec)
     beams = kept_beams(ready.angles, spec)
     r, hit, _ = ready.classify(beams)
     beams, r = beams[hit], r[hit]
@@ -90,70 +85,58 @@ class MotionCounters:
     odom_resets: int = 0
     deskewed: int = 0
     deskew_skipped: dict[str, int] = field(default_factory=dict)
-    memory_cells: int = 0
-    memory_points: int = 0
 
 
-class Motion:
-    """Odometry, deskew and memory for one mapper (the service's settings choose which)."""
+class RobotMotion:
+    """Odometry and deskew for one mapper (the service's settings choose whether to deskew):
+    the place stage."""
 
-    def __init__(self, settings: MapperSettings, rate_limited: RateLimitedLog) -> None:
-        spec, memory_s = settings.spec, settings.memory
+    def __init__(self, settings: MapperSettings) -> None:
         self.deskew = settings.deskew
-        self._rl = rate_limited
         self._lock = threading.Lock()  # guards the buffer and the counters
         self._buffer = OdometryBuffer()
-        self._memory = Memory(spec, memory_s) if memory_s > 0 else None
-        self.spec = spec
+        self.spec = settings.spec
         # several scanners: each one's newest scan, and the pose its beams were placed from
         self._held: dict[str, tuple[Scan, Pose | None]] = {}
         self._counts = MotionCounters()
-        self._handles: list[Any] = []
-        self._age_pub: Any = None
 
-    @property
-    def remembers(self) -> bool:
-        return self._memory is not None
+    # --- odometry in (any thread) ------------------------------------------------------
 
-    # --- odometry in (Zenoh's threads) ----------------------------------------------------
-
-    def odometry_payload(self, payload: bytes) -> None:
-        """An Odometry v1 payload from ``<prefix>/odom``."""
+    def odometry_payload(self, payload: bytes, now_ns: int) -> Note | None:
+        """An Odometry v1 payload from ``<prefix>/odom``, arrived at ``now_ns`` (UNIX ns); what
+        to log if it is refused."""
         try:
             odom = decode_odometry(payload)
         except MessageError as e:
-            self._refuse(e.kind, e.detail)
-            return
-        self.odometry(odom)
+            return self.refuse(e.kind, e.detail)
+        return self.odometry(odom, now_ns)
 
-    def odometry(self, odom: Odometry, now_ns: int | None = None) -> None:
-        """One odometry sample, judged against the ones before (mapper_service/odometry.py)."""
-        now = time.time_ns() if now_ns is None else now_ns
+    def odometry(self, odom: Odometry, now_ns: int) -> Note | None:
+        """One odometry sample, arrived at ``now_ns`` (UNIX ns), judged against the ones before
+        (mapper_service/odometry.py); what to log if it is refused."""
         with self._lock:
-            kind = self._buffer.add(odom, now)
+            kind = self._buffer.add(odom, now_ns)
             self._counts.odom_resets = self._buffer.resets
             if kind is None:
                 self._counts.odom_in += 1
         if kind is not None:
-            self._refuse(kind, f"odometry stamped {odom.stamp_ns} at {now}")
+            return self.refuse(kind, f"odometry stamped {odom.stamp_ns} at {now_ns}")
+        return None
 
-    def refuse(self, kind: str, detail: str) -> None:
-        """An odometry message that could not be read (a ROS 2 copy, say)."""
-        self._refuse(kind, detail)
-
-    def _refuse(self, kind: str, detail: str) -> None:
+    def refuse(self, kind: str, detail: str) -> Note:
+        """An odometry message that could not be read (a ROS 2 copy, say): counted."""
         with self._lock:
             c = self._counts.odom_rejected
             c[kind] = c.get(kind, 0) + 1
-        self._rl.log(
-            f"odom:{kind}", logging.WARNING, "rejected odometry (kind=%s): %s", kind, detail
+        return Note(
+            f"odom:{kind}", logging.WARNING, "rejected odometry (kind=%s): %s", (kind, detail)
         )
 
     # --- per scan (the mapping thread) ----------------------------------------------------
 
-    def for_scan(self, scan: Scan) -> ScanMotion:
-        """The pose at the scan's stamp and, with deskew on, each beam's pose relative to it
-        (beam i measured at ``stamp_ns + i · time_increment``)."""
+    def place(self, scan: Scan) -> ScanMotion:
+        """(The place stage) the pose at the scan's stamp and, with deskew on, each beam's pose
+        relative to it (beam i measured at ``stamp_ns + i · time_increment``)."""
         n = int(scan.ranges.size)
         extra = scan.scan_time if scan.scan_time > 0 else _DEFAULT_PERIOD_S
         offsets = np.arange(n + 1, dtype=np.float64) * scan.time_increment
@@ -183,93 +166,30 @@ class Motion:
             poses = self._buffer.poses(scan.stamp_ns, offsets, extra)
         return None if poses is None else BeamMotion(*relative(*poses, ref))
 
-    def _fuse(self, fusion: Fusion, source: str, scan: Scan, motion: ScanMotion) -> Cells:
-        """The fused grid, every scanner's beams placed from the robot's pose at this scan's
-        stamp (a held scan is re-placed only when the robot moved since it was last placed)."""
-        fusion.update(source, scan, motion=motion.beams)
+    def replace(
+        self, source: str, scan: Scan, motion: ScanMotion, held: Iterable[str]
+    ) -> list[tuple[str, Scan, BeamMotion]]:
+        """(The place stage, with several scanners) ``source``'s ``scan`` was placed as
+        ``motion``: the other ``held`` scanners' newest scans to place again from the robot's
+        pose at its stamp, each with its beams' poses (only those placed from a pose the robot
+        has since moved from, and still covered by the odometry)."""
         self._held[source] = (scan, motion.pose)
-        ref = motion.pose
-        if ref is not None and motion.beams is not None:
-            for other in fusion.held:
-                held, placed = self._held.get(other, (None, None))
-                if other == source or held is None or placed is None or _near(placed, ref):
-                    continue
-                beams = self._seen_from(held, ref)
-                if beams is not None:
-                    fusion.update(other, held, motion=beams)
-                    self._held[other] = (held, ref)
-        return fusion.grid()
+        ref, out = motion.pose, list[tuple[str, Scan, BeamMotion]]()
+        if ref is None or motion.beams is None:
+            return out
+        for other in held:
+            before, placed = self._held.get(other, (None, None))
+            if other == source or before is None or placed is None or _near(placed, ref):
+                continue
+            if (beams := self._seen_from(before, ref)) is not None:
+                out.append((other, before, beams))
+                self._held[other] = (before, ref)
+        return out
 
     def _skip(self, why: str) -> ScanMotion:
         c = self._counts.deskew_skipped
         c[why] = c.get(why, 0) + 1
         return ScanMotion(None, None)
-
-    def grid(
-        self, scan: Scan, fusion: Fusion, source: str = ""
-    ) -> tuple[Cells, OdomPose | None, Ages | None]:
-        """The grid of ``scan`` (scanner ``source`` of ``fusion``; one scanner is a fusion of
-        one): each beam by its own time when the odometry allows, remembered cells filled in
-        with memory; with the odometry pose it was placed at and its age layer (None: none)."""
-        motion = self.for_scan(scan)
-        data = self._fuse(fusion, source, scan, motion)
-        data, age = self.remember(scan, fusion.spec_of(source), data, motion)
-        return data, motion.odom_pose(), age
-
-    def remember(
-        self, scan: Scan, spec: GridSpec, data: Cells, motion: ScanMotion
-    ) -> tuple[Cells, Ages | None]:
-        """With memory: the grid with remembered cells filled in, and its age layer (``spec``
-        is the scan's scanner's: its hits become the remembered obstacles). Without memory, or
-        without a pose for the scan: the grid as the scan made it, and no layer."""
-        memory = self._memory
-        if memory is None or motion.pose is None:
-            return data, None
-        hits = end_points(scan, spec, motion.beams)
-        out = memory.apply(data, motion.pose, scan.stamp_ns, hits, motion.frame_id)
-        with self._lock:
-            self._counts.memory_cells = out.remembered
-            self._counts.memory_points = memory.points
-        return out.data, out.age
-
-    # --- Zenoh: the odometry subscribers and the age layer's publisher ----------------------
-
-    def open(
-        self, session: zenoh.Session, keys: Keys, settings: MapperSettings, node: RmwNode | None
-    ) -> None:
-        """Subscribe to odometry (as the ROS 2 mode chooses; on rmw_zenoh as ``node``'s
-        subscription); with memory, declare the age layer's publisher on
-        ``<prefix>/grid/age``."""
-        self._handles = subscribe_odometry(
-            session,
-            self,
-            keys,
-            bridge_namespace=settings.ros2_namespace if settings.ros2 else None,
-            rmw=settings.rmw_zenoh,
-            node=node,
-        )
-        if self._memory is not None:
-            self._age_pub = session.declare_publisher(
-                keys.grid_age, encoding=zenoh.Encoding(GridAge.ENCODING), express=True
-            )
-            self._handles.append(self._age_pub)
-
-    def publish_age(self, grid: Grid, age: Ages) -> None:
-        """The age layer of ``grid``."""
-        if self._age_pub is not None:
-            layer = GridAge(
-                seq=grid.seq,
-                stamp_ns=grid.stamp_ns,
-                width=grid.width,
-                height=grid.height,
-                unit_s=AGE_UNIT_S,
-                age=age,
-            )
-            self._age_pub.put(encode_grid_age(layer))
-
-    def undeclare(self) -> None:
-        handles, self._handles, self._age_pub = self._handles, [], None
-        undeclare_all(*handles)
 
     def status_fields(self) -> dict[str, Any]:
         """The counters as MapperStatus fields (common/status.py declares the same names)."""
@@ -281,8 +201,6 @@ class Motion:
             "odom_resets": c.odom_resets,
             "deskewed": c.deskewed,
             "deskew_skipped": c.deskew_skipped,
-            "memory_cells": c.memory_cells,
-            "memory_points": c.memory_points,
         }
 
     def counters(self) -> MotionCounters:
@@ -294,6 +212,4 @@ class Motion:
                 odom_resets=c.odom_resets,
                 deskewed=c.deskewed,
                 deskew_skipped=dict(c.deskew_skipped),
-                memory_cells=c.memory_cells,
-                memory_points=c.memory_points,
             )
