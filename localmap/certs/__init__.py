@@ -4,8 +4,8 @@ The secured Zenoh profile (``config/secure/``) runs TLS with mutual authenticati
 and every service present a certificate signed by the robot CA, and the router's access control
 tells the services apart by the certificate's common name (CN). So the CN is the role the
 router's ACL knows: ``scanner``, ``mapper``, ``viewer``, ``base`` (the robot base's odometry),
-``ros2-bridge``; ``router`` for the router itself. A board gets the CA certificate plus the pairs of the services it runs; the CA
-key stays on the machine that issues certificates.
+``ros2-bridge``; ``router`` for the router itself. A board gets the CA certificate plus the
+pairs of the services it runs; the CA key stays on the machine that issues certificates.
 
 Files, all PEM, in one folder:
 
