@@ -1,11 +1,12 @@
 """The loss ledger: what one end of a stream knows of it, so that nothing is lost uncounted.
 
-Every localmap message carries its publisher's ``seq`` (Scan v1, Grid v1, Grid age v1,
-Odometry v1: docs/wire-format.md), numbered from 0 by each publisher's run. A consumer feeds
+Scans, grids, age layers and costmaps carry their publisher's ``seq`` (Scan v1, Grid v1, Grid
+age v1: docs/wire-format.md), numbered from 0 by each publisher's run; odometry (Odometry v1)
+has none, so its stream counts arrivals and causes, never gaps. A consumer feeds
 each seq it receives to :class:`SeqLedger`, which counts, per stream (a key, or a source on it):
 
-- ``received``: messages that arrived with a seq this end could read (a malformed message
-  whose seq can be read counts here, and under ``lost`` as ``malformed``);
+- ``received``: messages that arrived, used or not (a malformed one too, and one refused
+  before its seq was read, as a rate ceiling does: it takes the next gap's place);
 - ``gaps``: seq numbers that never came, however they were lost (in transit, or before the
   publisher could send them: a scan's seq counts scan periods, so a scan the scanner could not
   read is a gap too, and the scanner counts it on its side);
@@ -88,6 +89,7 @@ class SeqLedger:
 
     def __init__(self, max_streams: int = MAX_STREAMS) -> None:
         self._streams: dict[str, StreamLedger] = {}
+        self._unread: dict[str, int] = {}  # per stream, arrivals since its last seq read
         self._max = max_streams
         self.untracked = 0  # events for streams past max_streams
 
@@ -100,12 +102,18 @@ class SeqLedger:
             entry = self._streams[stream] = StreamLedger()
         return entry
 
-    def received(self, stream: str, seq: int) -> int:
-        """A message with ``seq`` arrived and decoded: the number of gaps it reveals."""
+    def received(self, stream: str, seq: int | None) -> int:
+        """A message arrived, with ``seq`` (None: its seq was not read, as for a payload refused
+        before decoding: it fills the next gap found instead of counting as one). The number
+        of gaps it reveals."""
         entry = self._stream(stream)
         if entry is None:
             return 0
         entry.received += 1
+        if seq is None:
+            self._unread[stream] = self._unread.get(stream, 0) + 1
+            return 0
+        unread = self._unread.pop(stream, 0)
         gap = 0
         if entry.last_seq < 0:
             pass  # the first one: what came before is what this end joined after
@@ -114,9 +122,9 @@ class SeqLedger:
             return 0
         elif seq < entry.last_seq:
             entry.restarts += 1
-            gap = max(0, seq)  # the new run's 0 .. seq-1 never came
+            gap = max(0, seq - unread)  # the new run's 0 .. seq-1 never came
         else:
-            gap = seq - entry.last_seq - 1
+            gap = max(0, seq - entry.last_seq - 1 - unread)
         entry.gaps += gap
         entry.last_seq = seq
         return gap

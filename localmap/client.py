@@ -131,8 +131,7 @@ class Subscription(Generic[T]):
             with self._cond:
                 self.received += 1
                 self.malformed[e.kind] += 1
-                if (seq := peek_seq(payload)) is not None:
-                    self._ledger.received(stream, seq)
+                self._ledger.received(stream, peek_seq(payload))
                 self._ledger.lost(stream, "malformed")
             return
         with self._cond:

@@ -130,8 +130,7 @@ class StackServer:
             message = decode(payload)
         except MessageError as e:
             with self._ledger_lock:
-                if (seq := peek_seq(payload)) is not None:
-                    self._ledger.received(stream, seq)
+                self._ledger.received(stream, peek_seq(payload))
                 self._ledger.lost(stream, "malformed")
             self._reject(f"{what}:{e.kind}", e.detail)
             return None

@@ -66,18 +66,20 @@ class Publish:
 
 @dataclass(slots=True)
 class Step:
-    """What one event asks of the service: grids to publish, in order; lines to log; whether a
-    scan was mapped; whether tables were built since the last step (their peak memory can be
-    given back)."""
+    """What one event asks of the service: grids to publish, in order; lines to log; the scans
+    taken and not mapped, as (scanner, cause), for the loss ledger; whether a scan was mapped;
+    whether tables were built since the last step (their peak memory can be given back)."""
 
     grids: list[Publish] = field(default_factory=list)
     notes: list[Note] = field(default_factory=list)
+    lost: list[tuple[str, str]] = field(default_factory=list)
     mapped: bool = False
     tables_built: bool = False
 
     def extend(self, other: Step) -> Step:
         self.grids += other.grids
         self.notes += other.notes
+        self.lost += other.lost
         self.mapped = self.mapped or other.mapped
         self.tables_built = self.tables_built or other.tables_built
         return self
@@ -195,13 +197,13 @@ class MapperCore:
         # admit
         scan = self.admission.admit(payload, source, wall_ns)
         if isinstance(scan, tuple):
-            step.extend(self._reject(*scan))
+            step.extend(self._reject(source, *scan))
             return None
         cache = fusion.caches[source]
         cached = fusion.cached(source, scan)
         if (why := self.admission.affordable(scan, cached, source, taken.arrived_ns)) is not None:
             self._refused += 1
-            step.extend(self._reject(*why))
+            step.extend(self._reject(source, *why))
             return None
         try:
             # filter: mixed pixels and speckles become no data
@@ -216,6 +218,7 @@ class MapperCore:
         except Exception as e:  # a bug must not stop the map: count it and carry on
             with self._lock:
                 self.errors += 1
+            step.lost.append((source, "error"))
             step.notes.append(
                 Note("error", logging.ERROR, "could not map scan %d: %r", (scan.seq, e))
             )
@@ -245,10 +248,12 @@ class MapperCore:
             )
         return mapped_at
 
-    def _reject(self, kind: str, detail: str) -> Step:
+    def _reject(self, source: str, kind: str, detail: str) -> Step:
         with self._lock:
             self.rejected[kind] = self.rejected.get(kind, 0) + 1
-        return _noted(Note(kind, logging.WARNING, "rejected scan (kind=%s): %s", (kind, detail)))
+        step = _noted(Note(kind, logging.WARNING, "rejected scan (kind=%s): %s", (kind, detail)))
+        step.lost.append((source, kind))
+        return step
 
     # --- scanners dropping out -----------------------------------------------------------
 

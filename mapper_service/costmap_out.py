@@ -64,14 +64,16 @@ class CostmapOutput:
             self._ros = grid_copies(session, COSTMAP_TOPIC, bridge, node, rl)
         self.keys = [key, *(self._ros.keys if self._ros else [])]
 
-    def put(self, grid: Grid) -> None:
-        """Publish the costmap of ``grid`` on each key that has a listener."""
+    def put(self, grid: Grid) -> bool:
+        """Publish the costmap of ``grid`` on each key that has a listener; True if it went out
+        on ours (``<prefix>/costmap``)."""
         if self._pub is None:
-            return
+            return False
         made = functools.cache(functools.partial(self._make, grid))
-        self._pub.put(lambda: encode_grid(made()), grid.seq)
+        sent = self._pub.put(lambda: encode_grid(made()), grid.seq)
         if self._ros is not None:
             self._ros.put_made(made, grid.seq)
+        return bool(sent)
 
     def _make(self, grid: Grid) -> Grid:
         t0 = time.perf_counter_ns()

@@ -13,6 +13,11 @@ send 10 to 50, so the default ceiling is over twice the fastest) is throttled at
 beyond a short burst, its payloads are counted (``throttled``) and not kept, before any
 decoding, so a flood costs the mapper a counter per payload, and the other scanners none of
 their slots.
+
+The mailbox keeps the scans' loss ledger (:mod:`common.ledger`, a stream per scanner: ``scan``,
+``scan/NAME``): every arrival, by its seq when it is kept (read without decoding the rest),
+unread when throttled; ``replaced`` and ``throttled`` by cause, and whatever the mapper reports
+of a scan it took and did not map (:meth:`Mailbox.lost`).
 """
 
 from __future__ import annotations
@@ -22,6 +27,10 @@ import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+
+from common.keys import Keys
+from common.ledger import SeqLedger, StreamLedger
+from common.messages import peek_seq
 
 __all__ = ["BURST", "MAX_SCAN_RATE", "Mailbox", "Taken"]
 
@@ -70,6 +79,9 @@ class Mailbox:
         self._burst = float(burst)
         now = clock()
         self._boxes = {n: _Box(slots, self._burst, now) for n in names}
+        keys = Keys()  # a stream's name is its key less the prefix, whatever the prefix
+        self._streams = {n: keys.stream_of(keys.scan_of(n)) for n in self._boxes}
+        self._ledger = SeqLedger()
         self.received = 0
         self.dropped = 0
         self.throttled = 0
@@ -80,6 +92,7 @@ class Mailbox:
         False if it was throttled (counted, not kept)."""
         with self.cond:
             box = self._boxes[source]
+            stream = self._streams[source]
             now = self._clock()
             self.received += 1
             if self._rate > 0:
@@ -89,13 +102,27 @@ class Mailbox:
                 box.at_ns = now
                 if box.allowance < 1.0:
                     self.throttled += 1
+                    self._ledger.received(stream, None)  # unread: a flood costs no decoding
+                    self._ledger.lost(stream, "throttled")
                     return False
                 box.allowance -= 1.0
+            self._ledger.received(stream, peek_seq(payload))
             if len(box.payloads) == box.payloads.maxlen:
                 self.dropped += 1  # the oldest goes
+                self._ledger.lost(stream, "replaced")
             box.payloads.append(Taken(payload, now, source))
             self.cond.notify()
             return True
+
+    def lost(self, source: str, cause: str) -> None:
+        """A scan of ``source`` taken and not mapped, for ``cause`` (the mapper's refusals)."""
+        with self.cond:
+            self._ledger.lost(self._streams[source], cause)
+
+    def streams(self) -> dict[str, StreamLedger]:
+        """The scans' loss ledger, by stream."""
+        with self.cond:
+            return self._ledger.snapshot()
 
     def token(self, source: str, present: bool) -> None:
         """Scanner ``source``'s liveliness token appeared (True) or went away (False)."""

@@ -49,6 +49,7 @@ import zenoh.ext
 from common.grid_age import GridAge, encode_grid_age
 from common.health import Heartbeat
 from common.keys import Keys, member
+from common.ledger import SeqLedger
 from common.messages import Grid, encode_grid
 from common.odometry import Odometry
 from common.pubsub import RateMeter, undeclare_all
@@ -103,6 +104,13 @@ class MapperService:
         self._lock = threading.Lock()  # guards the counters below for snapshot()
         self.grids_out = 0
         self.put_errors = 0
+        # The loss ledger of what the mapper sends, and of the odometry it gets (the scans'
+        # is the mailbox's): common.ledger.
+        self._ledger = SeqLedger()
+        self._grid_stream = self.keys.stream_of(self.keys.grid)
+        self._age_stream = self.keys.stream_of(self.keys.grid_age)
+        self._costmap_stream = self.keys.stream_of(self.keys.costmap)
+        self._odom_stream = self.keys.stream_of(self.keys.odom)
         self._map_ns = Timings()  # arrival to grid sent
         self._rate = RateMeter()
         self._latest: bytes | None = None  # the last grid, encoded, for the queryable
@@ -131,7 +139,11 @@ class MapperService:
             state = MapperState.MAPPING if core["scans_in"] else MapperState.WAITING
         with self._lock:
             grids_out, put_errors, rate = self.grids_out, self.put_errors, self._rate.rate()
+            streams = self._ledger.snapshot()
         core["errors"] += put_errors
+        streams |= mail.streams()
+        if core.get("odom_rejected") and self._odom_stream in streams:
+            streams[self._odom_stream].lost |= core["odom_rejected"]  # by kind, never used
         return MapperStatus(
             state=state,
             received=received,
@@ -153,6 +165,7 @@ class MapperService:
             },
             **core,
             **(self._costmap.status() if self._costmap is not None else {}),
+            streams=streams,
         )
 
     # --- Zenoh callbacks (Zenoh's threads) -------------------------------------------------
@@ -182,10 +195,17 @@ class MapperService:
     # (the odometry subscribers' sink: mapper_service.odom_input.OdometrySink)
 
     def odometry_payload(self, payload: bytes) -> None:
+        self._odometry_arrived()
         self._log(self._core.odometry_payload(payload, wall_ns=time.time_ns()).notes)
 
     def odometry(self, odom: Odometry) -> None:
+        self._odometry_arrived()
         self._log(self._core.odometry(odom, wall_ns=time.time_ns()).notes)
+
+    def _odometry_arrived(self) -> None:
+        """One odometry sample in (Odometry v1 has no seq: counted, its refusals by kind)."""
+        with self._lock:
+            self._ledger.received(self._odom_stream, None)
 
     def odometry_refused(self, kind: str, detail: str) -> None:
         self._log(self._core.odometry_refused(kind, detail).notes)
@@ -304,6 +324,8 @@ class MapperService:
         """Publish what the core asked for, then log its notes."""
         if step.tables_built:
             _release_memory()  # building a table peaks at ~3x its size; give that back
+        for source, cause in step.lost:
+            self._mail.lost(source, cause)
         for out in step.grids:
             self._publish(out)
         if step.mapped and taken is not None:
@@ -318,21 +340,31 @@ class MapperService:
         """Put one grid (its age layer first, so a viewer holds a grid's layer when the grid
         comes) on every output; a failure (e.g. the session closing) is counted and logged."""
         grid = out.grid
+        sent: list[str] = []  # the streams it went out on, for the ledger
         try:
             payload = encode_grid(grid)
             self._latest = payload
             if out.age is not None and self._age_pub is not None:
                 self._age_pub.put(encode_grid_age(out.age))
+                sent.append(self._age_stream)
             self._pub.put(payload)
+            sent.append(self._grid_stream)
             if self._ros2 is not None:
                 self._ros2.put(grid)
-            if self._costmap is not None:
-                self._costmap.put(grid)
+            if self._costmap is not None and self._costmap.put(grid):
+                sent.append(self._costmap_stream)
         except Exception as e:
             with self._lock:
                 self.put_errors += 1
+                for stream in sent:
+                    self._ledger.published(stream, grid.seq)
+                # the grid, unless it went out and its costmap did not
+                failed = self._costmap_stream if self._grid_stream in sent else self._grid_stream
+                self._ledger.lost(failed, "put_failed")
             self._rl.log("error", logging.ERROR, "could not publish grid %d: %r", grid.seq, e)
             return
         with self._lock:
             self.grids_out += 1
+            for stream in sent:
+                self._ledger.published(stream, grid.seq)
             self._rate.tick()

@@ -226,9 +226,9 @@ class Recorder:
     def _arrived(self, topic: str, payload: bytes, received_ns: int) -> None:
         """A message came (Zenoh's thread): in the ledger by its seq, in arrival order, before
         it is queued for the writer (which decodes it, or finds it malformed)."""
-        if topic != TF_STATIC_TOPIC and (seq := peek_seq(payload)) is not None:
+        if topic != TF_STATIC_TOPIC:
             with self._rejected_lock:
-                self._ledger.received(self._stream(topic), seq)
+                self._ledger.received(self._stream(topic), peek_seq(payload))
         self._q.put(topic, payload, received_ns)
 
     def _on_drop(self, topic: str) -> None:

@@ -213,10 +213,11 @@ def test_the_ledger_counts_what_never_came_and_what_was_not_handed_over() -> Non
     read = [sub.next(0).seq for _ in range(2)]
     s = sub.streams()["scan"]
     assert read == [6, 9]
-    assert (s.received, s.gaps, s.last_seq) == (6, 4, 9)
+    assert (s.received, s.gaps, s.last_seq) == (7, 4, 9)
     assert s.lost == {"dropped": 4, "malformed": 1}
-    assert s.received + s.gaps == sent[-1] - sent[0] + 1  # every seq from the first accounted
-    assert s.received == len(read) + s.lost["dropped"]
+    # every seq from the first is a good message received or a gap
+    assert s.received - s.lost["malformed"] + s.gaps == sent[-1] - sent[0] + 1
+    assert s.received == len(read) + s.lost_total  # and every arrival was read or is a cause
 
 
 def test_latest_wins_with_depth_one() -> None:

@@ -18,6 +18,7 @@ import zenoh
 
 from common.keys import Keys
 from common.messages import MAX_SOURCES, Grid, Scan, Status, decode_grid, decode_status, encode_scan
+from common.status import MapperStatus
 from tests.support.rig import make_scan
 from tests.support.samples import Samples, decoded
 from tests.support.services import start_mapper
@@ -79,9 +80,12 @@ def test_a_flood_on_front_leaves_rear_in_every_grid(
     both = grids.mark()
     done = threading.Event()
 
+    rear_sent = [1, 2]
+
     def rear_at_10_hz() -> None:  # the real rear scanner, meanwhile
         for seq in itertools.count(3):
             rear.put(encode_scan(make_scan(seq)))
+            rear_sent.append(seq)
             if done.wait(0.1):
                 return
 
@@ -94,13 +98,14 @@ def test_a_flood_on_front_leaves_rear_in_every_grid(
         while time.monotonic() < until:
             front.put(_one_beam(seq))
             seq += 1
-        last = 10**6
+        last = seq
         front.put(_one_beam(last))  # throttled or not, a rear scan still comes after it
     finally:
         done.set()
         t.join()
-    final = make_scan(10**6 + 1)
+    final = make_scan(rear_sent[-1] + 1)
     rear.put(encode_scan(final))
+    rear_sent.append(final.seq)
     grids.wait(lambda g: g.scan_seq == final.seq, after=both)
     flooded = grids.values(both)
     assert flooded and not any(g.stale for g in flooded)
@@ -116,6 +121,18 @@ def test_a_flood_on_front_leaves_rear_in_every_grid(
         after=status.mark(),
     ).fields
     assert s["grids_out"] < s["received"] - s["rejected"]["too_fast"] + 2
+    # The loss ledger, per scanner: every seq front sent (1 .. last) came or is a gap (lost on
+    # the way: the flood's publisher drops rather than blocks), and each that came was mapped
+    # or counted under its cause; rear, at 10 Hz beside it, lost nothing.
+    now = MapperStatus.parse(status.values()[-1])  # one status: its counts and its ledger
+    streams = now.streams
+    flood, calm = streams["scan/front"], streams["scan/rear"]
+    assert flood.received + flood.gaps == last, flood
+    assert flood.lost["throttled"] == now.rejected["too_fast"]
+    assert flood.lost.get("replaced", 0) + calm.lost.get("replaced", 0) == now.dropped
+    assert flood.received + calm.received == now.received
+    assert (calm.received, calm.gaps, calm.last_seq) == (len(rear_sent), 0, final.seq), calm
+    assert streams["grid"].published == now.grids_out
 
 
 def _rejected(s: Status, n: int) -> bool:

@@ -210,6 +210,7 @@ def test_a_malformed_payload_is_counted_by_kind_and_changes_nothing() -> None:
     step = run.payload(b"\xc1 not a scan", 0.1)
     assert step.grids == [] and not step.mapped and len(step.notes) == 1
     assert sum(run.status("rejected").values()) == 1
+    assert step.lost == [("", "not_msgpack")]  # for the ledger, under its scanner and kind
     assert stale(run.tick(0.5)) == [True]  # a bad payload is no valid scan
 
 
@@ -225,6 +226,7 @@ def test_a_costly_scan_waits_while_cheap_ones_keep_coming() -> None:
     run.scan(0.3, 2)  # cheap
     costly = run.scan(0.4, 3, range_max=5.0)  # new limits: a table of its own
     assert costly.grids == [] and keys(costly) == ["too_costly"]
+    assert costly.lost == [("", "too_costly")]
     # 0.5 s after the last cheap scan: stale first (naming the refusal), then mapped
     late = run.scan(0.8, 4, range_max=5.0)
     assert stale(late) == [True, False]
@@ -244,7 +246,8 @@ def test_the_stale_reason_counts_the_scans_refused_as_too_costly() -> None:
 def test_each_named_scanner_is_judged_on_its_own_scans_cost() -> None:
     run = Run(scanners=TWO)
     run.scan(0.0, 1, "front")
-    assert run.scan(0.1, 2, "rear").mapped  # its first scan is not refused for front's
+    rear = run.scan(0.1, 2, "rear")
+    assert rear.mapped and rear.lost == []  # its first scan is not refused for front's
 
 
 def test_a_scan_slow_to_map_counts_as_valid_from_when_it_was_mapped() -> None:

@@ -93,3 +93,20 @@ def test_snapshots_are_copies() -> None:
     snap["scan"].lost["malformed"] = 99
     ledger.get("scan").lost["malformed"] = 98
     assert ledger.get("scan").lost == {"malformed": 1}
+
+
+def test_an_arrival_whose_seq_was_not_read_fills_the_next_gap_instead_of_counting_as_one() -> None:
+    """A rate ceiling refuses payloads before decoding them: they arrived, so the jump over
+    them in the seq is no loss on the way."""
+    ledger = SeqLedger()
+    ledger.received("scan", 10)
+    for _ in range(3):  # 11, 12, 13 arrived and were throttled unread
+        ledger.received("scan", None)
+        ledger.lost("scan", "throttled")
+    ledger.received("scan", 15)  # 14 never came
+    s = ledger.get("scan")
+    assert (s.received, s.gaps, s.lost) == (5, 1, {"throttled": 3})
+    assert s.received + s.gaps == 15 - 10 + 1
+    ledger.received("scan", None)  # a stranger's junk: it cannot make a gap negative
+    ledger.received("scan", 16)
+    assert ledger.get("scan").gaps == 1

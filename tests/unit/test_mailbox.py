@@ -100,3 +100,34 @@ def test_timings_are_the_last_window_only() -> None:
         t.add(2_000_000)
     assert len(t) == 100 and t.percentile_ms(99) == pytest.approx(2.0)
     assert t.percentile_ms(50) == pytest.approx(float(np.median([2.0] * 100)))
+
+
+def test_the_ledger_accounts_for_every_scan_that_came() -> None:
+    """Every arrival is in the ledger of its scanner's stream: kept (by its seq, no gap for
+    those that came), replaced by a newer one, throttled unread (no gap either), or reported
+    lost by the mapper; the seq numbers that never came are the gaps."""
+    from common.messages import encode_scan
+
+    clock = Clock()
+    mail = Mailbox(("front", "rear"), slots=2, max_rate=10.0, clock=clock)
+    sent = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 15]  # 14 never came
+    for seq in sent:  # all at once: past the burst, throttled
+        mail.put("front", encode_scan(make_scan(seq)))
+    clock.ns += 1_000_000_000  # a second later: ten scans' worth of allowance back
+    mail.put("front", encode_scan(make_scan(16)))
+    taken = [mail.take(0)[0] for _ in range(2)]
+    assert all(t is not None for t in taken)
+    mail.lost("front", "stale_scan")  # the mapper refused one it took
+    streams = mail.streams()
+    front = streams["scan/front"]
+    assert set(streams) == {"scan/front"}  # rear sent nothing
+    assert front.received == len(sent) + 1 == mail.received
+    assert front.gaps == 1  # 14
+    assert front.lost == {
+        "throttled": mail.throttled,
+        "replaced": mail.dropped,
+        "stale_scan": 1,
+    }
+    assert mail.throttled == len(sent) - BURST and mail.dropped == BURST + 1 - 2
+    # every arrival is one of: taken (mapped or reported), replaced, throttled
+    assert front.received == len(taken) + front.lost["replaced"] + front.lost["throttled"]
