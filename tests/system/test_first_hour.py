@@ -177,6 +177,15 @@ def test_the_tools_find_the_demo_with_no_flags_and_nothing_leaves_loopback(
             assert status.wait(30) == 0, status.output()
             rows = {ln.split()[0]: ln for ln in status.lines if ln[:1].isalpha()}
             assert "streaming" in rows["scanner"] and "mapping" in rows["mapper"], status.output()
+            # the loss ledger of each stream, at each end: the scanner's scans out, the
+            # mapper's in and its grids out, the viewer's in
+            ledger = {tuple(ln.split()[:3]) for ln in status.lines if ln.startswith("  ")}
+            assert {
+                ("scan", "scanner", "published"),
+                ("scan", "mapper", "received"),
+                ("grid", "mapper", "published"),
+                ("grid", "viewer", "received"),
+            } <= ledger, status.output()
 
             png = tmp_path / "map.png"
             snap = _tool(ns, "snapshot", "--out", str(png))
