@@ -18,7 +18,9 @@ import numpy as np
 import pytest
 import zenoh
 
+from common.ledger import SeqLedger
 from common.messages import Grid, Scan, encode_scan
+from common.status import MapperStatus
 from tests.support.rig import ANGLES, Rig, make_scan
 
 # The issue's figure is 20 s; the suite runs a shorter flood (LOCALMAP_FLOOD_S to change it).
@@ -45,16 +47,19 @@ def _rss_mb(pid: int) -> float:
 
 
 class Arrivals:
-    """When each scan's grid arrived (non-stale grids), and the stale grids' count."""
+    """When each scan's grid arrived (non-stale grids), the stale grids' count, and the grids
+    that never came (gaps in their seq: lost on the way)."""
 
     def __init__(self, session: zenoh.Session, key: str) -> None:
         self.at: dict[int, float] = {}
         self.stale: list[float] = []
+        self.ledger = SeqLedger()
         self._sub = session.declare_subscriber(key, self._on)
 
     def _on(self, sample: zenoh.Sample) -> None:
         now = time.perf_counter()
         m = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
+        self.ledger.received("grid", int(m["seq"]))
         if m["stale"]:
             self.stale.append(now)
         else:
@@ -137,10 +142,18 @@ def test_expensive_scans_do_not_starve_the_usual_10_hz_ones(
     mapped = [s for s in sent if s in arrivals.at]
     status = r.wait_status(lambda s: s.fields["rejected"].get("too_costly", 0) >= 2)
     missing = sorted(set(sent) - set(mapped))
-    # (some may be replaced by the next one in their mailbox when this machine is loaded: the
-    # newest wins, and a costly scan mapped before its refusal took 0.6 s once here, six of
-    # them; starving would leave most of them out, and the grid stale)
-    assert len(mapped) >= 0.75 * len(sent), (len(mapped), len(sent), missing, status.fields)
+    # Every usual scan was mapped, or is counted: replaced by a newer one in the mailbox (the
+    # newest wins when this machine holds the mapper back: a costly scan mapped before its
+    # refusal took 0.6 s once here), or its grid lost on the way (a gap in the grids' seq).
+    # Starving would leave most of them out uncounted, and the grid stale.
+    scans = MapperStatus.parse(status).streams["scan"]
+    lost_grids = arrivals.ledger.get("grid").gaps
+    assert len(missing) <= scans.lost.get("replaced", 0) + lost_grids, (
+        missing,
+        scans,
+        lost_grids,
+        status.fields,
+    )
     # Starving shows as missing or stale grids, asserted here; how long a good scan waits
     # behind a costly one is a speed, measured by bench/bench_grid.py, not asserted.
     assert not [t for t in arrivals.stale if flood_from < t < flood_over]
