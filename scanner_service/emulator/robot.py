@@ -47,6 +47,10 @@ def _turn_rate(text: str) -> float:
     return v
 
 
+_odom_noise = in_range(0.0, MAX_ODOM_NOISE, "(m on x and y, rad on yaw)")
+_odom_drift = in_range(-MAX_ODOM_DRIFT, MAX_ODOM_DRIFT, "rad/s")
+
+
 @dataclass(frozen=True, slots=True)
 class RobotSettings:
     """The emulator's drive and odometry settings; each field is its option's one declaration
@@ -88,13 +92,13 @@ class RobotSettings:
     odom_noise: float = setting(
         default_of(Odometer, "noise"),
         "odometry noise: σ of each reading (m on x and y, rad on yaw; at most 1)",
-        parse=in_range(0.0, MAX_ODOM_NOISE, "(m on x and y, rad on yaw)"),
+        parse=_odom_noise,
         metavar="SIGMA",
     )
     odom_drift: float = setting(
         default_of(Odometer, "drift"),
         "odometry heading drift (rad/s, at most ±1; the position is dead-reckoned along it)",
-        parse=in_range(-MAX_ODOM_DRIFT, MAX_ODOM_DRIFT, "rad/s"),
+        parse=_odom_drift,
         metavar="RAD/S",
     )
 

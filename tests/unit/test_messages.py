@@ -152,19 +152,8 @@ def test_encodings_name_schema_and_version() -> None:
 def test_peek_seq_reads_the_seq_alone_and_never_raises() -> None:
     from common.messages import peek_seq
 
-    grid = Grid(
-        seq=41,
-        stamp_ns=1,
-        frame_id="laser",
-        resolution=0.04,
-        width=2,
-        height=1,
-        position=(0.0, 0.0, 0.0),
-        orientation=(0.0, 0.0, 0.0, 1.0),
-        data=np.zeros(2, np.int8),
-        scan_seq=40,
-    )
-    assert peek_seq(encode_grid(grid)) == 41
+    grid = golden_grid()
+    assert peek_seq(encode_grid(grid)) == grid.seq == 7
     assert peek_seq(msgpack.packb({"a": b"x" * 10_000, "seq": 2**40})) == 2**40
     for bad in (
         b"",
