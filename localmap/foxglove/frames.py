@@ -25,6 +25,7 @@ __all__ = [
     "frame_length",
     "header_size",
     "parse_head",
+    "subscription_change",
     "subscription_ops",
 ]
 
@@ -116,22 +117,35 @@ def unmask(payload: bytes, mask: bytes) -> bytes:
     return (int.from_bytes(payload, "little") ^ key).to_bytes(len(payload), "little")
 
 
-def subscription_ops(header: Header, payload: bytes) -> int:
-    """How many (un)subscriptions a client's frame asks for: each one costs the server a
-    listener call (and a subscribe, a resend); 0 for anything else."""
+def subscription_change(header: Header, payload: bytes) -> tuple[list[int], list[int]]:
+    """The subscription ids a client's frame adds and removes (Foxglove's ``subscribe`` and
+    ``unsubscribe`` ops); nothing for anything else."""
     if header.opcode != TEXT or not header.fin:
-        return 0
+        return [], []
     text = unmask(payload, header.mask)
     try:
         m = json.loads(text)
     except ValueError:
-        return 0
+        return [], []
     if not isinstance(m, dict):
-        return 0
-    items = m.get("subscriptions") if m.get("op") == "subscribe" else None
-    if m.get("op") == "unsubscribe":
-        items = m.get("subscriptionIds")
-    return len(items) if isinstance(items, list) else 0
+        return [], []
+    if m.get("op") == "subscribe" and isinstance(items := m.get("subscriptions"), list):
+        return [_id(i.get("id") if isinstance(i, dict) else None) for i in items], []
+    if m.get("op") == "unsubscribe" and isinstance(items := m.get("subscriptionIds"), list):
+        return [], [_id(i) for i in items]
+    return [], []
+
+
+def _id(value: object) -> int:
+    """A subscription id as the server keys it (-1: not one it would accept)."""
+    return value if isinstance(value, int) and not isinstance(value, bool) else -1
+
+
+def subscription_ops(header: Header, payload: bytes) -> int:
+    """How many (un)subscriptions a client's frame asks for: each one costs the server a
+    listener call (and a subscribe, a resend); 0 for anything else."""
+    added, removed = subscription_change(header, payload)
+    return len(added) + len(removed)
 
 
 @dataclass(slots=True)

@@ -8,9 +8,12 @@ way out each client has an :class:`~localmap.foxglove.frames.Outbox` bounded in 
 oldest Message Data goes first); on the way in, (un)subscriptions are let through at a rate
 (a token bucket): a client that churns is slowed down, not the server.
 
-At most ``max_clients`` connections (handshaking or not) are held; one more is answered 503
-and closed. When the process runs out of descriptors, one kept in reserve lets the listener
-take each waiting connection and close it, logs once and recovers as descriptors come back.
+At most ``max_clients`` connections (handshaking or not) are held. At the cap, a new one lets
+go of the client that has subscribed to nothing for longest (at least ``idle_grace`` seconds:
+it connected, or dropped its last subscription, that long ago), so idle clients cannot lock
+everyone out; with no such client, the new one is answered 503 and closed. When the process
+runs out of descriptors, one kept in reserve lets the listener take each waiting connection
+and close it, logs once and recovers as descriptors come back.
 
 Its own thread runs an asyncio loop; :meth:`Front.stop` ends every connection at once
 (aborting, never waiting for a client that does not read).
@@ -41,7 +44,7 @@ from localmap.foxglove.frames import (
     frame_length,
     header_size,
     parse_head,
-    subscription_ops,
+    subscription_change,
 )
 from localmap.foxglove.limits import MIB, FrontLimits
 from localmap.foxglove.sdk_server import CannotServe
@@ -102,6 +105,25 @@ async def _read_frame(
     return h, head, await reader.readexactly(h.size)
 
 
+@dataclass(eq=False, slots=True)
+class _Relayed:
+    """A client past its handshake: the subscriptions it holds, and since when it has held
+    none (monotonic s; None while it holds one)."""
+
+    peer: str
+    task: asyncio.Task[None]
+    idle_since: float | None
+    subscribed: set[int] = field(default_factory=set)
+
+    def change(self, added: list[int], removed: list[int], now: float) -> None:
+        self.subscribed.update(added)
+        self.subscribed.difference_update(removed)
+        if self.subscribed:
+            self.idle_since = None
+        elif self.idle_since is None:
+            self.idle_since = now
+
+
 class Front:
     """The public listener on ``bind:port``, relaying to the SDK's server at ``upstream``
     (address, port: set before :meth:`start`)."""
@@ -128,6 +150,7 @@ class Front:
         self._reserve()
         self._short = False  # out of descriptors, said so
         self._conns: set[asyncio.Task[None]] = set()
+        self._relayed: dict[asyncio.Task[None], _Relayed] = {}  # past their handshake
         self._transports: set[asyncio.WriteTransport] = set()  # to abort at once on stop
         self._outboxes: set[Outbox] = set()
         self._dropped_gone = 0  # dropped for clients that have since left
@@ -193,7 +216,7 @@ class Front:
                 if self._short and self._reserve():
                     self._short = False
                     self._rl.log("fds:ok", logging.INFO, "descriptors available again")
-                if len(self._conns) >= self.limits.max_clients:
+                if len(self._conns) >= self.limits.max_clients and not self._let_go_idle():
                     self._refuse(conn, "cap", f"{len(self._conns)} connections (--max-clients)")
                     continue
                 task = loop.create_task(self._serve(conn, f"{peer[0]}:{peer[1]}"))
@@ -203,6 +226,31 @@ class Front:
             for t in list(self._conns):
                 t.cancel()
             await asyncio.gather(*self._conns, return_exceptions=True)
+
+    def _let_go_idle(self) -> bool:
+        """At the cap: end the client idle the longest (no subscription for ``idle_grace``
+        seconds at least), making room for a new one; False if none is."""
+        now = time.monotonic()
+        idle = [
+            c
+            for c in self._relayed.values()
+            if c.idle_since is not None and now - c.idle_since >= self.limits.idle_grace
+        ]
+        if not idle:
+            return False
+        victim = min(idle, key=lambda c: c.idle_since or now)
+        del self._relayed[victim.task]
+        self._conns.discard(victim.task)  # its place is the new client's at once
+        victim.task.cancel()
+        self._count("let_go:idle")
+        self._rl.log(
+            "let_go:idle",
+            logging.INFO,
+            "client %s let go for a new one: subscribed to nothing for %.0f s (at --max-clients)",
+            victim.peer,
+            now - (victim.idle_since or now),
+        )
+        return True
 
     def _refuse(self, conn: socket.socket, kind: str, why: str) -> None:
         self._count(f"refused:{kind}")
@@ -266,7 +314,13 @@ class Front:
                 return
             up_w = up[1]
             self._transports.add(up_w.transport)
-            await self._relay(reader, writer, *up, peer)
+            task = asyncio.current_task()
+            assert task is not None
+            client = self._relayed[task] = _Relayed(peer, task, time.monotonic())
+            try:
+                await self._relay(reader, writer, *up, client)
+            finally:
+                self._relayed.pop(task, None)
         except (OSError, EOFError, asyncio.IncompleteReadError, asyncio.LimitOverrunError):
             pass  # the client or the SDK went away
         except FrameError as e:
@@ -346,14 +400,15 @@ class Front:
         writer: asyncio.StreamWriter,
         up_r: asyncio.StreamReader,
         up_w: asyncio.StreamWriter,
-        peer: str,
+        client: _Relayed,
     ) -> None:
+        peer = client.peer
         writer.transport.set_write_buffer_limits(high=WRITE_HIGH)
         outbox = Outbox(self.limits.send_buffer)
         self._outboxes.add(outbox)
         ready = asyncio.Event()
         tasks = [
-            asyncio.create_task(self._inbound(reader, up_w, peer)),
+            asyncio.create_task(self._inbound(reader, up_w, client)),
             asyncio.create_task(self._outbound(up_r, outbox, ready, peer)),
             asyncio.create_task(self._write(writer, outbox, ready, peer)),
         ]
@@ -370,14 +425,17 @@ class Front:
             self._dropped_gone += outbox.dropped
 
     async def _inbound(
-        self, reader: asyncio.StreamReader, up_w: asyncio.StreamWriter, peer: str
+        self, reader: asyncio.StreamReader, up_w: asyncio.StreamWriter, client: _Relayed
     ) -> None:
-        """The client's frames to the SDK, (un)subscriptions at most at the bucket's rate."""
-        lim = self.limits
+        """The client's frames to the SDK, (un)subscriptions at most at the bucket's rate; the
+        subscriptions it holds are kept track of (an idle client may be let go)."""
+        lim, peer = self.limits, client.peer
         bucket = _Bucket(lim.sub_rate, float(lim.sub_burst))
         while True:
             h, head, payload = await _read_frame(reader, CLIENT_FRAME_MAX)
-            n = subscription_ops(h, payload)
+            added, removed = subscription_change(h, payload)
+            client.change(added, removed, time.monotonic())
+            n = len(added) + len(removed)
             if n and (wait := bucket.wait(n, lim.sub_burst)) > 0:
                 self._count("churn")
                 self._rl.log(

@@ -14,6 +14,8 @@ SEND_BUFFER = MIB  # bytes queued per client (two default grids, with scans)
 SEND_STALL = 10.0  # s a client may take nothing that waits for it before it is let go
 SUB_RATE = 10.0  # (un)subscriptions a second per client, sustained
 SUB_BURST = 50  # and at once
+# s a client may hold no subscription before a new client, at the cap, may take its place
+IDLE_GRACE = 5.0
 # The Foxglove web app's origin, the one allowed by default (docs/foxglove.md).
 FOXGLOVE_ORIGINS = ("https://app.foxglove.dev",)
 
@@ -26,6 +28,7 @@ class FrontLimits:
     sub_rate: float = SUB_RATE
     sub_burst: int = SUB_BURST
     send_stall: float = SEND_STALL
+    idle_grace: float = IDLE_GRACE
 
 
 DEFAULTS = FrontLimits()

@@ -175,6 +175,42 @@ def test_connections_are_capped_and_a_silent_one_is_closed(router: Router) -> No
             c.until(lambda: c.server_info is not None, "serverInfo")
 
 
+def test_at_the_cap_a_new_client_takes_the_place_of_the_longest_idle_one(router: Router) -> None:
+    """Clients that complete the handshake and subscribe to nothing cannot lock everyone out:
+    at the cap, a new client lets go of the one idle the longest (past the grace), while a
+    client that holds a subscription keeps its place and its grids; with none idle, 503."""
+    limits = FrontLimits(max_clients=4, idle_grace=0.3)
+    with _bridge(router, limits=limits) as (bridge, url), contextlib.ExitStack() as stack:
+        front = bridge.front
+        assert front is not None
+        busy = stack.enter_context(FoxgloveClient(url))
+        busy.subscribe("/local_map")
+        _eventually(lambda: bridge._listener.subscribed >= 1, "the subscription")
+        idle = []
+        for _ in range(3):  # handshake done, subscribed to nothing: one after the other
+            c = stack.enter_context(FoxgloveClient(url))
+            c.until(lambda c=c: c.server_info is not None, "serverInfo")  # type: ignore[misc]
+            idle.append(c)
+        assert front.clients() == 4
+
+        def idle_past_grace() -> bool:  # the front's own clock: three idle past the grace
+            now = time.monotonic()
+            since = [c.idle_since for c in list(front._relayed.values())]
+            return sum(t is not None and now - t >= limits.idle_grace for t in since) == 3
+
+        _eventually(idle_past_grace, "three clients idle past the grace")
+        with FoxgloveClient(url) as new:  # the fifth: served, the oldest idle one let go
+            new.subscribe("/local_map")
+            _eventually(lambda: bridge._listener.subscribed >= 2, "the new subscription")
+            bridge._take_grid(_grid(1))
+            assert next(r for r in new.messages() if r.topic == "/local_map")
+            assert next(r for r in busy.messages() if r.topic == "/local_map")
+            assert front.counts.get("let_go:idle") == 1
+            with pytest.raises(Exception):  # noqa: B017  (the oldest idle one is closed)
+                idle[0].until(lambda: False, "its close", timeout=WAIT)
+        assert "refused:cap" not in front.counts
+
+
 def test_running_out_of_descriptors_refuses_then_recovers(
     router: Router, spawn: type[Service]
 ) -> None:
