@@ -28,6 +28,12 @@ MAX_SOURCES = 64
 _INT64 = (-(2**63), 2**63 - 1)  # seq, stamp_ns and scan_seq: what every consumer's int holds
 
 
+# The longest frame name a consumer takes (``frame_id``, ``child_frame_id``): ROS 2's are a few
+# dozen characters; a longer one is refused (kind ``frame_id``), as a megabyte name would be
+# kept, logged and sent on.
+FRAME_ID_MAX = 256
+
+
 class MessageError(ValueError):
     """A payload that is not a valid message of the expected schema."""
 

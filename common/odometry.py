@@ -13,9 +13,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from common.messages import _INT64, MessageError, _Message, _pack, _unpack
+from common.messages import _INT64, FRAME_ID_MAX, MessageError, _Message, _pack, _unpack
 
-__all__ = ["Odometry", "decode_odometry", "encode_odometry", "yaw_of_quaternion"]
+__all__ = [
+    "Odometry",
+    "check_frames",
+    "check_quaternion",
+    "decode_odometry",
+    "encode_odometry",
+    "yaw_of_quaternion",
+]
 
 _POSE = ("x", "y", "yaw")
 _TWIST = ("vx", "vy", "wz")
@@ -69,10 +76,12 @@ def decode_odometry(payload: bytes | bytearray | memoryview) -> Odometry:
     if not all(v is None or math.isfinite(v) for v in twist):
         raise MessageError("non_finite_twist", f"vx, vy, wz = {twist}")
     vx, vy, wz = (None if v is None else float(v) for v in twist)
+    frames = (f.get_str("frame_id", "odom"), f.get_str("child_frame_id", "base_link"))
+    check_frames(*frames)
     return Odometry(
         stamp_ns=stamp,
-        frame_id=f.get_str("frame_id", "odom"),
-        child_frame_id=f.get_str("child_frame_id", "base_link"),
+        frame_id=frames[0],
+        child_frame_id=frames[1],
         x=pose[0],
         y=pose[1],
         yaw=pose[2],
@@ -80,6 +89,22 @@ def decode_odometry(payload: bytes | bytearray | memoryview) -> Odometry:
         vy=vy,
         wz=wz,
     )
+
+
+def check_frames(frame_id: str, child_frame_id: str) -> None:
+    """Refuse (``MessageError`` ``frame_id``) frame names longer than FRAME_ID_MAX."""
+    for name, value in (("frame_id", frame_id), ("child_frame_id", child_frame_id)):
+        if len(value) > FRAME_ID_MAX:
+            msg = f"{name} of {len(value)} characters (at most {FRAME_ID_MAX})"
+            raise MessageError("frame_id", msg)
+
+
+def check_quaternion(x: float, y: float, z: float, w: float) -> None:
+    """Refuse (``MessageError`` ``bad_quaternion``) an orientation that is no rotation: not
+    finite, or not of unit length (within 1 %; (0, 0, 0, 0) would read as yaw 0)."""
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if not (math.isfinite(n) and abs(n - 1.0) <= 0.01):
+        raise MessageError("bad_quaternion", f"orientation ({x}, {y}, {z}, {w}) of norm {n:.3g}")
 
 
 def yaw_of_quaternion(x: float, y: float, z: float, w: float) -> float:

@@ -3,11 +3,20 @@
 (``NS/odom``) and on rmw_zenoh's key for ``/odom``. Every sample goes to one
 :class:`OdometrySink` (the service, which hands it to the core, which judges it); a payload
 that is not an odometry message is counted by kind there too.
+
+Before any decoding, in Zenoh's receive thread, each payload passes :class:`OdometryDoor`: one
+larger than :data:`MAX_ODOM_BYTES` is refused (``odom_too_large``), and past
+:data:`MAX_ODOM_RATE` samples a second (after a burst) the rest are refused
+(``odom_too_fast``), so a flood on the odometry keys costs the mapper a length check and a
+counter per payload, as the scans' door does (docs/mapper.md, "Faults").
 """
 
 from __future__ import annotations
 
 import logging
+import threading
+import time
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, Protocol
 
 import zenoh
@@ -19,7 +28,53 @@ from common.ros2.options import RmwZenoh
 if TYPE_CHECKING:
     from common.ros2.rmw_zenoh import RmwNode
 
-__all__ = ["OdometrySink", "odometry_keys", "subscribe_odometry"]
+__all__ = [
+    "MAX_ODOM_BYTES",
+    "MAX_ODOM_RATE",
+    "OdometryDoor",
+    "OdometrySink",
+    "odometry_keys",
+    "subscribe_odometry",
+]
+
+
+# An Odometry v1 with 256-character frame names is under 700 bytes, a ROS 2 nav_msgs/Odometry
+# with its two covariances under 1.5 kB.
+MAX_ODOM_BYTES = 4096
+# Wheel odometry comes at 10 to 100 Hz; the emulator sends up to 1 kHz.
+MAX_ODOM_RATE = 1000.0
+ODOM_BURST = 50.0
+
+
+class OdometryDoor:
+    """The odometry's size limit and rate ceiling (a token bucket), before decoding; thread-safe
+    (Zenoh's callbacks may run on several threads)."""
+
+    def __init__(
+        self,
+        *,
+        max_bytes: int = MAX_ODOM_BYTES,
+        max_rate: float = MAX_ODOM_RATE,
+        burst: float = ODOM_BURST,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.max_bytes, self.max_rate, self.burst = max_bytes, max_rate, burst
+        self._clock = clock
+        self._allowance, self._at = burst, clock()
+        self._lock = threading.Lock()
+
+    def refusal(self, size: int) -> str | None:
+        """The kind a payload of ``size`` bytes is refused for now, or None to let it in."""
+        if size > self.max_bytes:
+            return "odom_too_large"
+        with self._lock:
+            now = self._clock()
+            self._allowance = min(self.burst, self._allowance + (now - self._at) * self.max_rate)
+            self._at = now
+            if self._allowance < 1.0:
+                return "odom_too_fast"
+            self._allowance -= 1.0
+        return None
 
 
 class OdometrySink(Protocol):
@@ -56,15 +111,29 @@ def subscribe_odometry(
 ) -> list[Any]:
     """Declare the odometry subscribers (undeclare them with the rest)."""
     own, cdr = odometry_keys(keys, bridge_namespace=bridge_namespace, rmw=rmw, node=node)
+    door = OdometryDoor()
+
+    def admitted(sample: zenoh.Sample) -> bool:
+        size = len(sample.payload)
+        if (kind := door.refusal(size)) is None:
+            return True
+        sink.odometry_refused(kind, f"{size} bytes on {sample.key_expr}")
+        return False
 
     def on_odometry(sample: zenoh.Sample) -> None:
-        sink.odometry_payload(sample.payload.to_bytes())
+        if admitted(sample):
+            sink.odometry_payload(sample.payload.to_bytes())
 
     subs = [session.declare_subscriber(own, on_odometry)]
     if cdr:
         from mapper_service.odom_ros2 import cdr_receiver  # noqa: PLC0415
 
-        on_cdr = cdr_receiver(sink.odometry, sink.odometry_refused)
+        decode_cdr = cdr_receiver(sink.odometry, sink.odometry_refused)
+
+        def on_cdr(sample: zenoh.Sample) -> None:
+            if admitted(sample):
+                decode_cdr(sample)
+
         subs += [session.declare_subscriber(k, on_cdr) for k in cdr]
     log.info("odometry from %s", ", ".join([own, *cdr]))
     return subs

@@ -10,6 +10,7 @@ from typing import Any
 
 import zenoh
 
+from common.messages import MessageError
 from common.ros2 import messages as ros
 from common.ros2.cdr import CdrError, decode_odometry
 from common.ros2.conversions import odometry_from_ros
@@ -47,6 +48,9 @@ def cdr_receiver(
             odom = odometry_from_ros(decode_odometry(sample.payload.to_bytes()))
         except CdrError as e:
             refuse("not_cdr", str(e))
+            return
+        except MessageError as e:  # no rotation, a frame name past the bound
+            refuse(e.kind, e.detail)
             return
         except ValueError as e:
             refuse("non_finite_pose", str(e))

@@ -9,9 +9,17 @@ A sample is *refused* (counted by kind, never used) when it cannot be the robot'
 - ``odom_old``: stamped more than ``max_age_s`` before now (a stalled or replayed source);
 - ``odom_out_of_order``: not newer than the newest sample kept;
 - ``odom_jump``: implying a speed above ``max_speed`` or a turn rate above ``max_turn_rate``
-  since the newest sample, or carrying such a twist. Two samples in a row that agree with
-  each other but not with the track are a reset of the odometry (a robot re-initialised, a
-  relocalisation): the track restarts from them (counted as ``odom_reset``).
+  since the newest sample, or carrying such a twist. Samples that agree with each other but
+  not with the track are a reset of the odometry (a robot re-initialised, a relocalisation)
+  once they span :func:`reset_span` with no sample of the track among them: the track restarts
+  from them (counted as ``odom_reset``). A second publisher's own plausible track, interleaved
+  with the real one, never spans it (each real sample breaks its chain), so it never takes
+  the pose over: its samples stay jumps;
+- ``odom_other_source``: from another source (frame names ``frame_id``, ``child_frame_id``)
+  than the one held. One source at a time: the first whose sample is kept; another takes over
+  only once the held one has been silent for ``source_silent_s`` (a base restarted under other
+  names), and then it starts a track as the first did (counted in ``source_changes``). A frame
+  change alone never resets the track.
 
 Poses between samples are interpolated (x, y linearly, yaw on the shortest arc); past the
 newest sample they are extrapolated from its twist (or, without one, from the last two samples)
@@ -21,6 +29,7 @@ for at most ``extrapolate_s``; earlier than the oldest sample or later than that
 from __future__ import annotations
 
 import collections
+import itertools
 import math
 
 import numpy as np
@@ -35,6 +44,8 @@ MAX_TURN_RATE = 20.0  # rad/s (about 3 turns a second)
 MAX_FUTURE_S = 0.5
 MAX_AGE_S = 5.0
 KEEP_S = 2.0  # how much history a lookup can reach back
+SOURCE_SILENT_S = 1.0  # the held source's silence before another may take over (10 periods)
+MIN_RESET_SPAN_S = 0.2  # a reset's samples span at least this, and two of the track's periods
 _MAX_SAMPLES = 4096  # at most, whatever the rate (2 s at 2 kHz)
 
 
@@ -49,21 +60,28 @@ class OdometryBuffer:
         max_future_s: float = MAX_FUTURE_S,
         max_age_s: float = MAX_AGE_S,
         keep_s: float = KEEP_S,
+        source_silent_s: float = SOURCE_SILENT_S,
     ) -> None:
         self.max_speed = max_speed
         self.max_turn_rate = max_turn_rate
         self.max_future_ns = int(max_future_s * 1e9)
         self.max_age_ns = int(max_age_s * 1e9)
         self.keep_ns = int(keep_s * 1e9)
+        self.source_silent_ns = int(source_silent_s * 1e9)
         # (stamp ns, x, y, unwrapped yaw, world-frame velocity or None)
         self._samples: collections.deque[
             tuple[int, float, float, float, tuple[float, float, float] | None]
         ] = collections.deque(maxlen=_MAX_SAMPLES)
-        self._candidate: Odometry | None = None  # a jump, kept to tell a reset from a glitch
+        # samples that agree with each other and not with the track: a reset, once they span
+        # reset_span with none of the track's among them
+        self._chain: list[Odometry] = []
         self._track: Track | None = None
         self.frame_id = ""
+        self.source: tuple[str, str] | None = None  # (frame_id, child_frame_id) held
+        self._last_kept_ns = 0  # when the held source's last sample was kept (now_ns)
         self.used = 0
         self.resets = 0
+        self.source_changes = 0
 
     def __len__(self) -> int:
         return len(self._samples)
@@ -80,25 +98,47 @@ class OdometryBuffer:
             return "odom_old"
         if odom.has_twist and not self._plausible_twist(odom):
             return "odom_jump"
-        if self._samples and odom.frame_id != self.frame_id:
-            self._restart()  # another odometry frame: nothing before it applies
+        source = (odom.frame_id, odom.child_frame_id)
+        if self.source is not None and source != self.source:
+            if now_ns - self._last_kept_ns <= self.source_silent_ns:
+                return "odom_other_source"  # one source at a time (see the module docstring)
+            self._restart()  # the held one went silent: this one starts afresh
+            self._chain = []
+            self.source_changes += 1
         if self._samples:
             last = self._samples[-1]
             if odom.stamp_ns <= last[0]:
                 return "odom_out_of_order"
             if not self._consistent(last[0], last[1], last[2], last[3], odom):
-                cand, self._candidate = self._candidate, odom
-                if cand is None or cand.stamp_ns >= odom.stamp_ns:
+                chain = self._chain
+                if chain and chain[-1].stamp_ns < odom.stamp_ns and self._agrees(chain[-1], odom):
+                    chain.append(odom)
+                else:
+                    self._chain = chain = [odom]
+                if chain[-1].stamp_ns - chain[0].stamp_ns < self.reset_span_ns():
                     return "odom_jump"
-                if not self._consistent(cand.stamp_ns, cand.x, cand.y, cand.yaw, odom):
-                    return "odom_jump"
-                self._restart()  # two samples agree with each other: the odometry was reset
+                self._restart()  # they agree, alone, long enough: the odometry was reset
                 self.resets += 1
-                self._append(cand)
-        self._candidate = None
+                for c in chain[:-1]:
+                    self._append(c)
+        self._chain = []  # the track goes on: what disagreed with it was no reset
+        self.source = source
+        self._last_kept_ns = now_ns
         self._append(odom)
         self.used += 1
         return None
+
+    def reset_span_ns(self) -> int:
+        """How long samples that disagree with the track must agree among themselves, alone,
+        to be a reset: two of the track's periods (its median spacing), at least
+        MIN_RESET_SPAN_S."""
+        recent = list(itertools.islice(reversed(self._samples), 9))
+        gaps = sorted(a[0] - b[0] for a, b in itertools.pairwise(recent))
+        period = gaps[len(gaps) // 2] if gaps else 0
+        return max(int(MIN_RESET_SPAN_S * 1e9), 2 * period)
+
+    def _agrees(self, a: Odometry, b: Odometry) -> bool:
+        return self._consistent(a.stamp_ns, a.x, a.y, a.yaw, b)
 
     def _plausible_twist(self, odom: Odometry) -> bool:
         assert odom.vx is not None and odom.vy is not None and odom.wz is not None

@@ -25,7 +25,7 @@ import numpy as np
 import numpy.typing as npt
 
 from common.messages import MAX_BEAMS, MAX_CELLS, CellValues, Grid, Scan
-from common.odometry import Odometry, yaw_of_quaternion
+from common.odometry import Odometry, check_frames, check_quaternion, yaw_of_quaternion
 from common.ros2 import messages as ros
 from common.ros2.messages import (
     Header,
@@ -220,9 +220,13 @@ def static_transform(
 
 def odometry_from_ros(msg: ros.Odometry) -> Odometry:
     """The planar part of a ``nav_msgs/msg/Odometry`` (ValueError if a value is not finite:
-    decode_odometry's kinds, ``non_finite_pose`` / ``non_finite_twist``, apply)."""
+    decode_odometry's kinds, ``non_finite_pose`` / ``non_finite_twist``, apply; MessageError
+    ``bad_quaternion`` for an orientation that is no rotation, ``frame_id`` for a frame name
+    past FRAME_ID_MAX)."""
     p, q = msg.pose.pose.position, msg.pose.pose.orientation
     t = msg.twist.twist
+    check_quaternion(q.x, q.y, q.z, q.w)
+    check_frames(msg.header.frame_id, msg.child_frame_id)
     pose = (p.x, p.y, yaw_of_quaternion(q.x, q.y, q.z, q.w))
     twist = (t.linear.x, t.linear.y, t.angular.z)
     if not all(math.isfinite(v) for v in pose):

@@ -34,7 +34,7 @@ from foxglove.messages import FrameTransforms
 from foxglove.websocket import WebSocketServer
 
 from common.keys import MAX_SCANNERS, Keys
-from common.messages import Grid, MessageError, Scan, decode_scan
+from common.messages import FRAME_ID_MAX, Grid, MessageError, Scan, decode_scan
 from common.pubsub import undeclare_all
 from common.ratelimit import RateLimitedLog
 from common.status import MapperStatus, Mount, StatusError, receive_status
@@ -88,7 +88,6 @@ WAKE_S = 0.5  # the worker's longest sleep (so it sees the banner and summary cl
 # A new subscriber's resend of the latest grid or transforms goes to every subscriber (the SDK
 # cannot log to one client): at most once a second per topic, so churn costs others little.
 RESEND_EVERY = 1.0
-FRAME_ID_MAX = 256  # a longer frame name is refused (scan:frame_id): it is kept, and sent
 APP_URL = FOXGLOVE_ORIGINS[0]  # a link that opens the web app on this server
 SDK_STOP_WAIT = 0.5  # s for the SDK's server to stop (with the front's 0.8, the worker's 0.3)
 

@@ -149,9 +149,14 @@ def test_faults_on_every_model_and_transport(name: str, transport: str, tmp_path
             for _ in range(4):
                 assert d.read_scan().reply.values.size == n
             assert d.stats.checksum_errors == 2
-            faults.stall_next(0.5)  # a stall: timed out, the stream restarted
-            for _ in range(3):
+            # A stall: timed out, the stream restarted. A second of silence, past the 0.3 s
+            # timeout however many scans wait unread before it on a loaded machine; read
+            # until the driver has seen it (the scans queued before it come first).
+            faults.stall_next(1.0)
+            for _ in range(200):
                 d.read_scan()
+                if d.stats.timeouts:
+                    break
             assert d.stats.timeouts >= 1 and d.stats.stream_restarts >= 1
             emu.replug()  # a reboot: the link drops, a fresh device answers the next open
             with pytest.raises(ScannerDisconnected):

@@ -4,6 +4,7 @@ v1's new parts."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from typing import Any
@@ -16,6 +17,7 @@ from common.grid_age import GridAge, decode_grid_age, encode_grid_age
 from common.messages import MessageError, OdomPose, decode_grid, encode_grid
 from common.odometry import Odometry, decode_odometry, encode_odometry
 from common.pose import Pose
+from common.ros2.messages import Quaternion
 from common.trajectory import relative
 from mapper_service.odometry import OdometryBuffer
 from tests.golden import DATA, expected_odometry_json, golden_grid, golden_odometry
@@ -82,6 +84,8 @@ def _golden_map(**change: Any) -> bytes:
         (_golden_map(vx=math.inf), "non_finite_twist"),
         (_golden_map(stamp_ns=2**64 - 1), "int_range"),
         (_golden_map(frame_id=7), "field_type"),
+        (_golden_map(frame_id="o" * 257), "frame_id"),  # a megabyte name was taken in
+        (_golden_map(child_frame_id="b" * 257), "frame_id"),
     ],
 )
 def test_malformed_odometry_is_refused_by_kind(payload: bytes, kind: str) -> None:
@@ -191,21 +195,45 @@ def two_samples() -> tuple[OdometryBuffer, int]:
     return buf, now
 
 
-def test_two_samples_that_agree_after_a_jump_are_a_reset() -> None:
-    buf, now = two_samples()
+def test_samples_that_agree_alone_for_two_periods_after_a_jump_are_a_reset() -> None:
+    buf, now = two_samples()  # a track at 10 Hz: a reset spans 0.2 s
     assert buf.add(sample(0.2, 20.0), now) == "odom_jump"
-    assert buf.add(sample(0.3, 20.1), now) is None  # agrees with the jump: odometry was reset
-    assert buf.resets == 1 and len(buf) == 2
+    assert buf.add(sample(0.3, 20.1), now) == "odom_jump"  # agrees with the jump, 0.1 s only
+    assert buf.add(sample(0.4, 20.2), now) is None  # 0.2 s alone: the odometry was reset
+    assert buf.resets == 1 and len(buf) == 3
     assert poses(buf, 0.1) is None  # the old track is gone
     x, _, _ = poses(buf, 0.25)
     assert x[0] == pytest.approx(20.05)
 
 
-def test_another_odometry_frame_restarts_the_track() -> None:
+def test_a_second_publishers_plausible_track_never_takes_the_pose_over() -> None:
+    """Another publisher with a track of its own, as plausible as the robot's and five times
+    as fast, interleaved with it: each real sample breaks the stranger's chain, so no reset."""
     buf, now = two_samples()
+    refused = []
+    for i in range(1, 40):  # 4 s of the real robot at 10 Hz (1 m/s along x)
+        t = 0.1 + i * 0.1
+        for k in range(5):  # the stranger: 50 Hz, its own track 30 m away
+            refused.append(buf.add(sample(t - 0.1 + 0.02 * k + 0.01, 30.0 + t), now + S * i // 10))
+        assert buf.add(sample(t, t), now + S * i // 10) is None  # the robot's: kept
+    assert set(refused) == {"odom_jump"} and buf.resets == 0
+    x, _, _ = poses(buf, 3.9)
+    assert x[0] == pytest.approx(3.9)
+
+
+def test_another_source_is_refused_while_the_held_one_speaks_and_may_follow_its_silence() -> None:
+    buf, now = two_samples()  # the held source: frames ("odom", "base_link")
     other = Odometry(stamp_ns=T0 + S // 5, frame_id="map", x=9.0, y=9.0, yaw=0.0)
-    assert buf.add(other, now) is None
-    assert len(buf) == 1 and buf.frame_id == "map"
+    assert buf.add(other, now) == "odom_other_source"  # never a reset by itself
+    renamed = Odometry(stamp_ns=T0 + S // 5, child_frame_id="evil", x=0.2, y=0.0, yaw=0.0)
+    assert buf.add(renamed, now) == "odom_other_source"
+    assert len(buf) == 2 and buf.frame_id == "odom" and buf.source_changes == 0
+    # The held source silent for a second (a base restarted under other names): it may follow.
+    later = now + S + S // 10
+    moved = Odometry(stamp_ns=later - S // 10, frame_id="map", x=9.0, y=9.0, yaw=0.0)
+    assert buf.add(moved, later) is None
+    assert len(buf) == 1 and buf.frame_id == "map" and buf.source_changes == 1
+    assert buf.add(sample(1.05, 1.05), later) == "odom_other_source"  # the old one, back: no
 
 
 def test_relative_poses_are_in_the_reference_frame() -> None:
@@ -214,3 +242,44 @@ def test_relative_poses_are_in_the_reference_frame() -> None:
         np.array([1.0]), np.array([2.0]), np.array([math.pi]), Pose(1.0, 1.0, math.pi / 2)
     )
     assert (x[0], y[0], yaw[0]) == pytest.approx((1.0, 0.0, math.pi / 2))
+
+
+@pytest.mark.parametrize(
+    "q",
+    [(0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 2.0), (0.0, 0.0, 0.5, 0.5), (math.nan, 0, 0, 1)],
+)
+def test_a_ros_orientation_that_is_no_rotation_is_refused(q: tuple[float, ...]) -> None:
+    """(0, 0, 0, 0) read as yaw 0 once: 77,089 samples taken, 4 resets."""
+    from common.ros2.conversions import odometry_from_ros, ros_odometry
+
+    good = ros_odometry(Odometry(stamp_ns=T0, x=1.0, y=2.0, yaw=0.5))
+    assert odometry_from_ros(good).yaw == pytest.approx(0.5)
+    bad = dataclasses.replace(
+        good,
+        pose=dataclasses.replace(
+            good.pose, pose=dataclasses.replace(good.pose.pose, orientation=Quaternion(*q))
+        ),
+    )
+    with pytest.raises(MessageError) as e:
+        odometry_from_ros(bad)
+    assert e.value.kind == "bad_quaternion"
+    long = dataclasses.replace(good, child_frame_id="x" * 300)
+    with pytest.raises(MessageError, match="child_frame_id of 300"):
+        odometry_from_ros(long)
+
+
+def test_the_odometry_door_refuses_large_payloads_and_a_flood_before_decoding() -> None:
+    from mapper_service.odom_input import MAX_ODOM_BYTES, OdometryDoor
+
+    now = [0.0]
+    door = OdometryDoor(max_rate=100.0, burst=5.0, clock=lambda: now[0])
+    assert door.refusal(100_000) == "odom_too_large"  # never read, however slow it comes
+    assert door.refusal(MAX_ODOM_BYTES + 1) == "odom_too_large"
+    assert [door.refusal(200) for _ in range(7)] == [None] * 5 + ["odom_too_fast"] * 2
+    now[0] += 0.02  # two samples' worth at 100 Hz
+    assert [door.refusal(200) for _ in range(3)] == [None, None, "odom_too_fast"]
+    now[0] += 10.0  # a quiet spell refills the burst, no more
+    assert [door.refusal(200) for _ in range(6)] == [None] * 5 + ["odom_too_fast"]
+    assert len(encode_odometry(Odometry(stamp_ns=T0, frame_id="o" * 256,
+                                        child_frame_id="b" * 256, x=1, y=2, yaw=3,
+                                        vx=0.1, vy=0.2, wz=0.3))) < MAX_ODOM_BYTES  # fmt: skip
