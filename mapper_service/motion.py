@@ -115,12 +115,17 @@ class RobotMotion:
         """One odometry sample, arrived at ``now_ns`` (UNIX ns), judged against the ones before
         (mapper_service/odometry.py); what to log if it is refused."""
         with self._lock:
+            changes = self._buffer.source_changes
             kind = self._buffer.add(odom, now_ns)
             self._counts.odom_resets = self._buffer.resets
             if kind is None:
                 self._counts.odom_in += 1
+            changed = self._buffer.source_changes != changes
         if kind is not None:
             return self.refuse(kind, f"odometry stamped {odom.stamp_ns} at {now_ns}")
+        if changed:
+            frames = (odom.frame_id[:64], odom.child_frame_id[:64])
+            return Note("odom:source", logging.INFO, "odometry source now %s -> %s", frames)
         return None
 
     def refuse(self, kind: str, detail: str) -> Note:
