@@ -43,7 +43,7 @@ __all__ = [
 MAX_ODOM_BYTES = 4096
 # Wheel odometry comes at 10 to 100 Hz; the emulator sends up to 1 kHz.
 MAX_ODOM_RATE = 1000.0
-ODOM_BURST = 50.0
+ODOM_BURST = 200.0  # a receiver held up 0.2 s at the ceiling, or 2 s at 100 Hz
 
 
 class OdometryDoor:

@@ -170,3 +170,53 @@ def test_rmw_zenoh_odometry_is_read(spawn: Any, router: Any, zsession: zenoh.Ses
         assert len(subs) == 1 and "/localmap_mapper/" in subs[0], tokens
     finally:
         r.proc.stop()
+
+
+def test_a_second_odometry_publisher_cannot_move_the_pose(
+    moving: Rig, zsession: zenoh.Session
+) -> None:
+    """The robot's odometry at 10 Hz, and two strangers at 50 Hz each beside it: one under
+    other frame names, one with a plausible track of its own 20 m away under the robot's
+    names. Every grid is placed by the robot's odometry, none at a stranger's pose; the
+    strangers' samples are refused by kind (odom_other_source, odom_jump), with no reset."""
+    r = moving
+    path = spin(1.0)
+    base = time.time_ns()
+    enc = zenoh.Encoding(Odometry.ENCODING)
+    robot = matched_publisher(zsession, r.keys.odom, enc)
+    evil = zsession.declare_publisher(r.keys.odom, encoding=enc)
+    strangers = 0
+    grids = []
+    start = time.monotonic()
+    for k in range(-5, 25):  # 3 s of the robot at 10 Hz, sent as it goes
+        t = k * 0.1
+        while (left := start + (k + 5) * 0.1 - time.monotonic()) > 0:
+            time.sleep(left)  # (the senders' own pace, not a wait for the mapper)
+        robot.put(encode_odometry(_at(base - 500_000_000, odometry_at(path, t))))
+        for j in range(5):  # each stranger at 50 Hz, stamped between the robot's samples
+            ts = base - 500_000_000 + round((t + 0.02 * j + 0.01) * 1e9)
+            renamed = Odometry(stamp_ns=ts, frame_id="evil", x=5.0, y=5.0, yaw=1.0)
+            track = Odometry(stamp_ns=ts, x=20.0 + t, y=20.0, yaw=0.0, vx=1.0, vy=0.0, wz=0.0)
+            evil.put(encode_odometry(renamed))
+            evil.put(encode_odometry(track))
+            strangers += 2
+        if k >= 0 and k % 5 == 0:  # a scan now and then, each placed at the robot's pose
+            scan = scan_at(WORLD, path, t, seq=100 + k)
+            stamp = base - 500_000_000 + round(t * 1e9)
+            scan = type(scan)(**{**_fields(scan), "stamp_ns": stamp})
+            grids.append((t, r.send_scan(scan)))
+    status = r.wait_status(
+        lambda s: sum(s.fields["odom_rejected"].values()) + s.fields["odom_in"] >= 30 + strangers
+    )
+    rejected = status.fields["odom_rejected"]
+    assert set(rejected) == {"odom_other_source", "odom_jump"}, rejected
+    assert sum(rejected.values()) == strangers and status.fields["odom_in"] == 30
+    assert status.fields["odom_resets"] == 0
+    for t, grid in grids:
+        assert grid.odom is not None, t
+        x, y, yaw = path(t)
+        assert (grid.odom.pose.x, grid.odom.pose.y) == pytest.approx((x, y), abs=1e-6), t
+        assert math.remainder(grid.odom.pose.yaw - yaw, math.tau) == pytest.approx(0, abs=1e-6)
+    # each kind logged once (then at most every 10 s), not once a sample
+    for kind in rejected:
+        assert sum(f"kind={kind}" in ln for ln in r.proc.lines) == 1, kind
