@@ -27,6 +27,10 @@ Mask = npt.NDArray[np.bool_]
 
 FOOTPRINT_FORMS = "x_min,y_min,x_max,y_max or x1,y1;x2,y2;x3,y3;... (m)"
 _MAX_VERTICES = 256
+# Every corner within this of the scanner (m): a robot's body, with room for the largest; a
+# footprint past it is a typo that would blank the map (1e308 made every cell unknown, and a
+# triangle of 1e300 overflowed its area to NaN and was silently ignored).
+MAX_FOOTPRINT_M = 50.0
 
 
 def as_box(fp: Footprint) -> Box | None:
@@ -47,6 +51,7 @@ def parse_footprint(text: str) -> Footprint | None:
             msg = f"footprint {text!r}: expected {FOOTPRINT_FORMS}"
             raise ValueError(msg)
         x0, y0, x1, y1 = (_number(p, text) for p in parts)
+        check_footprint((x0, y0, x1, y1))
         return (x0, y0, x1, y1)
     vertices: list[tuple[float, float]] = []
     for chunk in t.strip(";").split(";"):
@@ -79,6 +84,7 @@ def check_footprint(fp: Footprint) -> None:
         if not all(math.isfinite(c) for c in (x0, y0, x1, y1)) or not (x0 < x1 and y0 < y1):
             msg = f"footprint {fp}: want finite x_min < x_max and y_min < y_max"
             raise ValueError(msg)
+        _within(box)
         return
     pts = np.array(fp, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 2 or not 3 <= len(pts) <= _MAX_VERTICES:
@@ -86,6 +92,7 @@ def check_footprint(fp: Footprint) -> None:
         raise ValueError(msg)
     if not np.isfinite(pts).all():
         raise ValueError("footprint polygon: every vertex must be finite")
+    _within(tuple(float(v) for v in pts.ravel()))
     a, b = pts, np.roll(pts, -1, axis=0)
     n = len(pts)
     for i in range(n):
@@ -101,6 +108,15 @@ def check_footprint(fp: Footprint) -> None:
     area = 0.5 * float(np.sum(a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1]))
     if abs(area) < 1e-12:
         raise ValueError("footprint polygon: its area is zero")
+
+
+def _within(coordinates: tuple[float, ...]) -> None:
+    if (far := max(abs(c) for c in coordinates)) > MAX_FOOTPRINT_M:
+        msg = (
+            f"footprint: a corner {far:.3g} m from the scanner (at most {MAX_FOOTPRINT_M:g} m: "
+            "the robot's own body)"
+        )
+        raise ValueError(msg)
 
 
 def _orient(a: F64, b: F64, c: F64) -> float:

@@ -168,6 +168,11 @@ def test_a_footprint_beside_the_scanner_drops_only_what_ends_in_it() -> None:
         ("0,0;1,0;2,0", "zero"),
         ("0,0;1,0;nan,1", "finite"),
         ("1,2,3", "x_min"),
+        ("2,1,1,2", "x_min < x_max"),  # a box inside out
+        # past the robot's body: it made every cell unknown, and overflowed the area to NaN
+        ("-1e308,-1e308,1e308,1e308", "1e\\+308 m from the scanner \\(at most 50 m"),
+        ("0,0;1e300,0;0,1e300", "1e\\+300 m from the scanner"),
+        ("-0.3,-0.2,50.5,0.2", "50.5 m"),
     ],
 )
 def test_bad_polygons_are_refused_in_one_line(text: str, needle: str) -> None:
@@ -178,6 +183,7 @@ def test_bad_polygons_are_refused_in_one_line(text: str, needle: str) -> None:
 
 def test_both_forms_parse() -> None:
     assert parse_footprint("-0.3,-0.25,0.3,0.25") == (-0.3, -0.25, 0.3, 0.25)
+    assert parse_footprint("-50,-50,50,50") == (-50.0, -50.0, 50.0, 50.0)  # the bound itself
     assert parse_footprint(" none ") is None
     assert parse_footprint("0,0; 1,0; 0.5,1;") == ((0.0, 0.0), (1.0, 0.0), (0.5, 1.0))
     assert parse_footprint(";".join(f"{x},{y}" for x, y in CONCAVE)) == CONCAVE
