@@ -25,6 +25,7 @@ def main() -> int:
         ("bench_grid.py", ["--write"]),
         ("bench_footprint.py", ["--write", *(["--seconds", "8"] if args.quick else [])]),
         ("bench_burst.py", ["--write", *(["--bursts", "50"] if args.quick else [])]),
+        ("bench_odom_flood.py", ["--write", *(["--seconds", "3"] if args.quick else [])]),
         ("bench_scan_stream.py", ["--write", *(["--seconds", "3"] if args.quick else [])]),
         ("bench_deskew.py", ["--write", *(["--quick"] if args.quick else [])]),
         ("bench_costmap.py", ["--write", *(["--repeat", "300"] if args.quick else [])]),

@@ -71,6 +71,7 @@ class Counts:
     scanner: ScannerStatus | None = None  # the latest status of each service
     mapper: MapperStatus | None = None
     scanner_reports: int = 0  # how many scanner statuses have arrived
+    mapper_reports: int = 0
 
 
 def _child(name: str, args: list[str]) -> Child:
@@ -216,6 +217,7 @@ class Pipeline:
                 self.counts.scanner_reports += 1
             elif isinstance(typed, MapperStatus):
                 self.counts.mapper = typed
+                self.counts.mapper_reports += 1
             self._lock.notify_all()
 
     # --- lifecycle ---
