@@ -42,7 +42,7 @@ from localmap.foxglove.banner import update_banner
 from localmap.foxglove.convert import frame_transform, to_foxglove_grid, to_laser_scan
 from localmap.foxglove.costmap_feed import COSTMAP_TOPIC, CostmapFeed
 from localmap.foxglove.front import Front
-from localmap.foxglove.gate import Gate
+from localmap.foxglove.gate import COSTMAP_SHARE, Gate
 from localmap.foxglove.latest import Counts, Latest
 from localmap.foxglove.limits import FOXGLOVE_ORIGINS, FrontLimits
 from localmap.foxglove.listener import Subscriptions
@@ -366,9 +366,18 @@ class FoxgloveBridge(StackServer):
 
     def _work(self) -> None:
         last_summary = time.monotonic()
-        gates = {  # the grid and the costmap, at most one each per --grid-rate period
-            kind: Gate(send, self._grid_period, functools.partial(self.latest.count_replaced, kind))
-            for kind, send in (("grid", self._send_grid), ("costmap", self.costmap.send))
+        gates = {  # the grid and the costmap, at most one each per --grid-rate period; the
+            # costmap with at most its share of this thread's time (localmap/foxglove/gate.py)
+            kind: Gate(
+                send,
+                self._grid_period,
+                functools.partial(self.latest.count_replaced, kind),
+                share=share,
+            )
+            for kind, send, share in (
+                ("grid", self._send_grid, 1.0),
+                ("costmap", self.costmap.send, COSTMAP_SHARE),
+            )
         }
         resend_in = WAKE_S
         while not self._stop.is_set():
