@@ -439,7 +439,15 @@ def _sources(f: _Fields) -> dict[str, str]:
     return {k: f.get_str(k) for k in f.m}
 
 
+# A status is a few kB (a mapper fusing 64 scanners: under 20 kB); every consumer decodes each
+# one in Zenoh's thread, so a larger payload is refused before it is read.
+MAX_STATUS_BYTES = 64 * 1024
+
+
 def decode_status(payload: bytes | bytearray | memoryview) -> Status:
+    """A Status v1; ``too_large`` past MAX_STATUS_BYTES, unread."""
+    if len(payload) > MAX_STATUS_BYTES:
+        raise MessageError("too_large", f"{len(payload)} bytes (at most {MAX_STATUS_BYTES})")
     f = _unpack(payload, Status.SCHEMA, Status.VERSION)
     return Status(
         role=f.get_str("role"),

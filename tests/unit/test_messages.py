@@ -164,3 +164,21 @@ def test_peek_seq_reads_the_seq_alone_and_never_raises() -> None:
     ):
         assert peek_seq(bad) is None, bad
     assert peek_seq(encode_grid(grid)[:3]) is None  # cut short
+
+
+def test_a_status_past_its_bound_is_refused_unread() -> None:
+    """Every consumer decodes each status in Zenoh's thread: a megabyte one is refused by its
+    size alone, while the largest a mapper sends passes."""
+    from common.messages import MAX_STATUS_BYTES
+    from common.status import MapperStatus, Mount
+
+    big = MapperStatus(mounts={f"s{i:02d}": Mount(1.0, 2.0, 3.0) for i in range(64)})
+    payload = encode_status(big.to_status(1))
+    assert len(payload) < MAX_STATUS_BYTES // 2
+    assert decode_status(payload).fields["mounts"]["s63"]["yaw"] == 3.0
+    bomb = encode_status(
+        Status(role="mapper", stamp_ns=1, state="mapping", fields={"x": "y" * MAX_STATUS_BYTES})
+    )
+    with pytest.raises(MessageError) as e:
+        decode_status(bomb)
+    assert e.value.kind == "too_large"
