@@ -3,10 +3,10 @@ costmap. A newer item replaces one held back (counted), so a slow rate still sen
 map, only less often. Used by the bridge's worker thread only.
 
 A gate may also hold its channel to a ``share`` of the worker's time: after a send that took
-``cost`` seconds, the next goes ``cost / share`` after it began, at the soonest. The costmap's gate has
-one, so a costmap that is costly to convert (a 2048² one takes a good part of a second) cannot
-starve the grid and the scans that share the worker: they came at a fifth of their rate under
-a flood of them, and now keep theirs.
+``cost`` seconds, the next goes ``cost / share`` after it began, at the soonest. The costmap's
+gate has one, so a costmap that is costly to convert (a 2048² one takes a good part of a
+second) cannot starve the grid and the scans that share the worker: they came at a fifth of
+their rate under a flood of them, and now keep theirs.
 """
 
 from __future__ import annotations
