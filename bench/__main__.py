@@ -26,6 +26,7 @@ def main() -> int:
         ("bench_footprint.py", ["--write", *(["--seconds", "8"] if args.quick else [])]),
         ("bench_burst.py", ["--write", *(["--bursts", "50"] if args.quick else [])]),
         ("bench_scan_stream.py", ["--write", *(["--seconds", "3"] if args.quick else [])]),
+        ("bench_links_first_second.py", ["--write", *(["--rounds", "1"] if args.quick else [])]),
         ("bench_deskew.py", ["--write", *(["--quick"] if args.quick else [])]),
         ("bench_costmap.py", ["--write", *(["--repeat", "300"] if args.quick else [])]),
         ("bench_e2e.py", ["--write", *quick_e2e]),

@@ -67,7 +67,8 @@ class Stream:
     size: int = SCAN  # the numbered message's bytes
     burst: int = 1  # numbered messages a tick
     bulk: tuple[int, ...] = ()  # then these, on BULK_KEY (a grid and its age layer)
-    batches: int = TX_QUEUE_BATCHES  # every session's data queue, the router's too
+    batches: int = TX_QUEUE_BATCHES  # every session's data queue
+    router_batches: int | None = None  # the router's, if not the same
     stall: tuple[float, float] | None = None  # (at s, for ms): the subscriber's process stopped
     churn: int = 0  # sessions that join, declare and leave while it streams
 
@@ -238,7 +239,8 @@ class Run:
 
     @property
     def closes(self) -> int:
-        return sum(1 for _, kind, _ in self.pub["events"] if kind == "close")
+        """The publisher's transports to the subscriber that closed during the run."""
+        return sum(1 for _, k, zid in self.pub["events"] if k == "close" and zid == self.sub_zid)
 
 
 def _child(role: str, setup: str, router: str, sub_listen: str, extra: Sequence[str]) -> Any:
@@ -254,7 +256,7 @@ def _child(role: str, setup: str, router: str, sub_listen: str, extra: Sequence[
 def one(setup: str, spec: Stream) -> Run:
     """A subscriber, then a publisher (and churn), in fresh processes; both ends' records."""
     gossip = setup not in ("no-gossip", "router-no-gossip")
-    router = Router(gossip=gossip, batches=spec.batches)
+    router = Router(gossip=gossip, batches=spec.router_batches or spec.batches)
     sub_listen = f"tcp/127.0.0.1:{free_port()}"
     extra = ["--spec", json.dumps(dataclasses.asdict(spec))]
     if setup not in ("p2p", IN_PROCESS):
@@ -304,6 +306,11 @@ CASES = (
         dataclasses.replace(GRIDS, batches=ZENOH_DEFAULT_BATCHES),
     ),
     Case(
+        "6 grids a tick, 10 Hz, 16 batches, the router 2 (a stock router's)",
+        ("clients", IN_PROCESS),
+        dataclasses.replace(GRIDS, router_batches=ZENOH_DEFAULT_BATCHES),
+    ),
+    Case(
         "scans + grid and age layer, 50 Hz, router stopped 150 ms, 16 batches",
         (IN_PROCESS,),
         MIXED,
@@ -341,6 +348,50 @@ def row(case: Case, setup: str, runs: list[Run]) -> str:
     )
 
 
+def conclusions(cases: Sequence[Case], runs: dict[tuple[str, str], list[Run]]) -> list[str]:
+    """What the rows say, from the counts (so that a rewrite of the section stays true)."""
+
+    def lost(pred: Any) -> int:
+        return sum(
+            len(r.missing) for c in cases for s in c.setups if pred(c, s) for r in runs[(c.name, s)]
+        )
+
+    ours = lost(lambda c, s: c.spec.batches == TX_QUEUE_BATCHES and not c.spec.router_batches)
+    theirs = lost(lambda c, s: c.spec.batches != TX_QUEUE_BATCHES or c.spec.router_batches)
+    heads = [
+        (r.head, len(set(r.pub["unmatched"]) & set(range(r.head))))
+        for c in cases
+        for s in c.setups
+        if s in ("gossip", "p2p", "clients", IN_PROCESS)
+        for r in runs[(c.name, s)]
+    ]
+    head_lost = sum(h for h, _ in heads)
+    head_unmatched = sum(u for _, u in heads)
+    silent = [
+        s
+        for c in cases
+        for s in c.setups
+        if s in ("no-gossip", "router-no-gossip") and all(not r.seqs for r in runs[(c.name, s)])
+    ]
+    out = [
+        f"- With every queue at 16 batches, {ours} messages were lost after the first one "
+        f"received, in every set-up and case; with a queue of Zenoh's default 2 somewhere on "
+        f"the path (the router's alone, too), {theirs}: the ends of bursts, in any second of "
+        "the stream, not only the first.",
+        f"- A fresh publisher's head: {head_lost} messages in all were put before the "
+        f"subscriber could be reached, {head_unmatched} of them while the publisher's matching "
+        "status said no subscriber. A router does not relay between its peers: until a "
+        "peer's direct link to the subscriber is up, its puts go nowhere.",
+    ]
+    if silent:
+        out.append(
+            f"- {', '.join(sorted(set(silent)))}: nothing arrived at all. Peers of a router "
+            "meet only through gossip; with it off, on the router or on the peers, they never "
+            "connect and the router relays nothing between them."
+        )
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--rounds", type=int, default=5, help="runs of each case and set-up")
@@ -359,7 +410,7 @@ def main() -> int:
         spec = Stream(**{**raw, "bulk": tuple(raw["bulk"]), "stall": raw["stall"]})
         opts = options(args.setup, args.role, args.router, args.sub_listen, spec.batches)
         if args.role == "sub":
-            run_sub(opts, args.router_port, spec.batches)
+            run_sub(opts, args.router_port, spec.router_batches or spec.batches)
         elif args.role == "pub":
             run_pub(opts, spec)
         else:
@@ -394,13 +445,15 @@ def main() -> int:
         "open call (peers only);",
         "- lost: seqs after the first one received that never came, when they were put "
         "(ms after the open call) and relative to the direct link;",
-        "- repeats / reordered, and transports closed during the run.",
+        "- repeats / reordered, and the publisher's transports to the subscriber that closed "
+        "during the run.",
         "",
         "| case | set-up | head | direct link | lost | lost when put | vs direct link "
         "| repeats / reordered | closes |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     lines += [row(c, s, runs[(c.name, s)]) for c in cases for s in c.setups]
+    lines += ["", *conclusions(cases, runs)]
     report(TITLE, lines, write=args.write)
     return 0
 
