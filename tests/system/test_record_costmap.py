@@ -36,13 +36,15 @@ def _feed(session: zenoh.Session, keys: Keys, costmaps: Samples[bytes]) -> int:
         pub.put(encode_scan(_scan(seq)))
         if costmaps.lookup(of_scan(seq), 1.0) is not None:
             break
-    # A live costmap may be dropped on the way, as a grid may (publishers drop rather than
-    # block): one of the SCANS may go missing; what is recorded is then replayed exactly.
-    missing = 0
+    # Every costmap comes: a grid's burst (grid, costmap, their ROS 2 copies) fits the link's
+    # queue of 16 batches (the one costmap once missing here was Zenoh's default of 2:
+    # bench_links_first_second.py), and what is recorded is then replayed exactly.
+    missing = []
     for more in range(seq + 1, seq + SCANS):
         pub.put(encode_scan(_scan(more)))
-        missing += costmaps.lookup(of_scan(more), 10) is None
-    assert missing <= 1, f"{missing} of {SCANS - 1} costmaps never came"
+        if costmaps.lookup(of_scan(more), 10) is None:
+            missing.append(more)
+    assert not missing, f"costmaps of scans {missing} never came"
     return seq + SCANS - 1
 
 
@@ -60,7 +62,7 @@ def test_costmaps_are_recorded_and_replayed(
     rec.wait_for(r"^recording rec/scan")
     last = _feed(zsession, keys, live)
     # the recorder has written the costmaps we saw (its progress line says so), then Ctrl-C
-    at_least = "|".join(str(k) for k in range(SCANS - 2, 100))
+    at_least = "|".join(str(k) for k in range(SCANS - 1, 100))
     rec.wait_for(rf"recording: .* grids, (?:{at_least}|\d{{3,}}) costmaps", timeout=30)
     assert rec.stop(signal.SIGINT) == 0
     assert rec.wait_for(r"wrote .*: \d+ scans, (\d+) grids, (\d+) costmaps").group(2) != "0"
@@ -70,7 +72,7 @@ def test_costmaps_are_recorded_and_replayed(
         costmaps = list(read_bag(f, {COSTMAP_TOPIC}))
     with out.open("rb") as f:
         grids = list(read_bag(f, {GRID_TOPIC}))
-    assert len(costmaps) >= SCANS - 2 and costmaps[0].type_name == OCCUPANCY_GRID
+    assert len(costmaps) >= SCANS - 1 and costmaps[0].type_name == OCCUPANCY_GRID
     ros: Any = TS.deserialize_cdr(costmaps[-1].data, OCCUPANCY_GRID)  # an independent reader
     assert (ros.info.width, ros.info.height) == (300, 300)
     assert (np.asarray(ros.data) == 100).sum() > 100 and (np.asarray(ros.data) == 99).any()

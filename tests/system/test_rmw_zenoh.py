@@ -288,19 +288,18 @@ def attached(tap: Samples[RawData]) -> list[Received]:
 def check_attachments(items: list[Received]) -> bytes:
     """Sequence +1 per message, source timestamp within 1 s of arrival, one 16-byte gid.
 
-    A gap in the sequence is a message Zenoh dropped on the way (our copies, like rmw_zenoh's
-    KEEP_LAST publishers, use the DROP congestion control), which a ROS 2 subscriber reports
-    as lost from exactly that number. Seen here in a mapper's first second only, and on its
-    msgpack grid key just as much (its own seq shows the same gap), so it is the link, not the
-    copy: a few are allowed (a fifth on a loaded machine), never a step back or a repeat. That
-    a first message is number 1 is shown by the late readers below (and by
-    test_qos_component_and_attachment_bytes)."""
+    A gap in the sequence would be a message Zenoh dropped on the way (our copies, like
+    rmw_zenoh's KEEP_LAST publishers, use the DROP congestion control), which a ROS 2
+    subscriber reports as lost from exactly that number. The gaps once seen in a mapper's first
+    second came from Zenoh's default link queue (2 batches: a grid's burst overflowed it); with
+    the 16 every session and profile now has, none is lost (bench_links_first_second.py: none
+    in any set-up at 16 batches; 32 sequences of this test, idle and beside busy loops, lost
+    none), so none is allowed, nor a step back or a repeat. That a first message is number 1
+    is shown by the late readers below (and by test_qos_component_and_attachment_bytes)."""
     assert items
     seqs = [a[0] for _, a, _ in items]
     steps = [b - a for a, b in itertools.pairwise(seqs)]
-    assert all(d >= 1 for d in steps), seqs
-    lost = sum(d - 1 for d in steps)
-    assert lost <= max(3, len(seqs) // 5), seqs  # a few lost (more on a loaded machine)
+    assert all(d == 1 for d in steps), seqs  # none lost, none repeated, none out of order
     for _, (_, stamp, _), arrived in items:
         assert abs(arrived - stamp) < NS, (arrived, stamp)
     gids = {gid for _, (_, _, gid), _ in items}
