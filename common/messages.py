@@ -86,6 +86,9 @@ class Scan(_Message, schema="localmap.Scan", version=1):
     angles: npt.NDArray[np.float32]
     raw: npt.NDArray[np.uint16] = field(default_factory=lambda: np.zeros(0, np.uint16))
     device: DeviceInfo = field(default_factory=DeviceInfo)
+    # Optional: each beam's intensity as the device reported it (unitless; empty: none, and
+    # then not sent). float32 as in sensor_msgs/LaserScan, exact for SCIP's 18-bit values.
+    intensities: npt.NDArray[np.float32] = field(default_factory=lambda: np.zeros(0, np.float32))
 
 
 @dataclass(frozen=True, slots=True)
@@ -187,8 +190,14 @@ def encode_scan(scan: Scan) -> bytes:
                 "firmware": scan.device.firmware,
                 "protocol": scan.device.protocol,
             },
+            **_optional_f4("intensities", scan.intensities),
         },
     )
+
+
+def _optional_f4(key: str, values: npt.NDArray[np.float32]) -> dict[str, bytes]:
+    """An optional float32 array's field: absent when the array is empty."""
+    return {key: np.ascontiguousarray(values, "<f4").tobytes()} if values.size else {}
 
 
 def encode_grid(grid: Grid) -> bytes:
@@ -343,6 +352,10 @@ def decode_scan(payload: bytes | bytearray | memoryview) -> Scan:
     raw = _array(f.get_bin("raw", b""), "<u2", "raw")
     if raw.size not in (0, ranges.size):
         raise MessageError("array_size", f"{raw.size} raw values but {ranges.size} ranges")
+    intensities = _array(f.get_bin("intensities", b""), "<f4", "intensities")
+    if intensities.size not in (0, ranges.size):
+        msg = f"{intensities.size} intensities but {ranges.size} ranges"
+        raise MessageError("array_size", msg)
     dev = f.get_map("device", {})
     range_min, range_max = f.get_float("range_min"), f.get_float("range_max")
     return Scan(
@@ -366,6 +379,7 @@ def decode_scan(payload: bytes | bytearray | memoryview) -> Scan:
             firmware=dev.get_str("firmware", ""),
             protocol=dev.get_str("protocol", ""),
         ),
+        intensities=intensities,
     )
 
 

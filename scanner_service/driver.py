@@ -115,12 +115,13 @@ class Knobs:
     """What is asked of the device itself. The crop (rad, scanner frame; None: the device's own
     end) picks the steps MD requests, so only those cross USB. ``high_sensitivity`` sends HS1
     or HS0 (None: left as it is); ``motor_speed`` sends CR with that level (None: no CR; RS has
-    put the default speed back)."""
+    put the default speed back); ``intensity`` streams ME (distances and intensities)."""
 
     angle_min: float | None = None
     angle_max: float | None = None
     high_sensitivity: bool | None = None
     motor_speed: int | None = None
+    intensity: bool = False  # ME instead of MD, on a device that has it
 
     def mode_commands(self) -> list[tuple[bytes, str]]:
         """The mode commands to send after each reset, with what each asks for in words."""
@@ -171,6 +172,7 @@ class UrgDriver:
         self._stream_id = 0
         self._stream: ScanParams | None = None  # what the running MD asked for
         self.steps: tuple[int, int] | None = None  # the first and last step MD requests
+        self.intensity = False  # the stream is ME: each scan carries intensities
         self.modes: dict[str, Outcome | None] = {}  # each mode asked for: the device's answer
         self._last_good = 0.0
 
@@ -244,6 +246,9 @@ class UrgDriver:
         except ValueError as e:
             raise SettingMismatch(str(e)) from None
         self._set_modes()
+        refused = self.modes.get("intensity") is Outcome.UNSUPPORTED  # by this device, before
+        has = self.geometry.has_intensity and not refused
+        self.intensity = self.knobs.intensity and self._has_intensity(has)
         # Until TM1 says otherwise, assume the timestamp line arrives once the sweep from
         # step 0 to the last valid step is over.
         g = self.geometry
@@ -271,6 +276,15 @@ class UrgDriver:
                     reply.status,
                     reply.meaning,
                 )
+
+    def _has_intensity(self, has: bool, why: str = "") -> bool:
+        """``has``, and the one line that says why not, when the answer changes."""
+        if not has and self.modes.get("intensity") is not Outcome.UNSUPPORTED:
+            model = self.geometry.model if self.geometry else "this device"
+            why = why or f"{model} has no intensities (no ME)"
+            log.warning("--intensity: %s; streaming distances only (MD)", why)
+        self.modes["intensity"] = Outcome.SET if has else Outcome.UNSUPPORTED
+        return has
 
     def _calibrate_clock(self) -> None:
         """TM0, a few TM1 round trips, TM2: the device-to-host offset from the quickest one."""
@@ -341,19 +355,24 @@ class UrgDriver:
     # --- streaming -----------------------------------------------------------------------
 
     def start(self) -> None:
-        """Start the MD stream over the crop's steps; returns once the device acknowledged."""
+        """Start the MD (or ME) stream over the crop's steps; returns once acknowledged."""
         g = self._require_geometry()
         first, last = self.steps or (g.amin, g.amax)
         self._stream_id = (self._stream_id + 1) % STREAM_IDS
         self._stream = ScanParams(first, last, self.cluster, self.skip, 0)
-        self._write(commands.md(first, last, self.cluster, self.skip, 0, tag=self._tag))
+        on = self.intensity
+        self._write(commands.md(first, last, self.cluster, self.skip, intensity=on, tag=self._tag))
         deadline = time.monotonic() + self._timeout(START_TIMEOUT_S)
         while True:
             reply = self._next_reply(deadline)
             if isinstance(reply, StreamAck) and self._is_ours(reply):
                 reply.raise_for_status()
                 break
-            if reply.command == "MD" and self._is_ours(reply) and not reply.ok:
+            if self._is_ours(reply) and not reply.ok:
+                if on:  # no ME on this device after all: said once, then MD
+                    self.intensity = self._has_intensity(False, f"ME refused ({reply.meaning})")
+                    self.start()
+                    return
                 reply.raise_for_status()
             self.stats.stale_replies += 1
         self._streaming = True
@@ -377,7 +396,7 @@ class UrgDriver:
         The count is not compared: the ack echoes the requested one, each scan the remaining.
         """
         scan, want = reply.parsed.scan, self._stream
-        if reply.command != "MD" or scan is None or want is None:
+        if reply.command != ("ME" if self.intensity else "MD") or scan is None or want is None:
             return False
         asked = (want.start, want.end, want.cluster, want.interval)
         if (scan.start, scan.end, max(1, scan.cluster), scan.interval) != asked:

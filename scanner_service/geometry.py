@@ -13,6 +13,11 @@ import numpy.typing as npt
 from scanner_service.errors import DeviceFault
 from scanner_service.scip.commands import MAX_STEP
 
+# The models with no intensities, by the start of PP's MODL: the URG-04LX family (the classic
+# and the UG01). The driver never sends them ME, which one report has leave a URG-04LX silent
+# until power-cycled (docs/scip.md §5.2, §5.4). Any other model is asked, and a refusal read.
+NO_INTENSITY = ("URG-04LX",)
+
 
 @dataclass(frozen=True, slots=True)
 class Geometry:
@@ -57,6 +62,11 @@ class Geometry:
         if not 0 < self.dmin < self.dmax:
             return f"DMIN {self.dmin} mm is not below DMAX {self.dmax} mm"
         return None
+
+    @property
+    def has_intensity(self) -> bool:
+        """Whether ME may be sent: not to a model of :data:`NO_INTENSITY`."""
+        return not self.model.startswith(NO_INTENSITY)
 
     @property
     def scan_period(self) -> float:

@@ -93,4 +93,12 @@ def build_scan(
         angles=angles,
         raw=np.minimum(values, 0xFFFF).astype(np.uint16),
         device=device,
+        intensities=_intensities(reply),
     )
+
+
+def _intensities(reply: ScanReply) -> npt.NDArray[np.float32]:
+    """The device's intensities as Scan v1 carries them (float32, exact), or none."""
+    if reply.intensities is None:
+        return np.zeros(0, np.float32)
+    return reply.intensities.astype(np.float32)

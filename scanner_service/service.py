@@ -115,6 +115,12 @@ class ScannerSettings:
         metavar="LEVEL",
         shown="not sent",
     )
+    intensity: bool = setting(
+        False,
+        "stream distances and intensities (ME) on a model that has them (not the URG-04LX: "
+        "there one line says so and distances stream alone)",
+        flag=True,
+    )
     status_every: float = STATUS_EVERY.field()
     # From the ROS 2 options (common.ros2.options), which say more than one field each.
     ros2: bool = True  # also publish sensor_msgs/msg/LaserScan (CDR) on the bridge key
@@ -123,7 +129,13 @@ class ScannerSettings:
 
     @property
     def knobs(self) -> Knobs:
-        return Knobs(self.angle_min, self.angle_max, self.high_sensitivity, self.motor_speed)
+        return Knobs(
+            self.angle_min,
+            self.angle_max,
+            self.high_sensitivity,
+            self.motor_speed,
+            intensity=self.intensity,
+        )
 
     @property
     def scan_frame_id(self) -> str:

@@ -5,6 +5,7 @@ Run ``python -m tests.golden`` to rewrite them (only when a schema version chang
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -62,6 +63,18 @@ def golden_scan() -> Scan:
             firmware="3.4.03(17/Dec./2012)",
             protocol="SCIP 2.0",
         ),
+    )
+
+
+def golden_scan_intensity() -> Scan:
+    """The golden scan as a device with intensities (ME) gives it: Scan v1's optional
+    ``intensities``, 18-bit device values (the real UTM-30LX scan's least and most, 137 and
+    16219, among them) that float32 holds exactly."""
+    strengths = [0, 137, 2400, 16219, 0, 1800, 0, 262143]
+    utm = DeviceInfo("UTM-30LX(Hokuyo Automatic Co.,Ltd.)", "H0901234", "P.1.05(17/Apr./2009)")
+    device = dataclasses.replace(utm, protocol="SCIP 2.0")
+    return dataclasses.replace(
+        golden_scan(), device=device, intensities=np.array(strengths, np.float32)
     )
 
 
@@ -134,6 +147,7 @@ def expected_scan_json(s: Scan) -> dict[str, Any]:
         "angles": _floats(s.angles),
         "raw": s.raw.tolist(),
         "device": _same(s.device, ("model", "serial", "firmware", "protocol")),
+        **({"intensities": _floats(s.intensities)} if s.intensities.size else {}),
     }
 
 
@@ -155,6 +169,10 @@ def write() -> None:
     s, g = golden_scan(), golden_grid()
     (DATA / "scan_v1.msgpack").write_bytes(encode_scan(s))
     (DATA / "scan_v1.json").write_text(json.dumps(expected_scan_json(s), indent=1) + "\n")
+    si = golden_scan_intensity()
+    (DATA / "scan_v1_intensity.msgpack").write_bytes(encode_scan(si))
+    text = json.dumps(expected_scan_json(si), indent=1) + "\n"
+    (DATA / "scan_v1_intensity.json").write_text(text)
     (DATA / "grid_v1.msgpack").write_bytes(encode_grid(g))
     (DATA / "grid_v1.json").write_text(json.dumps(expected_grid_json(g), indent=1) + "\n")
     o = golden_odometry()

@@ -147,7 +147,7 @@ def check_laser_scan(ros: Any, scan: Scan) -> None:
         if f.primitive is FLOAT32 and not f.sequence:  # each is the Scan field of that name
             assert _same_scalar(getattr(ros, f.name), getattr(scan, f.name), "<f4"), f.name
     np.testing.assert_array_equal(np.asarray(ros.ranges, np.float32), scan.ranges)  # bit for bit
-    assert len(ros.intensities) == 0
+    np.testing.assert_array_equal(np.asarray(ros.intensities, np.float32), scan.intensities)
 
 
 def check_occupancy_grid(ros: Any, grid: Grid) -> None:

@@ -1,9 +1,10 @@
 """Our messages as ROS 2 messages and back.
 
 - **Scan v1 → LaserScan**: exactly the Scan fields ROS has (stamp, frame id, angles, timing,
-  limits, REP 117 ranges; intensities empty). **Grid v1 → OccupancyGrid**: the stamp (also as
-  ``map_load_time``), frame id, geometry and cells. What ROS has no field for (seq, device info,
-  raw values, cell-value table, stale flag) stays in the msgpack messages only.
+  limits, REP 117 ranges, and intensities when the scan has them). **Grid v1 →
+  OccupancyGrid**: the stamp (also as ``map_load_time``), frame id, geometry and cells. What
+  ROS has no field for (seq, device info, raw values, cell-value table, stale flag) stays in
+  the msgpack messages only.
 - **Mount → TFMessage**: :func:`static_transform`, the scanner's pose on the robot as the one
   transform parent → child that ``/tf_static`` carries.
 - **Odometry**: ``nav_msgs/msg/Odometry`` ↔ Odometry v1 (:func:`odometry_from_ros`, what the
@@ -66,11 +67,12 @@ SCAN_FIELDS = (
 
 
 def laser_scan_from_scan(scan: Scan) -> LaserScan:
-    """The LaserScan of a Scan v1: the same stamp, frame, angle fields, timing, limits and
-    ranges (float32 on both sides); no intensities."""
+    """The LaserScan of a Scan v1: the same stamp, frame, angle fields, timing, limits,
+    ranges and intensities (float32 on both sides; empty when the scan has none)."""
     return LaserScan(
         header=Header(Time.from_ns(scan.stamp_ns), scan.frame_id),
         ranges=scan.ranges,
+        intensities=scan.intensities,
         **{name: getattr(scan, name) for name in SCAN_FIELDS},
     )
 
@@ -141,7 +143,9 @@ def beam_angles(angle_min: float, angle_increment: float, count: int) -> npt.NDA
 def scan_from_laser_scan(msg: LaserScan, *, seq: int) -> Scan:
     """A Scan v1 from a LaserScan, for replay. ``angles`` is rebuilt by :func:`beam_angles`,
     ``raw`` is empty and the device info unknown (a LaserScan has neither); the float32
-    limits and timing are widened to their shortest decimal. ValueError if it cannot be one.
+    limits and timing are widened to their shortest decimal; intensities come back when there
+    is one per range (REP 117 allows none; any other count is dropped). ValueError if it
+    cannot be one.
     """
     n = int(msg.ranges.size)
     if n > MAX_BEAMS:
@@ -159,6 +163,9 @@ def scan_from_laser_scan(msg: LaserScan, *, seq: int) -> Scan:
         frame_id=msg.header.frame_id,
         ranges=np.ascontiguousarray(msg.ranges, np.float32),
         angles=angles,
+        intensities=np.ascontiguousarray(
+            msg.intensities if msg.intensities.size == n else msg.intensities[:0], np.float32
+        ),
         **widened,
     )
 

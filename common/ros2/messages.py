@@ -92,7 +92,7 @@ class LaserScan(Message):
     range_min: Float32
     range_max: Float32
     ranges: Float32Seq
-    intensities: Float32Seq = field(default_factory=_f32)  # the URG-04LX measures none
+    intensities: Float32Seq = field(default_factory=_f32)  # empty: none (the URG-04LX)
 
 
 @message("geometry_msgs/msg/Point")

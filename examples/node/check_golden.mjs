@@ -72,6 +72,7 @@ const scanSummary = (s) => `seq ${s.seq}, stamp_ns ${s.stamp_ns}, ${s.ranges.len
 const gridSummary = (g) => `seq ${g.seq}, stamp_ns ${g.stamp_ns}, ${g.width} x ${g.height} cells`;
 const results = [
   check("scan_v1", decodeScan, scanSummary),
+  check("scan_v1_intensity", decodeScan, scanSummary),
   check("grid_v1", decodeGrid, gridSummary),
 ];
 process.exitCode = results.every(Boolean) ? 0 : 1;

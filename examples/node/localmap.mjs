@@ -60,7 +60,8 @@ function unpack(payload, schema, version) {
 const big = (v) => (typeof v === "bigint" ? v : BigInt(v));
 const num = (v) => (typeof v === "bigint" ? Number(v) : v);
 
-/** Scan v1: ranges/angles Float32Array (m, rad), raw Uint16Array, stamp_ns BigInt. */
+/** Scan v1: ranges/angles Float32Array (m, rad), raw Uint16Array, stamp_ns BigInt, and
+ * intensities Float32Array when the scan has them. */
 export function decodeScan(payload) {
   const m = unpack(payload, "localmap.Scan", 1);
   const ranges = typedArray(m.ranges, Float32Array, "ranges");
@@ -69,8 +70,17 @@ export function decodeScan(payload) {
     throw new MessageError(`${ranges.length} ranges but ${angles.length} angles`);
   }
   const raw = typedArray(m.raw ?? new Uint8Array(0), Uint16Array, "raw");
+  // Optional: per-beam intensities (a device with ME); absent from a scan without them.
+  const extra = {};
+  if (m.intensities !== undefined) {
+    extra.intensities = typedArray(m.intensities, Float32Array, "intensities");
+    if (extra.intensities.length !== ranges.length) {
+      throw new MessageError(`${extra.intensities.length} intensities but ${ranges.length} ranges`);
+    }
+  }
   return {
     ...m,
+    ...extra,
     seq: num(m.seq),
     stamp_ns: big(m.stamp_ns),
     device_stamp_ms: num(m.device_stamp_ms ?? 0),

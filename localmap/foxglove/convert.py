@@ -101,7 +101,8 @@ def to_foxglove_grid(grid: LocalGrid, *, costmap: bool = False) -> Grid:
 
 def to_laser_scan(scan: Scan) -> LaserScan:
     """The scan in its own frame (identity pose): ranges as they are (+inf no echo, NaN
-    invalid), from ``angle_min`` to ``angle_max`` as the ROS 2 LaserScan copy has them."""
+    invalid), from ``angle_min`` to ``angle_max`` as the ROS 2 LaserScan copy has them, and
+    the device's intensities when the scan has them (Foxglove colours a scan by them)."""
     return LaserScan(
         timestamp=to_timestamp(scan.stamp_ns),
         frame_id=scan.frame_id,
@@ -112,6 +113,7 @@ def to_laser_scan(scan: Scan) -> LaserScan:
         start_angle=scan.angle_min,
         end_angle=scan.angle_max,
         ranges=scan.ranges.astype(np.float64).tolist(),
+        intensities=scan.intensities.astype(np.float64).tolist(),
     )
 
 

@@ -13,6 +13,7 @@ The CLI is ``python -m scanner_service.emulator`` (``localmap-emulator``); see d
 from common.pose import Pose
 from scanner_service.emulator.config import INITIAL_STATES, DeviceConfig, InitialState
 from scanner_service.emulator.device import ScipDevice
+from scanner_service.emulator.echoes import RangeSource, merge_clusters
 from scanner_service.emulator.faults import Counters, Faults, Stats
 from scanner_service.emulator.replay import ReplayDevice, split_replies
 from scanner_service.emulator.requests import LineSplitter
@@ -22,12 +23,10 @@ from scanner_service.emulator.world import (
     Circle,
     Mover,
     Optics,
-    RangeSource,
     Wall,
     World,
     default_world,
     load_world,
-    merge_clusters,
     world_from_dict,
 )
 

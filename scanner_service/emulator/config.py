@@ -9,9 +9,9 @@ import re
 from dataclasses import dataclass
 from typing import Literal, get_args
 
+from scanner_service.emulator.echoes import RangeSource
 from scanner_service.emulator.models import DEFAULT_MODEL, MODELS, model_named
 from scanner_service.emulator.requests import parse_request
-from scanner_service.emulator.world import RangeSource
 
 InitialState = Literal["idle", "streaming", "time_adjust", "scip1"]
 INITIAL_STATES: tuple[str, ...] = get_args(InitialState)
@@ -35,7 +35,7 @@ DEFAULT_BIT_RATE = 19200
 class DeviceConfig:
     """How the emulated device behaves. All fields are plain values, so tests can build one.
 
-    ``world`` is anything with a ``measure()`` (:class:`~.world.RangeSource`; default
+    ``world`` is anything with a ``measure()`` (:class:`~.echoes.RangeSource`; default
     :func:`~.world.default_world`). ``model`` names the Hokuyo model
     (:data:`~.models.MODELS`): its VV/PP replies, sweep, missing commands and boot protocol.
     ``period`` is the scan period in seconds (None: the model's own, 0.1 s on the UG01;

@@ -29,6 +29,7 @@ from scanner_service.emulator.config import (
     DeviceConfig,
     firmware_version,
 )
+from scanner_service.emulator.echoes import Sampler, merge_clusters, merge_with_intensities
 from scanner_service.emulator.faults import Faults, Stats
 from scanner_service.emulator.models import model_named, world_for
 from scanner_service.emulator.requests import (
@@ -40,11 +41,6 @@ from scanner_service.emulator.requests import (
     all_digits,
     parse_request,
 )
-from scanner_service.emulator.world import (
-    IntArray,
-    RangeSource,
-    merge_clusters,
-)
 from scanner_service.scip.writer import (
     encode_info_reply,
     encode_scan_reply,
@@ -52,7 +48,9 @@ from scanner_service.scip.writer import (
     encode_time_reply,
 )
 
-UNSUPPORTED = frozenset({"ME", "HD", "ND"})  # intensity / multi-echo: not emulated (yet)
+# Intensity and multi-echo requests: sent to a model that lacks them, they can wedge it
+# (``wedge_on_unsupported``; docs/scip.md §5.2).
+UNSUPPORTED = frozenset({"GE", "ME", "HD", "HE", "ND", "NE"})
 _TAG = re.compile(r"[A-Za-z0-9 ._+@]*")
 _EPS = 1e-9
 
@@ -77,12 +75,12 @@ class ScipDevice:
         self.faults = faults if faults is not None else Faults()
         self.stats = stats if stats is not None else Stats()
         self.model = model = model_named(cfg.model)
-        self._world: RangeSource = world_for(model, cfg.world)
         self._firmware = cfg.firmware if cfg.firmware is not None else model.firmware
         self._base_period = cfg.period if cfg.period is not None else model.period
         self._last_step = model.sweep.steps - 1
         noise_seed, behaviour_seed = np.random.SeedSequence(cfg.seed).spawn(2)
-        self._noise = np.random.default_rng(noise_seed) if cfg.noise else None
+        noise = np.random.default_rng(noise_seed) if cfg.noise else None
+        self._sampler = Sampler(world_for(model, cfg.world), noise)
         self._rng = np.random.default_rng(behaviour_seed)
         self._t0 = now
         self._period = self._base_period
@@ -105,7 +103,6 @@ class ScipDevice:
         self._bit_rate = DEFAULT_BIT_RATE
         self._motor = 0
         self._hs = 0
-        self._cache: tuple[int, IntArray] | None = None
         if cfg.initial_state == "streaming":
             body, sep, tag = cfg.stale_command.partition(";")
             req = parse_request(body[:2], body[2:], 13, self._last_step)
@@ -241,12 +238,9 @@ class ScipDevice:
         if body == "SCIP2.0" or (self._tm and name != "TM"):
             self._status(echo, "0E", t)  # already in SCIP 2.0 / refused in time-adjust mode
             return
-        handler = self._handlers.get(name)
-        if name in self.model.lacks:
-            self._status(echo, self.model.lacks[name], t)
-            return
+        handler = None if name in self.model.lacks else self._handlers.get(name)
         if handler is None:
-            self._status(echo, "0E", t)
+            self._status(echo, self.model.lacks.get(name, "0E"), t)
             if name in UNSUPPORTED and self.faults.wedge_on_unsupported:
                 self._wedged = True  # silent from now on, until power-cycled
                 self._stream = None
@@ -292,11 +286,6 @@ class ScipDevice:
     def _status(self, echo: str, status: str, t: float) -> None:
         self._emit(encode_status_reply(echo, status), t)
 
-    def _values(self, k: int) -> IntArray:
-        if self._cache is None or self._cache[0] != k:
-            self._cache = (k, self._world.measure(self._scan_start(k), self._period, self._noise))
-        return self._cache[1]
-
     def _scan_reply(self, echo: str, status: str, req: Request, k: int, t: float) -> None:
         """Send scan ``k``, or an injected hardware error in its place (which ends a stream)."""
         error = self.faults.take("hardware_error") or ("50" if self.faults.laser_fault else None)
@@ -308,11 +297,18 @@ class ScipDevice:
                 self._stream = None
             self._laser = False
             return
-        values = merge_clusters(self._values(k)[req.start : req.end + 1], req.cluster)
+        cut = slice(req.start, req.end + 1)
+        raw, strength = self._sampler.scan(
+            k, self._scan_start(k), self._period, with_intensity=req.intensity
+        )
+        if strength is None:
+            values = merge_clusters(raw[cut], req.cluster)
+        else:
+            values, strength = merge_with_intensities(raw[cut], strength[cut], req.cluster)
         if req.width == 2:
             values = np.where(values > 0xFFF, 0, values)  # unverified: too far for 2 chars
         stamp = self.counter(self._scan_start(k))
-        data = encode_scan_reply(echo, status, stamp, values, req.width)
+        data = encode_scan_reply(echo, status, stamp, values, req.width, intensities=strength)
         data, drop = self.faults.damage_scan(data, req.width, stamp, self.stats, self._merge_next)
         self._emit(data, t)
         self._merge_next = drop

@@ -12,7 +12,8 @@ import dataclasses
 from dataclasses import dataclass
 from types import MappingProxyType
 
-from scanner_service.emulator.world import RangeSource, Sweep, World, default_world
+from scanner_service.emulator.echoes import RangeSource
+from scanner_service.emulator.world import Sweep, World, default_world
 
 VENDOR = "Hokuyo Automatic Co.,Ltd."
 
@@ -22,8 +23,8 @@ class Model:
     """One scanner model. ``sweep`` holds PP's numbers; ``rpm`` is PP's SCAN.
 
     ``product`` and ``firmware`` are VV's PROD and FIRM; ``modl`` is PP's and II's MODL.
-    ``lacks`` lists the mode commands the model does not have, with the status it answers
-    them with (``04`` for CR on a UTM [real]; docs/scip.md §10).
+    ``lacks`` lists the commands the model does not have, with the status it answers them
+    with (``04`` for CR on a UTM [real]; ``0E`` for ME on a URG-04LX; docs/scip.md §10).
     ``hs_since`` is the firmware HS needs, on the models that have HS. ``scip1_at_boot``: the
     classic URG-04LX powers on speaking SCIP 1.1 and needs ``SCIP2.0``. ``port`` is how it is
     reached out of the box: a USB ACM device or Hokuyo's factory TCP address. ``rated_m`` is
@@ -77,6 +78,9 @@ _URG = Sweep()  # ARES 1024, steps 44..725 of 0..768, 20..5600 mm
 _UTM = Sweep(ares=1440, amin=0, amax=1080, afrt=540, steps=1081, dmin_mm=23, dmax_mm=60000)
 _UST10 = Sweep(ares=1440, amin=0, amax=1080, afrt=540, steps=1081, dmin_mm=20, dmax_mm=30000)
 _UST20 = Sweep(ares=1440, amin=0, amax=1080, afrt=540, steps=1081, dmin_mm=20, dmax_mm=60000)
+# The URG-04LX family has no intensities: GE and ME are undefined commands (0E) to it, and one
+# report has them leave it silent until power-cycled (docs/scip.md §5.2, §5.4).
+_URG_LACKS = MappingProxyType({"GE": "0E", "ME": "0E"})
 # CR on a UTM-30LX answers 04 [real]; HS 03, its "not supported", by analogy [unverified].
 _UTM_LACKS = MappingProxyType({"CR": "04", "HS": "03"})
 # A UST's "command not supported" is 0F (hokuyolx's status table); that HS and CR get it is
@@ -90,7 +94,7 @@ _UG01 = Model(
     modl=f"URG-04LX-UG01(Simple-URG)({VENDOR})",
     sweep=_URG,
     rpm=600,
-    lacks=MappingProxyType({}),
+    lacks=_URG_LACKS,
     rated_m=4,
     hs_since=(3, 2, 0),
 )

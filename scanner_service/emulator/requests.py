@@ -11,7 +11,8 @@ from scanner_service.emulator.world import STEPS
 LAST_STEP = STEPS - 1  # 768, at +135°
 
 # The SCIP 2.0 commands the device answers, each by its method of ScipDevice (GS is GD with
-# 2-character values, MS is MD); any other command gets status 0E.
+# 2-character values, GE with intensities; MS and ME likewise MD); any other command, or one
+# the model lacks (models.py), gets status 0E.
 HANDLERS = {
     "VV": "_vv",
     "PP": "_pp",
@@ -27,6 +28,8 @@ HANDLERS = {
     "GS": "_gd",
     "MD": "_md",
     "MS": "_md",
+    "GE": "_gd",
+    "ME": "_md",
 }
 
 
@@ -55,7 +58,7 @@ class LineSplitter:
 
 @dataclass(frozen=True, slots=True)
 class Request:
-    """Parsed GD/GS/MD/MS parameters."""
+    """Parsed GD/GS/GE/MD/MS/ME parameters."""
 
     head: str
     start: int
@@ -67,6 +70,11 @@ class Request:
     @property
     def width(self) -> int:
         return 2 if self.head[1] == "S" else 3
+
+    @property
+    def intensity(self) -> bool:
+        """GE, ME: each step's intensity after its distance (docs/scip.md §5.4)."""
+        return self.head[1] == "E"
 
 
 @dataclass(slots=True)

@@ -24,6 +24,7 @@ import numpy as np
 import numpy.typing as npt
 
 from common.pose import Pose
+from scanner_service.emulator.echoes import intensity
 
 Point = tuple[float, float]
 FloatArray = npt.NDArray[np.float64]
@@ -60,14 +61,6 @@ class Sweep:
 
 
 URG_SWEEP = Sweep()
-
-
-class RangeSource(Protocol):
-    """Anything that can produce one scan of raw device values (mm and error codes)."""
-
-    def measure(self, t0: float, period: float, rng: np.random.Generator | None = None) -> IntArray:
-        """Values for steps 0..768 of the scan whose step 0 is at time ``t0``."""
-        ...
 
 
 def pose_to_dict(pose: Pose) -> dict[str, float]:
@@ -180,7 +173,7 @@ class Hit:
 
 @dataclass(frozen=True)
 class World:
-    """Static shapes, moving obstacles and the scanner's pose. Implements :class:`RangeSource`."""
+    """Static shapes, moving obstacles and the scanner's pose: an :class:`.echoes.RangeSource`."""
 
     walls: tuple[Wall, ...] = ()
     boxes: tuple[Box, ...] = ()
@@ -294,6 +287,19 @@ class World:
         ``rng=None`` gives the exact geometry (no noise, no random dropouts); the deterministic
         codes (0 beyond range, 6/7 on dark surfaces and at grazing incidence) remain.
         """
+        return self._measure(t0, period, rng, with_intensity=False)[0]
+
+    def measure_intensity(
+        self, t0: float, period: float, rng: np.random.Generator | None = None
+    ) -> tuple[IntArray, IntArray]:
+        """:meth:`measure` and each step's intensity (:func:`.echoes.intensity`)."""
+        values, strength = self._measure(t0, period, rng, with_intensity=True)
+        assert strength is not None
+        return values, strength
+
+    def _measure(
+        self, t0: float, period: float, rng: np.random.Generator | None, *, with_intensity: bool
+    ) -> tuple[IntArray, IntArray | None]:
         sw = self.sweep
         n = sw.steps
         steps = np.arange(n)
@@ -320,7 +326,12 @@ class World:
         values[(values == CODE_OTHER) & both] = CODE_NEIGHBOURS
         values[: sw.amin] = CODE_UNMEASURABLE
         values[sw.amax + 1 :] = CODE_UNMEASURABLE
-        return values
+        if not with_intensity:  # the noise stream stays what it was before ME existed
+            return values, None
+        strength = intensity(hit.distance, hit.dark, hit.cos_incidence, rng)
+        # nothing came back, or the step is not measured; a weak echo (6, 7) keeps its own
+        strength[(values == CODE_NO_ECHO) | (values == CODE_UNMEASURABLE)] = 0
+        return values, strength
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON world-file form (see docs/emulator.md); angles in degrees."""
@@ -443,26 +454,6 @@ def default_world() -> World:
     return World(
         walls=(room, dark_panel), boxes=(cabinet,), circles=(*legs, pillar), movers=(person,)
     )
-
-
-def merge_clusters(values: npt.ArrayLike, cluster: int) -> IntArray:
-    """Merge groups of ``cluster`` adjacent steps as the device does: the minimum valid
-    distance in each group, error codes ignored; a group of only errors gives its lowest code.
-    The last group may be short."""
-    v = np.asarray(values, dtype=np.int64)
-    c = max(1, cluster)
-    if c == 1:
-        return v.copy()
-    groups = -(-len(v) // c)
-    big = np.iinfo(np.int64).max
-    padded = np.full(groups * c, big, dtype=np.int64)
-    padded[: len(v)] = v
-    g = padded.reshape(groups, c)
-    valid = (g >= DMIN_MM) & (g != big)
-    dist = np.where(valid, g, big).min(axis=1)
-    code = np.where(g < DMIN_MM, g, big).min(axis=1)
-    out: IntArray = np.where(dist != big, dist, code)
-    return out
 
 
 def _items(data: Mapping[str, Any], key: str) -> Iterable[Mapping[str, Any]]:

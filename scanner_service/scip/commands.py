@@ -1,5 +1,6 @@
-"""Command bytes for the host side. Only commands a URG-04LX supports are offered: no
-intensity or multi-echo requests, which can wedge this model until it is power-cycled."""
+"""Command bytes for the host side. ME (distances and intensities) is offered for the models
+that have it; the driver never sends it to a URG-04LX, which it can wedge until power-cycled
+(docs/scip.md §5.2, §5.4)."""
 
 from __future__ import annotations
 
@@ -52,12 +53,17 @@ def md(
     scans: int = 0,
     *,
     two_char: bool = False,
+    intensity: bool = False,
     tag: str | None = None,
 ) -> bytes:
-    """MD (3-char) or MS (2-char) stream request; ``scans=0`` streams until QT."""
+    """MD (3-char), MS (2-char) or, with ``intensity``, ME (3-char distance and intensity)
+    stream request; ``scans=0`` streams until QT."""
     check_range("scan interval", interval, MAX_INTERVAL)
     check_range("scan count", scans, MAX_SCANS)
-    name = "MS" if two_char else "MD"
+    if intensity and two_char:
+        msg = "ME has 3-character values only"
+        raise ValueError(msg)
+    name = "ME" if intensity else "MS" if two_char else "MD"
     return command(f"{name}{scan_params(start, end, cluster)}{interval}{scans:02d}", tag)
 
 

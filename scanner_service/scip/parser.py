@@ -30,7 +30,8 @@ _FULL_LINE = DATA_LINE + 2  # with the check character and the LF
 _LF = 0x0A
 _ECHO = re.compile(rb"[\x20-\x7e]+")
 _INFO = frozenset({"VV", "PP", "II"})
-_WIDTH = {"GD": 3, "GS": 2, "MD": 3, "MS": 2, "ME": 3}
+_WIDTH = {"GD": 3, "GS": 2, "GE": 3, "MD": 3, "MS": 2, "ME": 3}
+_WITH_INTENSITY = frozenset({"GE", "ME"})  # a distance then an intensity per step (§5.4)
 
 
 @dataclass(frozen=True, slots=True)
@@ -243,14 +244,14 @@ def _parse_scan(
     if params.end < params.start:
         msg = f"{echo}: end step before start step"
         raise FramingError(msg)
-    per_step = 2 if head.command == "ME" else 1  # ME: distance and intensity per step
+    per_step = 2 if head.command in _WITH_INTENSITY else 1
     width = _WIDTH[head.command]
     want = params.values * per_step * width
     if data.size != want:
         msg = f"{echo}: {data.size} data characters, expected {want}"
         raise FramingError(msg)
     values = decode_chars(data, width)
-    if head.command == "ME":
+    if per_step == 2:
         distances = np.ascontiguousarray(values[0::2])
         return ScanReply(echo, status, stamp, distances, values[1::2], arrival_ns, echo_parsed=head)
     return ScanReply(echo, status, stamp, values, None, arrival_ns, echo_parsed=head)

@@ -11,9 +11,9 @@ import numpy.typing as npt
 from scanner_service.errors import CommandRefused
 from scanner_service.scip import status_codes
 
-# GD/GS echo start, end and cluster; MD/MS/ME add the scan interval and the scan count
+# GD/GS/GE echo start, end and cluster; MD/MS/ME add the scan interval and the scan count
 # (URG-04LX spec, GD/MD command formats; docs/scip.md §5).
-_GET_ECHO = re.compile(r"(G[DS])(\d{4})(\d{4})(\d{2})")
+_GET_ECHO = re.compile(r"(G[DSE])(\d{4})(\d{4})(\d{2})")
 _STREAM_ECHO = re.compile(r"(M[DSE])(\d{4})(\d{4})(\d{2})(\d)(\d{2})")
 
 
@@ -134,7 +134,8 @@ class StreamAck(Reply):
 
 @dataclass(frozen=True, slots=True, eq=False)
 class ScanReply(Reply):
-    """A distance scan: GD/GS (status 00) or one MD/MS/ME stream message (status 99).
+    """A distance scan: GD/GS/GE (status 00) or one MD/MS/ME stream message (status 99).
+    ``intensities`` (GE, ME) holds each value's intensity, unitless, as the device sent it.
 
     ``arrival_ns`` is the host time, as given to :meth:`ReplyParser.feed`, of the bytes that
     completed the timestamp line: the closest the host gets to when the device sent it.

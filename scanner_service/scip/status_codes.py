@@ -59,6 +59,7 @@ PER_COMMAND: dict[str, dict[str, str]] = {
 }
 PER_COMMAND["MS"] = PER_COMMAND["MD"]
 PER_COMMAND["ME"] = PER_COMMAND["MD"]
+PER_COMMAND["GE"] = PER_COMMAND["GD"]
 
 # Commands whose success status is 00; streams also send 99 with each scan.
 SCAN_ATTACHED = "99"

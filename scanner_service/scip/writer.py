@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
+import numpy as np
 import numpy.typing as npt
 
 from scanner_service.scip.encoding import encode_array, encode_int, with_checksum
@@ -30,9 +31,18 @@ def encode_time_reply(echo: str, status: str, timestamp_ms: int) -> bytes:
 
 
 def encode_scan_reply(
-    echo: str, status: str, timestamp_ms: int, values: npt.ArrayLike, width: int = 3
+    echo: str,
+    status: str,
+    timestamp_ms: int,
+    values: npt.ArrayLike,
+    width: int = 3,
+    *,
+    intensities: npt.ArrayLike | None = None,
 ) -> bytes:
-    """A scan reply: echo, status, timestamp, then the values cut into 64-char lines."""
+    """A scan reply: echo, status, timestamp, then the values cut into 64-char lines. With
+    ``intensities`` (ME, GE) each step is its distance then its intensity (docs/scip.md §5.4)."""
+    if intensities is not None:
+        values = np.column_stack((np.asarray(values), np.asarray(intensities))).ravel()
     data = encode_array(values, width)
     out = bytearray(echo.encode("ascii") + b"\n" + with_checksum(status.encode("ascii")) + b"\n")
     out += with_checksum(encode_int(timestamp_ms & 0xFFFFFF, 4)) + b"\n"

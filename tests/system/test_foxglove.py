@@ -317,6 +317,28 @@ def test_a_foxglove_client_gets_the_grid_scan_and_frames(
         scans.close()
 
 
+def test_a_scan_with_intensities_reaches_foxglove_with_them(
+    tmp_path: Path, router: Router, spawn: type[Service], zsession: zenoh.Session
+) -> None:
+    """``--intensity`` on a UTM-30LX: foxglove.LaserScan's intensities are the scan's."""
+    prefix, link = _prefix(), tmp_path / "utm"
+    emulator = ["-m", "scanner_service.emulator", "--model", "UTM-30LX", "--link", str(link)]
+    spawn([*emulator, "--period", "0.05"]).wait_for(r"emulator ready")
+    zen = [*router.client_args, "--prefix", prefix]
+    spawn(["-m", "scanner_service", "--port", str(link), "--intensity", *zen]).wait_for("ready")
+    _, url = _foxglove(spawn, router, prefix, "--port", "0")
+    scans = Samples(zsession, Keys(prefix).scan, decoded(decode_scan))
+    try:
+        with FoxgloveClient(url) as c:
+            c.subscribe("/scan")
+            r, scan = _same_stamp(c, "/scan", scans)
+            assert scan.intensities.size == scan.ranges.size == 1081
+            _check_scan(r.message, scan)  # value for value
+            assert max(r.message.intensities) > 0
+    finally:
+        scans.close()
+
+
 def _check_grid(msg: Any, local: Grid) -> None:
     w, h = local.width, local.height
     assert msg.frame_id == local.frame_id == "base_link"
@@ -355,7 +377,8 @@ def _check_scan(msg: Any, scan: Scan) -> None:
     assert (msg.start_angle, msg.end_angle) == (scan.angle_min, scan.angle_max)
     ranges = np.asarray(msg.ranges, np.float64)
     np.testing.assert_array_equal(ranges, scan.ranges.astype(np.float64))  # +inf, NaN alike
-    assert len(msg.intensities) == 0
+    intensities = np.asarray(msg.intensities, np.float64)
+    np.testing.assert_array_equal(intensities, scan.intensities.astype(np.float64))
 
 
 # --- exposure -----------------------------------------------------------------------------------

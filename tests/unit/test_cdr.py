@@ -34,7 +34,7 @@ from common.ros2.conversions import (
     scan_from_laser_scan,
 )
 from common.ros2.schema import msgdef
-from tests.golden import golden_grid, urg_scan
+from tests.golden import golden_grid, golden_scan_intensity, urg_scan
 from tests.ros2_support import (
     assert_same,
     check_laser_scan,
@@ -233,6 +233,7 @@ def test_scan_v1_becomes_the_same_laser_scan() -> None:
     ros: Any = TS.deserialize_cdr(serialize(laser_scan_from_scan(scan)), msgs.LaserScan.TYPE)
     assert (ros.header.stamp.sec, ros.header.stamp.nanosec) == (1_700_000_123, 456_789_012)
     check_laser_scan(ros, scan)  # +inf and NaN kept, bit for bit; no intensities
+    assert len(ros.intensities) == 0
 
 
 def test_grid_v1_becomes_the_same_occupancy_grid() -> None:
@@ -315,6 +316,20 @@ def test_scan_from_laser_scan_round_trip() -> None:
     # float32 on the wire, the decimal they were on the way back: thresholds behave the same
     assert (back.range_min, back.range_max, back.scan_time) == (0.02, 5.6, 0.1)
     assert back.raw.size == 0 and back.device.model == ""
+
+
+def test_intensities_become_the_laser_scans_and_come_back_value_for_value() -> None:
+    """Scan v1's intensities (golden_scan_intensity: 18-bit device values) in the LaserScan,
+    as rosbags reads it, and back in the Scan a replay makes of it; none stays none."""
+    scan = golden_scan_intensity()
+    payload = serialize(laser_scan_from_scan(scan))
+    ros: Any = TS.deserialize_cdr(payload, msgs.LaserScan.TYPE)
+    check_laser_scan(ros, scan)
+    assert ros.intensities.tolist() == scan.intensities.tolist()
+    back = scan_from_laser_scan(deserialize(msgs.LaserScan, payload), seq=0)
+    assert back.intensities.tolist() == scan.intensities.tolist()
+    odd = replace(laser_scan_from_scan(scan), intensities=np.ones(3, np.float32))
+    assert scan_from_laser_scan(odd, seq=0).intensities.size == 0  # not one per range: dropped
 
 
 def test_grid_from_occupancy_grid() -> None:

@@ -30,7 +30,8 @@ from scanner_service.emulator import (
     World,
     load_world,
 )
-from scanner_service.emulator.world import default_world, merge_clusters, world_from_dict
+from scanner_service.emulator.echoes import merge_clusters
+from scanner_service.emulator.world import default_world, world_from_dict
 from scanner_service.errors import ChecksumError, DataError, FramingError
 from scanner_service.scip import (
     InfoReply,

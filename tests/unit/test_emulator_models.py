@@ -81,7 +81,7 @@ def test_md_end_step_is_checked_against_the_model() -> None:
     assert urg.one("MD0000076901001").status == "04"
 
 
-@pytest.mark.parametrize("name", [n for n, m in MODELS.items() if m.lacks])
+@pytest.mark.parametrize("name", [n for n, m in MODELS.items() if "CR" in m.lacks])
 def test_commands_a_model_lacks_get_its_status_and_the_driver_reads_not_supported(
     name: str,
 ) -> None:

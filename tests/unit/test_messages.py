@@ -28,7 +28,10 @@ from tests.golden import (
     expected_scan_json,
     golden_grid,
     golden_scan,
+    golden_scan_intensity,
 )
+
+_PLAIN = (DATA / "scan_v1.json").read_text()
 
 
 def _floats(values: list[Any]) -> list[float]:
@@ -49,6 +52,30 @@ def test_scan_golden_vector_decodes_to_documented_values() -> None:
     assert scan.device.serial == want["device"]["serial"]
     # and the encoder still produces these exact bytes
     assert encode_scan(golden_scan()) == payload
+
+
+def test_scan_golden_vector_with_intensities_decodes_to_documented_values() -> None:
+    """Scan v1's optional ``intensities``: the same fields as the plain vector, and one more."""
+    payload = (DATA / "scan_v1_intensity.msgpack").read_bytes()
+    want = json.loads((DATA / "scan_v1_intensity.json").read_text())
+    scan = decode_scan(payload)
+    assert set(msgpack.unpackb(payload)) == set(want) == {*json.loads(_PLAIN), "intensities"}
+    assert scan.intensities.dtype == np.float32
+    assert scan.intensities.tolist() == want["intensities"]
+    assert expected_scan_json(scan) == want
+    assert encode_scan(golden_scan_intensity()) == payload
+
+
+def test_a_scan_v1_reader_ignores_fields_it_does_not_know() -> None:
+    """How ``intensities`` stays optional: a reader skips a field it does not know (here one
+    added after it), and a vector without the field decodes exactly as the plain one."""
+    more = msgpack.unpackb((DATA / "scan_v1_intensity.msgpack").read_bytes())
+    known = decode_scan(msgpack.packb(more))
+    later = decode_scan(msgpack.packb({**more, "a_later_field": [1, 2, 3]}))
+    assert expected_scan_json(later) == expected_scan_json(known)
+    del more["intensities"]
+    more["device"] = msgpack.unpackb((DATA / "scan_v1.msgpack").read_bytes())["device"]
+    assert msgpack.packb(more) == (DATA / "scan_v1.msgpack").read_bytes()
 
 
 def test_grid_golden_vector_decodes_to_documented_values() -> None:

@@ -25,10 +25,11 @@ from rosbags.typesys import Stores, get_typestore
 
 from common.ros2 import messages as msgs
 from common.ros2.cdr import deserialize, serialize
-from common.ros2.conversions import odometry_from_ros, ros_odometry
+from common.ros2.conversions import laser_scan_from_scan, odometry_from_ros, ros_odometry
 from common.ros2.typehash import dds_type_name, type_description, type_hash
+from tests.golden import golden_scan_intensity
 from tests.rclpy_support import rclpy_serialization, share_json
-from tests.ros2_support import assert_same, messages, rclpy_class, to_rclpy
+from tests.ros2_support import assert_same, check_laser_scan, messages, rclpy_class, to_rclpy
 
 # TFMessage's element type, TransformStamped, is in the geometry_msgs wheel (a dependency of
 # nav_msgs), so rclpy judges every part of a TFMessage but its sequence framing.
@@ -82,6 +83,15 @@ def test_laser_scans_both_ways(frame_id: str, ranges: list[float]) -> None:
     m = edge_scan(frame_id, ranges)
     rclpy_decodes_ours(m)
     we_decode_rclpys(m)
+
+
+def test_rclpy_reads_a_scans_intensities_value_for_value() -> None:
+    """Scan v1 with intensities (the golden vector's) → our LaserScan → rclpy's type support."""
+    scan = golden_scan_intensity()
+    ros = laser_scan_from_scan(scan)
+    theirs = rclpy_serialization().deserialize_message(serialize(ros), rclpy_class(ros.TYPE))
+    check_laser_scan(theirs, scan)
+    assert list(theirs.intensities) == scan.intensities.tolist()
 
 
 @pytest.mark.parametrize("frame_id", FRAMES)

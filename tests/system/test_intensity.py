@@ -1,0 +1,103 @@
+"""``--intensity`` against the emulator: every model with ME streams each beam's intensity,
+value for value, on its own link (a pty for USB, TCP for Ethernet); the URG-04LX family is
+never sent ME (an emulator that would wedge on it keeps streaming) and says so in one line;
+the scanner service puts the intensities into Scan v1 and its ROS 2 LaserScan (rosbags)."""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+from rosbags.typesys import Stores, get_typestore
+
+from common.keys import Keys
+from common.messages import decode_scan
+from common.ros2.messages import LASER_SCAN
+from scanner_service.driver import Knobs, UrgDriver
+from scanner_service.emulator import DeviceConfig, Emulator, Faults, ScipDevice
+from scanner_service.emulator.echoes import intensity_of_values
+from scanner_service.emulator.models import MODELS
+from scanner_service.scip.status_codes import Outcome
+from tests.conftest import Router, Service
+from tests.ros2_support import check_laser_scan
+from tests.support.samples import Samples, raw
+from tests.system.test_models import Fixed, served
+
+WITH_ME = [n for n, m in MODELS.items() if "ME" not in m.lacks]
+WITHOUT_ME = [n for n, m in MODELS.items() if "ME" in m.lacks]
+TS = get_typestore(Stores.ROS2_JAZZY)
+
+
+def _transport(name: str) -> str:
+    return "tcp" if MODELS[name].port.startswith("socket://") else "pty"
+
+
+@pytest.mark.parametrize("name", WITH_ME)
+def test_every_model_with_me_streams_its_intensities(name: str) -> None:
+    model = MODELS[name]
+    fixed = Fixed(model)  # casts no rays: the emulator's intensities are the model's of values
+    s = model.sweep
+    with (
+        served(model, _transport(name), world=fixed) as emu,
+        UrgDriver(emu.path, knobs=Knobs(intensity=True)) as d,
+    ):
+        scans = [d.read_scan().reply for _ in range(3)]
+    assert d.intensity and d.modes == {"intensity": Outcome.SET}
+    want = intensity_of_values(fixed.values)[s.amin : s.amax + 1]
+    for reply in scans:
+        assert reply.command == "ME" and reply.intensities is not None
+        np.testing.assert_array_equal(reply.values, fixed.values[s.amin : s.amax + 1])
+        np.testing.assert_array_equal(reply.intensities, want)
+
+
+@pytest.mark.parametrize("name", WITHOUT_ME)
+def test_the_urg_04lx_family_is_never_sent_me_and_says_so_once(
+    name: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    model = MODELS[name]
+    faults = Faults(wedge_on_unsupported=True)  # one ME and it would never answer again
+    caplog.set_level(logging.WARNING, logger="scanner_service.driver")
+    with served(model, "pty", faults) as emu:
+        d = UrgDriver(emu.path, knobs=Knobs(intensity=True))
+        for _ in range(2):  # a reconnect: the same answer, not said again
+            with d:
+                reply = d.read_scan().reply
+            assert reply.command == "MD" and reply.intensities is None
+        device = emu.device
+        assert isinstance(device, ScipDevice) and not device.wedged
+    assert not d.intensity and d.modes == {"intensity": Outcome.UNSUPPORTED}
+    lines = [r.getMessage() for r in caplog.records if "--intensity" in r.getMessage()]
+    assert len(lines) == 1, lines
+    assert "has no intensities (no ME); streaming distances only (MD)" in lines[0]
+
+
+def test_the_service_puts_intensities_in_scan_v1_and_the_laser_scan(
+    router: Router, zsession: zenoh.Session, spawn: type[Service]
+) -> None:
+    cfg = DeviceConfig(model="UST-10LX", period=0.05)
+    keys = Keys()
+    scans = Samples(zsession, keys.scan, raw)
+    ros = Samples(zsession, "scan", raw)
+    with Emulator(cfg, listen=("127.0.0.1", 0)) as emu:
+        args = ["-m", "scanner_service", "--port", emu.path, "--intensity", *router.client_args]
+        svc = spawn(args)
+        svc.wait_for("scanner ready")
+        ros.wait_count(5, timeout=20)
+        scans.wait_count(5, timeout=20)
+        svc.stop()
+    by_stamp = {s.stamp_ns: s for s in (decode_scan(p) for p in scans.values())}
+    some = next(iter(by_stamp.values()))
+    assert some.ranges.size == some.intensities.size == 1081
+    hits = np.isfinite(some.ranges)
+    assert (some.intensities[hits] > 0).mean() > 0.9  # the room's walls send light back
+    matched = 0
+    for payload in ros.values():
+        msg: Any = TS.deserialize_cdr(payload, LASER_SCAN)
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if stamp in by_stamp:
+            check_laser_scan(msg, by_stamp[stamp])  # intensities value for value
+            matched += 1
+    assert matched >= 3
