@@ -13,6 +13,9 @@ Frames are little-endian binary, never JSON number arrays:
   its name), then ``n`` float32 x followed by ``n`` float32 y: the echoes in the map frame, in
   metres; then the scanner's name in ASCII (none for the unnamed scanner, whose frames are
   unchanged), last so that the floats stay 4-byte aligned.
+- scan frame with intensities: ``b"LMSI"``, the same head, x and y, then ``n`` float32
+  intensities (each point's, as the device reported it), then the name: only for a scan that
+  has intensities (``--intensity``), so the page can colour the echoes by them.
 
 - age frame (the mapper's ``--memory``): ``b"LMA1"``, :data:`AGE_HEAD` (the grid's seq, width,
   height), then ``width · height`` bytes, 1 where the grid of that seq shows a remembered cell
@@ -43,6 +46,7 @@ from localmap.render import costmap_palette, palette
 GRID_MAGIC = b"LMG1"
 COSTMAP_MAGIC = b"LMC1"
 SCAN_MAGIC = b"LMS1"
+INTENSITY_SCAN_MAGIC = b"LMSI"
 AGE_MAGIC = b"LMA1"
 AGE_HEAD = struct.Struct("<4sqII")  # magic, the grid's seq, width, height
 # magic, then GRID_SCALARS (width, height, seq, stamp_ns, scan_seq, resolution), origin x, y and
@@ -74,26 +78,34 @@ def encode_grid_frame(grid: Grid, *, costmap: bool = False) -> bytes:
     return b"".join((head, lut.tobytes(), cells.tobytes()))
 
 
+def _echoes(scan: Scan) -> npt.NDArray[np.bool_]:
+    """Which beams are echoes: finite ranges within the device's limits."""
+    r = np.asarray(scan.ranges, np.float64)
+    return np.isfinite(r) & (r >= scan.range_min) & (r <= scan.range_max)
+
+
 def scan_points(scan: Scan, mount: Pose) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
     """Echo positions in the map frame (metres): finite ranges within the device's limits."""
-    r = np.asarray(scan.ranges, np.float64)
-    a = np.asarray(scan.angles, np.float64)
-    ok = np.isfinite(r) & (r >= scan.range_min) & (r <= scan.range_max)
-    r, a = r[ok], a[ok]
-    a = mount.angles(a)
+    ok = _echoes(scan)
+    r = np.asarray(scan.ranges, np.float64)[ok]
+    a = mount.angles(np.asarray(scan.angles, np.float64)[ok])
     x = (mount.x + r * np.cos(a)).astype(np.float32)
     y = (mount.y + r * np.sin(a)).astype(np.float32)
     return x, y
 
 
 def encode_scan_frame(scan: Scan, mount: Pose, name: str = "") -> bytes:
-    """``name``: the scanner's (common.keys.scanner_name: ASCII), ``""`` for the unnamed one."""
+    """``name``: the scanner's (common.keys.scanner_name: ASCII), ``""`` for the unnamed one.
+    A scan with intensities makes an ``LMSI`` frame, with each echo's intensity."""
     x, y = scan_points(scan, mount)
     label = scanner_name(name).encode("ascii") if name else b""
+    has = scan.intensities.size == scan.ranges.size > 0
+    magic = INTENSITY_SCAN_MAGIC if has else SCAN_MAGIC
     head = SCAN_HEAD.pack(
-        SCAN_MAGIC, scan.seq, scan.stamp_ns, x.size, len(label), mount.x, mount.y, mount.yaw
+        magic, scan.seq, scan.stamp_ns, x.size, len(label), mount.x, mount.y, mount.yaw
     )
-    return b"".join((head, x.astype("<f4").tobytes(), y.astype("<f4").tobytes(), label))
+    strength = scan.intensities[_echoes(scan)].astype("<f4").tobytes() if has else b""
+    return b"".join((head, x.astype("<f4").tobytes(), y.astype("<f4").tobytes(), strength, label))
 
 
 def encode_age_frame(age: GridAge) -> bytes:

@@ -17,6 +17,7 @@ from localmap.viewer.frames import (
     GRID_HEAD,
     GRID_MAGIC,
     GRID_SCALARS,
+    INTENSITY_SCAN_MAGIC,
     SCAN_HEAD,
     SCAN_MAGIC,
 )
@@ -74,19 +75,30 @@ class ScanFrame:
     x: npt.NDArray[np.float32]
     y: npt.NDArray[np.float32]
     name: str = ""  # the scanner's name; "" for the unnamed scanner
+    intensities: npt.NDArray[np.float32] | None = None  # an LMSI frame's, one per point
 
 
 def decode_scan_frame(frame: bytes) -> ScanFrame:
-    if len(frame) < SCAN_HEAD.size or frame[:4] != SCAN_MAGIC:
+    if len(frame) < SCAN_HEAD.size or frame[:4] not in (SCAN_MAGIC, INTENSITY_SCAN_MAGIC):
         raise FrameError("not a scan frame")
     _, seq, stamp, n, size, px, py, pyaw = SCAN_HEAD.unpack_from(frame)
-    end = SCAN_HEAD.size + 8 * n
+    arrays = 3 if frame[:4] == INTENSITY_SCAN_MAGIC else 2
+    end = SCAN_HEAD.size + 4 * arrays * n
     if len(frame) != end + size:
         raise FrameError(f"scan frame of {len(frame)} bytes for {n} points and a {size}-byte name")
-    x = np.frombuffer(frame, "<f4", n, SCAN_HEAD.size)
-    y = np.frombuffer(frame, "<f4", n, SCAN_HEAD.size + 4 * n)
+    x, y, *rest = (
+        np.frombuffer(frame, "<f4", n, SCAN_HEAD.size + 4 * i * n) for i in range(arrays)
+    )
     name = frame[end:].decode("ascii", "replace")
-    return ScanFrame(seq=seq, stamp_ns=stamp, pose=(px, py, pyaw), x=x, y=y, name=name)
+    return ScanFrame(
+        seq=seq,
+        stamp_ns=stamp,
+        pose=(px, py, pyaw),
+        x=x,
+        y=y,
+        name=name,
+        intensities=next(iter(rest), None),
+    )
 
 
 def decode_age_frame(frame: bytes) -> tuple[int, npt.NDArray[np.bool_]]:

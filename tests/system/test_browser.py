@@ -415,3 +415,40 @@ def test_the_costmap_toggle_draws_the_costmap_over_the_map(
         dt.js("1")
         assert dt.errors() == []
     assert viewer.stop() == 0
+
+
+def test_the_intensity_toggle_colours_the_echoes_by_intensity(
+    spawn: type[Service], router: Router, zsession: zenoh.Session, browser: Browser
+) -> None:
+    """A scan with intensities (``--intensity``) enables the toggle; on, its weakest echo is
+    drawn in the ramp's dark blue and its strongest in its yellow, off in the scan colour."""
+    import dataclasses
+
+    from common.messages import encode_scan
+    from tests.support.messages import _scan
+
+    keys = Keys("intensitypage")
+    viewer, url, _ = _viewer_with_a_grid(spawn, router, zsession, keys)
+    scans = matched_publisher(zsession, keys.scan, block=True)
+    # two echoes at the centres of cells (30, 20) and (10, 20) of the 40 x 30 grid at the origin
+    x = np.array([0.42, -0.38])
+    y = np.array([0.22, 0.22])
+    ranges, angles = np.hypot(x, y).astype(np.float32), np.arctan2(y, x).astype(np.float32)
+    strengths = np.array([100.0, 9000.0], np.float32)
+    scan = dataclasses.replace(_scan(), seq=5, ranges=ranges, angles=angles, intensities=strengths)
+    with browser.page(url) as dt:
+        size = _first_grid_drawn(dt)
+        assert dt.js("document.getElementById('show-intensity').disabled") is True  # none yet
+        scans.put(encode_scan(scan))
+        dt.wait_js("!document.getElementById('show-intensity').disabled")
+        assert _cell_pixel(dt, size, 30, 20) == [247, 103, 7]  # the scan colour
+        dt.js("document.getElementById('show-intensity').click()")
+        dt.wait_js("document.body.dataset.intensityShown === '5'")
+        assert _cell_pixel(dt, size, 30, 20) == [48, 18, 143]  # the weakest
+        assert _cell_pixel(dt, size, 10, 20) == [253, 231, 37]  # the strongest
+        dt.js("document.getElementById('show-intensity').click()")
+        dt.wait_js("document.body.dataset.intensityShown === ''")
+        assert _cell_pixel(dt, size, 10, 20) == [247, 103, 7]
+        dt.js("1")
+        assert dt.errors() == []
+    assert viewer.stop() == 0

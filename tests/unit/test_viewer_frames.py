@@ -92,6 +92,21 @@ def test_scan_frame_names_its_scanner_after_the_points() -> None:
         encode_scan_frame(_scan(), Pose(), "not/one.chunk")
 
 
+def test_a_scan_with_intensities_makes_an_lmsi_frame_with_each_echos() -> None:
+    import dataclasses
+
+    scan = dataclasses.replace(_scan(), intensities=np.array([10, 20, 30, 40, 50], np.float32))
+    plain, named = encode_scan_frame(_scan(), Pose()), encode_scan_frame(scan, Pose(), "utm")
+    assert plain[:4] == b"LMS1" and named[:4] == b"LMSI"
+    f = decode_scan_frame(named)
+    np.testing.assert_allclose(f.x, [0.0, 2.0], atol=1e-6)
+    assert f.name == "utm" and f.intensities is not None
+    assert f.intensities.tolist() == [10.0, 20.0]  # the two echoes', in order
+    assert decode_scan_frame(plain).intensities is None
+    with pytest.raises(FrameError):
+        decode_scan_frame(named[:-4])
+
+
 def test_age_frame_marks_the_remembered_cells_only() -> None:
     age = np.array([0, 0xFFFF, 1, 65534, 7, 0], dtype=np.uint16)
     layer = GridAge(seq=9, stamp_ns=5, width=3, height=2, unit_s=0.01, age=age)

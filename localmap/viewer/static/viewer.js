@@ -18,6 +18,9 @@
   const LINE = "rgba(34, 139, 230, 0.35)";
   const AXIS = "rgba(34, 139, 230, 0.8)";
   const SCAN = "#f76707";
+  // Echoes coloured by intensity (the "intensity" toggle): dark blue for the scan's weakest,
+  // through teal, to yellow for its strongest (its 95th percentile and above).
+  const RAMP = [[48, 18, 143], [33, 145, 140], [253, 231, 37]];
   const SCANNER = "#1c7ed6";
   const HOVER = "#fcc419";
   // Zoom steps in device pixels per cell: whole numbers (or 1/n) keep every cell an exact
@@ -44,6 +47,7 @@
   let showScan = true;
   let costmap = null;
   let showCostmap = false;
+  let showIntensity = false;
 
   // --- frames ------------------------------------------------------------------------
 
@@ -86,19 +90,41 @@
     return { seq: Number(d.getBigInt64(4, true)), width, height, mask: new Uint8Array(buf, 20, width * height) };
   }
 
-  function parseScan(buf) {
+  // LMS1: x then y; LMSI: x, y, then each echo's intensity.
+  function parseScan(buf, withIntensity) {
     const d = new DataView(buf);
     const n = d.getUint32(20, true);
     const nameLen = d.getUint32(24, true);
-    const end = 52 + 8 * n;
+    const end = 52 + (withIntensity ? 12 : 8) * n;
     if (buf.byteLength !== end + nameLen) throw new Error("bad scan frame");
+    const intensity = withIntensity ? new Float32Array(buf, 52 + 8 * n, n) : null;
     return {
       name: String.fromCharCode(...new Uint8Array(buf, end, nameLen)),
       seq: Number(d.getBigInt64(4, true)),
       pose: [d.getFloat64(28, true), d.getFloat64(36, true), d.getFloat64(44, true)],
       x: new Float32Array(buf, 52, n),
       y: new Float32Array(buf, 52 + 4 * n, n),
+      intensity,
+      span: intensity ? intensitySpan(intensity) : null,
     };
+  }
+
+  // The scan's own scale: its weakest echo to its 95th percentile (one glint does not dim
+  // every other echo).
+  function intensitySpan(v) {
+    if (!v.length) return [0, 1];
+    const sorted = Float32Array.from(v).sort();
+    const lo = sorted[0];
+    const hi = sorted[Math.min(sorted.length - 1, Math.floor(0.95 * (sorted.length - 1)))];
+    return [lo, hi > lo ? hi : lo + 1];
+  }
+
+  function rampColour(v, [lo, hi]) {
+    const t = Math.min(1, Math.max(0, (v - lo) / (hi - lo))) * (RAMP.length - 1);
+    const i = Math.min(RAMP.length - 2, Math.floor(t));
+    const f = t - i;
+    const c = RAMP[i].map((a, k) => Math.round(a + (RAMP[i + 1][k] - a) * f));
+    return `rgb(${c[0]}, ${c[1]}, ${c[2]})`;
   }
 
   // Paint the cells: image row 0 is the grid's top row (highest +y), so +y points up.
@@ -276,11 +302,14 @@
     const size = Math.floor(view.zoom / 2);
     if (size < 1) return;
     const half = Math.floor(size / 2);
+    const byIntensity = showIntensity && s.intensity;
     ctx.fillStyle = SCAN;
     for (let i = 0; i < s.x.length; i++) {
       const [sx, sy] = toScreen(g, s.x[i], s.y[i]);
+      if (byIntensity) ctx.fillStyle = rampColour(s.intensity[i], s.span);
       ctx.fillRect(Math.floor(sx) - half, Math.floor(sy) - half, size, size);
     }
+    if (byIntensity) document.body.dataset.intensityShown = String(s.seq);
   }
 
   // An outline around the cell under the pointer, once cells are big enough to outline.
@@ -355,6 +384,7 @@
       ctx.globalAlpha = 1;
     }
     document.body.dataset.costmapShown = cost ? String(costmap.seq) : "";
+    document.body.dataset.intensityShown = "";
     drawLines(grid);
     // Several scanners fused: each at its mount (the mapper's status, via the info frame); the
     // echoes of one the map does not hold (stale or gone) are not drawn.
@@ -549,8 +579,12 @@
         paintCells(grid);
         draw();
       }
-    } else if (kind === "LMS1") {
-      const s = parseScan(buf);
+    } else if (kind === "LMS1" || kind === "LMSI") {
+      const s = parseScan(buf, kind === "LMSI");
+      if (s.intensity && $("show-intensity").disabled) {
+        $("show-intensity").disabled = false;
+        $("show-intensity").parentElement.title = "colour the echoes by the device's intensity (i)";
+      }
       if (scans.has(s.name) || scans.size < MAX_SCANS) scans.set(s.name, s);
       document.body.dataset.scanners = [...scans.keys()].sort().join(",");
       if (grid) draw();
@@ -637,6 +671,10 @@
       $("show-costmap").checked = !$("show-costmap").checked;
       showCostmap = $("show-costmap").checked;
       draw();
+    } else if (ev.key === "i" && !$("show-intensity").disabled) {
+      $("show-intensity").checked = !$("show-intensity").checked;
+      showIntensity = $("show-intensity").checked;
+      draw();
     } else if (ev.key === "0") {
       fit();
       draw();
@@ -644,6 +682,10 @@
   });
   $("show-costmap").addEventListener("change", (ev) => {
     showCostmap = ev.target.checked;
+    draw();
+  });
+  $("show-intensity").addEventListener("change", (ev) => {
+    showIntensity = ev.target.checked;
     draw();
   });
   window.addEventListener("resize", resize);
