@@ -38,6 +38,7 @@ BEFORE = ["-m", "bench.legacy_reader"]
 # (row, model, scanner command): the UST-10LX with each reader, and the UG01 beside them
 RUNS = (
     ("UST-10LX, whole chunks (port.py)", "UST-10LX", NOW),
+    ("UST-10LX, whole chunks, --intensity (ME)", "UST-10LX", [*NOW, "--intensity"]),
     ("UST-10LX, before: read(max(1, in_waiting))", "UST-10LX", BEFORE),
     ("URG-04LX-UG01 (682 steps, 10 Hz), whole chunks", "URG-04LX-UG01", NOW),
 )
@@ -47,7 +48,9 @@ WHY = (
     "byte: ~130,000 bytes a second at 40 Hz × 1081 steps, a whole core, and the scanner fell "
     "behind the stream (its latency grows for as long as it runs, and scans are lost). The "
     "port is now non-blocking: a `select` waits for the first byte and one `read` takes what "
-    "is there (scanner_service/port.py)."
+    "is there (scanner_service/port.py). With `--intensity` the device sends ME, twice the "
+    "characters a step (6.5 kB a scan instead of 3.3 kB), and each Scan v1 carries 4 bytes "
+    "more a beam (its float32 intensity)."
 )
 WARMUP_SCANS = 80  # two seconds at 40 Hz: the clock's start-up, the first reconnect-free run
 TICKS = os.sysconf("SC_CLK_TCK")
@@ -62,6 +65,7 @@ def cpu_s(pid: int) -> float:
 def run(command: list[str], seconds: float, model: str) -> dict[str, float]:
     """One window of ``seconds`` with the scanner started by ``command``."""
     lat_ms: list[float] = []
+    sizes: list[int] = []
     lock = threading.Lock()
     enough = threading.Event()
     emu = Emulator(DeviceConfig(model=model), listen=("127.0.0.1", 0))
@@ -70,11 +74,13 @@ def run(command: list[str], seconds: float, model: str) -> dict[str, float]:
 
         def on(sample: zenoh.Sample) -> None:
             got = time.time_ns()
-            scan = decode_scan(sample.payload.to_bytes())
+            payload = sample.payload.to_bytes()
+            scan = decode_scan(payload)
             device = emu.device
             assert isinstance(device, ScipDevice)
             first_beam = to_unix + round(device.counter_time(scan.device_stamp_ms) * 1e9)
             with lock:
+                sizes.append(len(payload))
                 lat_ms.append((got - first_beam) / 1e6)
                 if len(lat_ms) >= WARMUP_SCANS:
                     enough.set()
@@ -111,6 +117,7 @@ def run(command: list[str], seconds: float, model: str) -> dict[str, float]:
         "p50": statistics.median(got),
         "p99": got[int(0.99 * (len(got) - 1))],
         "sent": sent,
+        "bytes": statistics.median(sizes),
     }
 
 
@@ -144,15 +151,15 @@ def main() -> int:
         "on the UG01) is the floor.",
         "",
         "| model, reader | scanner CPU % of a core | scans/s sent | scans received / sent | "
-        "latency p50 ms | latency p99 ms |",
-        "|---|---:|---:|---:|---:|---:|",
+        "latency p50 ms | latency p99 ms | Scan v1 bytes |",
+        "|---|---:|---:|---:|---:|---:|---:|",
     ]
     for name, rs in results.items():
         med = {k: statistics.median(r[k] for r in rs) for k in rs[0]}
         lines.append(
             f"| {name} | {med['cpu']:.1f} | {med['rate']:.1f} | "
             f"{sum(int(r['received']) for r in rs)} of {sum(int(r['sent']) for r in rs)} | "
-            f"{med['p50']:.1f} | {med['p99']:.1f} |"
+            f"{med['p50']:.1f} | {med['p99']:.1f} | {med['bytes']:.0f} |"
         )
     report(TITLE, [*lines, "", WHY], write=args.write)
     return 0

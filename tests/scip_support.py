@@ -33,3 +33,11 @@ def replies_of(data: bytes) -> list[Reply]:
         raise bad[0]
     assert p.buffered == 0
     return good
+
+
+def parsed_in_two(data: bytes, cut: int) -> Reply | None:
+    """The first reply of ``data`` fed to one parser in two pieces, cut at ``cut``."""
+    p = ReplyParser()
+    p.feed(data[:cut])
+    p.feed(data[cut:])
+    return p.next_reply()

@@ -29,7 +29,7 @@ from scanner_service.emulator.config import (
     DeviceConfig,
     firmware_version,
 )
-from scanner_service.emulator.echoes import Sampler, merge_clusters, merge_with_intensities
+from scanner_service.emulator.echoes import Sampler, for_request
 from scanner_service.emulator.faults import Faults, Stats
 from scanner_service.emulator.models import model_named, world_for
 from scanner_service.emulator.requests import (
@@ -297,14 +297,12 @@ class ScipDevice:
                 self._stream = None
             self._laser = False
             return
-        cut = slice(req.start, req.end + 1)
         raw, strength = self._sampler.scan(
-            k, self._scan_start(k), self._period, with_intensity=req.intensity
+            k, self._scan_start(k), self._period, with_intensity=req.intensity or req.multi_echo
         )
-        if strength is None:
-            values = merge_clusters(raw[cut], req.cluster)
-        else:
-            values, strength = merge_with_intensities(raw[cut], strength[cut], req.cluster)
+        cut = slice(req.start, req.end + 1)
+        values, strength = for_request(raw, strength, cut, req.cluster, echoes=req.multi_echo)
+        strength = strength if req.intensity else None
         if req.width == 2:
             values = np.where(values > 0xFFF, 0, values)  # unverified: too far for 2 chars
         stamp = self.counter(self._scan_start(k))

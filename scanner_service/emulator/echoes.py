@@ -24,6 +24,12 @@ NEAR_M = 0.7  # closer than this it drops, to 45 % at 0.3 m
 DARK = 0.25  # a dark surface's share of a plain one's intensity [unverified]
 SPREAD = 0.05  # relative noise of one reading (σ) [unverified]
 MAX_INTENSITY = (1 << 18) - 1  # what 3 SCIP characters hold
+# Multi-echo (HD/HE/ND/NE; docs/scip.md §5.5): a beam's spot is wider than a step, so where the
+# next step's surface is more than EDGE (relatively) farther, the spot's edge past it returns a
+# later echo off that surface, at PARTIAL of the intensity that surface returns in full [model].
+EDGE = 0.05
+PARTIAL = 0.5
+ECHOES = 3  # a step's echoes at most (urg_c's URG_MAX_ECHO)
 
 
 def intensity(
@@ -95,6 +101,47 @@ def merge_with_intensities(
         return v.copy(), i.copy()
     picked = _picked(v, cluster)
     return v[picked], i[picked]
+
+
+def multi_echo(values: IntArray, strengths: IntArray) -> tuple[IntArray, IntArray]:
+    """Each step's echoes (steps × ECHOES; -1 none), in the order a device sends them, nearest
+    first: the step's own (its MD value, so the first echo is what MD reports), then each
+    neighbour's whose surface lies more than EDGE farther (the spot's edge past this one's),
+    with PARTIAL of that neighbour's intensity. Error codes have no further echoes."""
+    v = np.asarray(values, dtype=np.int64)
+    i = np.asarray(strengths, dtype=np.int64)
+    n = v.size
+    out = np.full((n, ECHOES), -1, dtype=np.int64)
+    power = np.zeros((n, ECHOES), dtype=np.int64)
+    out[:, 0], power[:, 0] = v, i
+    valid = v >= ERROR_CODES
+    right = (slice(0, -1), slice(1, None))
+    left = (slice(1, None), slice(0, -1))
+    for col, (lo, hi) in ((1, right), (2, left)):
+        there, strength = np.full(n, -1, np.int64), np.zeros(n, np.int64)
+        there[lo], strength[lo] = v[hi], i[hi]
+        here = valid & (there >= ERROR_CODES) & (there > v * (1 + EDGE))
+        out[here, col] = there[here]
+        power[here, col] = (strength[here] * PARTIAL).astype(np.int64)
+    # nearest first among the further ones; a repeat of the same surface is one echo
+    far = np.where(out[:, 1:] >= 0, out[:, 1:], np.iinfo(np.int64).max)
+    order = np.argsort(far, axis=1, kind="stable")
+    out[:, 1:] = np.take_along_axis(out[:, 1:], order, axis=1)
+    power[:, 1:] = np.take_along_axis(power[:, 1:], order, axis=1)
+    same = out[:, 2] == out[:, 1]
+    out[same, 2], power[same, 2] = -1, 0
+    return out, power
+
+
+def for_request(
+    raw: IntArray, strengths: IntArray | None, cut: slice, cluster: int, *, echoes: bool
+) -> tuple[IntArray, IntArray | None]:
+    """What a scan request gets of one scan: the steps ``cut``, merged by ``cluster``, with
+    their intensities (None: not asked), and with ``echoes`` each step's (steps × ECHOES)."""
+    if strengths is None:
+        return merge_clusters(raw[cut], cluster), None
+    values, power = merge_with_intensities(raw[cut], strengths[cut], cluster)
+    return multi_echo(values, power) if echoes else (values, power)
 
 
 class RangeSource(Protocol):

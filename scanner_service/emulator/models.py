@@ -78,11 +78,16 @@ _URG = Sweep()  # ARES 1024, steps 44..725 of 0..768, 20..5600 mm
 _UTM = Sweep(ares=1440, amin=0, amax=1080, afrt=540, steps=1081, dmin_mm=23, dmax_mm=60000)
 _UST10 = Sweep(ares=1440, amin=0, amax=1080, afrt=540, steps=1081, dmin_mm=20, dmax_mm=30000)
 _UST20 = Sweep(ares=1440, amin=0, amax=1080, afrt=540, steps=1081, dmin_mm=20, dmax_mm=60000)
-# The URG-04LX family has no intensities: GE and ME are undefined commands (0E) to it, and one
-# report has them leave it silent until power-cycled (docs/scip.md §5.2, §5.4).
-_URG_LACKS = MappingProxyType({"GE": "0E", "ME": "0E"})
+# The URG-04LX family has neither intensities nor multi-echo: GE, ME, HD... are undefined
+# commands (0E) to it, and one report has them leave it silent until power-cycled
+# (docs/scip.md §5.2, §5.4).
+_URG_LACKS = MappingProxyType({c: "0E" for c in ("GE", "ME", "HD", "HE", "ND", "NE")})
+# Multi-echo (HD/HE, ND/NE) is the UTM-30LX-EW's and the UST's (docs/scip.md §5.5); the plain
+# UTM-30LX answers it as an undefined command [unverified].
+_NO_MULTI_ECHO = {c: "0E" for c in ("HD", "HE", "ND", "NE")}
 # CR on a UTM-30LX answers 04 [real]; HS 03, its "not supported", by analogy [unverified].
-_UTM_LACKS = MappingProxyType({"CR": "04", "HS": "03"})
+_UTM_LACKS = MappingProxyType({"CR": "04", "HS": "03", **_NO_MULTI_ECHO})
+_UTM_EW_LACKS = MappingProxyType({"CR": "04", "HS": "03"})
 # A UST's "command not supported" is 0F (hokuyolx's status table); that HS and CR get it is
 # [unverified].
 _UST_LACKS = MappingProxyType({"CR": "0F", "HS": "0F"})
@@ -144,6 +149,7 @@ MODELS: MappingProxyType[str, Model] = MappingProxyType(
                 "UTM-30LX-EW",
                 product="SOKUIKI Sensor TOP-URG UTM-30LX-EW",
                 firmware="1.1.04(18/Sep./2013)",
+                lacks=_UTM_EW_LACKS,
                 port=ETHERNET,
             ),
             _UST10LX,

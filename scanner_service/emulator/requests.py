@@ -11,7 +11,8 @@ from scanner_service.emulator.world import STEPS
 LAST_STEP = STEPS - 1  # 768, at +135°
 
 # The SCIP 2.0 commands the device answers, each by its method of ScipDevice (GS is GD with
-# 2-character values, GE with intensities; MS and ME likewise MD); any other command, or one
+# 2-character values, GE with intensities, HD/HE with every echo; MS, ME, ND and NE likewise
+# MD); any other command, or one
 # the model lacks (models.py), gets status 0E.
 HANDLERS = {
     "VV": "_vv",
@@ -30,6 +31,10 @@ HANDLERS = {
     "MS": "_md",
     "GE": "_gd",
     "ME": "_md",
+    "HD": "_gd",
+    "HE": "_gd",
+    "ND": "_md",
+    "NE": "_md",
 }
 
 
@@ -73,8 +78,13 @@ class Request:
 
     @property
     def intensity(self) -> bool:
-        """GE, ME: each step's intensity after its distance (docs/scip.md §5.4)."""
+        """GE, ME, HE, NE: each step's intensity after its distance (docs/scip.md §5.4)."""
         return self.head[1] == "E"
+
+    @property
+    def multi_echo(self) -> bool:
+        """HD/HE, ND/NE: each step's further echoes after an ``&`` (docs/scip.md §5.5)."""
+        return self.head[0] in "HN"
 
 
 @dataclass(slots=True)

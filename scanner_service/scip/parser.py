@@ -30,8 +30,10 @@ _FULL_LINE = DATA_LINE + 2  # with the check character and the LF
 _LF = 0x0A
 _ECHO = re.compile(rb"[\x20-\x7e]+")
 _INFO = frozenset({"VV", "PP", "II"})
-_WIDTH = {"GD": 3, "GS": 2, "GE": 3, "MD": 3, "MS": 2, "ME": 3}
-_WITH_INTENSITY = frozenset({"GE", "ME"})  # a distance then an intensity per step (§5.4)
+_WIDTH = {"GD": 3, "GS": 2, "GE": 3, "MD": 3, "MS": 2, "ME": 3, "HD": 3, "HE": 3, "ND": 3, "NE": 3}
+_WITH_INTENSITY = frozenset({"GE", "ME", "HE", "NE"})  # a distance then an intensity (§5.4)
+_MULTI_ECHO = frozenset({"HD", "HE", "ND", "NE"})  # further echoes after '&' (§5.5)
+_AMP = 0x26
 
 
 @dataclass(frozen=True, slots=True)
@@ -246,6 +248,20 @@ def _parse_scan(
         raise FramingError(msg)
     per_step = 2 if head.command in _WITH_INTENSITY else 1
     width = _WIDTH[head.command]
+    if head.command in _MULTI_ECHO:
+        echoes, strengths = _multi_echo(echo, params, data, per_step)
+        first = None if strengths is None else np.ascontiguousarray(strengths[:, 0])
+        return ScanReply(
+            echo,
+            status,
+            stamp,
+            np.ascontiguousarray(echoes[:, 0]),
+            first,
+            arrival_ns,
+            echoes,
+            strengths,
+            echo_parsed=head,
+        )
     want = params.values * per_step * width
     if data.size != want:
         msg = f"{echo}: {data.size} data characters, expected {want}"
@@ -255,3 +271,40 @@ def _parse_scan(
         distances = np.ascontiguousarray(values[0::2])
         return ScanReply(echo, status, stamp, distances, values[1::2], arrival_ns, echo_parsed=head)
     return ScanReply(echo, status, stamp, values, None, arrival_ns, echo_parsed=head)
+
+
+def _multi_echo(
+    echo: str, params: replies.ScanParams, data: npt.NDArray[np.uint8], per_step: int
+) -> tuple[npt.NDArray[np.uint32], npt.NDArray[np.uint32] | None]:
+    """HD/HE/ND/NE data: each step's first echo, then each further one after an ``&``, every
+    echo a 3-character distance (and intensity with HE/NE), at most MAX_ECHOES a step. The
+    distances and the intensities (HE/NE) as steps × MAX_ECHOES, 0 where a step has fewer."""
+    group = 3 * per_step
+    amp = data == _AMP
+    kept = np.flatnonzero(~amp)
+    if kept.size % group:
+        msg = f"{echo}: {kept.size} data characters is not a whole number of {group}-char echoes"
+        raise FramingError(msg)
+    starts = kept[::group]  # where each echo begins in the data
+    further = np.zeros(starts.size, dtype=bool)
+    further[1:] = amp[starts[1:] - 1]
+    marks = np.flatnonzero(amp)
+    # every '&' stands right before an echo (none first, none doubled, none inside one)
+    if marks.size != int(further.sum()) or (starts.size and amp[starts[0] - 1 : starts[0]].any()):
+        msg = f"{echo}: misplaced '&' in multi-echo data"
+        raise FramingError(msg)
+    step = np.cumsum(~further) - 1
+    steps = int(step[-1]) + 1 if step.size else 0
+    if steps != params.values:
+        msg = f"{echo}: {steps} steps of echoes, expected {params.values}"
+        raise FramingError(msg)
+    first = np.flatnonzero(~further)
+    rank = np.arange(step.size) - first[step]
+    if rank.size and rank.max() >= replies.MAX_ECHOES:
+        msg = f"{echo}: a step with more than {replies.MAX_ECHOES} echoes"
+        raise FramingError(msg)
+    values = decode_chars(data[~amp], 3).reshape(-1, per_step)
+    table = np.zeros((params.values, replies.MAX_ECHOES, per_step), dtype=np.uint32)
+    table[step, rank] = values
+    distances = np.ascontiguousarray(table[:, :, 0])
+    return distances, np.ascontiguousarray(table[:, :, 1]) if per_step == 2 else None

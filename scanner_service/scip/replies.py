@@ -11,10 +11,13 @@ import numpy.typing as npt
 from scanner_service.errors import CommandRefused
 from scanner_service.scip import status_codes
 
-# GD/GS/GE echo start, end and cluster; MD/MS/ME add the scan interval and the scan count
-# (URG-04LX spec, GD/MD command formats; docs/scip.md §5).
-_GET_ECHO = re.compile(r"(G[DSE])(\d{4})(\d{4})(\d{2})")
-_STREAM_ECHO = re.compile(r"(M[DSE])(\d{4})(\d{4})(\d{2})(\d)(\d{2})")
+# GD/GS/GE/HD/HE echo start, end and cluster; MD/MS/ME/ND/NE add the scan interval and the
+# scan count (URG-04LX spec, GD/MD command formats; docs/scip.md §5).
+_GET_ECHO = re.compile(r"(G[DSE]|H[DE])(\d{4})(\d{4})(\d{2})")
+_STREAM_ECHO = re.compile(r"(M[DSE]|N[DE])(\d{4})(\d{4})(\d{2})(\d)(\d{2})")
+
+
+MAX_ECHOES = 3  # the echoes a multi-echo step reports at most (urg_c's URG_MAX_ECHO)
 
 
 @dataclass(frozen=True, slots=True)
@@ -136,6 +139,9 @@ class StreamAck(Reply):
 class ScanReply(Reply):
     """A distance scan: GD/GS/GE (status 00) or one MD/MS/ME stream message (status 99).
     ``intensities`` (GE, ME) holds each value's intensity, unitless, as the device sent it.
+    A multi-echo scan (HD/HE, ND/NE; docs/scip.md §5.5) also has ``echoes``: each step's up to
+    :data:`MAX_ECHOES` distances in the order sent (``values`` is the first column), 0 where
+    a step had fewer, and ``echo_intensities`` alike with HE/NE.
 
     ``arrival_ns`` is the host time, as given to :meth:`ReplyParser.feed`, of the bytes that
     completed the timestamp line: the closest the host gets to when the device sent it.
@@ -145,6 +151,8 @@ class ScanReply(Reply):
     values: npt.NDArray[np.uint32] = field(default_factory=lambda: np.zeros(0, np.uint32))
     intensities: npt.NDArray[np.uint32] | None = None
     arrival_ns: int | None = None
+    echoes: npt.NDArray[np.uint32] | None = None  # (steps, MAX_ECHOES)
+    echo_intensities: npt.NDArray[np.uint32] | None = None
 
     @property
     def start_step(self) -> int:

@@ -58,18 +58,21 @@ PER_COMMAND: dict[str, dict[str, str]] = {
     },
 }
 PER_COMMAND["MS"] = PER_COMMAND["MD"]
-PER_COMMAND["ME"] = PER_COMMAND["MD"]
-PER_COMMAND["GE"] = PER_COMMAND["GD"]
+for _stream in ("ME", "ND", "NE"):  # with intensities, multi-echo (docs/scip.md §5.4, §5.5)
+    PER_COMMAND[_stream] = PER_COMMAND["MD"]
+for _single in ("GE", "HD", "HE"):
+    PER_COMMAND[_single] = PER_COMMAND["GD"]
 
-# Commands whose success status is 00; streams also send 99 with each scan.
+# Commands whose success status is 00; streams (MD/MS/ME, ND/NE) also send 99 with each scan.
 SCAN_ATTACHED = "99"
+STREAMS = ("M", "N")
 
 
 def meaning(command: str, code: str) -> str:
     """Human-readable meaning of ``code`` as a reply to ``command``."""
     if code == "00":
         return "ok"
-    if code == SCAN_ATTACHED and command[:1] == "M":
+    if code == SCAN_ATTACHED and command.startswith(STREAMS):
         return "scan attached"
     specific = PER_COMMAND.get(command[:2], {})
     if code in specific:
@@ -78,16 +81,16 @@ def meaning(command: str, code: str) -> str:
         return COMMON[code]
     if len(code) == 2 and code.isdigit():
         n = int(code)
-        if command[:1] in "GM" and 50 <= n <= 97:
+        if command.startswith(("G", "H", *STREAMS)) and 50 <= n <= 97:
             return "hardware trouble (laser, motor or other device fault)"
-        if command[:1] == "M" and 21 <= n <= 49:
+        if command.startswith(STREAMS) and 21 <= n <= 49:
             return "processing stopped to verify an error"
     return "unknown status"
 
 
 def is_ok(command: str, code: str) -> bool:
     """Whether ``code`` is a success status for ``command``."""
-    return code == "00" or (code == SCAN_ATTACHED and command[:1] == "M")
+    return code == "00" or (code == SCAN_ATTACHED and command.startswith(STREAMS))
 
 
 class Outcome(enum.Enum):

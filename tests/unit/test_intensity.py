@@ -24,11 +24,11 @@ from scanner_service.emulator.faults import Faults
 from scanner_service.emulator.models import MODELS
 from scanner_service.geometry import Geometry
 from scanner_service.scan import build_scan
-from scanner_service.scip import ReplyParser, ScanReply, commands, decode_int, encode_scan_reply
+from scanner_service.scip import ScanReply, commands, decode_int, encode_scan_reply
 from scanner_service.scip.encoding import verify
 from tests.conftest import FIXTURES
 from tests.golden import golden_scan
-from tests.scip_support import parse_all, replies_of
+from tests.scip_support import parse_all, parsed_in_two, replies_of
 from tests.unit.test_emulator_models import host
 
 REAL_ME = FIXTURES / "utm30lx_aist_me_scan_status99.bin"
@@ -76,10 +76,7 @@ def test_me_and_ge_round_trip_through_writer_and_parser(
         status = "99" if echo[0] == "M" else "00"
         reply = encode_scan_reply(echo, status, 77, values, intensities=strengths)
         cut = data.draw(st.integers(1, max(1, len(reply) - 1)))
-        p = ReplyParser()
-        p.feed(reply[:cut])
-        p.feed(reply[cut:])
-        scan = p.next_reply()
+        scan = parsed_in_two(reply, cut)
         assert isinstance(scan, ScanReply) and scan.intensities is not None
         assert scan.values.tolist() == values
         assert scan.intensities.tolist() == strengths
