@@ -20,6 +20,7 @@ from common.pose import Pose
 
 MSGPACK = "application/msgpack"
 MAX_BEAMS = 65_536
+ECHOES = 3  # a multi-echo scan's echoes a beam (Scan v1's optional echo_ranges)
 # The most cells a Grid v1 may hold (4000 x 4000: 160 m at 4 cm, or 16 MB a grid): what no
 # local map needs, and what every consumer can afford to decode.
 MAX_CELLS = 16_000_000
@@ -89,6 +90,14 @@ class Scan(_Message, schema="localmap.Scan", version=1):
     # Optional: each beam's intensity as the device reported it (unitless; empty: none, and
     # then not sent). float32 as in sensor_msgs/LaserScan, exact for SCIP's 18-bit values.
     intensities: npt.NDArray[np.float32] = field(default_factory=lambda: np.zeros(0, np.float32))
+    # Optional, multi-echo: every echo of each beam (ECHOES a beam, beam after beam, in the
+    # order the device sent them; NaN past a beam's last), in metres as ``ranges``, their
+    # intensities alike (NaN past the last), and which of them ``ranges`` holds (``echo``).
+    echo_ranges: npt.NDArray[np.float32] = field(default_factory=lambda: np.zeros(0, np.float32))
+    echo_intensities: npt.NDArray[np.float32] = field(
+        default_factory=lambda: np.zeros(0, np.float32)
+    )
+    echo: str = ""
 
 
 @dataclass(frozen=True, slots=True)
@@ -191,6 +200,9 @@ def encode_scan(scan: Scan) -> bytes:
                 "protocol": scan.device.protocol,
             },
             **_optional_f4("intensities", scan.intensities),
+            **_optional_f4("echo_ranges", scan.echo_ranges),
+            **_optional_f4("echo_intensities", scan.echo_intensities),
+            **({"echo": scan.echo} if scan.echo_ranges.size else {}),
         },
     )
 
@@ -352,10 +364,14 @@ def decode_scan(payload: bytes | bytearray | memoryview) -> Scan:
     raw = _array(f.get_bin("raw", b""), "<u2", "raw")
     if raw.size not in (0, ranges.size):
         raise MessageError("array_size", f"{raw.size} raw values but {ranges.size} ranges")
-    intensities = _array(f.get_bin("intensities", b""), "<f4", "intensities")
-    if intensities.size not in (0, ranges.size):
-        msg = f"{intensities.size} intensities but {ranges.size} ranges"
-        raise MessageError("array_size", msg)
+    optional = {
+        key: _array(f.get_bin(key, b""), "<f4", key)
+        for key in ("intensities", "echo_ranges", "echo_intensities")
+    }
+    for key, n in (("intensities", 1), ("echo_ranges", ECHOES), ("echo_intensities", ECHOES)):
+        if optional[key].size not in (0, n * ranges.size):
+            msg = f"{optional[key].size} {key} for {ranges.size} ranges (want {n} a range)"
+            raise MessageError("array_size", msg)
     dev = f.get_map("device", {})
     range_min, range_max = f.get_float("range_min"), f.get_float("range_max")
     return Scan(
@@ -379,7 +395,10 @@ def decode_scan(payload: bytes | bytearray | memoryview) -> Scan:
             firmware=dev.get_str("firmware", ""),
             protocol=dev.get_str("protocol", ""),
         ),
-        intensities=intensities,
+        intensities=optional["intensities"],
+        echo_ranges=optional["echo_ranges"],
+        echo_intensities=optional["echo_intensities"],
+        echo=f.get_str("echo", ""),
     )
 
 

@@ -30,6 +30,7 @@ from scanner_service.errors import (
     SettingMismatch,
 )
 from scanner_service.geometry import Geometry, check_crop
+from scanner_service.knobs import Knobs, stream_command
 from scanner_service.port import Port
 from scanner_service.scip import (
     InfoReply,
@@ -110,30 +111,6 @@ class VersionInfo:
     serial: str = ""
 
 
-@dataclass(frozen=True, slots=True)
-class Knobs:
-    """What is asked of the device itself. The crop (rad, scanner frame; None: the device's own
-    end) picks the steps MD requests, so only those cross USB. ``high_sensitivity`` sends HS1
-    or HS0 (None: left as it is); ``motor_speed`` sends CR with that level (None: no CR; RS has
-    put the default speed back); ``intensity`` streams ME (distances and intensities)."""
-
-    angle_min: float | None = None
-    angle_max: float | None = None
-    high_sensitivity: bool | None = None
-    motor_speed: int | None = None
-    intensity: bool = False  # ME instead of MD, on a device that has it
-
-    def mode_commands(self) -> list[tuple[bytes, str]]:
-        """The mode commands to send after each reset, with what each asks for in words."""
-        out = []
-        if self.high_sensitivity is not None:
-            on = self.high_sensitivity
-            out.append((commands.hs(on), f"high sensitivity {'on' if on else 'off'}"))
-        if self.motor_speed is not None:
-            out.append((commands.cr(self.motor_speed), f"motor speed level {self.motor_speed}"))
-        return out
-
-
 # The URG-04LX's RS-232 rate out of the box (SCIP 2.0 SS changes it); over USB it is ignored.
 DEFAULT_BAUDRATE = 115200
 
@@ -172,7 +149,7 @@ class UrgDriver:
         self._stream_id = 0
         self._stream: ScanParams | None = None  # what the running MD asked for
         self.steps: tuple[int, int] | None = None  # the first and last step MD requests
-        self.intensity = False  # the stream is ME: each scan carries intensities
+        self.granted = {"intensity": False, "multi-echo": False}  # what each scan carries
         self.modes: dict[str, Outcome | None] = {}  # each mode asked for: the device's answer
         self._last_good = 0.0
 
@@ -246,9 +223,10 @@ class UrgDriver:
         except ValueError as e:
             raise SettingMismatch(str(e)) from None
         self._set_modes()
-        refused = self.modes.get("intensity") is Outcome.UNSUPPORTED  # by this device, before
-        has = self.geometry.has_intensity and not refused
-        self.intensity = self.knobs.intensity and self._has_intensity(has)
+        for what, wanted in self.knobs.extras.items():  # not to a URG-04LX, nor if refused
+            refused = self.modes.get(what) is Outcome.UNSUPPORTED
+            has = self.geometry.has_intensity and not refused
+            self.granted[what] = wanted and self._has(what, has)
         # Until TM1 says otherwise, assume the timestamp line arrives once the sweep from
         # step 0 to the last valid step is over.
         g = self.geometry
@@ -277,14 +255,23 @@ class UrgDriver:
                     reply.meaning,
                 )
 
-    def _has_intensity(self, has: bool, why: str = "") -> bool:
-        """``has``, and the one line that says why not, when the answer changes."""
-        if not has and self.modes.get("intensity") is not Outcome.UNSUPPORTED:
+    def _has(self, what: str, has: bool, why: str = "") -> bool:
+        """``has`` (``what``: intensity, multi-echo), and the one line that says why not, when
+        the answer changes."""
+        if not has and self.modes.get(what) is not Outcome.UNSUPPORTED:
             model = self.geometry.model if self.geometry else "this device"
-            why = why or f"{model} has no intensities (no ME)"
-            log.warning("--intensity: %s; streaming distances only (MD)", why)
-        self.modes["intensity"] = Outcome.SET if has else Outcome.UNSUPPORTED
+            lacks = {"intensity": "intensities (no ME)", "multi-echo": "multi-echo (no ND)"}
+            instead = {"intensity": "distances only", "multi-echo": "one echo a step"}
+            why = why or f"{model} has no {lacks[what]}"
+            log.warning("--%s: %s; streaming %s", what, why, instead[what])
+        self.modes[what] = Outcome.SET if has else Outcome.UNSUPPORTED
         return has
+
+    @property
+    def command(self) -> str:
+        """The stream command the granted extras make: MD, ME, ND or NE."""
+        g = self.granted
+        return stream_command(intensity=g["intensity"], multi_echo=g["multi-echo"])
 
     def _calibrate_clock(self) -> None:
         """TM0, a few TM1 round trips, TM2: the device-to-host offset from the quickest one."""
@@ -360,8 +347,9 @@ class UrgDriver:
         first, last = self.steps or (g.amin, g.amax)
         self._stream_id = (self._stream_id + 1) % STREAM_IDS
         self._stream = ScanParams(first, last, self.cluster, self.skip, 0)
-        on = self.intensity
-        self._write(commands.md(first, last, self.cluster, self.skip, intensity=on, tag=self._tag))
+        asked = self.granted
+        extras = {"intensity": asked["intensity"], "multi_echo": asked["multi-echo"]}
+        self._write(commands.md(first, last, self.cluster, self.skip, **extras, tag=self._tag))
         deadline = time.monotonic() + self._timeout(START_TIMEOUT_S)
         while True:
             reply = self._next_reply(deadline)
@@ -369,8 +357,10 @@ class UrgDriver:
                 reply.raise_for_status()
                 break
             if self._is_ours(reply) and not reply.ok:
-                if on:  # no ME on this device after all: said once, then MD
-                    self.intensity = self._has_intensity(False, f"ME refused ({reply.meaning})")
+                if asked["multi-echo"] or asked["intensity"]:  # not on this device after all:
+                    what = "multi-echo" if asked["multi-echo"] else "intensity"  # said once
+                    why = f"{reply.command} refused ({reply.meaning})"
+                    asked[what] = self._has(what, False, why)
                     self.start()
                     return
                 reply.raise_for_status()
@@ -396,7 +386,7 @@ class UrgDriver:
         The count is not compared: the ack echoes the requested one, each scan the remaining.
         """
         scan, want = reply.parsed.scan, self._stream
-        if reply.command != ("ME" if self.intensity else "MD") or scan is None or want is None:
+        if reply.command != self.command or scan is None or want is None:
             return False
         asked = (want.start, want.end, want.cluster, want.interval)
         if (scan.start, scan.end, max(1, scan.cluster), scan.interval) != asked:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Iterable
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -70,9 +71,14 @@ def build_scan(
     skip: int,
     device: DeviceInfo,
     no_echo_codes: Iterable[int] = ALL_CODES,
+    echo: str = "first",
 ) -> Scan:
-    g = geometry
-    values = reply.values
+    """The Scan v1 of ``reply``; a multi-echo reply's ``echo`` (first, last, strongest) goes
+    into ``ranges``, and every echo into ``echo_ranges``."""
+    g, codes = geometry, frozenset(no_echo_codes)
+    values, strengths, echoes = reply.values, reply.intensities, _Echoes()
+    if reply.echoes is not None:
+        values, strengths, echoes = _echoes(reply, echo, g.dmin, codes)
     cluster = reply.cluster
     angles = g.angles(reply.start_step, values.size, cluster)
     # Step 0 is when the device clock was read; the first value is AMIN steps later.
@@ -89,16 +95,53 @@ def build_scan(
         scan_time=g.scan_period * (skip + 1),
         range_min=g.dmin / 1000.0,
         range_max=g.dmax / 1000.0,
-        ranges=to_ranges(values, g.dmin, no_echo_codes),
+        ranges=to_ranges(values, g.dmin, codes),
         angles=angles,
         raw=np.minimum(values, 0xFFFF).astype(np.uint16),
         device=device,
-        intensities=_intensities(reply),
+        intensities=_f32(strengths),
+        echo_ranges=echoes.ranges,
+        echo_intensities=echoes.intensities,
+        echo=echoes.echo,
     )
 
 
-def _intensities(reply: ScanReply) -> npt.NDArray[np.float32]:
+def _f32(values: npt.NDArray[np.uint32] | None) -> npt.NDArray[np.float32]:
     """The device's intensities as Scan v1 carries them (float32, exact), or none."""
-    if reply.intensities is None:
-        return np.zeros(0, np.float32)
-    return reply.intensities.astype(np.float32)
+    return np.zeros(0, np.float32) if values is None else values.astype(np.float32)
+
+
+@dataclass(frozen=True, slots=True)
+class _Echoes:
+    """Scan v1's multi-echo fields (none by default)."""
+
+    ranges: npt.NDArray[np.float32] = field(default_factory=lambda: np.zeros(0, np.float32))
+    intensities: npt.NDArray[np.float32] = field(default_factory=lambda: np.zeros(0, np.float32))
+    echo: str = ""
+
+
+def _echoes(
+    reply: ScanReply, echo: str, dmin: int, codes: frozenset[int]
+) -> tuple[npt.NDArray[np.uint32], npt.NDArray[np.uint32] | None, _Echoes]:
+    """The chosen echo of each step (its value, its intensity) and every echo as Scan v1's
+    fields: a further column's 0 is no echo (NaN), the first column always one."""
+    table, power = reply.echoes, reply.echo_intensities
+    assert table is not None
+    present = table != 0
+    present[:, 0] = True
+    if echo == "last":
+        pick = present.sum(axis=1) - 1
+    elif echo == "strongest" and power is not None:
+        pick = np.argmax(np.where(present, power.astype(np.int64), -1), axis=1)
+    else:
+        pick = np.zeros(len(table), dtype=np.int64)
+    rows = np.arange(len(table))
+    ranges = to_ranges(table.ravel(), dmin, codes).reshape(table.shape)
+    fields = _Echoes(
+        ranges=np.where(present, ranges, np.float32(np.nan)).astype(np.float32).ravel(),
+        intensities=np.zeros(0, np.float32)
+        if power is None
+        else np.where(present, power, np.nan).astype(np.float32).ravel(),
+        echo=echo,
+    )
+    return table[rows, pick], None if power is None else power[rows, pick], fields

@@ -24,10 +24,11 @@ from common.pubsub import RateMeter, undeclare_all
 from common.ratelimit import RateLimitedLog
 from common.ros2.keys import Ros2Keys
 from common.ros2.options import RmwZenoh
-from common.settings import STATUS_EVERY, in_range, int_in, setting
+from common.settings import STATUS_EVERY, choice, in_range, int_in, setting
 from common.status import ScannerState, ScannerStatus
-from scanner_service.driver import DEFAULT_BAUDRATE, Knobs, TimedScan, UrgDriver
+from scanner_service.driver import DEFAULT_BAUDRATE, TimedScan, UrgDriver
 from scanner_service.errors import DeviceFault, ScannerAbsent, ScipError, SettingMismatch
+from scanner_service.knobs import ECHO_CHOICES, Knobs
 from scanner_service.scan import build_scan, parse_codes
 from scanner_service.scip import commands
 
@@ -121,6 +122,19 @@ class ScannerSettings:
         "there one line says so and distances stream alone)",
         flag=True,
     )
+    multi_echo: bool = setting(
+        False,
+        "stream every echo of each step (ND; NE with --intensity) on a model that has them "
+        "(the UTM-30LX-EW, the UST family), each into Scan v1's echo_ranges",
+        flag=True,
+    )
+    echo: str = setting(
+        "first",
+        "which echo of a multi-echo step goes into the ranges (and the map): first, last or "
+        "strongest (last and strongest stream every echo, strongest their intensities too)",
+        parse=choice(*ECHO_CHOICES),
+        metavar="ECHO",
+    )
     status_every: float = STATUS_EVERY.field()
     # From the ROS 2 options (common.ros2.options), which say more than one field each.
     ros2: bool = True  # also publish sensor_msgs/msg/LaserScan (CDR) on the bridge key
@@ -135,6 +149,8 @@ class ScannerSettings:
             self.high_sensitivity,
             self.motor_speed,
             intensity=self.intensity,
+            multi_echo=self.multi_echo,
+            echo=self.echo,
         )
 
     @property
@@ -345,6 +361,7 @@ class ScannerService:
             skip=self.settings.skip,
             device=self._device,
             no_echo_codes=self.settings.no_echo_codes,
+            echo=self.settings.echo,
         )
         stream = self.keys.stream_of(self.scan_key)
         try:

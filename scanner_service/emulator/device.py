@@ -293,7 +293,7 @@ class ScipDevice:
             with self.stats.update() as c:
                 c.errors_injected += 1
             self._status(echo, error, t)
-            if req.head[0] == "M":
+            if req.head[0] in "MN":  # a stream: it ends
                 self._stream = None
             self._laser = False
             return

@@ -54,16 +54,18 @@ def md(
     *,
     two_char: bool = False,
     intensity: bool = False,
+    multi_echo: bool = False,
     tag: str | None = None,
 ) -> bytes:
     """MD (3-char), MS (2-char) or, with ``intensity``, ME (3-char distance and intensity)
-    stream request; ``scans=0`` streams until QT."""
+    stream request, ND/NE with ``multi_echo`` (every echo); ``scans=0`` streams until QT."""
     check_range("scan interval", interval, MAX_INTERVAL)
     check_range("scan count", scans, MAX_SCANS)
-    if intensity and two_char:
-        msg = "ME has 3-character values only"
+    if (intensity or multi_echo) and two_char:
+        msg = "ME, ND and NE have 3-character values only"
         raise ValueError(msg)
-    name = "ME" if intensity else "MS" if two_char else "MD"
+    head = "N" if multi_echo else "M"
+    name = head + ("E" if intensity else "S" if two_char else "D")
     return command(f"{name}{scan_params(start, end, cluster)}{interval}{scans:02d}", tag)
 
 

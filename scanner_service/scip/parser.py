@@ -19,6 +19,7 @@ from scanner_service.errors import ChecksumError, FramingError
 from scanner_service.scip import replies
 from scanner_service.scip.encoding import CHAR_BASE, SIX_BITS, decode_chars, decode_int, verify
 from scanner_service.scip.replies import Echo, Reply, ScanReply
+from scanner_service.scip.status_codes import STREAMS
 
 # Longest legal reply: a full 1081-step ME scan is ~6.7 kB; leave room for larger models.
 MAX_REPLY = 64 * 1024
@@ -158,7 +159,7 @@ def parse_reply(block: bytes, arrival_ns: int | None = None) -> Reply:
     if payload:
         msg = f"{echo}: status {status} reply carries unexpected data"
         raise FramingError(msg)
-    if head.scan is not None and head.command[0] == "M" and status == "00":
+    if head.scan is not None and head.command.startswith(STREAMS) and status == "00":
         return replies.StreamAck(echo, status, echo_parsed=head)
     return replies.StatusReply(echo, status, echo_parsed=head)
 

@@ -18,9 +18,10 @@ import zenoh
 
 from common.keys import Keys
 from common.messages import Grid, Scan, decode_grid, decode_scan
-from scanner_service.driver import Knobs, UrgDriver
+from scanner_service.driver import UrgDriver
 from scanner_service.emulator import DeviceConfig, Emulator, ScipDevice
 from scanner_service.errors import SettingMismatch
+from scanner_service.knobs import Knobs
 from scanner_service.scip.status_codes import Outcome
 from tests.conftest import CaptureWorld, Router, Service
 from tests.support.samples import Samples, decoded

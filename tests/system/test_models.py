@@ -116,7 +116,7 @@ def test_start_up_and_one_scan_match_the_emulators_replies(name: str) -> None:
 
 @pytest.mark.parametrize("name", [m.name for m in MODELS.values() if "CR" in m.lacks])
 def test_mode_commands_a_model_lacks_are_not_supported_and_it_streams(name: str) -> None:
-    from scanner_service.driver import Knobs
+    from scanner_service.knobs import Knobs
     from scanner_service.scip.status_codes import Outcome
 
     knobs = Knobs(high_sensitivity=True, motor_speed=2)

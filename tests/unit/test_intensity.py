@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from common.messages import DeviceInfo, MessageError, decode_scan, encode_scan
+from common.messages import DeviceInfo, MessageError, Scan, decode_scan, encode_scan
 from scanner_service.emulator import DeviceConfig, ScipDevice, Wall, World
 from scanner_service.emulator.echoes import (
     DARK,
@@ -205,6 +205,22 @@ _UST_PP = {
 }
 
 
+def ust_scan(reply: ScanReply, echo: str = "first") -> Scan:
+    """``reply`` as a UST-10LX's scanner service makes it a Scan v1."""
+    geometry, device = Geometry.from_pp(_UST_PP), DeviceInfo()
+    return build_scan(
+        reply,
+        geometry=geometry,
+        seq=1,
+        stamp_ns=5,
+        device_ms=9,
+        frame_id="laser",
+        skip=0,
+        device=device,
+        echo=echo,
+    )
+
+
 def test_a_scans_intensities_reach_scan_v1_and_back_value_for_value() -> None:
     strengths = np.array([0, 137, 2400, 16219, (1 << 18) - 1], np.int64)
     wire = encode_scan_reply(
@@ -212,16 +228,7 @@ def test_a_scans_intensities_reach_scan_v1_and_back_value_for_value() -> None:
     )
     (reply,) = replies_of(wire)
     assert isinstance(reply, ScanReply)
-    scan = build_scan(
-        reply,
-        geometry=Geometry.from_pp(_UST_PP),
-        seq=1,
-        stamp_ns=5,
-        device_ms=9,
-        frame_id="laser",
-        skip=0,
-        device=DeviceInfo(),
-    )
+    scan = ust_scan(reply)
     assert scan.intensities.dtype == np.float32
     back = decode_scan(encode_scan(scan))
     assert back.intensities.tolist() == strengths.tolist()  # float32 holds 18 bits exactly

@@ -8,9 +8,10 @@ import math
 
 import pytest
 
-from scanner_service.driver import Knobs, UrgDriver
+from scanner_service.driver import UrgDriver
 from scanner_service.emulator import DeviceConfig, ScipDevice
 from scanner_service.geometry import Geometry
+from scanner_service.knobs import Knobs
 from scanner_service.scip import InfoReply, ScanReply, StatusReply, commands
 from scanner_service.scip.status_codes import Outcome
 from tests.conftest import FIXTURES

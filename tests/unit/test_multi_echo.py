@@ -1,21 +1,30 @@
 """Multi-echo, sans-I/O: the codec's HD/HE/ND/NE replies (each further echo after an ``&``)
 round-tripped, refused when malformed and fuzzed; the emulator's echoes at an edge, per
-model."""
+model; the stream command the knobs pick, ``--echo``'s choice into ``ranges`` and every echo
+into Scan v1's optional ``echo_ranges``."""
 
 from __future__ import annotations
+
+import dataclasses
+import math
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from common.messages import MessageError, decode_scan, encode_scan
 from scanner_service.emulator import Box, DeviceConfig, ScipDevice, Wall, World
 from scanner_service.emulator.echoes import ECHOES, multi_echo
 from scanner_service.emulator.models import MODELS
 from scanner_service.errors import FramingError
-from scanner_service.scip import ScanReply, encode_scan_reply
+from scanner_service.knobs import Knobs, stream_command
+from scanner_service.scan import ALL_CODES, to_ranges
+from scanner_service.scip import ScanReply, commands, encode_scan_reply
 from scanner_service.scip.encoding import with_checksum
+from tests.golden import golden_scan
 from tests.scip_support import parse_all, parsed_in_two, replies_of
+from tests.unit.test_intensity import ust_scan
 
 _VALUE = st.integers(0, (1 << 18) - 1)
 
@@ -145,3 +154,70 @@ def test_models_without_multi_echo_answer_0e(name: str) -> None:
     d = ScipDevice(DeviceConfig(model=name, initial_state="idle"))
     d.receive(b"SCIP2.0\n", 0.0)
     assert d.receive(b"ND0044072501000\n", 0.0) == b"ND0044072501000\n0Ee\n\n"
+
+
+# --- the scanner's choice of echo, and Scan v1 ----------------------------------------------
+
+
+def test_the_knobs_pick_the_stream_command() -> None:
+    assert Knobs().extras == {"intensity": False, "multi-echo": False}
+    assert Knobs(echo="last").extras == {"intensity": False, "multi-echo": True}
+    assert Knobs(echo="strongest").extras == {"intensity": True, "multi-echo": True}
+    assert Knobs(intensity=True, multi_echo=True).extras == {"intensity": True, "multi-echo": True}
+    names = {
+        (i, m): stream_command(intensity=i, multi_echo=m)
+        for i in (False, True)
+        for m in (False, True)
+    }
+    assert names == {
+        (False, False): "MD",
+        (True, False): "ME",
+        (False, True): "ND",
+        (True, True): "NE",
+    }
+    assert commands.md(0, 1080, multi_echo=True, intensity=True) == b"NE0000108001000\n"
+    with pytest.raises(ValueError, match="choose one of first, last, strongest"):
+        Knobs(echo="loudest")
+
+
+def _ne_reply() -> ScanReply:
+    echoes = np.array([[1000, 3000, -1], [6, -1, -1], [1500, 2500, 4000]])
+    power = np.array([[100, 900, 0], [0, 0, 0], [300, 200, 100]])
+    (r,) = replies_of(encode_scan_reply("NE0000000200000", "99", 3, echoes, intensities=power))
+    assert isinstance(r, ScanReply)
+    return r
+
+
+@pytest.mark.parametrize(
+    ("echo", "want", "power"),
+    [
+        ("first", [1000, 6, 1500], [100, 0, 300]),
+        ("last", [3000, 6, 4000], [900, 0, 100]),
+        ("strongest", [3000, 6, 1500], [900, 0, 300]),
+    ],
+)
+def test_the_chosen_echo_goes_into_ranges_and_every_echo_into_echo_ranges(
+    echo: str, want: list[int], power: list[int]
+) -> None:
+    scan = ust_scan(_ne_reply(), echo)
+    assert scan.raw.tolist() == want and scan.intensities.tolist() == power
+    np.testing.assert_array_equal(scan.ranges, to_ranges(np.array(want, np.uint32), 20, ALL_CODES))
+    back = decode_scan(encode_scan(scan))
+    assert back.echo == echo
+    rows = back.echo_ranges.reshape(-1, ECHOES).tolist()
+    m = np.float32(0.001)
+    assert rows[0][:2] == [1000 * m, 3000 * m] and math.isnan(rows[0][2])
+    assert rows[1][0] == math.inf and all(math.isnan(x) for x in rows[1][1:])
+    assert rows[2] == [1500 * m, 2500 * m, 4000 * m]
+    strengths = back.echo_intensities.reshape(-1, ECHOES)
+    assert strengths[2].tolist() == [300, 200, 100] and math.isnan(strengths[0, 2])
+
+
+def test_echo_fields_of_the_wrong_length_are_refused_and_absent_ones_not_sent() -> None:
+    plain = golden_scan()
+    assert b"echo" not in encode_scan(plain)
+    assert decode_scan(encode_scan(plain)).echo_ranges.size == 0
+    bad = dataclasses.replace(plain, echo_ranges=np.ones(plain.ranges.size * 2, np.float32))
+    with pytest.raises(MessageError) as e:
+        decode_scan(encode_scan(bad))
+    assert e.value.kind == "array_size"

@@ -51,6 +51,7 @@ EXAMPLES = {
     "values": "ros",
     "footprint": "0,0,1,1",
     "no_echo_codes": "0,1",
+    "echo": "strongest",
     "scanners": "front=0.2,0,0",
     "pose": "1,2,30",
     "bad_char_scans": "2,3",
