@@ -78,6 +78,32 @@ def golden_scan_intensity() -> Scan:
     )
 
 
+def golden_scan_echoes() -> Scan:
+    """The intensity vector from a multi-echo device (NE, ``--echo last``): Scan v1's optional
+    ``echo_ranges``, ``echo_intensities`` (three a beam, NaN past a beam's last echo) and
+    ``echo``; ``ranges`` and ``intensities`` hold each beam's last echo. The first column is
+    always an echo, even one whose range is NaN (an invalid code, beam 6)."""
+    nan = math.nan
+    base = golden_scan_intensity()
+    table = np.full((base.ranges.size, 3), nan, np.float32)
+    power = np.full((base.ranges.size, 3), nan, np.float32)
+    table[:, 0], power[:, 0] = base.ranges, base.intensities
+    table[2, 1:], power[2, 1:] = (2.5, 4.0), (900.0, 120.0)  # three echoes: glass, wall, wall
+    table[5, 1], power[5, 1] = 3.75, 50.0
+    last, strength = base.ranges.copy(), base.intensities.copy()
+    last[[2, 5]], strength[[2, 5]] = (4.0, 3.75), (120.0, 50.0)
+    ew = DeviceInfo("UTM-30LX-EW", "H1311111", "1.1.04(18/Sep./2013)", "SCIP 2.0")
+    return dataclasses.replace(
+        base,
+        ranges=last,
+        intensities=strength,
+        device=ew,
+        echo_ranges=table.ravel(),
+        echo_intensities=power.ravel(),
+        echo="last",
+    )
+
+
 def golden_grid() -> Grid:
     data = np.full(4 * 3, 50, dtype=np.int8)
     data[[0, 1, 2]] = 0
@@ -148,6 +174,15 @@ def expected_scan_json(s: Scan) -> dict[str, Any]:
         "raw": s.raw.tolist(),
         "device": _same(s.device, ("model", "serial", "firmware", "protocol")),
         **({"intensities": _floats(s.intensities)} if s.intensities.size else {}),
+        **(
+            {
+                "echo_ranges": _floats(s.echo_ranges),
+                "echo_intensities": _floats(s.echo_intensities),
+                "echo": s.echo,
+            }
+            if s.echo_ranges.size
+            else {}
+        ),
     }
 
 
@@ -173,6 +208,9 @@ def write() -> None:
     (DATA / "scan_v1_intensity.msgpack").write_bytes(encode_scan(si))
     text = json.dumps(expected_scan_json(si), indent=1) + "\n"
     (DATA / "scan_v1_intensity.json").write_text(text)
+    se = golden_scan_echoes()
+    (DATA / "scan_v1_echoes.msgpack").write_bytes(encode_scan(se))
+    (DATA / "scan_v1_echoes.json").write_text(json.dumps(expected_scan_json(se), indent=1) + "\n")
     (DATA / "grid_v1.msgpack").write_bytes(encode_grid(g))
     (DATA / "grid_v1.json").write_text(json.dumps(expected_grid_json(g), indent=1) + "\n")
     o = golden_odometry()

@@ -73,6 +73,7 @@ const gridSummary = (g) => `seq ${g.seq}, stamp_ns ${g.stamp_ns}, ${g.width} x $
 const results = [
   check("scan_v1", decodeScan, scanSummary),
   check("scan_v1_intensity", decodeScan, scanSummary),
+  check("scan_v1_echoes", decodeScan, scanSummary),
   check("grid_v1", decodeGrid, gridSummary),
 ];
 process.exitCode = results.every(Boolean) ? 0 : 1;

@@ -71,11 +71,13 @@ export function decodeScan(payload) {
   }
   const raw = typedArray(m.raw ?? new Uint8Array(0), Uint16Array, "raw");
   // Optional: per-beam intensities (a device with ME); absent from a scan without them.
+  // Optional, multi-echo: echo_ranges and echo_intensities, three a beam (NaN past its last).
   const extra = {};
-  if (m.intensities !== undefined) {
-    extra.intensities = typedArray(m.intensities, Float32Array, "intensities");
-    if (extra.intensities.length !== ranges.length) {
-      throw new MessageError(`${extra.intensities.length} intensities but ${ranges.length} ranges`);
+  for (const [key, per] of [["intensities", 1], ["echo_ranges", 3], ["echo_intensities", 3]]) {
+    if (m[key] === undefined) continue;
+    extra[key] = typedArray(m[key], Float32Array, key);
+    if (extra[key].length !== per * ranges.length) {
+      throw new MessageError(`${extra[key].length} ${key} for ${ranges.length} ranges`);
     }
   }
   return {

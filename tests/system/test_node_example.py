@@ -1,6 +1,7 @@
 """The Node.js example (examples/node) decodes every golden vector exactly (the scan with and
-without intensities, the grid): BigInt stamps, unaligned float32/uint16 bins, pooled Buffers.
-Skips where node or @msgpack/msgpack is absent; .ci/run installs the package with npm ci."""
+without intensities and echoes, the grid): BigInt stamps, unaligned float32/uint16 bins,
+pooled Buffers. Skips where node or @msgpack/msgpack is absent; .ci/run installs the package
+with npm ci."""
 
 from __future__ import annotations
 
@@ -34,13 +35,14 @@ def test_node_example_checks_every_golden_vector() -> None:
     assert lines == [
         "scan_v1: ok, seq 42, stamp_ns 1765000000123456789, 8 beams",
         "scan_v1_intensity: ok, seq 42, stamp_ns 1765000000123456789, 8 beams",
+        "scan_v1_echoes: ok, seq 42, stamp_ns 1765000000123456789, 8 beams",
         "grid_v1: ok, seq 7, stamp_ns 1765000000123456789, 4 x 3 cells",
     ], out.stdout + out.stderr
 
 
 def test_the_golden_stamp_is_the_one_the_node_example_prints() -> None:
     """The expected line above is the golden vector's, not a copy of the script's output."""
-    for name in ("scan_v1", "scan_v1_intensity", "grid_v1"):
+    for name in ("scan_v1", "scan_v1_intensity", "scan_v1_echoes", "grid_v1"):
         golden = json.loads((ROOT / "tests" / "data" / f"{name}.json").read_text())
         assert golden["stamp_ns"] == 1765000000123456789
         assert golden["stamp_ns"] > 2**53  # the point of the BigInt pitfall

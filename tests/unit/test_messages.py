@@ -28,6 +28,7 @@ from tests.golden import (
     expected_scan_json,
     golden_grid,
     golden_scan,
+    golden_scan_echoes,
     golden_scan_intensity,
 )
 
@@ -64,6 +65,18 @@ def test_scan_golden_vector_with_intensities_decodes_to_documented_values() -> N
     assert scan.intensities.tolist() == want["intensities"]
     assert expected_scan_json(scan) == want
     assert encode_scan(golden_scan_intensity()) == payload
+
+
+def test_scan_golden_vector_with_echoes_decodes_to_documented_values() -> None:
+    """Scan v1's optional multi-echo fields: the intensity vector's, and three more."""
+    payload = (DATA / "scan_v1_echoes.msgpack").read_bytes()
+    want = json.loads((DATA / "scan_v1_echoes.json").read_text())
+    scan = decode_scan(payload)
+    more = {"echo_ranges", "echo_intensities", "echo"}
+    assert set(msgpack.unpackb(payload)) == set(want) == {*json.loads(_PLAIN), "intensities", *more}
+    assert expected_scan_json(scan) == want
+    assert scan.echo == "last" and scan.echo_ranges.size == 3 * scan.ranges.size
+    assert encode_scan(golden_scan_echoes()) == payload
 
 
 def test_a_scan_v1_reader_ignores_fields_it_does_not_know() -> None:
