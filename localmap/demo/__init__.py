@@ -188,6 +188,8 @@ def _children(
         f"{http_port}",
     ]
     scanner = ["-m", "scanner_service", *zflags]
+    if "ME" not in model.lacks:  # a model with intensities streams them: the viewer's toggle
+        scanner.append("--intensity")
     mapper = ["-m", "mapper_service", *zflags, *DEMO_MAPPER]
     if drive is not None:
         mapper += ["--memory", f"{DRIVE_MEMORY_S:g}"]

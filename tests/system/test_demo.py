@@ -75,6 +75,18 @@ def test_two_scanners_are_two_emulated_devices_with_their_own_serials(tmp_path: 
     assert "--serial" not in one[0].args  # one scanner: the emulator's own default, as before
 
 
+def test_a_model_with_intensities_streams_them_in_the_demo(tmp_path: Path) -> None:
+    from localmap.demo import _children
+    from scanner_service.emulator.models import MODELS
+
+    def scanner_args(name: str) -> list[str]:
+        children = _children(tmp_path, ["-m", "client"], 0, model=MODELS[name])
+        return next(c.args for c in children if c.name == "scanner")
+
+    assert "--intensity" in scanner_args("UST-10LX")  # the viewer's intensity toggle works
+    assert "--intensity" not in scanner_args("URG-04LX-UG01")  # which has none to stream
+
+
 def test_driving_the_demo_moves_every_emulator_as_one_robot_with_odometry(tmp_path: Path) -> None:
     from localmap.demo import DRIVE_MEMORY_S, Driving, _children
 
