@@ -39,6 +39,7 @@ BEFORE = ["-m", "bench.legacy_reader"]
 RUNS = (
     ("UST-10LX, whole chunks (port.py)", "UST-10LX", NOW),
     ("UST-10LX, whole chunks, --intensity (ME)", "UST-10LX", [*NOW, "--intensity"]),
+    ("UST-10LX, whole chunks, --echo strongest (NE)", "UST-10LX", [*NOW, "--echo", "strongest"]),
     ("UST-10LX, before: read(max(1, in_waiting))", "UST-10LX", BEFORE),
     ("URG-04LX-UG01 (682 steps, 10 Hz), whole chunks", "URG-04LX-UG01", NOW),
 )
@@ -50,7 +51,9 @@ WHY = (
     "port is now non-blocking: a `select` waits for the first byte and one `read` takes what "
     "is there (scanner_service/port.py). With `--intensity` the device sends ME, twice the "
     "characters a step (6.5 kB a scan instead of 3.3 kB), and each Scan v1 carries 4 bytes "
-    "more a beam (its float32 intensity)."
+    "more a beam (its float32 intensity). With `--echo strongest` the device sends NE (each "
+    "further echo after an `&`) and each Scan v1 also carries every echo and its intensity "
+    "(`echo_ranges`, `echo_intensities`: 24 bytes more a beam)."
 )
 WARMUP_SCANS = 80  # two seconds at 40 Hz: the clock's start-up, the first reconnect-free run
 TICKS = os.sysconf("SC_CLK_TCK")

@@ -158,3 +158,27 @@ def test_the_service_with_echo_last_publishes_every_echo_and_the_last_in_ranges(
         last = np.array([row[~np.isnan(row)][-1] for row in table], np.float32)
         np.testing.assert_array_equal(scan.ranges, last)
     assert any((~np.isnan(s.echo_ranges.reshape(-1, 3)[:, 1])).sum() > 5 for s in got)
+
+
+@pytest.mark.parametrize(
+    "knobs", [Knobs(intensity=True), Knobs(echo="strongest")], ids=["ME", "NE"]
+)
+def test_spoilt_me_and_ne_scans_are_counted_and_the_stream_goes_on(knobs: Knobs) -> None:
+    """The fault set on the wider streams: a corrupt check character, a bad character under a
+    good sum, a scan a value short, a stall; each counted, the next scans whole."""
+    model, faults = MODELS["UST-10LX"], Faults()
+    n = model.sweep.amax - model.sweep.amin + 1
+    with served(model, "tcp", faults) as emu, UrgDriver(emu.path, knobs=knobs) as d:
+        assert d.read_scan().reply.intensities is not None
+        for arm in (faults.corrupt_next, faults.bad_char_next, faults.short_scan_next):
+            arm(1)  # the next scan spoilt, one way each time
+            for _ in range(3):
+                reply = d.read_scan().reply
+                assert reply.values.size == n and reply.intensities is not None
+        stats = d.stats  # (an '&' hit by the damage can make a data error a framing one)
+        assert stats.checksum_errors + stats.data_errors + stats.framing_errors == 3
+        assert stats.checksum_errors >= 1 and stats.framing_errors >= 1
+        faults.stall_next(0.5)
+        for _ in range(3):
+            assert d.read_scan().reply.values.size == n
+        assert d.stats.timeouts >= 1 and d.stats.stream_restarts >= 1
