@@ -30,7 +30,7 @@ from scanner_service.errors import (
     SettingMismatch,
 )
 from scanner_service.geometry import Geometry, check_crop
-from scanner_service.knobs import Knobs, stream_command
+from scanner_service.knobs import Knobs, grant, stream_command
 from scanner_service.port import Port
 from scanner_service.scip import (
     InfoReply,
@@ -224,9 +224,9 @@ class UrgDriver:
             raise SettingMismatch(str(e)) from None
         self._set_modes()
         for what, wanted in self.knobs.extras.items():  # not to a URG-04LX, nor if refused
-            refused = self.modes.get(what) is Outcome.UNSUPPORTED
-            has = self.geometry.has_intensity and not refused
-            self.granted[what] = wanted and self._has(what, has)
+            has = self.geometry.has_intensity and self.modes.get(what) is not Outcome.UNSUPPORTED
+            model = self.geometry.model
+            self.granted[what] = wanted and grant(self.modes, what, has, model=model)
         # Until TM1 says otherwise, assume the timestamp line arrives once the sweep from
         # step 0 to the last valid step is over.
         g = self.geometry
@@ -254,18 +254,6 @@ class UrgDriver:
                     reply.status,
                     reply.meaning,
                 )
-
-    def _has(self, what: str, has: bool, why: str = "") -> bool:
-        """``has`` (``what``: intensity, multi-echo), and the one line that says why not, when
-        the answer changes."""
-        if not has and self.modes.get(what) is not Outcome.UNSUPPORTED:
-            model = self.geometry.model if self.geometry else "this device"
-            lacks = {"intensity": "intensities (no ME)", "multi-echo": "multi-echo (no ND)"}
-            instead = {"intensity": "distances only", "multi-echo": "one echo a step"}
-            why = why or f"{model} has no {lacks[what]}"
-            log.warning("--%s: %s; streaming %s", what, why, instead[what])
-        self.modes[what] = Outcome.SET if has else Outcome.UNSUPPORTED
-        return has
 
     @property
     def command(self) -> str:
@@ -360,7 +348,7 @@ class UrgDriver:
                 if asked["multi-echo"] or asked["intensity"]:  # not on this device after all:
                     what = "multi-echo" if asked["multi-echo"] else "intensity"  # said once
                     why = f"{reply.command} refused ({reply.meaning})"
-                    asked[what] = self._has(what, False, why)
+                    asked[what] = grant(self.modes, what, False, why=why)
                     self.start()
                     return
                 reply.raise_for_status()

@@ -4,12 +4,19 @@ MD, ME, ND or NE (docs/scip.md §5.2, §5.4, §5.5). No I/O here."""
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 from scanner_service.scip import commands
+from scanner_service.scip.status_codes import Outcome
+
+log = logging.getLogger(__name__)
 
 # Which echo of a multi-echo step goes into a scan's ranges (``--echo``).
 ECHO_CHOICES = ("first", "last", "strongest")
+# Each extra, what a device without it lacks, and what streams instead.
+_LACKS = {"intensity": "intensities (no ME)", "multi-echo": "multi-echo (no ND)"}
+_INSTEAD = {"intensity": "distances only", "multi-echo": "one echo a step"}
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,3 +64,16 @@ class Knobs:
 def stream_command(*, intensity: bool, multi_echo: bool) -> str:
     """The stream that carries what is granted: MD, ME (intensities), ND (every echo), NE."""
     return ("N" if multi_echo else "M") + ("E" if intensity else "D")
+
+
+def grant(
+    modes: dict[str, Outcome | None], what: str, has: bool, *, model: str = "", why: str = ""
+) -> bool:
+    """``has``, the device's answer for extra ``what`` (intensity, multi-echo), noted in
+    ``modes``; when it turns to no, the one line that says why: ``why`` (a refusal), or that
+    ``model`` lacks it."""
+    if not has and modes.get(what) is not Outcome.UNSUPPORTED:
+        reason = why or f"{model or 'this device'} has no {_LACKS[what]}"
+        log.warning("--%s: %s; streaming %s", what, reason, _INSTEAD[what])
+    modes[what] = Outcome.SET if has else Outcome.UNSUPPORTED
+    return has

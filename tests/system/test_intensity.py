@@ -63,7 +63,7 @@ def test_the_urg_04lx_family_is_never_sent_me_and_says_so_once(
 ) -> None:
     model = MODELS[name]
     faults = Faults(wedge_on_unsupported=True)  # one ME and it would never answer again
-    caplog.set_level(logging.WARNING, logger="scanner_service.driver")
+    caplog.set_level(logging.WARNING, logger="scanner_service.knobs")
     with served(model, "pty", faults) as emu:
         d = UrgDriver(emu.path, knobs=Knobs(intensity=True))
         for _ in range(2):  # a reconnect: the same answer, not said again
@@ -128,7 +128,7 @@ def test_a_model_without_multi_echo_refuses_nd_and_streams_me_saying_so_once(
 ) -> None:
     """The plain UTM-30LX is asked (it is no URG-04LX), answers ND... 0E, and the stream goes
     on as ME, said in one line, and not asked again on a reconnect."""
-    caplog.set_level(logging.WARNING, logger="scanner_service.driver")
+    caplog.set_level(logging.WARNING, logger="scanner_service.knobs")
     with served(MODELS["UTM-30LX"], "pty") as emu:
         d = UrgDriver(emu.path, knobs=Knobs(intensity=True, multi_echo=True))
         for _ in range(2):
