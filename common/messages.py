@@ -20,6 +20,7 @@ from common.pose import Pose
 
 MSGPACK = "application/msgpack"
 MAX_BEAMS = 65_536
+ECHOES = 3  # a multi-echo scan's echoes a beam (Scan v1's optional echo_ranges)
 # The most cells a Grid v1 may hold (4000 x 4000: 160 m at 4 cm, or 16 MB a grid): what no
 # local map needs, and what every consumer can afford to decode.
 MAX_CELLS = 16_000_000
@@ -92,6 +93,17 @@ class Scan(_Message, schema="localmap.Scan", version=1):
     angles: npt.NDArray[np.float32]
     raw: npt.NDArray[np.uint16] = field(default_factory=lambda: np.zeros(0, np.uint16))
     device: DeviceInfo = field(default_factory=DeviceInfo)
+    # Optional: each beam's intensity as the device reported it (unitless; empty: none, and
+    # then not sent). float32 as in sensor_msgs/LaserScan, exact for SCIP's 18-bit values.
+    intensities: npt.NDArray[np.float32] = field(default_factory=lambda: np.zeros(0, np.float32))
+    # Optional, multi-echo: every echo of each beam (ECHOES a beam, beam after beam, in the
+    # order the device sent them; NaN past a beam's last), in metres as ``ranges``, their
+    # intensities alike (NaN past the last), and which of them ``ranges`` holds (``echo``).
+    echo_ranges: npt.NDArray[np.float32] = field(default_factory=lambda: np.zeros(0, np.float32))
+    echo_intensities: npt.NDArray[np.float32] = field(
+        default_factory=lambda: np.zeros(0, np.float32)
+    )
+    echo: str = ""
 
 
 @dataclass(frozen=True, slots=True)
@@ -193,8 +205,17 @@ def encode_scan(scan: Scan) -> bytes:
                 "firmware": scan.device.firmware,
                 "protocol": scan.device.protocol,
             },
+            **_optional_f4("intensities", scan.intensities),
+            **_optional_f4("echo_ranges", scan.echo_ranges),
+            **_optional_f4("echo_intensities", scan.echo_intensities),
+            **({"echo": scan.echo} if scan.echo_ranges.size else {}),
         },
     )
+
+
+def _optional_f4(key: str, values: npt.NDArray[np.float32]) -> dict[str, bytes]:
+    """An optional float32 array's field: absent when the array is empty."""
+    return {key: np.ascontiguousarray(values, "<f4").tobytes()} if values.size else {}
 
 
 def encode_grid(grid: Grid) -> bytes:
@@ -349,6 +370,14 @@ def decode_scan(payload: bytes | bytearray | memoryview) -> Scan:
     raw = _array(f.get_bin("raw", b""), "<u2", "raw")
     if raw.size not in (0, ranges.size):
         raise MessageError("array_size", f"{raw.size} raw values but {ranges.size} ranges")
+    optional = {
+        key: _array(f.get_bin(key, b""), "<f4", key)
+        for key in ("intensities", "echo_ranges", "echo_intensities")
+    }
+    for key, n in (("intensities", 1), ("echo_ranges", ECHOES), ("echo_intensities", ECHOES)):
+        if optional[key].size not in (0, n * ranges.size):
+            msg = f"{optional[key].size} {key} for {ranges.size} ranges (want {n} a range)"
+            raise MessageError("array_size", msg)
     dev = f.get_map("device", {})
     range_min, range_max = f.get_float("range_min"), f.get_float("range_max")
     return Scan(
@@ -372,6 +401,10 @@ def decode_scan(payload: bytes | bytearray | memoryview) -> Scan:
             firmware=dev.get_str("firmware", ""),
             protocol=dev.get_str("protocol", ""),
         ),
+        intensities=optional["intensities"],
+        echo_ranges=optional["echo_ranges"],
+        echo_intensities=optional["echo_intensities"],
+        echo=f.get_str("echo", ""),
     )
 
 

@@ -60,7 +60,8 @@ function unpack(payload, schema, version) {
 const big = (v) => (typeof v === "bigint" ? v : BigInt(v));
 const num = (v) => (typeof v === "bigint" ? Number(v) : v);
 
-/** Scan v1: ranges/angles Float32Array (m, rad), raw Uint16Array, stamp_ns BigInt. */
+/** Scan v1: ranges/angles Float32Array (m, rad), raw Uint16Array, stamp_ns BigInt, and
+ * intensities Float32Array when the scan has them. */
 export function decodeScan(payload) {
   const m = unpack(payload, "localmap.Scan", 1);
   const ranges = typedArray(m.ranges, Float32Array, "ranges");
@@ -69,8 +70,19 @@ export function decodeScan(payload) {
     throw new MessageError(`${ranges.length} ranges but ${angles.length} angles`);
   }
   const raw = typedArray(m.raw ?? new Uint8Array(0), Uint16Array, "raw");
+  // Optional: per-beam intensities (a device with ME); absent from a scan without them.
+  // Optional, multi-echo: echo_ranges and echo_intensities, three a beam (NaN past its last).
+  const extra = {};
+  for (const [key, per] of [["intensities", 1], ["echo_ranges", 3], ["echo_intensities", 3]]) {
+    if (m[key] === undefined) continue;
+    extra[key] = typedArray(m[key], Float32Array, key);
+    if (extra[key].length !== per * ranges.length) {
+      throw new MessageError(`${extra[key].length} ${key} for ${ranges.length} ranges`);
+    }
+  }
   return {
     ...m,
+    ...extra,
     seq: num(m.seq),
     stamp_ns: big(m.stamp_ns),
     device_stamp_ms: num(m.device_stamp_ms ?? 0),
