@@ -25,8 +25,8 @@ from common.settings import InvalidValue, Option, SettingsError, matching
 __all__ = [
     "DOMAIN_ID_MAX",
     "RmwZenoh",
+    "Ros2Choice",
     "Ros2Mode",
-    "Ros2Output",
     "namespace_option",
     "ros2_options",
     "ros2_output",
@@ -79,7 +79,7 @@ class RmwZenoh:
 
 
 @dataclass(frozen=True, slots=True)
-class Ros2Output:
+class Ros2Choice:
     """What ``--ros2`` and friends chose."""
 
     mode: Ros2Mode = Ros2Mode.BRIDGE
@@ -142,7 +142,7 @@ def ros2_options(topic: str, *, node: str) -> tuple[Option, ...]:
 
 def ros2_output(
     values: Mapping[str, Any], *, node: str, env: Mapping[str, str] = os.environ
-) -> Ros2Output:
+) -> Ros2Choice:
     """The output the resolved option ``values`` choose; ``node`` is the service's default node
     name. Raises SettingsError for a bad ``ROS_DOMAIN_ID``."""
     mode = Ros2Mode.OFF if values["no_ros2"] else Ros2Mode(values["ros2"])
@@ -152,7 +152,7 @@ def ros2_output(
             domain = domain_id(env[ROS_DOMAIN_ID])
         except InvalidValue as e:
             raise SettingsError(f"{ROS_DOMAIN_ID}: {e}") from None
-    return Ros2Output(
+    return Ros2Choice(
         mode=mode,
         namespace=values["ros2_namespace"],
         node=values["ros2_node"] or node,

@@ -56,3 +56,19 @@ def test_the_core_and_its_stages_do_no_io_and_read_no_clock() -> None:
         assert not _imports(path) & {"zenoh", "time", "socket"}, name
         text = path.read_text(encoding="utf-8")
         assert "threading.Thread" not in text and "ThreadPoolExecutor(" not in text, name
+
+
+# Class names declared twice across the packages, left until renamed (the ROS 2 message types
+# are named as ROS 2 names them); CONTRIBUTING: no two classes share a name.
+KNOWN_TWICE = {"Odometry", "Pose", "Header"}
+
+
+def test_no_new_class_name_is_declared_twice_across_the_packages() -> None:
+    where: dict[str, list[str]] = {}
+    for package in ("common", "scanner_service", "mapper_service", "localmap"):
+        for path in sorted((ROOT / package).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                if isinstance(node, ast.ClassDef):
+                    where.setdefault(node.name, []).append(str(path.relative_to(ROOT)))
+    twice = {name: paths for name, paths in where.items() if len(paths) > 1}
+    assert set(twice) <= KNOWN_TWICE, twice
