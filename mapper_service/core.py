@@ -17,7 +17,9 @@ says how long a scan's mapping took; a test drives it.
 A scan's way, in :data:`STAGES` order: admit (decode, the integer ranges, a scanner whose token
 went, the costly-scan gate) → filter (shadows, speckles) → place (each beam by its time and
 its scanner's mount: :mod:`~mapper_service.motion`) → fuse (with every other fresh scanner's
-newest: :mod:`~mapper_service.fusion`) → layers (memory) → outputs (the grid, its age layer).
+newest: :mod:`~mapper_service.fusion`) → layers (footprint, memory, costmap:
+:mod:`~mapper_service.layers`) → outputs (the grid, its age layer, and its costmap to be made
+after the grid went out, only by an output with a listener).
 
 The event methods run on one thread (the service's mapping thread); the odometry ones and
 :meth:`MapperCore.status_fields` may be called from any thread.
@@ -25,6 +27,7 @@ The event methods run on one thread (the service's mapping thread); the odometry
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 from collections.abc import Callable, Sequence
@@ -58,10 +61,13 @@ STAGES = ("admit", "filter", "place", "fuse", "layers", "outputs")
 
 @dataclass(frozen=True, slots=True)
 class Publish:
-    """One grid to publish, and its age layer (None: no memory, or no pose for the scan)."""
+    """One grid to publish, and its age layer (None: no memory, or no pose for the scan); and
+    its costmap, not made yet (None: no costmap layer): called, it makes it (once), so an
+    output calls it after the grid went out, and only while someone listens."""
 
     grid: Grid
     age: GridAge | None = None
+    costmap: Callable[[], Grid] | None = None
 
 
 @dataclass(slots=True)
@@ -119,7 +125,7 @@ class MapperCore:
         )
         self.filters = ScanFilters(settings.shadow, settings.speckle)
         self.motion = RobotMotion(settings)  # odometry and deskew: a moving robot
-        self.layers = layers_of(settings)
+        self.layers = layers_of(settings, stopwatch)
         self._last_valid = dict.fromkeys(self.names, 0)  # per scanner, its last valid scan
         self._newest: dict[str, Scan] = {}  # per scanner, its last scan mapped
         self._missing: dict[str, str] = {}  # scanners out of the fused grid, and why
@@ -357,7 +363,21 @@ class MapperCore:
                 unit_s=AGE_UNIT_S,
                 age=age,
             )
-        return Publish(grid, layer)
+        return Publish(grid, layer, self._costmap_of(grid))
+
+    def _costmap_of(self, grid: Grid) -> Callable[[], Grid] | None:
+        """The costmap of ``grid``, made when called (at most once), by the layer feeding it."""
+        maker = next((la for la in self.layers if "costmap" in la.feeds), None)
+        if maker is None:
+            return None
+
+        @functools.cache
+        def made() -> Grid:
+            if (out := maker.make(grid)) is None:
+                raise ValueError(f"layer {maker.name} feeds the costmap and made none")
+            return out
+
+        return made
 
     # --- status (any thread) -------------------------------------------------------------
 

@@ -21,15 +21,22 @@ integers, so one table maps each to its published value.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
+import threading
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
 
 from common.messages import COSTMAP_VALUES, CellValues, Grid
+
+if TYPE_CHECKING:
+    from mapper_service.grid import GridSpec
+    from mapper_service.layers import Mapped, Output
 
 LETHAL, INSCRIBED, NO_INFORMATION = 254, 253, 255
 # The largest inflation radius, in cells (10 m at 4 cm): the distance pass costs a few vector
@@ -39,6 +46,7 @@ MAX_INFLATION_CELLS = 250
 __all__ = [
     "COSTMAP_VALUES",
     "MAX_INFLATION_CELLS",
+    "CostmapLayer",
     "Inflater",
     "Inflation",
     "costmap_grid",
@@ -198,3 +206,37 @@ def costmap_grid(grid: Grid, inflater: Inflater) -> Grid:
     flag and sources; nav2's published values."""
     data = inflater.costmap(grid.data, grid.values)
     return dataclasses.replace(grid, data=data, values=COSTMAP_VALUES)
+
+
+class CostmapLayer:
+    """``--inflation-radius``: the layer (mapper_service/layers.py) that feeds the costmap, made
+    by :meth:`make` from a published grid, once per grid, only when an output with a listener
+    asks; ``stopwatch`` (the core's) times it for the status."""
+
+    name = "costmap"
+    feeds: tuple[Output, ...] = ("costmap",)
+
+    def __init__(self, inflation: Inflation, spec: GridSpec, stopwatch: Callable[[], int]) -> None:
+        self.inflater = Inflater(inflation, spec.width, spec.height, spec.resolution)
+        self._stopwatch = stopwatch
+        self._lock = threading.Lock()
+        self.made = 0  # costmaps computed
+        self._ns: collections.deque[int] = collections.deque(maxlen=1000)
+
+    def update(self, mapped: Mapped) -> None:
+        """(Nothing before the grid goes out: the costmap is made from it afterwards.)"""
+
+    def make(self, grid: Grid) -> Grid:
+        t0 = self._stopwatch()
+        out = costmap_grid(grid, self.inflater)
+        with self._lock:
+            self.made += 1
+            self._ns.append(self._stopwatch() - t0)
+        return out
+
+    def status(self) -> dict[str, Any]:
+        """Its MapperStatus fields: the costmaps made and the median time to make one."""
+        with self._lock:
+            made, ns = self.made, sorted(self._ns)
+        p50 = round(ns[len(ns) // 2] / 1e6, 3) if ns else None
+        return {"costmaps_made": made, "costmap_ms_p50": p50}

@@ -17,7 +17,9 @@ import numpy as np
 import numpy.typing as npt
 
 if TYPE_CHECKING:
+    from common.messages import Grid
     from mapper_service.grid.spec import GridSpec
+    from mapper_service.layers import Mapped, Output
 
 Box = tuple[float, float, float, float]
 Polygon = tuple[tuple[float, float], ...]
@@ -256,3 +258,27 @@ def drop_inside(
     out = r.copy()
     out[inside] = np.nan
     return out
+
+
+class FootprintLayer:
+    """``--footprint``: the layer (mapper_service/layers.py) that keeps the robot's own cells
+    unknown and drops the readings that end on the robot. The kernel does both, in its one pass
+    over the scan (the spec's footprint: :func:`footprint_mask`'s cells are the traversal
+    tables' sink, :func:`drop_inside` runs in ``prepare``), which keeps the pinned grids
+    exactly as they are and costs no pass of its own: this layer declares it and changes
+    nothing itself."""
+
+    name = "footprint"
+    feeds: tuple[Output, ...] = ("grid",)
+
+    def __init__(self, footprint: Footprint) -> None:
+        self.footprint = footprint
+
+    def update(self, mapped: Mapped) -> None:
+        """(Already done by the kernel: ``mapped.spec.footprint`` is this footprint.)"""
+
+    def make(self, grid: Grid) -> None:
+        return None
+
+    def status(self) -> dict[str, object]:
+        return {}

@@ -351,7 +351,9 @@ class MapperService:
             sent.append(self._grid_stream)
             if self._ros2 is not None:
                 self._ros2.put(grid)
-            if self._costmap is not None and self._costmap.put(grid):
+            # the costmap after its grid went out, made only for a listener (the core's layer)
+            made = out.costmap
+            if self._costmap is not None and made is not None and self._costmap.put(grid.seq, made):
                 sent.append(self._costmap_stream)
         except Exception as e:
             with self._lock:

@@ -19,7 +19,7 @@ from mapper_service.notes import Note
 class Stages:
     def __init__(self, settings: MapperSettings) -> None:
         self.motion = RobotMotion(settings)
-        self.layers = layers_of(settings)
+        self.layers = layers_of(settings, stopwatch=lambda: 0)
         self.spec = settings.spec
 
     def odometry(self, odom: Odometry, now_ns: int) -> Note | None:

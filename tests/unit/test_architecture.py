@@ -47,7 +47,10 @@ def test_no_mapper_module_that_opens_zenoh_imports_numpy() -> None:
 
 # The core and every stage it runs: no Zenoh, no threads of their own, no clock (the table
 # builder's executor is given to the core, and locks guard what other threads read).
-SANS_IO = ("core", "admission", "filters", "motion", "odometry", "fusion", "deskew", "layers")
+SANS_IO = (
+    *("core", "admission", "filters", "motion", "odometry", "fusion", "deskew", "layers"),
+    *("memory", "footprint", "costmap"),  # the layers' own modules
+)
 
 
 def test_the_core_and_its_stages_do_no_io_and_read_no_clock() -> None:

@@ -12,11 +12,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from common.messages import Scan, encode_scan
+from common.messages import COSTMAP_VALUES, Grid, Scan, encode_scan
 from common.odometry import Odometry
 from common.pose import Pose
 from mapper_service.config import MapperSettings
 from mapper_service.core import STAGES, MapperCore, Step
+from mapper_service.costmap import Inflater, Inflation, costmap_grid
 from mapper_service.fusion import ScannerMount
 from mapper_service.grid import GridSpec
 from mapper_service.layers import Mapped, Output, layers_of
@@ -42,10 +43,10 @@ class Stopwatch:
 class Run:
     """One core, started at 0; times in seconds since then."""
 
-    def __init__(self, **settings: Any) -> None:
+    def __init__(self, spec: GridSpec = SPEC, **settings: Any) -> None:
         self.watch = Stopwatch()
         self.core = MapperCore(
-            MapperSettings(spec=SPEC, **settings),
+            MapperSettings(spec=spec, **settings),
             stopwatch=self.watch,
         )
         self.core.start(0)
@@ -369,6 +370,9 @@ class Marker:
         mapped.data[0] = SPEC.values.occupied
         self.seen += 1
 
+    def make(self, grid: Grid) -> None:
+        return None
+
     def status(self) -> dict[str, Any]:
         return {"memory_points": self.seen}  # (a MapperStatus field, for the test)
 
@@ -386,6 +390,68 @@ def test_a_layer_runs_over_the_fused_grid_and_reports_its_status() -> None:
 
 
 def test_the_layers_settings_ask_for_say_what_they_feed() -> None:
-    assert layers_of(MapperSettings(spec=SPEC)) == ()
-    (memory,) = layers_of(MapperSettings(spec=SPEC, memory=1.0))
+    watch = Stopwatch()
+    assert layers_of(MapperSettings(spec=SPEC), watch) == ()
+    (memory,) = layers_of(MapperSettings(spec=SPEC, memory=1.0), watch)
     assert memory.name == "memory" and memory.feeds == ("grid", "age")
+    spec = dataclasses.replace(SPEC, footprint=BOX)
+    every = layers_of(MapperSettings(spec=spec, memory=1.0, inflation=INFLATION), watch)
+    assert [(la.name, la.feeds) for la in every] == [
+        ("footprint", ("grid",)),
+        ("memory", ("grid", "age")),
+        ("costmap", ("costmap",)),
+    ]
+
+
+BOX = (-0.3, -0.2, 0.3, 0.2)  # a robot's body around the scanner (m)
+INFLATION = Inflation(inflation_radius=0.3, inscribed_radius=0.1)
+
+
+def test_the_footprint_layer_declares_what_the_kernel_does() -> None:
+    """Its cells unknown and the readings ending on the robot dropped, by the kernel: the grid
+    with the layer is the grid of the spec's footprint, and the layer itself changes nothing."""
+    spec = dataclasses.replace(SPEC, footprint=BOX)
+    run = Run(spec)
+    (footprint,) = run.core.layers
+    ranges = make_scan(1).ranges.copy()
+    ranges[::7] = 0.15  # these end on the robot
+    out = run.scan(0.0, 1, ranges=ranges).grids[0].grid
+    grid = out.data
+    inside = spec.footprint_mask()
+    assert (grid[inside] == spec.values.unknown).all()
+    plain = Run().scan(0.0, 1, ranges=ranges).grids[0].grid.data
+    assert (plain[inside] != spec.values.unknown).any()  # without it, the robot is mapped
+    assert footprint.name == "footprint" and footprint.status() == {}
+    mapped = Mapped(grid.copy(), 0, None, spec, None)  # type: ignore[arg-type]
+    footprint.update(mapped)
+    assert (mapped.data == grid).all() and footprint.make(out) is None
+
+
+def test_the_costmap_is_made_after_its_grid_only_when_an_output_asks_and_once() -> None:
+    run = Run(inflation=INFLATION)
+    assert [la.name for la in run.core.layers] == ["costmap"]
+    first, second = (run.scan(0.1 * i, i).grids[0] for i in (1, 2))
+    # the core hands each grid over with its costmap not made: nobody has asked yet
+    assert run.status("costmaps_made") == 0 and run.status("costmap_ms_p50") is None
+    assert first.costmap is not None and second.costmap is not None
+    # an output with a listener asks, after the grid went out: made once per grid
+    made = second.costmap()
+    assert second.costmap() is made and run.status("costmaps_made") == 1
+    assert made.seq == second.grid.seq and made.scan_seq == second.grid.scan_seq
+    assert made.values == COSTMAP_VALUES
+    expected = costmap_grid(
+        second.grid, Inflater(INFLATION, SPEC.width, SPEC.height, SPEC.resolution)
+    )
+    assert (made.data == expected.data).all()
+    assert (made.data == 100).any() and (made.data == 99).any()  # lethal and inscribed
+    # the first grid's costmap was never asked for (no listener then): never made
+    assert run.status("costmaps_made") == 1
+    # the stale grid has its costmap too, made only when asked
+    (stale_grid,) = run.tick(0.2 + run.core.settings.stale_timeout).grids
+    assert stale_grid.grid.stale and stale_grid.costmap is not None
+    assert run.status("costmaps_made") == 1
+    assert (stale_grid.costmap().data == -1).all() and run.status("costmaps_made") == 2
+
+
+def test_without_the_costmap_layer_a_grid_has_no_costmap_to_make() -> None:
+    assert Run().scan(0.0, 1).grids[0].costmap is None
