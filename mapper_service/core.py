@@ -119,7 +119,6 @@ class MapperCore:
         self._timeout_ns = round(settings.stale_timeout * 1e9)
         self.fusion = Fusion(spec, settings.scanners, builder=builder, pause=pause)
         self.names = tuple(self.fusion.mounts)
-        self._lone = self.names == ("",)  # the one unnamed scanner: its absence is the stale's
         self.admission = Admission(
             self.names, max_beams=settings.max_beams, timeout_ns=self._timeout_ns
         )
@@ -237,7 +236,7 @@ class MapperCore:
         if cached or fusion.cached(source, scan):
             self.admission.mapped_cheap(source, mapped_at)
         self._newest[source] = scan
-        if self._missing.pop(source, None) is not None and not self._lone:
+        if self._missing.pop(source, None) is not None and source:  # (a name to log)
             step.notes.append(Note(f"back:{source}", logging.INFO, "scanner %s is back", (source,)))
         self._refused = 0
         step.mapped = True
@@ -285,22 +284,30 @@ class MapperCore:
             if n in fusion.held:
                 fusion.drop(n)
                 dropped = True
-                if n:  # (the one unnamed scanner's absence is the stale grid's reason)
+                if n:  # (the unnamed scanner has no name to log: its absence is the stale's)
                     step.notes.append(
                         Note(f"missing:{n}", logging.WARNING, "scanner %s missing: %s", (n, why))
                     )
-        refused = f" ({self._refused} refused as too costly)" if self._refused else ""
         if fusion.held:
             if dropped:
                 newest = max((self._newest[n] for n in fusion.held), key=lambda s: s.stamp_ns)
                 step.grids.append(self._grid(newest, fusion.grid()))
-        elif self._lone:  # the unnamed scanner: its own reason
-            if gone or (not self.stale and "" in self._missing):
-                self._go_stale(self._missing[""] + ("" if gone else refused), wall_ns, step)
-        elif not self.stale and (gone or all(n in self._missing for n in self.names)):
-            whys = "; ".join(f"{n}: {self._missing.get(n, '?')}" for n in self.names)
-            self._go_stale(f"no scanner fresh ({whys}){refused}", wall_ns, step)
+        # (the unnamed scanner's reason is the stale reason itself: a later one replaces it)
+        elif (not self.stale and (gone or all(n in self._missing for n in self.names))) or (
+            "" in gone
+        ):
+            self._go_stale(self._stale_reason(bool(gone)), wall_ns, step)
         return step
+
+    def _stale_reason(self, gone: bool) -> str:
+        """Why no scanner is left: each scanner's reason by its name, or the one unnamed
+        scanner's own (it has no name); the scans refused as too costly meanwhile, unless a
+        token went."""
+        refused = f" ({self._refused} refused as too costly)" if self._refused else ""
+        if "" in self._missing:
+            return self._missing[""] + ("" if gone else refused)
+        whys = "; ".join(f"{n}: {self._missing.get(n, '?')}" for n in self.names)
+        return f"no scanner fresh ({whys}){refused}"
 
     def _go_stale(self, reason: str, wall_ns: int, step: Step) -> None:
         """One all-unknown stale grid (once per stale spell; a later reason is noted)."""

@@ -203,6 +203,24 @@ def test_no_scanner_fresh_is_stale_with_each_ones_reason() -> None:
     )
 
 
+def test_a_token_going_once_stale_renames_the_unnamed_scanners_reason_only() -> None:
+    """The unnamed scanner has no name to give: its own reason is the stale reason, and a token
+    going later replaces it; the named scanners' reason stays the spell's. Logged once."""
+    lone = Run()
+    lone.scan(0.0, 1)
+    assert keys(lone.tick(0.5)) == ["stale"]
+    went = lone.token(0.7, "", False)
+    assert went.grids == [] and went.notes == []
+    assert lone.status("stale_reason") == "the scanner's liveliness token went away"
+    two = Run(scanners=TWO)
+    two.scan(0.0, 1, "front")
+    two.scan(0.0, 2, "rear")
+    assert "stale" in keys(two.tick(0.5))
+    spell = two.status("stale_reason")
+    went = two.token(0.7, "rear", False)
+    assert went.grids == [] and went.notes == [] and two.status("stale_reason") == spell
+
+
 # --- the door: decoding, integers, beams, cost -------------------------------------------
 
 
