@@ -17,7 +17,9 @@ says how long a scan's mapping took; a test drives it.
 A scan's way, in :data:`STAGES` order: admit (decode, the integer ranges, a scanner whose token
 went, the costly-scan gate) → filter (shadows, speckles) → place (each beam by its time and
 its scanner's mount: :mod:`~mapper_service.motion`) → fuse (with every other fresh scanner's
-newest: :mod:`~mapper_service.fusion`) → layers (memory) → outputs (the grid, its age layer).
+newest: :mod:`~mapper_service.fusion`) → layers (footprint, memory, costmap:
+:mod:`~mapper_service.layers`) → outputs (the grid, its age layer, and its costmap to be made
+after the grid went out, only by an output with a listener).
 
 The event methods run on one thread (the service's mapping thread); the odometry ones and
 :meth:`MapperCore.status_fields` may be called from any thread.
@@ -25,6 +27,7 @@ The event methods run on one thread (the service's mapping thread); the odometry
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 from collections.abc import Callable, Sequence
@@ -58,10 +61,13 @@ STAGES = ("admit", "filter", "place", "fuse", "layers", "outputs")
 
 @dataclass(frozen=True, slots=True)
 class Publish:
-    """One grid to publish, and its age layer (None: no memory, or no pose for the scan)."""
+    """One grid to publish, and its age layer (None: no memory, or no pose for the scan); and
+    its costmap, not made yet (None: no costmap layer): called, it makes it (once), so an
+    output calls it after the grid went out, and only while someone listens."""
 
     grid: Grid
     age: GridAge | None = None
+    costmap: Callable[[], Grid] | None = None
 
 
 @dataclass(slots=True)
@@ -113,13 +119,12 @@ class MapperCore:
         self._timeout_ns = round(settings.stale_timeout * 1e9)
         self.fusion = Fusion(spec, settings.scanners, builder=builder, pause=pause)
         self.names = tuple(self.fusion.mounts)
-        self._lone = self.names == ("",)  # the one unnamed scanner: its absence is the stale's
         self.admission = Admission(
             self.names, max_beams=settings.max_beams, timeout_ns=self._timeout_ns
         )
         self.filters = ScanFilters(settings.shadow, settings.speckle)
         self.motion = RobotMotion(settings)  # odometry and deskew: a moving robot
-        self.layers = layers_of(settings)
+        self.layers = layers_of(settings, stopwatch)
         self._last_valid = dict.fromkeys(self.names, 0)  # per scanner, its last valid scan
         self._newest: dict[str, Scan] = {}  # per scanner, its last scan mapped
         self._missing: dict[str, str] = {}  # scanners out of the fused grid, and why
@@ -231,7 +236,7 @@ class MapperCore:
         if cached or fusion.cached(source, scan):
             self.admission.mapped_cheap(source, mapped_at)
         self._newest[source] = scan
-        if self._missing.pop(source, None) is not None and not self._lone:
+        if self._missing.pop(source, None) is not None and source:  # (a name to log)
             step.notes.append(Note(f"back:{source}", logging.INFO, "scanner %s is back", (source,)))
         self._refused = 0
         step.mapped = True
@@ -279,22 +284,30 @@ class MapperCore:
             if n in fusion.held:
                 fusion.drop(n)
                 dropped = True
-                if n:  # (the one unnamed scanner's absence is the stale grid's reason)
+                if n:  # (the unnamed scanner has no name to log: its absence is the stale's)
                     step.notes.append(
                         Note(f"missing:{n}", logging.WARNING, "scanner %s missing: %s", (n, why))
                     )
-        refused = f" ({self._refused} refused as too costly)" if self._refused else ""
         if fusion.held:
             if dropped:
                 newest = max((self._newest[n] for n in fusion.held), key=lambda s: s.stamp_ns)
                 step.grids.append(self._grid(newest, fusion.grid()))
-        elif self._lone:  # the unnamed scanner: its own reason
-            if gone or (not self.stale and "" in self._missing):
-                self._go_stale(self._missing[""] + ("" if gone else refused), wall_ns, step)
-        elif not self.stale and (gone or all(n in self._missing for n in self.names)):
-            whys = "; ".join(f"{n}: {self._missing.get(n, '?')}" for n in self.names)
-            self._go_stale(f"no scanner fresh ({whys}){refused}", wall_ns, step)
+        # (the unnamed scanner's reason is the stale reason itself: a later one replaces it)
+        elif (not self.stale and (gone or all(n in self._missing for n in self.names))) or (
+            "" in gone
+        ):
+            self._go_stale(self._stale_reason(bool(gone)), wall_ns, step)
         return step
+
+    def _stale_reason(self, gone: bool) -> str:
+        """Why no scanner is left: each scanner's reason by its name, or the one unnamed
+        scanner's own (it has no name); the scans refused as too costly meanwhile, unless a
+        token went."""
+        refused = f" ({self._refused} refused as too costly)" if self._refused else ""
+        if "" in self._missing:
+            return self._missing[""] + ("" if gone else refused)
+        whys = "; ".join(f"{n}: {self._missing.get(n, '?')}" for n in self.names)
+        return f"no scanner fresh ({whys}){refused}"
 
     def _go_stale(self, reason: str, wall_ns: int, step: Step) -> None:
         """One all-unknown stale grid (once per stale spell; a later reason is noted)."""
@@ -357,7 +370,21 @@ class MapperCore:
                 unit_s=AGE_UNIT_S,
                 age=age,
             )
-        return Publish(grid, layer)
+        return Publish(grid, layer, self._costmap_of(grid))
+
+    def _costmap_of(self, grid: Grid) -> Callable[[], Grid] | None:
+        """The costmap of ``grid``, made when called (at most once), by the layer feeding it."""
+        maker = next((la for la in self.layers if "costmap" in la.feeds), None)
+        if maker is None:
+            return None
+
+        @functools.cache
+        def made() -> Grid:
+            if (out := maker.make(grid)) is None:
+                raise ValueError(f"layer {maker.name} feeds the costmap and made none")
+            return out
+
+        return made
 
     # --- status (any thread) -------------------------------------------------------------
 
