@@ -17,8 +17,8 @@ __all__ = [
     "CLOSE",
     "HEAD_MAX",
     "FrameError",
+    "FrameHeader",
     "Head",
-    "Header",
     "Outbox",
     "Unit",
     "data_channel",
@@ -70,7 +70,7 @@ def parse_head(raw: bytes) -> Head:
 
 
 @dataclass(frozen=True, slots=True)
-class Header:
+class FrameHeader:
     """A frame's first bytes: whether it ends its message, its opcode, and where its payload
     lies in the frame (``start`` after the length and mask, ``size`` bytes)."""
 
@@ -85,7 +85,7 @@ class Header:
         return self.start + self.size
 
 
-def frame_length(buf: bytes | bytearray, max_payload: int) -> Header | None:
+def frame_length(buf: bytes | bytearray, max_payload: int) -> FrameHeader | None:
     """The header of the frame at the start of ``buf``, None until enough bytes are there;
     FrameError if its payload is over ``max_payload``."""
     if len(buf) < 2:
@@ -107,7 +107,7 @@ def frame_length(buf: bytes | bytearray, max_payload: int) -> Header | None:
         if len(buf) < at + 4:
             return None
         mask, at = bytes(buf[at : at + 4]), at + 4
-    return Header(bool(b0 & 0x80), b0 & 0x0F, at, n, mask)
+    return FrameHeader(bool(b0 & 0x80), b0 & 0x0F, at, n, mask)
 
 
 def unmask(payload: bytes, mask: bytes) -> bytes:
@@ -117,7 +117,7 @@ def unmask(payload: bytes, mask: bytes) -> bytes:
     return (int.from_bytes(payload, "little") ^ key).to_bytes(len(payload), "little")
 
 
-def subscription_change(header: Header, payload: bytes) -> tuple[list[int], list[int]]:
+def subscription_change(header: FrameHeader, payload: bytes) -> tuple[list[int], list[int]]:
     """The subscription ids a client's frame adds and removes (Foxglove's ``subscribe`` and
     ``unsubscribe`` ops); nothing for anything else."""
     if header.opcode != TEXT or not header.fin:
@@ -141,7 +141,7 @@ def _id(value: object) -> int:
     return value if isinstance(value, int) and not isinstance(value, bool) else -1
 
 
-def subscription_ops(header: Header, payload: bytes) -> int:
+def subscription_ops(header: FrameHeader, payload: bytes) -> int:
     """How many (un)subscriptions a client's frame asks for: each one costs the server a
     listener call (and a subscribe, a resend); 0 for anything else."""
     added, removed = subscription_change(header, payload)
@@ -158,7 +158,7 @@ class Unit:
     channel: int | None
 
 
-def data_channel(header: Header, payload: bytes) -> int | None:
+def data_channel(header: FrameHeader, payload: bytes) -> int | None:
     """The subscription id of an unfragmented server frame holding Message Data, else None."""
     if header.opcode != BINARY or not header.fin or len(payload) < 5 or header.mask:
         return None

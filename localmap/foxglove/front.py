@@ -37,7 +37,7 @@ from localmap.foxglove.frames import (
     CLOSE,
     HEAD_MAX,
     FrameError,
-    Header,
+    FrameHeader,
     Outbox,
     Unit,
     data_channel,
@@ -96,7 +96,7 @@ GOING_AWAY = bytes([0x88, 0x82, 0, 0, 0, 0]) + (1001).to_bytes(2, "big")
 
 async def _read_frame(
     reader: asyncio.StreamReader, max_payload: int
-) -> tuple[Header, bytes, bytes]:
+) -> tuple[FrameHeader, bytes, bytes]:
     """A frame's header, its head bytes and its payload (as sent: masked or not)."""
     first = await reader.readexactly(2)
     head = first + await reader.readexactly(header_size(first) - 2)

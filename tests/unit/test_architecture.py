@@ -61,9 +61,11 @@ def test_the_core_and_its_stages_do_no_io_and_read_no_clock() -> None:
         assert "threading.Thread" not in text and "ThreadPoolExecutor(" not in text, name
 
 
-# Class names declared twice across the packages, left until renamed (the ROS 2 message types
-# are named as ROS 2 names them); CONTRIBUTING: no two classes share a name.
-KNOWN_TWICE = {"Odometry", "Pose", "Header"}
+# Class names declared twice across the packages: only the ROS 2 message mirrors in
+# common/ros2/messages.py, named as ROS 2 names its types (nav_msgs/Odometry,
+# geometry_msgs/Pose) and always used qualified (``ros.Odometry``) beside our own Odometry v1
+# and Pose. CONTRIBUTING: no two classes share a name otherwise.
+KNOWN_TWICE = {"Odometry", "Pose"}
 
 
 def test_no_new_class_name_is_declared_twice_across_the_packages() -> None:
