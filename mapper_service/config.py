@@ -98,6 +98,16 @@ def _mount(name: str) -> Any:
     return default_of(Pose, name)
 
 
+def _beam_crop(name: str, side: str) -> Any:
+    """``--angle-min`` / ``--angle-max``: the one setting twice, for each end of the crop."""
+    return setting(
+        _grid(name),
+        f"ignore beams {side} this scanner angle (rad, within ±2π)",
+        parse=_unbounded(angle),
+        metavar="RAD",
+    )
+
+
 @dataclass(frozen=True, slots=True)
 class GridOptions:
     """The grid's options, declared once as the settings' fields are (they build
@@ -161,18 +171,8 @@ class GridOptions:
         parse=_unbounded(positive),
         metavar="M",
     )
-    angle_min: float = setting(
-        _grid("angle_min"),
-        "ignore beams below this scanner angle (rad, within ±2π)",
-        parse=_unbounded(angle),
-        metavar="RAD",
-    )
-    angle_max: float = setting(
-        _grid("angle_max"),
-        "ignore beams above this scanner angle (rad, within ±2π)",
-        parse=_unbounded(angle),
-        metavar="RAD",
-    )
+    angle_min: float = _beam_crop("angle_min", "below")
+    angle_max: float = _beam_crop("angle_max", "above")
     footprint: str = setting(  # (parsed to a Footprint)
         "none",
         f"robot footprint in the map frame, {FOOTPRINT_FORMS}: never marked, and readings "
