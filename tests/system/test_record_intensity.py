@@ -38,7 +38,9 @@ def test_intensities_are_recorded_and_replayed_value_for_value(tmp_path: Path) -
             rec = Service(["-m", "localmap.record", str(out), *router.client_args])
             procs.append(rec)
             rec.wait_for(r"^recording localmap/scan")
-            live.wait_count(20, timeout=30)
+            # ten scans in the file at least, by its own progress line (the subscriber here
+            # counted scans from before the recorder was listening)
+            rec.wait_for(r"recording: (?:[1-9]\d|\d{3,}) scans", timeout=30)
             assert rec.stop(signal.SIGINT) == 0, rec.lines
             recorded = int(rec.wait_for(SUMMARY).group(1))
             procs[0].stop()
