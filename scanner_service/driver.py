@@ -49,6 +49,7 @@ log = logging.getLogger(__name__)
 # Timings. The URG spec gives no reply deadlines, so these are generous bounds of our own,
 # well above what the emulator and the recorded sessions show (docs/scanner.md states them).
 READ_POLL_S = 0.05  # how long one read waits for a first byte (scanner_service/port.py)
+LATE_READS = 8  # reads past a reply's deadline while bytes still come, before a stall
 WRITE_TIMEOUT_S = 1.0  # a port that takes longer to accept 20 bytes is gone
 COMMAND_TIMEOUT_S = 0.5  # VV/PP/II/TM replies: ~100 bytes, several ms each
 START_TIMEOUT_S = 1.0  # MD's ack can wait behind a scan already in flight (docs/scip.md §5)
@@ -455,18 +456,22 @@ class UrgDriver:
 
     def _next_reply(self, deadline: float) -> Reply:
         port = self._require_port()
-        late = False
+        late_reads = 0
         while (reply := self._parser.next_reply()) is None:
-            if late:
-                tail = self._parser.buffered
-                msg = f"no complete reply from {self.url} in time ({tail} bytes pending)"
-                raise ScannerTimeout(msg)
-            # Past the deadline, one more read first: a reader woken late (a loaded machine)
-            # finds the rest of the reply waiting, and that is no stall.
-            late = time.monotonic() >= deadline
+            # Past the deadline, a stall is silence: a reader woken late (a loaded machine)
+            # reads what waits for it, and the rest of a reply still coming, before it calls
+            # one (at most LATE_READS reads, so a stream of garbage still times out).
+            if time.monotonic() >= deadline:
+                if late_reads >= LATE_READS:
+                    tail = self._parser.buffered
+                    msg = f"no complete reply from {self.url} in time ({tail} bytes pending)"
+                    raise ScannerTimeout(msg)
+                late_reads += 1
             data = self._read_some(port)
             if data:
                 self._parser.feed(data, time.time_ns())
+            elif late_reads:
+                late_reads = LATE_READS  # silent past the deadline: a stall
         return reply
 
     def _read_some(self, port: Port) -> bytes:

@@ -280,8 +280,8 @@ def test_a_reader_woken_late_is_no_stall(monkeypatch: pytest.MonkeyPatch) -> Non
         held = bytearray()
 
         def late_reader(port: Any) -> bytes:
-            if held:  # what sat in the OS buffer while the thread was held up
-                out = bytes(held)
+            if held:  # what sat in the OS buffer while the thread was held up, and more
+                out = bytes(held) + real(port)
                 held.clear()
                 return out
             data = real(port)
