@@ -123,8 +123,9 @@ class MapperService:
 
     def snapshot(self) -> MapperStatus:
         mail = self._mail
-        with mail.cond:
+        with mail.cond:  # its counters and its ledger at one instant (they move together)
             received, dropped, throttled = mail.received, mail.dropped, mail.throttled
+            scans = mail.streams()
         tokens = mail.tokens()
         # The scanner's token; with several, False if one is gone, True once all were seen.
         alive = False if False in tokens else (None if None in tokens else True)
@@ -141,7 +142,7 @@ class MapperService:
             grids_out, put_errors, rate = self.grids_out, self.put_errors, self._rate.rate()
             streams = self._ledger.snapshot()
         core["errors"] += put_errors
-        streams |= mail.streams()
+        streams |= scans
         if core.get("odom_rejected") and self._odom_stream in streams:
             streams[self._odom_stream].lost |= core["odom_rejected"]  # by kind, never used
         return MapperStatus(
