@@ -60,6 +60,16 @@ def percentile(values: list[float], q: float) -> float:
     return ordered[k]
 
 
+@dataclass(frozen=True)
+class Losses:
+    """The scans the device wrote that never reached the test's subscriber, by where."""
+
+    tail: int  # clean scans after their plug session's last received: in the pty at the unplug
+    mid: list[tuple[int, int]]  # clean scans a later one of their session overtook
+    spoilt_written: int  # replies written that no parser can read (corrupted, or cut)
+    spoilt_in_tails: int  # of them, in a session's tail: never read by the driver
+
+
 @dataclass
 class Counts:
     scans: int = 0
@@ -115,6 +125,9 @@ class Pipeline:
         self.plug_session = 0
         self.sent_ids: list[tuple[int, int]] = []
         self.published_ids: list[tuple[int, int]] = []
+        # replies the tap could not parse (a fault's corruption, or a scan an overflow cut), as
+        # (plug session, index in sent_ids of the next clean scan): where in the stream each was
+        self.spoilt_at: list[tuple[int, int]] = []
         self._sub_session = 0
         self._sub_last_ms = -1
         # stamp_ns -> (emulator, device ms, recv ns)
@@ -152,6 +165,9 @@ class Pipeline:
             try:
                 r = parser.next_reply()
             except ProtocolError:
+                if emulator == 0:
+                    with self._lock:
+                        self.spoilt_at.append((self.plug_session, len(self.sent_ids)))
                 continue
             if r is None:
                 return
@@ -344,18 +360,27 @@ class Pipeline:
     def lost_mid_session(self) -> list[tuple[int, int]]:
         """The clean scans sent but never received that a later scan of the same plug session
         overtook: not the ones still in the pty when the cable was pulled (a session's tail,
-        however late the reader was), so each is a loss nothing explains."""
+        however late the reader was), so each is a loss something else must explain."""
+        return self.losses().mid
+
+    def losses(self) -> Losses:
+        """Where each scan the device wrote and this subscriber never received was lost: in a
+        session's tail (still in the pty when the cable was pulled) or mid-session."""
         with self._lock:
             sent, received = list(self.sent_ids), set(self.published_ids)
+            spoilt = list(self.spoilt_at)
         last_received: dict[int, int] = {}  # plug session: the index of its last received
         for i, scan in enumerate(sent):
             if scan in received:
                 last_received[scan[0]] = i
-        return [
-            scan
-            for i, scan in enumerate(sent)
-            if scan not in received and i < last_received.get(scan[0], -1)
-        ]
+        lost = [(i, scan) for i, scan in enumerate(sent) if scan not in received]
+        mid = [scan for i, scan in lost if i < last_received.get(scan[0], -1)]
+        return Losses(
+            tail=len(lost) - len(mid),
+            mid=mid,
+            spoilt_written=len(spoilt),
+            spoilt_in_tails=sum(1 for s, i in spoilt if i > last_received.get(s, -1)),
+        )
 
     # --- waiting and measuring ---
 

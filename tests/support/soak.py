@@ -27,6 +27,9 @@ class SoakReport:
     unplugs: int = 0
     lost_at_unplug: int = 0
     lost_mid_session: list[tuple[int, int]] = field(default_factory=list)  # see Pipeline's
+    lost_in_tails: int = 0  # clean scans in the pty when a cable was pulled
+    spoilt_written: int = 0  # replies written spoilt (corrupted, or cut by an overflow)
+    spoilt_in_tails: int = 0  # of them, in the pty when a cable was pulled
     overflows: int = 0
     scanner: ScannerStatus = field(default_factory=ScannerStatus)  # their last status
     mapper: MapperStatus = field(default_factory=MapperStatus)
@@ -98,7 +101,11 @@ def run_soak(
         # each step waits for a new one rather than for a second)
         emu.unplug()
         report.clean_sent, report.received, _ = p.account()
-        report.lost_mid_session = p.lost_mid_session()
+        losses = p.losses()
+        report.lost_mid_session = losses.mid
+        report.lost_in_tails = losses.tail
+        report.spoilt_written = losses.spoilt_written
+        report.spoilt_in_tails = losses.spoilt_in_tails
         report.corrupted_sent = emu.stats.corrupted_scans
         report.overflows = emu.stats.overflows
         counted = -1

@@ -14,35 +14,30 @@ def test_short_soak_accounts_for_every_scan(tmp_path: Path) -> None:
     # (at 100 Hz, a machine shared with parallel tests starved the scanner into overflows)
     r = run_soak(tmp_path, 1000, period=0.02, corrupt_rate=0.01, unplug_every=8.0)
     assert r.errors_in_logs == []
-    # Exact accounting needs a scanner that kept up. If the machine starved it, the device
-    # discarded unread output (overflows) or the driver restarted a stalled stream, dropping
-    # what it had not read (timeouts): those scans are gone uncounted, so the counts below
-    # become bounds.
-    exact = not r.overflows and not r.scanner.timeouts
-    starved = (r.overflows, r.scanner.timeouts, r.scanner)
+    s = r.scanner
+    # What a starved reader costs, as the driver counts it: a stall loses the reply it was
+    # reading (a timeout) and the whole scans its restart drained unread (discarded).
+    stalled = s.timeouts + s.discarded
+    report = (r.lost_mid_session, r.lost_in_tails, r.spoilt_written, r.spoilt_in_tails, s)
     assert r.unplugs >= 1
-    # the stream came back after every unplug (and after a stall long enough to count as one)
-    assert r.scanner.reconnects >= r.unplugs, starved
-    if exact:
-        assert r.scanner.reconnects == r.unplugs
+    # the stream came back after every unplug, and after a stall only once it had been counted
+    assert r.unplugs <= s.reconnects <= r.unplugs + s.timeouts, report
     assert r.corrupted_sent > 0
-    # every corrupt scan dropped
-    assert 0 < r.scanner.checksum_errors <= r.corrupted_sent, starved
-    if exact:
-        assert r.scanner.checksum_errors == r.corrupted_sent
-    # every clean scan the device sent was published: the scans still in the pty when the
-    # cable is pulled are the only allowed loss (one on a quiet machine, a few behind a reader
-    # woken late on a loaded one), so each plug session loses at most its tail: no scan is
-    # missing that a later one of its session overtook
+    # every spoilt reply the device wrote and the driver read was counted as spoilt: only those
+    # still in the pty at an unplug (counted here by where they were) or lost to a counted
+    # stall were not read
+    spoilt = s.checksum_errors + s.framing_errors + s.data_errors
+    assert spoilt > 0
+    assert abs(spoilt - (r.spoilt_written - r.spoilt_in_tails)) <= stalled, report
     assert r.clean_sent > 900
-    lost = r.clean_sent - r.published
-    assert lost >= 0
-    if exact:
-        # (a scan missing mid-session here may have been published and not reached this
-        # subscriber: at most as many as the scanner published beyond what it received)
-        mid = len(r.lost_mid_session)
-        assert mid <= r.published - r.received, (r.lost_mid_session, lost, r.scanner)
-    assert r.received <= r.published
+    # Every clean scan the device wrote reached this subscriber, or is counted under its cause:
+    # in the pty when its cable was pulled (a session's tail, however late the reader was),
+    # published and lost on the way here (the scanner's count against this subscriber's), or
+    # lost to a stall the driver counted. Nothing else.
+    assert r.received <= r.published <= r.clean_sent
+    assert r.clean_sent == r.received + r.lost_in_tails + len(r.lost_mid_session)
+    transit = r.published - r.received
+    assert len(r.lost_mid_session) <= transit + stalled, report
     # the mapper mapped or counted every scan it received (one may sit in its mailbox when
     # the status snapshot is taken)
     m = r.mapper
