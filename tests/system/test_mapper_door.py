@@ -57,8 +57,9 @@ def test_a_flood_on_front_leaves_rear_in_every_grid(
         router,
         zsession,
         "--no-ros2",
+        # the stock timeout: five of rear's periods, a sixth of the flood below
         "--stale-timeout",
-        "2.0",  # (a rear scan late by more than this on a loaded machine would be missing)
+        "0.5",
         "--scanner",
         "front=0.2,0,0",
         "--scanner",
@@ -92,7 +93,7 @@ def test_a_flood_on_front_leaves_rear_in_every_grid(
     t = threading.Thread(target=rear_at_10_hz, daemon=True)
     t.start()
     try:
-        # Valid 1-beam scans, as fast as this process sends, for one and a half stale timeouts.
+        # Valid 1-beam scans, as fast as this process sends, for six stale timeouts.
         until = time.monotonic() + 3.0
         seq = 3
         while time.monotonic() < until:
