@@ -233,11 +233,12 @@ def test_random_corruption_publishes_only_clean_scans() -> None:
             faults.corrupt_rate = 0.0
             sent_clean_before = e.stats.clean_scans_sent
             stats = d.stats
-    if stats.timeouts:  # starved past its reply timeout: the restart discarded unread scans
-        assert 0 < stats.checksum_errors <= e.stats.corrupted_scans
-    else:  # every corrupt scan it read was counted; those still unread at close were not
-        unread = e.stats.scans_sent - stats.scans - stats.checksum_errors
-        assert 0 <= e.stats.corrupted_scans - stats.checksum_errors <= unread
+    # Every scan the device sent was read (clean, or counted corrupt), thrown away by a restart
+    # after a counted stall (discarded), or was still unread at close: every corrupt scan the
+    # driver read it counted.
+    unread = e.stats.scans_sent - stats.scans - stats.checksum_errors - stats.discarded
+    assert unread >= 0, (e.stats, stats)
+    assert 0 <= e.stats.corrupted_scans - stats.checksum_errors <= unread + stats.discarded
     assert stats.checksum_errors > 0
     assert stats.scans <= sent_clean_before
 
