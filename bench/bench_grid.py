@@ -199,7 +199,10 @@ def _scan_seq(payload: bytes) -> int:
     return int(m["scan_seq"]) if not m["stale"] else -1
 
 
-def service(rate_offered: float, seconds: float, latency_scans: int) -> dict[str, float]:
+def service(
+    rate_offered: float, seconds: float, latency_scans: int, cwd: Path | None = None
+) -> dict[str, float]:
+    """The mapper as a process (run from ``cwd``: another checkout's, to compare revisions)."""
     router = LoopbackRouter().open()
     keys = Keys("benchgrid")
     child = Child(
@@ -214,6 +217,7 @@ def service(rate_offered: float, seconds: float, latency_scans: int) -> dict[str
             "30",
         ],
         echo=False,
+        cwd=cwd,
     )
     session = router.client()
     arrivals: dict[int, int] = {}
@@ -318,6 +322,7 @@ def service(rate_offered: float, seconds: float, latency_scans: int) -> dict[str
             "lat_lost": float(latency_scans - len(lat)),
             "build_p50": float(last.get("build_ms_p50") or math.nan),  # type: ignore[arg-type]
             "build_p99": float(last.get("build_ms_p99") or math.nan),  # type: ignore[arg-type]
+            "map_p50": float(last.get("map_ms_p50") or math.nan),  # type: ignore[arg-type]
         }
     finally:
         child.stop()
