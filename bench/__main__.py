@@ -23,6 +23,10 @@ def main() -> int:
         ("bench_stamps.py", ["--write", *(["--scans", "30"] if args.quick else [])]),
         ("bench_tcp.py", ["--write", *(["--seconds", "3", "--rounds", "1"] if args.quick else [])]),
         ("bench_grid.py", ["--write"]),
+        (
+            "bench_revision.py",
+            ["--write", *(["--rounds", "1", "--scans", "50"] if args.quick else [])],
+        ),
         ("bench_footprint.py", ["--write", *(["--seconds", "8"] if args.quick else [])]),
         ("bench_burst.py", ["--write", *(["--bursts", "50"] if args.quick else [])]),
         ("bench_odom_flood.py", ["--write", *(["--seconds", "3"] if args.quick else [])]),
