@@ -53,10 +53,24 @@ from typing import Any, Generic, TypeVar
 
 import zenoh
 
+from common.door import (
+    MAX_GRID_AGE_BYTES,
+    MAX_GRID_BYTES,
+    MAX_ODOM_BYTES,
+    MAX_SCAN_BYTES,
+)
 from common.grid_age import GridAge, decode_grid_age
 from common.keys import DEFAULT_PREFIX, Keys
 from common.ledger import SeqLedger, StreamLedger
-from common.messages import Grid, MessageError, Scan, decode_grid, decode_scan, peek_seq
+from common.messages import (
+    MAX_STATUS_BYTES,
+    Grid,
+    MessageError,
+    Scan,
+    decode_grid,
+    decode_scan,
+    peek_seq,
+)
 from common.odometry import Odometry, decode_odometry, encode_odometry
 from common.pubsub import undeclare_all
 from common.status import StatusError
@@ -97,11 +111,13 @@ class Subscription(Generic[T]):
         timeout: float | None = None,
         hint: str = "",
         stream_of: Callable[[str], str] = str,
+        max_bytes: int = MAX_SCAN_BYTES,
     ) -> None:
         if depth < 1:
             msg = f"depth {depth}: keep at least 1 message"
             raise ValueError(msg)
         self.key = key
+        self.max_bytes = max_bytes  # a larger payload is refused unread (common.door)
         self.timeout = timeout
         self.hint = hint  # appended to the timeout message, e.g. "is the mapper running?"
         self.received = 0  # payloads offered, good or bad
@@ -144,6 +160,16 @@ class Subscription(Generic[T]):
                 self._ledger.lost(self._items[0][0], "dropped")
             self._items.append((stream, item))
             self._cond.notify_all()
+
+    def too_large(self, size: int, key: str = "") -> None:
+        """A payload of ``size`` bytes, over :attr:`max_bytes`, that came on ``key``: counted
+        as malformed (kind ``too_large``) without being copied nor read."""
+        with self._cond:
+            self.received += 1
+            self.malformed["too_large"] += 1
+            stream = self._stream_of(key or self.key)
+            self._ledger.received(stream, None)
+            self._ledger.lost(stream, "malformed")
 
     def _decode_sample(self, key: str, payload: bytes) -> T:
         return self._decode(payload)
@@ -348,7 +374,7 @@ class Client:
         hint = f"is {which} running? ({self.where})"
         return self._subscribe(
             [key], Subscription(key, decode_scan, depth=depth, timeout=timeout, hint=hint)
-        )
+        )  # (at most MAX_SCAN_BYTES a payload, the default)
 
     def all_scans(self, *, depth: int = DEFAULT_DEPTH, timeout: float | None = None) -> NamedScans:
         """Every scanner's scans, the unnamed one's and each named one's, in arrival order, as
@@ -359,10 +385,14 @@ class Client:
         hint = f"is a scanner running? ({self.where})"
         sub = NamedScans(self.keys, depth=depth, timeout=timeout, hint=hint)
         self._subscribe([self.keys.scan, self.keys.scan_all], sub)
-        status = self.session.declare_subscriber(
-            self.keys.status("mapper"),
-            lambda s: sub.offer_status(s.payload.to_bytes(), str(s.key_expr)),
-        )
+
+        def on_status(s: zenoh.Sample) -> None:
+            if len(s.payload) > MAX_STATUS_BYTES:  # never copied (decode_status refuses it)
+                sub.offer_status(b"", str(s.key_expr))
+            else:
+                sub.offer_status(s.payload.to_bytes(), str(s.key_expr))
+
+        status = self.session.declare_subscriber(self.keys.status("mapper"), on_status)
         sub._subscribers.append(status)
         return sub
 
@@ -371,14 +401,16 @@ class Client:
     ) -> Subscription[Grid]:
         """Subscribe to ``<prefix>/grid``: decoded :class:`~common.messages.Grid` messages,
         the all-unknown ``stale`` grid included."""
-        return self._stream(self.keys.grid, decode_grid, "is the mapper running?", depth, timeout)
+        hint, most = "is the mapper running?", MAX_GRID_BYTES
+        return self._stream(self.keys.grid, decode_grid, hint, depth, timeout, max_bytes=most)
 
     def odometry(
         self, *, depth: int = DEFAULT_DEPTH, timeout: float | None = None
     ) -> Subscription[Odometry]:
         """Subscribe to ``<prefix>/odom``: decoded :class:`~common.odometry.Odometry`."""
         hint = "is the robot's base publishing odometry?"
-        return self._stream(self.keys.odom, decode_odometry, hint, depth, timeout)
+        most = MAX_ODOM_BYTES
+        return self._stream(self.keys.odom, decode_odometry, hint, depth, timeout, max_bytes=most)
 
     def grid_ages(
         self, *, depth: int = DEFAULT_DEPTH, timeout: float | None = None
@@ -386,7 +418,8 @@ class Client:
         """Subscribe to ``<prefix>/grid/age``, the mapper's age layer (with ``--memory``):
         which cells of each grid are remembered, and how old they are."""
         hint = "is the mapper running with --memory?"
-        return self._stream(self.keys.grid_age, decode_grid_age, hint, depth, timeout)
+        key, most = self.keys.grid_age, MAX_GRID_AGE_BYTES
+        return self._stream(key, decode_grid_age, hint, depth, timeout, max_bytes=most)
 
     def publish_odometry(self, odom: Odometry) -> None:
         """Publish one odometry sample on ``<prefix>/odom`` (the mapper's odometry input)."""
@@ -403,10 +436,15 @@ class Client:
         hint: str,
         depth: int,
         timeout: float | None,
+        *,
+        max_bytes: int,
     ) -> Subscription[T]:
-        """One key's decoded messages; ``hint`` (with where the session goes) ends a timeout's
-        message."""
-        sub = Subscription(key, decode, depth=depth, timeout=timeout, hint=f"{hint} ({self.where})")
+        """One key's decoded messages, each at most ``max_bytes``; ``hint`` (with where the
+        session goes) ends a timeout's message."""
+        hint = f"{hint} ({self.where})"
+        sub = Subscription(
+            key, decode, depth=depth, timeout=timeout, hint=hint, max_bytes=max_bytes
+        )
         return self._subscribe([key], sub)
 
     def _subscribe(self, keys: Sequence[str], sub: Subscription[T]) -> Subscription[T]:
@@ -418,7 +456,10 @@ class Client:
             self._subs.append(sub)
 
         def on_sample(sample: zenoh.Sample) -> None:
-            sub.offer(sample.payload.to_bytes(), str(sample.key_expr))
+            if (size := len(sample.payload)) > sub.max_bytes:
+                sub.too_large(size, str(sample.key_expr))
+            else:
+                sub.offer(sample.payload.to_bytes(), str(sample.key_expr))
 
         sub._subscribers = [session.declare_subscriber(k, on_sample) for k in keys]
         return sub

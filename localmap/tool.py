@@ -14,6 +14,14 @@ from typing import Any, Protocol, TypeVar
 import zenoh
 
 from common.cli import PREFIX, Command, Failed
+from common.door import (
+    MAX_SCAN_BYTES,
+    STATUS_DOOR,
+    Door,
+    Limit,
+    grid_age_bytes,
+    grid_bytes,
+)
 from common.keys import Keys
 from common.ledger import SeqLedger, StreamLedger
 from common.messages import Grid, MessageError, decode_grid, peek_seq
@@ -88,13 +96,37 @@ class _Numbered(Protocol):
 _M = TypeVar("_M", bound=_Numbered)
 
 
+# Grids, costmaps and age layers come to the servers' latest-only slots, where a newer one
+# replaces one not yet sent: past this many a second (after a burst) they are refused unread,
+# as they would be replaced anyway. A mapper makes one grid a scan: 10 to 50 a second a scanner.
+LATEST_RATE = 250.0
+LATEST_BURST = 25.0
+
+
+def server_doors(max_cells: int) -> dict[str, Limit]:
+    """The bounds of a server's inputs, by kind (each a :class:`common.door.Door`): grids
+    and age layers no larger than the ``max_cells`` it serves, scans no larger than Scan v1's
+    largest, statuses as every consumer's (common.door.STATUS_DOOR)."""
+    grid = Limit(grid_bytes(max_cells), LATEST_RATE, LATEST_BURST)
+    return {
+        "grid": grid,
+        "costmap": grid,
+        "age": Limit(grid_age_bytes(max_cells), LATEST_RATE, LATEST_BURST),
+        "scan": Limit(MAX_SCAN_BYTES),
+        "status": STATUS_DOOR,
+    }
+
+
 class StackServer:
     """What the web viewer and the Foxglove bridge share: one localmap stack read from Zenoh
     (its session and prefix) and served on an address of their own. At start they ask the
     mapper's queryable for its latest grid, so a first client has a map at once even while
-    the mapper has nothing new to publish."""
+    the mapper has nothing new to publish. Every input passes its door
+    (:func:`server_doors`) before it is read."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys, serving: Serving) -> None:
+    def __init__(
+        self, session: zenoh.Session, keys: Keys, serving: Serving, *, max_cells: int
+    ) -> None:
         self._session = session
         self.keys = keys
         self.serving = serving
@@ -103,6 +135,7 @@ class StackServer:
         # What came in on each stream (Zenoh's threads write it, the status reads it).
         self._ledger = SeqLedger()
         self._ledger_lock = threading.Lock()
+        self._doors = {what: Door(limit) for what, limit in server_doors(max_cells).items()}
 
     def streams(self) -> dict[str, StreamLedger]:
         """The loss ledger of what this server received, for its status."""
@@ -121,9 +154,25 @@ class StackServer:
         """Serve a grid, or (``kind`` costmap) the mapper's costmap; False if refused."""
         raise NotImplementedError
 
+    def _admitted(self, what: str, sample: zenoh.Sample, *, ledger: bool = True) -> bool:
+        """Whether the sample passes its door (``what``'s); one refused is counted by kind
+        (``grid:too_large``) and, with ``ledger``, in the loss ledger, unread."""
+        door = self._doors[what]
+        if (kind := door.refusal(size := len(sample.payload))) is None:
+            return True
+        if ledger:
+            stream = self.keys.stream_of(str(sample.key_expr))
+            with self._ledger_lock:
+                self._ledger.received(stream, None)
+                self._ledger.lost(stream, kind)
+        self._reject(f"{what}:{kind}", door.detail(size, sample.key_expr))
+        return False
+
     def _decoded(self, what: str, decode: Callable[[bytes], _M], sample: zenoh.Sample) -> _M | None:
-        """The sample's message, or None for a bad one (counted and logged by kind); either
-        way in the loss ledger, under the sample's key."""
+        """The sample's message, or None for one refused at its door or bad (counted and
+        logged by kind); either way in the loss ledger, under the sample's key."""
+        if not self._admitted(what, sample):
+            return None
         stream = self.keys.stream_of(str(sample.key_expr))
         payload = sample.payload.to_bytes()
         try:
@@ -152,6 +201,10 @@ class StackServer:
             for reply in self._session.get(key, timeout=self.serving.get_timeout):
                 if reply.ok is None:
                     continue
+                most = self._doors["grid"].limit.max_bytes
+                if (size := len(reply.ok.payload)) > most:
+                    self._reject("grid:too_large", f"{size} bytes from {key}'s queryable")
+                    return
                 grid = decode_grid(reply.ok.payload.to_bytes())
                 if self._take_first_grid(grid):
                     log.info("got grid %d from the %s queryable", grid.seq, key)

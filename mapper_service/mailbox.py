@@ -12,7 +12,8 @@ A scanner that sends faster than a device can (above ``max_rate`` scans a second
 send 10 to 50, so the default ceiling is over twice the fastest) is throttled at the door:
 beyond a short burst, its payloads are counted (``throttled``) and not kept, before any
 decoding, so a flood costs the mapper a counter per payload, and the other scanners none of
-their slots.
+their slots. A payload larger than any Scan v1 (:data:`common.door.MAX_SCAN_BYTES`) is refused
+(``too_large``) before it is copied out of Zenoh's buffer (:meth:`Mailbox.refused`).
 
 The mailbox keeps the scans' loss ledger (:mod:`common.ledger`, a stream per scanner: ``scan``,
 ``scan/NAME``): every arrival, by its seq when it is kept (read without decoding the rest),
@@ -85,6 +86,7 @@ class Mailbox:
         self.received = 0
         self.dropped = 0
         self.throttled = 0
+        self.too_large = 0
         self._gone: set[str] = set()
 
     def put(self, source: str, payload: bytes) -> bool:
@@ -113,6 +115,15 @@ class Mailbox:
             box.payloads.append(Taken(payload, now, source))
             self.cond.notify()
             return True
+
+    def refused(self, source: str) -> None:
+        """A payload of ``source`` too large to be a scan: counted in the ledger, unread."""
+        with self.cond:
+            self.received += 1
+            self.too_large += 1
+            stream = self._streams[source]
+            self._ledger.received(stream, None)
+            self._ledger.lost(stream, "too_large")
 
     def lost(self, source: str, cause: str) -> None:
         """A scan of ``source`` taken and not mapped, for ``cause`` (the mapper's refusals)."""

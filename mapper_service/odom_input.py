@@ -14,13 +14,13 @@ counter per payload, as the scans' door does (docs/mapper.md, "Faults").
 from __future__ import annotations
 
 import logging
-import threading
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, Protocol
 
 import zenoh
 
+from common.door import MAX_ODOM_BYTES, Door, Limit
 from common.keys import Keys
 from common.odometry import Odometry
 from common.ros2.options import RmwZenoh
@@ -38,17 +38,14 @@ __all__ = [
 ]
 
 
-# An Odometry v1 with 256-character frame names is under 700 bytes, a ROS 2 nav_msgs/Odometry
-# with its two covariances under 1.5 kB.
-MAX_ODOM_BYTES = 4096
 # Wheel odometry comes at 10 to 100 Hz; the emulator sends up to 1 kHz.
 MAX_ODOM_RATE = 1000.0
 ODOM_BURST = 200.0  # a receiver held up 0.2 s at the ceiling, or 2 s at 100 Hz
 
 
-class OdometryDoor:
-    """The odometry's size limit and rate ceiling (a token bucket), before decoding; thread-safe
-    (Zenoh's callbacks may run on several threads)."""
+class OdometryDoor(Door):
+    """The odometry's size limit and rate ceiling (:class:`common.door.Door`), before
+    decoding; refusals ``odom_too_large`` and ``odom_too_fast``."""
 
     def __init__(
         self,
@@ -58,23 +55,7 @@ class OdometryDoor:
         burst: float = ODOM_BURST,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        self.max_bytes, self.max_rate, self.burst = max_bytes, max_rate, burst
-        self._clock = clock
-        self._allowance, self._at = burst, clock()
-        self._lock = threading.Lock()
-
-    def refusal(self, size: int) -> str | None:
-        """The kind a payload of ``size`` bytes is refused for now, or None to let it in."""
-        if size > self.max_bytes:
-            return "odom_too_large"
-        with self._lock:
-            now = self._clock()
-            self._allowance = min(self.burst, self._allowance + (now - self._at) * self.max_rate)
-            self._at = now
-            if self._allowance < 1.0:
-                return "odom_too_fast"
-            self._allowance -= 1.0
-        return None
+        super().__init__(Limit(max_bytes, max_rate, burst), prefix="odom_", clock=clock)
 
 
 class OdometrySink(Protocol):
@@ -117,7 +98,7 @@ def subscribe_odometry(
         size = len(sample.payload)
         if (kind := door.refusal(size)) is None:
             return True
-        sink.odometry_refused(kind, f"{size} bytes on {sample.key_expr}")
+        sink.odometry_refused(kind, door.detail(size, sample.key_expr))
         return False
 
     def on_odometry(sample: zenoh.Sample) -> None:

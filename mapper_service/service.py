@@ -46,6 +46,7 @@ from typing import TYPE_CHECKING, Any
 import zenoh
 import zenoh.ext
 
+from common.door import MAX_SCAN_BYTES
 from common.grid_age import GridAge, encode_grid_age
 from common.health import Heartbeat
 from common.keys import Keys, member
@@ -125,6 +126,7 @@ class MapperService:
         mail = self._mail
         with mail.cond:  # its counters and its ledger at one instant (they move together)
             received, dropped, throttled = mail.received, mail.dropped, mail.throttled
+            too_large = mail.too_large
             scans = mail.streams()
         tokens = mail.tokens()
         # The scanner's token; with several, False if one is gone, True once all were seen.
@@ -134,6 +136,8 @@ class MapperService:
         rejected: dict[str, int] = core.pop("rejected")
         if throttled:
             rejected["too_fast"] = throttled
+        if too_large:
+            rejected["too_large"] = too_large
         if core["stale"]:
             state = MapperState.STALE
         else:
@@ -172,7 +176,17 @@ class MapperService:
     # --- Zenoh callbacks (Zenoh's threads) -------------------------------------------------
 
     def _on_scan(self, sample: zenoh.Sample, source: str = "") -> None:
-        if not self._mail.put(source, sample.payload.to_bytes()):
+        if (size := len(sample.payload)) > MAX_SCAN_BYTES:  # never copied nor read
+            self._mail.refused(source)
+            self._rl.log(
+                f"too_large:{source}",
+                logging.WARNING,
+                "ignored (too_large): %d bytes on %s (a scan is at most %d)",
+                size,
+                sample.key_expr,
+                MAX_SCAN_BYTES,
+            )
+        elif not self._mail.put(source, sample.payload.to_bytes()):
             self._rl.log(
                 f"too_fast:{source}",
                 logging.WARNING,

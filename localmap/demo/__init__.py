@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from common.door import MAX_GRID_BYTES, MAX_SCAN_BYTES
 from common.keys import Keys
 from common.messages import MessageError, Scan, decode_grid, decode_scan
 from common.pose import Pose
@@ -79,6 +80,8 @@ class _Figures:
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         received_ns = time.time_ns()
+        if len(sample.payload) > MAX_SCAN_BYTES:  # the console's figures: unread, as garbage
+            return
         try:
             scan = decode_scan(sample.payload.to_bytes())
         except MessageError:
@@ -92,6 +95,8 @@ class _Figures:
             self.rate.tick()
 
     def on_grid(self, sample: zenoh.Sample) -> None:
+        if len(sample.payload) > MAX_GRID_BYTES:
+            return
         try:
             grid = decode_grid(sample.payload.to_bytes())
         except MessageError:

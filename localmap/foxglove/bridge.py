@@ -114,7 +114,7 @@ APP = FoxgloveServing()  # 127.0.0.1, on the bridge's port
 
 class FoxgloveBridge(StackServer):
     def __init__(self, session: zenoh.Session, keys: Keys, serving: FoxgloveServing = APP) -> None:
-        super().__init__(session, keys, serving)
+        super().__init__(session, keys, serving, max_cells=serving.max_cells)
         self._backlog = serving.backlog
         self._max_cells = serving.max_cells
         # At most grid_rate grids a second (0: every grid); a held-back grid is replaced by a
@@ -191,6 +191,8 @@ class FoxgloveBridge(StackServer):
             self.latest.put(f"scan:{name}" if name else "scan", (name, scan))
 
     def _on_status(self, sample: zenoh.Sample) -> None:
+        if not self._admitted("status", sample, ledger=False):
+            return
         try:
             _, status = receive_status(str(sample.key_expr), sample.payload.to_bytes())
         except MessageError as e:

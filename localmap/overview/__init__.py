@@ -16,6 +16,7 @@ from typing import Any
 
 import zenoh
 
+from common.door import STATUS_DOOR, Door
 from common.keys import Keys
 from common.messages import MessageError, Status
 from common.status import STATUS_STALE_S, RoleStatus, StatusError, receive_status
@@ -164,7 +165,8 @@ class Collector:
     clock: Callable[[], float] = time.monotonic
     services: dict[str, Service] = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock)
-    rejected: int = 0  # status payloads that did not fit their key's role
+    rejected: int = 0  # status payloads that did not fit their key's role, or their door
+    door: Door = field(default_factory=lambda: Door(STATUS_DOOR))
 
     def _role(self, key: str) -> str:
         return key.rsplit("/", 1)[-1]
@@ -177,6 +179,10 @@ class Collector:
                 svc.seen = self.clock()
 
     def on_status(self, sample: zenoh.Sample) -> None:
+        if self.door.refusal(len(sample.payload)) is not None:  # never copied nor read
+            with self.lock:
+                self.rejected += 1
+            return
         try:
             status, typed = receive_status(str(sample.key_expr), sample.payload.to_bytes())
         except (MessageError, StatusError):

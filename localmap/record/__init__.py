@@ -36,9 +36,10 @@ from typing import Any
 import zenoh
 import zenoh.ext
 
+from common.door import MAX_GRID_BYTES, MAX_SCAN_BYTES
 from common.keys import Keys
 from common.ledger import SeqLedger, StreamLedger
-from common.messages import MessageError, decode_grid, decode_scan, peek_seq
+from common.messages import MAX_STATUS_BYTES, MessageError, decode_grid, decode_scan, peek_seq
 from common.ratelimit import RateLimitedLog
 from common.ros2.cdr import (
     CdrError,
@@ -189,9 +190,24 @@ class Recorder:
 
     def _callback(self, topic: str) -> Callable[[zenoh.Sample], None]:
         def on_sample(sample: zenoh.Sample) -> None:
-            self._arrived(topic, sample.payload.to_bytes(), time.time_ns())
+            if self._fits(topic, sample):
+                self._arrived(topic, sample.payload.to_bytes(), time.time_ns())
 
         return on_sample
+
+    def _fits(self, topic: str, sample: zenoh.Sample) -> bool:
+        """Whether the sample is no larger than its message's largest (common.door); one
+        larger is refused unread (``too_large``), in the ledger too."""
+        most = MAX_GRID_BYTES if topic in (GRID_TOPIC, COSTMAP_TOPIC) else MAX_SCAN_BYTES
+        if (size := len(sample.payload)) <= most:
+            return True
+        if topic != TF_STATIC_TOPIC:
+            with self._rejected_lock:
+                stream = self._stream(topic)
+                self._ledger.received(stream, None)
+                self._ledger.lost(stream, "too_large")
+        self._refuse("too_large", f"{sample.key_expr} ({size} bytes, at most {most})")
+        return False
 
     def _on_named(self, sample: zenoh.Sample) -> None:
         """A named scanner's scan (``<prefix>/scan/NAME``): queued for ``/scan/NAME`` if the
@@ -201,15 +217,19 @@ class Recorder:
         try:
             name = self.keys.scanner_of(key)
         except ValueError:
-            self._refuse("bad_name", key)
+            self._refuse("bad_name", f"a scan on {key}")
             return
         if not self.slots.may_take(name):
-            self._refuse("too_many_scanners", key)
+            self._refuse("too_many_scanners", f"a scan on {key}")
             return
-        self._arrived(scan_topic_of(name), sample.payload.to_bytes(), time.time_ns())
+        if self._fits(topic := scan_topic_of(name), sample):
+            self._arrived(topic, sample.payload.to_bytes(), time.time_ns())
 
     def _on_mapper_status(self, sample: zenoh.Sample) -> None:
         """The mapper's status: the scanners it fuses are always recorded."""
+        if len(sample.payload) > MAX_STATUS_BYTES:  # never copied (decode_status refuses it)
+            self._rl.log("status", logging.WARNING, "ignored a mapper status over 64 KiB")
+            return
         try:
             self.slots.configure_from_status(str(sample.key_expr), sample.payload.to_bytes())
         except (MessageError, StatusError) as e:
@@ -242,10 +262,10 @@ class Recorder:
         with self._rejected_lock:
             return self._ledger.snapshot()
 
-    def _refuse(self, kind: str, key: str) -> None:
+    def _refuse(self, kind: str, what: str) -> None:
         with self._rejected_lock:
             self.rejected[kind] += 1
-        self._rl.log(kind, logging.WARNING, "not recorded (%s): a scan on %s", kind, key)
+        self._rl.log(kind, logging.WARNING, "not recorded (%s): %s", kind, what)
 
     @property
     def scanners(self) -> list[str]:
@@ -282,7 +302,7 @@ class Recorder:
                 scan = decode_scan(payload)
                 name = topic[len(SCAN_TOPIC) + 1 :]
                 if not self.slots.take(name):  # the slots filled while it waited
-                    self._refuse("too_many_scanners", self.keys.scan_of(name))
+                    self._refuse("too_many_scanners", f"a scan on {self.keys.scan_of(name)}")
                     with self._rejected_lock:
                         self._ledger.lost(self._stream(topic), "too_many_scanners")
                     return 0

@@ -121,7 +121,7 @@ PAGE = ViewerServing()  # 127.0.0.1, on the viewer's port
 
 class Viewer(StackServer):
     def __init__(self, session: zenoh.Session, keys: Keys, serving: ViewerServing = PAGE) -> None:
-        super().__init__(session, keys, serving)
+        super().__init__(session, keys, serving, max_cells=MAX_VIEW_CELLS)
         self.state = ViewerModel()
         self._static = load_static()
         self._rl = RateLimitedLog(log)
@@ -185,6 +185,8 @@ class Viewer(StackServer):
             self._publish(f"scan:{name}" if name else "scan", frame)
 
     def _on_status(self, sample: zenoh.Sample) -> None:
+        if not self._admitted("status", sample, ledger=False):
+            return
         try:
             self.state.on_status(receive_status(str(sample.key_expr), sample.payload.to_bytes())[0])
         except MessageError as e:

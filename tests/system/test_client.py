@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import zenoh
 
+from common.door import MAX_SCAN_BYTES
 from common.messages import Grid, Scan, decode_scan, encode_scan
 from common.odometry import Odometry
 from common.zenoh_setup import ZenohConfigError, ZenohOptions
@@ -190,6 +191,20 @@ def test_malformed_payloads_are_counted_never_raised(
     assert scans.malformed == {"not_msgpack": 1, "schema": 1}
     assert client.malformed == {"not_msgpack": 1, "schema": 1}
     assert scans.received == 3
+
+
+def test_a_payload_larger_than_its_message_is_refused_unread(
+    client: Client, zsession: zenoh.Session
+) -> None:
+    """One byte over Scan v1's largest (common.door): counted as ``too_large`` (decoded, it
+    would be ``not_msgpack``) and in the ledger; the next scan comes."""
+    scans = client.scans(timeout=10)
+    pub = matched_publisher(zsession, client.keys.scan, SCAN_ENCODING)
+    pub.put(b"\xc1" * (MAX_SCAN_BYTES + 1))
+    pub.put(encode_scan(make_scan(8)))
+    assert scans.next().seq == 8
+    assert scans.malformed == {"too_large": 1} and scans.received == 2
+    assert scans.streams()["scan"].lost == {"malformed": 1}
 
 
 def test_a_slow_consumer_gets_the_newest_messages_in_order() -> None:

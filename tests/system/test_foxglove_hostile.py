@@ -35,6 +35,7 @@ from common.messages import encode_grid, encode_scan, encode_status
 from common.status import MapperState, MapperStatus, Mount
 from localmap.foxglove.bridge import FoxgloveBridge, FoxgloveServing
 from localmap.foxglove.limits import FrontLimits
+from localmap.tool import server_doors
 from tests.conftest import Router, Service, matched_publisher
 from tests.system.test_foxglove import (
     SUBPROTOCOL,
@@ -475,6 +476,42 @@ def test_a_frame_id_flood_keeps_the_transform_table_and_first_tf_small(
     finally:
         bridge.close()
         session.close()
+
+
+def test_an_oversize_payload_on_each_input_is_refused_unread_and_counted(
+    router: Router, zsession: zenoh.Session
+) -> None:
+    """One byte over each input's door (common.door, for the cells the bridge serves): refused
+    by size (``too_large``, not ``not_msgpack``: never decoded), counted by kind and in the
+    loss ledger; the next good grid is served."""
+    with _bridge(router) as (bridge, url):
+        keys = bridge.keys
+        inputs = {
+            "grid": keys.grid,
+            "costmap": keys.costmap,
+            "scan": keys.scan,
+            "status": keys.status("mapper"),
+        }
+        doors = server_doors(bridge._max_cells)
+        pubs = {what: matched_publisher(zsession, key, wait=WAIT) for what, key in inputs.items()}
+        for what, pub in pubs.items():
+            pub.put(b"\xc1" * (doors[what].max_bytes + 1))
+        kinds = {f"{what}:too_large" for what in inputs}
+        _eventually(lambda: kinds <= set(bridge.counts.rejected), "every one refused")
+        assert bridge.counts.rejected == dict.fromkeys(kinds, 1), bridge.counts.rejected
+        assert not bridge.counts.errors
+        streams = bridge.streams()
+        for what in ("grid", "costmap", "scan"):
+            ledger = streams[keys.stream_of(inputs[what])]
+            assert ledger.received == 1 and ledger.lost == {"too_large": 1}, (what, ledger)
+        with FoxgloveClient(url) as c:
+            c.subscribe("/local_map")
+            _eventually(lambda: bridge._listener.subscribed >= 1, "the subscription")
+            pubs["grid"].put(encode_grid(_grid(5)))
+            got = next(r for r in c.messages() if r.topic == "/local_map")
+            assert stamp_ns(got.message.timestamp) == _grid(5).stamp_ns
+        for pub in pubs.values():
+            pub.undeclare()
 
 
 def test_the_front_s_flags_resolve_as_every_setting(tmp_path: Path) -> None:

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from common.door import MAX_SCAN_BYTES
 from common.keys import Keys
 from common.messages import MAX_SOURCES, Grid, Scan, Status, decode_grid, decode_status, encode_scan
 from common.status import MapperStatus
@@ -159,6 +160,26 @@ def test_seq_and_stamps_beyond_int64_are_refused(
     s = status.wait(lambda s: s.fields["scans_in"] == 1).fields
     assert s["rejected"] == {"int_range": 3}
     assert [g.scan_seq for g in grids.values()] == [4]
+
+
+def test_a_payload_larger_than_any_scan_is_refused_unread(
+    spawn: Any, router: Any, zsession: zenoh.Session
+) -> None:
+    """One byte over MAX_SCAN_BYTES on the scan key: refused in Zenoh's thread by its size
+    (``too_large``; decoded, it would be ``not_msgpack``), never copied into the mailbox, in
+    the ledger; the next scan is mapped."""
+    keys, grids, status = _mapper(spawn, router, zsession, "--stale-timeout", "30")
+    pub = matched_publisher(zsession, keys.scan, zenoh.Encoding(Scan.ENCODING))
+    pub.put(b"\xc1" * (MAX_SCAN_BYTES + 1))
+    s = status.wait(lambda s: s.fields["rejected"].get("too_large") == 1)
+    pub.put(encode_scan(make_scan(5)))
+    grid = grids.wait(lambda g: not g.stale)
+    assert grid.scan_seq == 5
+    s = status.wait(lambda s: s.fields["scans_in"] == 1)
+    now = MapperStatus.parse(s)
+    assert now.rejected == {"too_large": 1} and now.received == 2 and now.errors == 0
+    scans = now.streams["scan"]
+    assert scans.received == 2 and scans.lost == {"too_large": 1}, scans
 
 
 def test_more_scanners_than_a_grid_names_exit_2(spawn: Any, tmp_path: Path) -> None:

@@ -24,13 +24,15 @@ from websockets.http11 import Request
 from websockets.sync.client import connect
 
 from common.keys import Keys
-from common.messages import MAX_CELLS, Grid, encode_grid
+from common.messages import MAX_CELLS, Grid, encode_grid, encode_scan
 from localmap.render import grey_image
+from localmap.tool import server_doors
 from localmap.viewer.server import MAX_VIEW_CELLS, Viewer, ViewerServing
 from tests.conftest import Router
 from tests.support.frames import decode_grid_frame
 from tests.support.messages import _grid
 from tests.support.png import decode_png
+from tests.support.rig import make_scan
 
 KEYS = Keys("hostile")
 
@@ -225,6 +227,39 @@ def test_a_grid_too_large_to_show_is_refused_and_map_png_stays_quick(
     status, body, _ = running.get("/map.png", {"Host": running.hostport})
     assert status == 200
     np.testing.assert_array_equal(decode_png(body), grey_image(good))  # not the huge one
+
+
+def test_an_oversize_payload_on_each_input_is_refused_unread_and_counted(
+    running: Running, zsession: zenoh.Session
+) -> None:
+    """One byte over each input's door (common.door): refused by size (``too_large``, not
+    ``not_msgpack``: never decoded), counted by kind and in the loss ledger; the next good grid
+    and scan are shown."""
+    doors = server_doors(MAX_VIEW_CELLS)
+    inputs = {
+        "grid": KEYS.grid,
+        "costmap": KEYS.costmap,
+        "age": KEYS.grid_age,
+        "scan": KEYS.scan,
+        "status": KEYS.status("mapper"),
+    }
+    block = zenoh.CongestionControl.BLOCK
+    for what, key in inputs.items():
+        zsession.put(key, b"\xc1" * (doors[what].max_bytes + 1), congestion_control=block)
+    viewer = running.viewer
+    kinds = {f"{what}:too_large" for what in inputs}
+    _until("every one refused", lambda: kinds <= set(viewer.faults.rejected))
+    rejected, errors = viewer.faults.totals()
+    assert rejected == dict.fromkeys(kinds, 1) and not errors, rejected
+    streams = viewer.streams()
+    for what in ("grid", "costmap", "scan"):
+        ledger = streams[viewer.keys.stream_of(inputs[what])]
+        assert ledger.received == 1 and ledger.lost == {"too_large": 1}, (what, ledger)
+    zsession.put(KEYS.grid, encode_grid(_grid(6, 5, seq=9)))
+    zsession.put(KEYS.scan, encode_scan(make_scan(3)))
+    _until("the good grid and scan", lambda: viewer.state.grid is not None
+           and viewer.state.scans_in == 1)  # fmt: skip
+    assert viewer.state.grid is not None and viewer.state.grid.seq == 9
 
 
 def test_map_png_is_drawn_off_the_event_loop(
