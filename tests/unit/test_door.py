@@ -135,7 +135,7 @@ def test_localmap_record_refuses_an_oversize_scan_or_grid_unread() -> None:
     from localmap.record import Recorder
 
     keys = Keys("door")
-    rec = Recorder(None, keys, None)  # type: ignore[arg-type]  (neither is reached)
+    rec = Recorder(None, keys, None)  # type: ignore[arg-type]
     rec._callback("/scan")(_Sample(_Unread(MAX_SCAN_BYTES + 1), keys.scan))  # type: ignore[arg-type]
     grid = _Sample(_Unread(grid_bytes(16_000_000) + 1), keys.grid)
     rec._callback("/local_map")(grid)  # type: ignore[arg-type]
