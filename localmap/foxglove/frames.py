@@ -175,9 +175,12 @@ def header_size(first: bytes) -> int:
 
 class Outbox:
     """What waits to be written to one client, bounded in bytes: past ``limit`` the oldest
-    Message Data goes, first one a newer message of its subscription replaces, then any but
-    the newest. Control messages (advertisements, status, pings, close) are never dropped; a
-    client so far behind that they alone pass the limit is given up (:meth:`put` is False)."""
+    Message Data goes, first one a newer message of its subscription replaces, then the oldest
+    of the subscription holding the most bytes, never the newest message; a newest message
+    larger than the limit by itself is not counted in it, so one channel's large messages (a
+    flood of 2048 x 2048 costmaps) cannot push out the others' small ones. Control messages
+    (advertisements, status, pings, close) are never dropped; a client so far behind that they
+    alone pass the limit is given up (:meth:`put` is False)."""
 
     def __init__(self, limit: int) -> None:
         self.limit = limit
@@ -191,10 +194,14 @@ class Outbox:
     def put(self, unit: Unit) -> bool:
         self._units.append(unit)
         self.size += unit.size
-        if self.size > self.limit:
+        if self._over():
             self._shed()
         control = sum(u.size for u in self._units if u.channel is None)
         return control <= self.limit
+
+    def _over(self) -> bool:
+        newest = self._units[-1].size
+        return self.size - (newest if newest > self.limit else 0) > self.limit
 
     def _shed(self) -> None:
         newest: dict[int, int] = {}
@@ -203,17 +210,22 @@ class Outbox:
                 newest[u.channel] = i
         keep: deque[Unit] = deque()
         for i, u in enumerate(self._units):  # superseded messages first, oldest first
-            if self.size > self.limit and u.channel is not None and newest[u.channel] != i:
+            if self._over() and u.channel is not None and newest[u.channel] != i:
                 self._drop(u)
             else:
                 keep.append(u)
-        last = len(keep) - 1
-        self._units = deque()
-        for i, u in enumerate(keep):  # then any message but the very newest
-            if self.size > self.limit and u.channel is not None and i != last:
-                self._drop(u)
-            else:
-                self._units.append(u)
+        self._units = keep
+        while self._over():  # then the heaviest subscription's oldest, never the newest
+            held: dict[int, int] = {}
+            for u in list(self._units)[:-1]:
+                if u.channel is not None:
+                    held[u.channel] = held.get(u.channel, 0) + u.size
+            if not held:
+                return
+            heaviest = max(held, key=held.__getitem__)
+            victim = next(u for u in self._units if u.channel == heaviest)
+            self._units.remove(victim)
+            self._drop(victim)
 
     def _drop(self, u: Unit) -> None:
         self.size -= u.size

@@ -31,12 +31,22 @@ from websockets.sync.client import connect
 from websockets.typing import Origin, Subprotocol
 
 from common.keys import Keys
-from common.messages import encode_grid, encode_scan, encode_status
+from common.messages import (
+    Grid,
+    Scan,
+    decode_grid,
+    decode_scan,
+    encode_grid,
+    encode_scan,
+    encode_status,
+)
 from common.status import MapperState, MapperStatus, Mount
-from localmap.foxglove.bridge import FoxgloveBridge, FoxgloveServing
-from localmap.foxglove.limits import FrontLimits
+from localmap.foxglove.bridge import GRID_TOPIC, SCAN_TOPIC, FoxgloveBridge, FoxgloveServing
+from localmap.foxglove.costmap_feed import COSTMAP_TOPIC
+from localmap.foxglove.limits import IDLE_GRACE, FrontLimits
 from localmap.tool import server_doors
 from tests.conftest import Router, Service, matched_publisher
+from tests.support.samples import Samples, decoded
 from tests.system.test_foxglove import (
     SUBPROTOCOL,
     WAIT,
@@ -210,6 +220,98 @@ def test_at_the_cap_a_new_client_takes_the_place_of_the_longest_idle_one(router:
             with pytest.raises(Exception):  # noqa: B017  (the oldest idle one is closed)
                 idle[0].until(lambda: False, "its close", timeout=WAIT)
         assert "refused:cap" not in front.counts
+
+
+def _flood_costmaps(session: zenoh.Session, key: str, stop: threading.Event) -> None:
+    """A valid-looking 2048 x 2048 Grid v1 on ``key`` ten times a second until ``stop``."""
+    side = 2048
+    data = np.zeros(side * side, np.int8)
+    data[::97] = 100
+    pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+    seq = 0
+    try:
+        while not stop.wait(0.1):  # the pace of a mapper's costmap, not a synchronisation
+            seq += 1
+            big = replace(_grid(seq), width=side, height=side, data=data, stamp_ns=time.time_ns())
+            pub.put(encode_grid(big))
+    finally:
+        pub.undeclare()
+
+
+def _served_in_window(
+    client: FoxgloveClient, grids: Samples[Grid], scans: Samples[Scan], n: int
+) -> dict[str, tuple[int, int]]:
+    """Of the next ``n`` grids the mapper publishes and the scans meanwhile (as the test's own
+    subscription saw them), how many the client got, by topic: (served, published)."""
+    g0, s0 = grids.mark(), scans.mark()
+    got: dict[str, set[int]] = {GRID_TOPIC: set(), SCAN_TOPIC: set(), COSTMAP_TOPIC: set()}
+    window: dict[str, set[int]] | None = None
+    for r in client.messages(timeout=WAIT + n / 5):
+        got[r.topic].add(stamp_ns(r.message.timestamp))
+        if window is None and len(grids.values(g0)) >= n:  # the window closes
+            window = {
+                GRID_TOPIC: {g.stamp_ns for g in grids.values(g0)[:n]},
+                SCAN_TOPIC: {s.stamp_ns for s in scans.values(s0)},
+            }
+        if window is not None and all(  # and the client has had what came before its end
+            max(got[t], default=0) >= max(window[t]) for t in window
+        ):
+            break
+    assert window is not None, f"the mapper published {len(grids.values(g0))} grids"
+    return {t: (len(sent & got[t]), len(sent)) for t, sent in window.items()}
+
+
+def test_sixteen_idle_clients_and_a_costmap_flood_leave_a_new_client_its_rates(
+    tmp_path: Path, router: Router, spawn: type[Service], zsession: zenoh.Session
+) -> None:
+    """The demo's pipeline (the emulated Hokuyo, the scanner, the mapper, ``localmap
+    foxglove`` at its defaults); sixteen clients hold every place, subscribed to nothing: a
+    seventeenth takes the place of the longest idle one and subscribes to the grid and the
+    scan. Then a 2048 x 2048 costmap floods ten times a second: of the grids and scans the
+    services publish, counted by the test's own subscription, the client gets as many as in a
+    window before the flood, give or take a tenth (issue 35: 2.3 of 10 grids a second, 2 of
+    10 scans)."""
+    prefix = _prefix()
+    keys = Keys(prefix)
+    link = tmp_path / "hokuyo"
+    spawn(["-m", "scanner_service.emulator", "--link", str(link)]).wait_for(r"emulator ready")
+    zen = [*router.client_args, "--prefix", prefix]
+    spawn(["-m", "mapper_service", *zen]).wait_for("mapper ready")
+    spawn(["-m", "scanner_service", "--port", str(link), *zen]).wait_for(r"scanner ready")
+    fox, url = _foxglove(spawn, router, prefix, "--port", "0")
+    grids = Samples(zsession, keys.grid, decoded(decode_grid))
+    scans = Samples(zsession, keys.scan, decoded(decode_scan))
+    stop = threading.Event()
+    flood = threading.Thread(target=_flood_costmaps, args=(zsession, keys.costmap, stop))
+    with contextlib.ExitStack() as stack:
+        stack.callback(grids.close)
+        stack.callback(scans.close)
+        for _ in range(16):  # the default --max-clients, each done with its handshake
+            c = stack.enter_context(FoxgloveClient(url))
+            c.until(lambda c=c: c.server_info is not None, "serverInfo")  # type: ignore[misc]
+        idle_from = time.monotonic()
+        # The front counts a client idle from its handshake, before its serverInfo came here:
+        # past the documented grace after the last one's, every one is idle past it.
+        time.sleep(max(0.0, idle_from + IDLE_GRACE - time.monotonic()))
+        new = stack.enter_context(FoxgloveClient(url))  # at once, no 503
+        fox.wait_for("let go for a new one")
+        new.subscribe(GRID_TOPIC, SCAN_TOPIC)
+        first = {GRID_TOPIC: False, SCAN_TOPIC: False}
+        for r in new.messages():  # both flowing: the windows may start
+            first[r.topic] = True
+            if all(first.values()):
+                break
+        n = 40  # the mapper's grids in a window: 4 s at the demo's 10 Hz
+        quiet = _served_in_window(new, grids, scans, n)
+        flood.start()
+        stack.callback(flood.join)
+        stack.callback(stop.set)
+        fox.wait_for("the mapper publishes a costmap")  # the bridge took the flood's first
+        flooded = _served_in_window(new, grids, scans, n)
+        stop.set()
+        flood.join()
+        for topic, (served, sent) in flooded.items():
+            assert served / sent >= 0.9 * quiet[topic][0] / quiet[topic][1], (quiet, flooded)
 
 
 def test_running_out_of_descriptors_refuses_then_recovers(

@@ -102,6 +102,22 @@ def test_the_outbox_drops_superseded_messages_first_and_keeps_the_newest() -> No
     assert box.size == 0 and box.get() is None
 
 
+def test_past_the_limit_the_heaviest_subscription_loses_its_oldest_first() -> None:
+    """A flood of large messages on one subscription (a 21 MB costmap each) while the client
+    is behind: the costmaps go, oldest first, never the grid's and the scan's newest."""
+    box = Outbox(1000)
+    for _ in range(3):
+        assert box.put(_data(9, 5000))  # a costmap bigger than the whole limit
+        assert box.put(_data(1, 400))  # the grid
+        assert box.put(_data(2, 50))  # a scan
+    kept = [(u.channel, u.size) for u in (box.get() for _ in range(len(box))) if u is not None]
+    assert kept == [(2, 50), (1, 400), (2, 50)]  # the costmaps went for the grid and scans
+    assert box.dropped == 6  # the three costmaps; two grids and a scan superseded by newer ones
+    assert box.put(_data(9, 5000)) and box.put(_data(9, 5000))  # costmap after costmap
+    kept = [(u.channel, u.size) for u in (box.get() for _ in range(len(box))) if u is not None]
+    assert kept == [(9, 5000)]
+
+
 def test_a_client_whose_control_messages_alone_pass_the_limit_is_given_up() -> None:
     box = Outbox(300)
     assert box.put(Unit([b"c" * 200], 200, None))
