@@ -321,6 +321,9 @@ class Front:
                 await self._relay(reader, writer, *up, client)
             finally:
                 self._relayed.pop(task, None)
+        except ConnectionResetError:  # a client's own doing: said once in a while, at info
+            self._count("reset")
+            self._rl.log("reset", logging.INFO, "client %s reset its connection", peer)
         except (OSError, EOFError, asyncio.IncompleteReadError, asyncio.LimitOverrunError):
             pass  # the client or the SDK went away
         except FrameError as e:

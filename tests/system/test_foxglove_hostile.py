@@ -15,6 +15,7 @@ import json
 import logging
 import signal
 import socket
+import struct
 import sys
 import threading
 import time
@@ -312,6 +313,40 @@ def test_sixteen_idle_clients_and_a_costmap_flood_leave_a_new_client_its_rates(
         flood.join()
         for topic, (served, sent) in flooded.items():
             assert served / sent >= 0.9 * quiet[topic][0] / quiet[topic][1], (quiet, flooded)
+
+
+def _connect_and_reset(url: str) -> None:
+    """A client that completes its handshake, then ends its connection with a TCP reset
+    (SO_LINGER 0), not a close handshake."""
+    host, port = _hostport(url)
+    with socket.create_connection((host, port), timeout=WAIT) as s:
+        s.sendall(_request(f"{host}:{port}", None))
+        assert _answer(s).startswith(b"HTTP/1.1 101"), "the handshake"
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+
+
+def test_clients_that_reset_their_connection_are_an_info_line_now_and_then(
+    router: Router, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Twenty clients that reset their connection once connected: counted, one INFO line
+    (rate limited), no warning nor error from the bridge or the SDK; the server serves on."""
+    caplog.set_level(logging.INFO)
+    with _bridge(router) as (bridge, url):
+        front = bridge.front
+        assert front is not None
+        n = 20
+        for i in range(n):
+            _connect_and_reset(url)
+            _eventually(lambda i=i: front.counts.get("reset", 0) == i + 1, "the reset counted")  # type: ignore[misc]
+        lines = [r for r in caplog.records if "reset its connection" in r.getMessage()]
+        assert len(lines) == 1 and lines[0].levelno == logging.INFO, lines
+        loud = [r for r in caplog.records if r.levelno >= logging.WARNING]
+        assert not loud, [r.getMessage() for r in loud]
+        with FoxgloveClient(url) as c:
+            c.subscribe("/local_map")
+            _eventually(lambda: bridge._listener.subscribed >= 1, "the subscription")
+            bridge._take_grid(_grid(3))
+            assert next(r for r in c.messages() if r.topic == "/local_map")
 
 
 def test_running_out_of_descriptors_refuses_then_recovers(
