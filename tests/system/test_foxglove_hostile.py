@@ -290,12 +290,22 @@ def test_sixteen_idle_clients_and_a_costmap_flood_leave_a_new_client_its_rates(
         for _ in range(16):  # the default --max-clients, each done with its handshake
             c = stack.enter_context(FoxgloveClient(url))
             c.until(lambda c=c: c.server_info is not None, "serverInfo")  # type: ignore[misc]
-        idle_from = time.monotonic()
-        # The front counts a client idle from its handshake, before its serverInfo came here:
-        # past the documented grace after the last one's, every one is idle past it.
-        time.sleep(max(0.0, idle_from + IDLE_GRACE - time.monotonic()))
-        new = stack.enter_context(FoxgloveClient(url))  # at once, no 503
+        # A seventeenth is refused (503) until the longest idle one has been idle for the
+        # documented grace, then let in in its place: asked until the server says so. (It
+        # leaves at once, so the client below takes the place it made.)
+        deadline = time.monotonic() + IDLE_GRACE + WAIT
+        host, port = _hostport(url)
+        while True:
+            with socket.create_connection((host, port), timeout=WAIT) as s:
+                s.sendall(_request(f"{host}:{port}", None))
+                answer = _answer(s)
+            if answer.startswith(b"HTTP/1.1 101"):
+                break
+            assert answer.startswith(b"HTTP/1.1 503"), answer[:80]
+            assert time.monotonic() < deadline, "no idle client was let go"
+            stop.wait(0.1)  # (between asks)
         fox.wait_for("let go for a new one")
+        new = stack.enter_context(FoxgloveClient(url))  # into the place it left
         new.subscribe(GRID_TOPIC, SCAN_TOPIC)
         first = {GRID_TOPIC: False, SCAN_TOPIC: False}
         for r in new.messages():  # both flowing: the windows may start
