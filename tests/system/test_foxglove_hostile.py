@@ -15,6 +15,7 @@ import json
 import logging
 import signal
 import socket
+import struct
 import sys
 import threading
 import time
@@ -31,11 +32,22 @@ from websockets.sync.client import connect
 from websockets.typing import Origin, Subprotocol
 
 from common.keys import Keys
-from common.messages import encode_grid, encode_scan, encode_status
+from common.messages import (
+    Grid,
+    Scan,
+    decode_grid,
+    decode_scan,
+    encode_grid,
+    encode_scan,
+    encode_status,
+)
 from common.status import MapperState, MapperStatus, Mount
-from localmap.foxglove.bridge import FoxgloveBridge, FoxgloveServing
-from localmap.foxglove.limits import FrontLimits
+from localmap.foxglove.bridge import GRID_TOPIC, SCAN_TOPIC, FoxgloveBridge, FoxgloveServing
+from localmap.foxglove.costmap_feed import COSTMAP_TOPIC
+from localmap.foxglove.limits import IDLE_GRACE, FrontLimits
+from localmap.tool import server_doors
 from tests.conftest import Router, Service, matched_publisher
+from tests.support.samples import Samples, decoded
 from tests.system.test_foxglove import (
     SUBPROTOCOL,
     WAIT,
@@ -209,6 +221,142 @@ def test_at_the_cap_a_new_client_takes_the_place_of_the_longest_idle_one(router:
             with pytest.raises(Exception):  # noqa: B017  (the oldest idle one is closed)
                 idle[0].until(lambda: False, "its close", timeout=WAIT)
         assert "refused:cap" not in front.counts
+
+
+def _flood_costmaps(session: zenoh.Session, key: str, stop: threading.Event) -> None:
+    """A valid-looking 2048 x 2048 Grid v1 on ``key`` ten times a second until ``stop``."""
+    side = 2048
+    data = np.zeros(side * side, np.int8)
+    data[::97] = 100
+    pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+    seq = 0
+    try:
+        while not stop.wait(0.1):  # the pace of a mapper's costmap, not a synchronisation
+            seq += 1
+            big = replace(_grid(seq), width=side, height=side, data=data, stamp_ns=time.time_ns())
+            pub.put(encode_grid(big))
+    finally:
+        pub.undeclare()
+
+
+def _served_in_window(
+    client: FoxgloveClient, grids: Samples[Grid], scans: Samples[Scan], n: int
+) -> dict[str, tuple[int, int]]:
+    """Of the next ``n`` grids the mapper publishes and the scans meanwhile (as the test's own
+    subscription saw them), how many the client got, by topic: (served, published)."""
+    g0, s0 = grids.mark(), scans.mark()
+    got: dict[str, set[int]] = {GRID_TOPIC: set(), SCAN_TOPIC: set(), COSTMAP_TOPIC: set()}
+    window: dict[str, set[int]] | None = None
+    for r in client.messages(timeout=WAIT + n / 5):
+        got[r.topic].add(stamp_ns(r.message.timestamp))
+        if window is None and len(grids.values(g0)) >= n:  # the window closes
+            window = {
+                GRID_TOPIC: {g.stamp_ns for g in grids.values(g0)[:n]},
+                SCAN_TOPIC: {s.stamp_ns for s in scans.values(s0)},
+            }
+        if window is not None and all(  # and the client has had what came before its end
+            max(got[t], default=0) >= max(window[t]) for t in window
+        ):
+            break
+    assert window is not None, f"the mapper published {len(grids.values(g0))} grids"
+    return {t: (len(sent & got[t]), len(sent)) for t, sent in window.items()}
+
+
+def test_sixteen_idle_clients_and_a_costmap_flood_leave_a_new_client_its_rates(
+    tmp_path: Path, router: Router, spawn: type[Service], zsession: zenoh.Session
+) -> None:
+    """The demo's pipeline (the emulated Hokuyo, the scanner, the mapper, ``localmap
+    foxglove`` at its defaults); sixteen clients hold every place, subscribed to nothing: a
+    seventeenth takes the place of the longest idle one and subscribes to the grid and the
+    scan. Then a 2048 x 2048 costmap floods ten times a second: of the grids and scans the
+    services publish, counted by the test's own subscription, the client gets as many as in a
+    window before the flood, give or take a tenth (issue 35: 2.3 of 10 grids a second, 2 of
+    10 scans)."""
+    prefix = _prefix()
+    keys = Keys(prefix)
+    link = tmp_path / "hokuyo"
+    spawn(["-m", "scanner_service.emulator", "--link", str(link)]).wait_for(r"emulator ready")
+    zen = [*router.client_args, "--prefix", prefix]
+    spawn(["-m", "mapper_service", *zen]).wait_for("mapper ready")
+    spawn(["-m", "scanner_service", "--port", str(link), *zen]).wait_for(r"scanner ready")
+    fox, url = _foxglove(spawn, router, prefix, "--port", "0")
+    grids = Samples(zsession, keys.grid, decoded(decode_grid))
+    scans = Samples(zsession, keys.scan, decoded(decode_scan))
+    stop = threading.Event()
+    flood = threading.Thread(target=_flood_costmaps, args=(zsession, keys.costmap, stop))
+    with contextlib.ExitStack() as stack:
+        stack.callback(grids.close)
+        stack.callback(scans.close)
+        for _ in range(16):  # the default --max-clients, each done with its handshake
+            c = stack.enter_context(FoxgloveClient(url))
+            c.until(lambda c=c: c.server_info is not None, "serverInfo")  # type: ignore[misc]
+        # A seventeenth is refused (503) until the longest idle one has been idle for the
+        # documented grace, then let in in its place: asked until the server says so. (It
+        # leaves at once, so the client below takes the place it made.)
+        deadline = time.monotonic() + IDLE_GRACE + WAIT
+        host, port = _hostport(url)
+        while True:
+            with socket.create_connection((host, port), timeout=WAIT) as s:
+                s.sendall(_request(f"{host}:{port}", None))
+                answer = _answer(s)
+            if answer.startswith(b"HTTP/1.1 101"):
+                break
+            assert answer.startswith(b"HTTP/1.1 503"), answer[:80]
+            assert time.monotonic() < deadline, "no idle client was let go"
+            stop.wait(0.1)  # (between asks)
+        fox.wait_for("let go for a new one")
+        new = stack.enter_context(FoxgloveClient(url))  # into the place it left
+        new.subscribe(GRID_TOPIC, SCAN_TOPIC)
+        first = {GRID_TOPIC: False, SCAN_TOPIC: False}
+        for r in new.messages():  # both flowing: the windows may start
+            first[r.topic] = True
+            if all(first.values()):
+                break
+        n = 40  # the mapper's grids in a window: 4 s at the demo's 10 Hz
+        quiet = _served_in_window(new, grids, scans, n)
+        flood.start()
+        stack.callback(flood.join)
+        stack.callback(stop.set)
+        fox.wait_for("the mapper publishes a costmap")  # the bridge took the flood's first
+        flooded = _served_in_window(new, grids, scans, n)
+        stop.set()
+        flood.join()
+        for topic, (served, sent) in flooded.items():
+            assert served / sent >= 0.9 * quiet[topic][0] / quiet[topic][1], (quiet, flooded)
+
+
+def _connect_and_reset(url: str) -> None:
+    """A client that completes its handshake, then ends its connection with a TCP reset
+    (SO_LINGER 0), not a close handshake."""
+    host, port = _hostport(url)
+    with socket.create_connection((host, port), timeout=WAIT) as s:
+        s.sendall(_request(f"{host}:{port}", None))
+        assert _answer(s).startswith(b"HTTP/1.1 101"), "the handshake"
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+
+
+def test_clients_that_reset_their_connection_are_an_info_line_now_and_then(
+    router: Router, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Twenty clients that reset their connection once connected: counted, one INFO line
+    (rate limited), no warning nor error from the bridge or the SDK; the server serves on."""
+    caplog.set_level(logging.INFO)
+    with _bridge(router) as (bridge, url):
+        front = bridge.front
+        assert front is not None
+        n = 20
+        for i in range(n):
+            _connect_and_reset(url)
+            _eventually(lambda i=i: front.counts.get("reset", 0) == i + 1, "the reset counted")  # type: ignore[misc]
+        lines = [r for r in caplog.records if "reset its connection" in r.getMessage()]
+        assert len(lines) == 1 and lines[0].levelno == logging.INFO, lines
+        loud = [r for r in caplog.records if r.levelno >= logging.WARNING]
+        assert not loud, [r.getMessage() for r in loud]
+        with FoxgloveClient(url) as c:
+            c.subscribe("/local_map")
+            _eventually(lambda: bridge._listener.subscribed >= 1, "the subscription")
+            bridge._take_grid(_grid(3))
+            assert next(r for r in c.messages() if r.topic == "/local_map")
 
 
 def test_running_out_of_descriptors_refuses_then_recovers(
@@ -475,6 +623,42 @@ def test_a_frame_id_flood_keeps_the_transform_table_and_first_tf_small(
     finally:
         bridge.close()
         session.close()
+
+
+def test_an_oversize_payload_on_each_input_is_refused_unread_and_counted(
+    router: Router, zsession: zenoh.Session
+) -> None:
+    """One byte over each input's door (common.door, for the cells the bridge serves): refused
+    by size (``too_large``, not ``not_msgpack``: never decoded), counted by kind and in the
+    loss ledger; the next good grid is served."""
+    with _bridge(router) as (bridge, url):
+        keys = bridge.keys
+        inputs = {
+            "grid": keys.grid,
+            "costmap": keys.costmap,
+            "scan": keys.scan,
+            "status": keys.status("mapper"),
+        }
+        doors = server_doors(bridge._max_cells)
+        pubs = {what: matched_publisher(zsession, key, wait=WAIT) for what, key in inputs.items()}
+        for what, pub in pubs.items():
+            pub.put(b"\xc1" * (doors[what].max_bytes + 1))
+        kinds = {f"{what}:too_large" for what in inputs}
+        _eventually(lambda: kinds <= set(bridge.counts.rejected), "every one refused")
+        assert bridge.counts.rejected == dict.fromkeys(kinds, 1), bridge.counts.rejected
+        assert not bridge.counts.errors
+        streams = bridge.streams()
+        for what in ("grid", "costmap", "scan"):
+            ledger = streams[keys.stream_of(inputs[what])]
+            assert ledger.received == 1 and ledger.lost == {"too_large": 1}, (what, ledger)
+        with FoxgloveClient(url) as c:
+            c.subscribe("/local_map")
+            _eventually(lambda: bridge._listener.subscribed >= 1, "the subscription")
+            pubs["grid"].put(encode_grid(_grid(5)))
+            got = next(r for r in c.messages() if r.topic == "/local_map")
+            assert stamp_ns(got.message.timestamp) == _grid(5).stamp_ns
+        for pub in pubs.values():
+            pub.undeclare()
 
 
 def test_the_front_s_flags_resolve_as_every_setting(tmp_path: Path) -> None:
