@@ -22,6 +22,10 @@ def main() -> int:
         ("bench_scip.py", ["--write"]),
         ("bench_stamps.py", ["--write", *(["--scans", "30"] if args.quick else [])]),
         ("bench_tcp.py", ["--write", *(["--seconds", "3", "--rounds", "1"] if args.quick else [])]),
+        (
+            "bench_ust.py",
+            ["--write", *(["--seconds", "3", "--rounds", "1", "--quick"] if args.quick else [])],
+        ),
         ("bench_grid.py", ["--write"]),
         ("bench_footprint.py", ["--write", *(["--seconds", "8"] if args.quick else [])]),
         ("bench_burst.py", ["--write", *(["--bursts", "50"] if args.quick else [])]),

@@ -54,6 +54,34 @@ def test_a_scanner_above_the_ceiling_is_throttled_and_counted() -> None:
     assert mail.received == 500 + 1 + 20 + 100
 
 
+def test_the_default_ceiling_leaves_room_for_two_fused_40_hz_scanners() -> None:
+    """Two UST-10LX at 40 Hz each (80 scans a second into one mapper) pass the default ceiling
+    untouched: each scanner has its own allowance, and a TCP reader woken late that hands over
+    a few scans at once is inside the burst. Only a scanner beyond the ceiling on its own is
+    throttled (a ceiling shared by the scanners would throttle these at 120 Hz together with
+    a third)."""
+    clock = Clock()
+    mail = Mailbox(("front", "rear"), clock=clock)  # the defaults: --max-scan-rate 120
+    rng = np.random.default_rng(0)
+    period_ns = 25_000_000
+    arrivals = []
+    for name, offset in (("front", 0), ("rear", period_ns // 2)):
+        at = offset + np.arange(40 * 60) * period_ns + rng.integers(0, 3_000_000, 40 * 60)
+        for k in range(399, at.size - 4, 400):  # now and then the reader stalls, then catches up
+            at[k : k + 4] = at[k + 3]
+        arrivals += [(int(t), name) for t in at]
+    for t, name in sorted(arrivals):  # a minute at 40 Hz each
+        clock.ns = t
+        assert mail.put(name, b"scan")
+        mail.take(0)
+    assert mail.throttled == 0 and mail.dropped == 0
+    # the same ceiling still stops one scanner sending at three times the rate
+    for _ in range(3 * 120):
+        clock.ns += 1_000_000_000 // 360
+        mail.put("rear", b"flood")
+    assert mail.throttled > 0
+
+
 def test_a_token_that_goes_is_reported_once() -> None:
     mail = Mailbox(("front", "rear"))
     assert mail.tokens() == [None, None]
