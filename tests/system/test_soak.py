@@ -16,9 +16,19 @@ def test_short_soak_accounts_for_every_scan(tmp_path: Path) -> None:
     assert r.errors_in_logs == []
     s = r.scanner
     # What a starved reader costs, as the driver counts it: a stall loses the reply it was
-    # reading (a timeout) and the whole scans its restart drained unread (discarded).
-    stalled = s.timeouts + s.discarded
-    report = (r.lost_mid_session, r.lost_in_tails, r.spoilt_written, r.spoilt_in_tails, s)
+    # reading (a timeout), the whole scans its restart drained unread (discarded) and those of
+    # the old stream that came after the drain, skipped while the new one started (stale).
+    stalled = s.timeouts + s.discarded + s.stale_replies
+    report = {
+        "mid": (len(r.lost_mid_session), r.lost_mid_session[:2], r.lost_mid_session[-2:]),
+        "tails": r.lost_in_tails,
+        "spoilt": (r.spoilt_written, r.spoilt_in_tails),
+        "sent/published/received": (r.clean_sent, r.published, r.received),
+        "unplugs": r.unplugs,
+        "driver": {k: v for k, v in s.counters().items() if v},
+        "reconnects/disconnects": (s.reconnects, s.disconnects),
+        "last_error": s.last_error,
+    }
     assert r.unplugs >= 1
     # the stream came back after every unplug, and after a stall only once it had been counted
     assert r.unplugs <= s.reconnects <= r.unplugs + s.timeouts, report
