@@ -200,9 +200,14 @@ def _scan_seq(payload: bytes) -> int:
 
 
 def service(
-    rate_offered: float, seconds: float, latency_scans: int, cwd: Path | None = None
+    rate_offered: float,
+    seconds: float,
+    latency_scans: int,
+    cwd: Path | None = None,
+    flags: tuple[str, ...] = (),
 ) -> dict[str, float]:
-    """The mapper as a process (run from ``cwd``: another checkout's, to compare revisions)."""
+    """The mapper as a process (run from ``cwd``: another checkout's, to compare revisions;
+    with ``flags`` added to its command line)."""
     router = LoopbackRouter().open()
     keys = Keys("benchgrid")
     child = Child(
@@ -215,6 +220,7 @@ def service(
             keys.prefix,
             "--stale-timeout",
             "30",
+            *flags,
         ],
         echo=False,
         cwd=cwd,

@@ -55,11 +55,17 @@ def main() -> int:
         old = Path(tmp) / rev
         _git("worktree", "add", "--detach", "--quiet", str(old), rev)
         try:
-            trees = {f"{rev} (before)": old, f"{head} (this checkout)": ROOT}
+            # (this checkout with Zenoh's shared memory, as the revision before declined it
+            # only from 5f10101 on: a grid then went to the router through the shared pool)
+            trees = {
+                f"{rev} (before)": (old, ()),
+                f"{head} (this checkout)": (ROOT, ()),
+                f"{head}, --shared-memory": (ROOT, ("--shared-memory",)),
+            }
             runs: dict[str, list[dict[str, float]]] = {name: [] for name in trees}
             for turn in range(args.rounds):
-                for name, cwd in trees.items():
-                    r = service(2000, 2.0, args.scans, cwd=cwd)
+                for name, (cwd, flags) in trees.items():
+                    r = service(2000, 2.0, args.scans, cwd=cwd, flags=flags)
                     runs[name].append(r)
                     print(f"turn {turn + 1}: {name}: {r}", file=sys.stderr)
         finally:
