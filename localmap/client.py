@@ -58,6 +58,7 @@ from common.door import (
     MAX_GRID_BYTES,
     MAX_ODOM_BYTES,
     MAX_SCAN_BYTES,
+    TOO_LARGE,
 )
 from common.grid_age import GridAge, decode_grid_age
 from common.keys import DEFAULT_PREFIX, Keys
@@ -477,6 +478,10 @@ class Client:
         with self.grids(depth=1) as published:  # declared first: a grid sent meanwhile counts
             for reply in self.session.get(self.keys.grid, timeout=timeout):
                 if reply.ok is None:
+                    continue
+                if len(reply.ok.payload) > MAX_GRID_BYTES:  # (a replier's; never copied)
+                    with self._lock:
+                        self._past_malformed[TOO_LARGE] += 1
                     continue
                 try:
                     return decode_grid(reply.ok.payload.to_bytes())

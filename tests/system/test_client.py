@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from common.door import MAX_SCAN_BYTES
+from common.door import MAX_GRID_BYTES, MAX_SCAN_BYTES
 from common.messages import Grid, Scan, decode_scan, encode_scan
 from common.odometry import Odometry
 from common.zenoh_setup import ZenohConfigError, ZenohOptions
@@ -121,6 +121,25 @@ def test_latest_grid_comes_from_the_mappers_queryable(
         assert latest.scan_seq == 41
         assert latest.seq == first.seq
         np.testing.assert_array_equal(latest.data, first.data)
+
+
+def test_latest_grid_refuses_an_oversize_reply_unread(
+    client: Client, zsession: zenoh.Session
+) -> None:
+    """A replier on the grid key answering with more than any Grid v1 holds: counted as
+    too large, never copied nor decoded, and latest_grid carries on (here: times out)."""
+
+    def answer(query: zenoh.Query) -> None:
+        query.reply(client.keys.grid, b"\xc1" * (MAX_GRID_BYTES + 1))
+
+    queryable = zsession.declare_queryable(client.keys.grid, answer)
+    try:
+        with pytest.raises(TimeoutError):
+            client.latest_grid(timeout=2)
+    finally:
+        queryable.undeclare()
+    # (b"\xc1" is no msgpack: decoded, it would have counted as not_msgpack)
+    assert client.malformed == {"too_large": 1}
 
 
 def test_latest_grid_without_a_mapper_times_out_naming_the_key(client: Client) -> None:
