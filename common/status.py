@@ -216,14 +216,18 @@ class MapperStatus(RoleStatus):
     sources: dict[str, str] = field(default_factory=dict)
     # A moving robot (docs/mapper.md): odometry samples used, and refused by kind (never used);
     # odometry resets seen; scans whose beams were placed by their own time (deskewed), and
-    # scans that could not be, by reason (no_odometry, stale_odometry); with --memory, the
-    # cells of the last grid filled from memory and the obstacle points remembered.
+    # scans that had no fresh pose, by reason (no_odometry, stale_odometry, ...); with --memory,
+    # the cells of the last grid filled from memory and the obstacle points remembered.
     odom_in: int = figure(0, "odom", rank=55)
     odom_rejected: dict[str, int] = field(default_factory=dict)
     odom_rejected_total: int = figure(0, "odom rejected", rank=55)
     odom_resets: int = 0
     deskewed: int = figure(0, "deskewed", rank=55)
     deskew_skipped: dict[str, int] = field(default_factory=dict)
+    # How each scan was placed (interpolated, extrapolated, held at the last pose, unplaced),
+    # and the extrapolation horizon the last one was judged by (null before any odometry).
+    placement: dict[str, int] = field(default_factory=dict)
+    odom_horizon_ms: float | None = None
     memory_cells: int = 0
     memory_points: int = 0
     # Scan filters (--shadow-filter, --speckle-filter): readings dropped as no data so far.

@@ -61,7 +61,7 @@ STAGES = ("admit", "filter", "place", "fuse", "layers", "outputs")
 
 @dataclass(frozen=True, slots=True)
 class Publish:
-    """One grid to publish, and its age layer (None: no memory, or no pose for the scan); and
+    """One grid to publish, and its age layer (None: no memory, or no odometry yet); and
     its costmap, not made yet (None: no costmap layer): called, it makes it (once), so an
     output calls it after the grid went out, and only while someone listens."""
 

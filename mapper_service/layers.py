@@ -90,7 +90,9 @@ class Layer(Protocol):
 
 class MemoryLayer:
     """``--memory SECONDS``: what the scan cannot see, remembered (mapper_service/memory.py).
-    Needs the scan's odometry pose: a scan without one passes as the scan made it."""
+    Needs the scan's odometry pose: a scan without one passes as the scan made it; one held at
+    the last pose (past the odometry's horizon) is filled from memory by that pose but adds
+    nothing to it (its own cells may be misplaced)."""
 
     name = "memory"
     feeds: tuple[Output, ...] = ("grid", "age")
@@ -107,7 +109,9 @@ class MemoryLayer:
             return
         hits = end_points(mapped.ready, mapped.spec, placed.beams)
         memory = self._memory
-        out = memory.apply(mapped.data, placed.pose, mapped.stamp_ns, hits, placed.frame_id)
+        out = memory.apply(
+            mapped.data, placed.pose, mapped.stamp_ns, hits, placed.frame_id, learn=placed.fresh
+        )
         mapped.data, mapped.age = out.data, out.age
         with self._lock:
             self._cells, self._points = out.remembered, memory.points

@@ -130,10 +130,12 @@ class Memory:
         stamp_ns: int,
         hits: tuple[F64, F64],
         frame_id: str = "odom",
+        *,
+        learn: bool = True,
     ) -> Remembered:
         """The grid ``data`` (placed at odometry ``pose`` at ``stamp_ns``, with the scan's hit
         end points ``hits`` in the grid frame, metres) with the memory filled in; then
-        remember what it observed."""
+        remember what it observed (unless not ``learn``: a grid held at the last pose)."""
         if frame_id != self.frame_id:
             self.clear()  # another odometry frame: nothing remembered applies
             self.frame_id = frame_id
@@ -177,6 +179,8 @@ class Memory:
         remembered += int(np.count_nonzero(out[at] != vals.occupied))
         out[at] = vals.occupied
         age[at] = now - self._pt[shown]  # (fresh: at most keep)
+        if not learn:
+            return Remembered(out, age, remembered)
         marked = there[n:] == vals.occupied  # (or outside the grid: not in the footprint)
         marked |= hc < 0
         hx, hy = hx[marked], hy[marked]

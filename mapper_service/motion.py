@@ -27,11 +27,12 @@ from mapper_service.grid import F64, GridSpec
 from mapper_service.grid.scan import Beams, ScanLike, prepare
 from mapper_service.grid.traversal import kept_beams
 from mapper_service.notes import Note
-from mapper_service.odometry import OdometryBuffer
+from mapper_service.odometry import OdometryBuffer, Placement
 
-__all__ = ["MotionCounters", "RobotMotion", "ScanMotion", "end_points"]
+__all__ = ["PLACEMENTS", "MotionCounters", "RobotMotion", "ScanMotion", "end_points"]
 
 _DEFAULT_PERIOD_S = 0.1  # a scan period, when a scan does not say its own
+PLACEMENTS: tuple[Placement, ...] = ("interpolated", "extrapolated", "held", "unplaced")
 
 
 def end_points(
@@ -62,15 +63,25 @@ def _near(a: Pose, b: Pose) -> bool:
 
 @dataclass(frozen=True, slots=True)
 class ScanMotion:
-    """What the odometry says about one scan: the robot's pose at its stamp (None: no fresh
-    odometry) and each beam's pose relative to it (None: no correction)."""
+    """What the odometry says about one scan: how it was placed (``placement``,
+    mapper_service/odometry.py), the pose it was placed at (``pose``: the robot's at its stamp;
+    held, the last pose the odometry gave, which only the memory uses; None: unplaced) and each
+    beam's pose relative to it (None: no correction)."""
 
     pose: Pose | None
     beams: BeamMotion | None
     frame_id: str = "odom"
+    placement: Placement = "unplaced"
+
+    @property
+    def fresh(self) -> bool:
+        """Whether the odometry placed the scan (interpolated or extrapolated within its
+        horizon): only then is ``pose`` the robot's at the stamp."""
+        return self.placement in ("interpolated", "extrapolated")
 
     def odom_pose(self) -> OdomPose | None:
-        if self.pose is None:
+        """The grid's ``odom``: the pose at the stamp, only where the odometry placed it."""
+        if self.pose is None or not self.fresh:
             return None
         p = self.pose  # (its yaw is unwrapped, for the interpolation: wrapped on the wire)
         return OdomPose(self.frame_id, Pose(p.x, p.y, wrap(p.yaw)))
@@ -85,6 +96,8 @@ class MotionCounters:
     odom_resets: int = 0
     deskewed: int = 0
     deskew_skipped: dict[str, int] = field(default_factory=dict)
+    placement: dict[str, int] = field(default_factory=lambda: dict.fromkeys(PLACEMENTS, 0))
+    horizon_s: float | None = None  # the horizon the last scan was judged by
 
 
 class RobotMotion:
@@ -141,34 +154,40 @@ class RobotMotion:
 
     def place(self, scan: Scan) -> ScanMotion:
         """(The place stage) the pose at the scan's stamp and, with deskew on, each beam's pose
-        relative to it (beam i measured at ``stamp_ns + i · time_increment``)."""
+        relative to it (beam i measured at ``stamp_ns + i · time_increment``); beyond the
+        odometry's horizon, the last pose it gave, held (counted by cause in
+        ``deskew_skipped``)."""
         n = int(scan.ranges.size)
-        extra = scan.scan_time if scan.scan_time > 0 else _DEFAULT_PERIOD_S
+        period = scan.scan_time if scan.scan_time > 0 else _DEFAULT_PERIOD_S
         offsets = np.arange(n + 1, dtype=np.float64) * scan.time_increment
         offsets[-1] = 0.0  # the stamp itself, last
         with self._lock:
-            if not len(self._buffer):
-                return self._skip("no_odometry")
-            poses = self._buffer.poses(scan.stamp_ns, offsets, extra)
+            found = self._buffer.locate(scan.stamp_ns, offsets, period)
+            if found is None:
+                self._count("unplaced", "no_odometry")
+                return ScanMotion(None, None)
             frame = self._buffer.frame_id
-            if poses is None:
-                return self._skip("stale_odometry")
+            self._counts.horizon_s = found.horizon_s
+            self._count(found.placement, found.cause)
+            if found.poses is None:
+                return ScanMotion(found.held, None, frame, found.placement)
             if self.deskew:
                 self._counts.deskewed += 1
-        x, y, yaw = poses
+        x, y, yaw = found.poses
         ref = Pose(float(x[-1]), float(y[-1]), float(yaw[-1]))
         if not self.deskew:
-            return ScanMotion(ref, None, frame)
+            return ScanMotion(ref, None, frame, found.placement)
         rx, ry, ryaw = relative(x[:-1], y[:-1], yaw[:-1], ref)
-        return ScanMotion(ref, BeamMotion(rx, ry, ryaw), frame)
+        return ScanMotion(ref, BeamMotion(rx, ry, ryaw), frame, found.placement)
 
     def _seen_from(self, scan: Scan, ref: Pose) -> BeamMotion | None:
         """An earlier scan's beams relative to the pose ``ref`` (None: the odometry no longer
         covers it)."""
         offsets = np.arange(scan.ranges.size, dtype=np.float64) * scan.time_increment
-        extra = scan.scan_time if scan.scan_time > 0 else _DEFAULT_PERIOD_S
+        period = scan.scan_time if scan.scan_time > 0 else _DEFAULT_PERIOD_S
         with self._lock:
-            poses = self._buffer.poses(scan.stamp_ns, offsets, extra)
+            found = self._buffer.locate(scan.stamp_ns, offsets, period)
+            poses = None if found is None else found.poses
         return None if poses is None else BeamMotion(*relative(*poses, ref))
 
     def replace(
@@ -178,8 +197,9 @@ class RobotMotion:
         ``motion``: the other ``held`` scanners' newest scans to place again from the robot's
         pose at its stamp, each with its beams' poses (only those placed from a pose the robot
         has since moved from, and still covered by the odometry)."""
-        self._held[source] = (scan, motion.pose)
-        ref, out = motion.pose, list[tuple[str, Scan, BeamMotion]]()
+        ref = motion.pose if motion.fresh else None  # (a held scan's beams are as it saw them)
+        self._held[source] = (scan, ref)
+        out = list[tuple[str, Scan, BeamMotion]]()
         if ref is None or motion.beams is None:
             return out
         for other in held:
@@ -191,10 +211,12 @@ class RobotMotion:
                 self._held[other] = (before, ref)
         return out
 
-    def _skip(self, why: str) -> ScanMotion:
-        c = self._counts.deskew_skipped
-        c[why] = c.get(why, 0) + 1
-        return ScanMotion(None, None)
+    def _count(self, placement: Placement, cause: str) -> None:
+        """(Under the lock) one scan placed so, and why it had no fresh pose (if it had none)."""
+        self._counts.placement[placement] += 1
+        if cause:
+            c = self._counts.deskew_skipped
+            c[cause] = c.get(cause, 0) + 1
 
     def status_fields(self) -> dict[str, Any]:
         """The counters as MapperStatus fields (common/status.py declares the same names)."""
@@ -206,6 +228,8 @@ class RobotMotion:
             "odom_resets": c.odom_resets,
             "deskewed": c.deskewed,
             "deskew_skipped": c.deskew_skipped,
+            "placement": c.placement,
+            "odom_horizon_ms": None if c.horizon_s is None else round(c.horizon_s * 1e3, 1),
         }
 
     def counters(self) -> MotionCounters:
@@ -217,4 +241,6 @@ class RobotMotion:
                 odom_resets=c.odom_resets,
                 deskewed=c.deskewed,
                 deskew_skipped=dict(c.deskew_skipped),
+                placement=dict(c.placement),
+                horizon_s=c.horizon_s,
             )

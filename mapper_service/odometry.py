@@ -24,6 +24,14 @@ A sample is *refused* (counted by kind, never used) when it cannot be the robot'
 Poses between samples are interpolated (x, y linearly, yaw on the shortest arc); past the
 newest sample they are extrapolated from its twist (or, without one, from the last two samples)
 for at most ``extrapolate_s``; earlier than the oldest sample or later than that: no pose.
+
+How far is honest (:meth:`OdometryBuffer.horizon_s`, docs/mapper.md, On a moving robot): the
+odometry's own rate says how long the next sample may take, so the horizon is
+HORIZON_INTERVALS times the longest interval between the samples kept (the last KEEP_S), at
+least the scanner's period, at most MAX_HORIZON_S, and never so long that the newest velocity
+would carry the pose more than MAX_CARRY_M or turn it more than MAX_CARRY_RAD.
+:meth:`OdometryBuffer.locate` says how a scan's times were placed: interpolated, extrapolated,
+or held (at the nearest sample's pose, with the cause).
 """
 
 from __future__ import annotations
@@ -31,13 +39,24 @@ from __future__ import annotations
 import collections
 import itertools
 import math
+from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
 from common.odometry import Odometry
+from common.pose import Pose
 from common.trajectory import F64, Track, interpolate, wrap
 
-__all__ = ["OdometryBuffer"]
+__all__ = [
+    "HORIZON_INTERVALS",
+    "MAX_CARRY_M",
+    "MAX_CARRY_RAD",
+    "MAX_HORIZON_S",
+    "Located",
+    "OdometryBuffer",
+    "Placement",
+]
 
 MAX_SPEED = 10.0  # m/s: what no robot needing a 12 m local map drives
 MAX_TURN_RATE = 20.0  # rad/s (about 3 turns a second)
@@ -47,6 +66,29 @@ KEEP_S = 2.0  # how much history a lookup can reach back
 SOURCE_SILENT_S = 1.0  # the held source's silence before another may take over (10 periods)
 MIN_RESET_SPAN_S = 0.2  # a reset's samples span at least this, and two of the track's periods
 _MAX_SAMPLES = 4096  # at most, whatever the rate (2 s at 2 kHz)
+# The extrapolation horizon (docs/mapper.md says why each): the next sample may come this many
+# of the longest recent intervals late...
+HORIZON_INTERVALS = 1.5
+MAX_HORIZON_S = 0.5  # ...but the odometry carries the pose no further than this...
+MAX_CARRY_M = 0.5  # ...nor further than the newest velocity moves it this far...
+MAX_CARRY_RAD = math.pi / 4  # ...or turns it this much
+
+Placement = Literal["interpolated", "extrapolated", "held", "unplaced"]
+
+
+@dataclass(frozen=True, slots=True)
+class Located:
+    """How a scan's times were placed: ``poses`` at each time (interpolated: all between the
+    oldest and the newest sample; extrapolated: some past the newest, within ``horizon_s``),
+    or, held, None and the ``held`` pose (the nearest sample's) with its ``cause``:
+    ``before_odometry`` (a time before the oldest sample kept), ``stale_odometry`` (past the
+    horizon), ``no_velocity`` (past the newest sample, with no velocity to carry it)."""
+
+    placement: Placement
+    poses: tuple[F64, F64, F64] | None
+    held: Pose | None
+    horizon_s: float
+    cause: str = ""
 
 
 class OdometryBuffer:
@@ -198,3 +240,45 @@ class OdometryBuffer:
         """The poses at ``base_ns + offsets_s``, or None (see :func:`interpolate`)."""
         track = self.track()
         return None if track is None else interpolate(track, base_ns, offsets_s, extrapolate_s)
+
+    def horizon_s(self, floor_s: float) -> float:
+        """How far past the newest sample its pose may be carried (0 without samples): the
+        next sample may be HORIZON_INTERVALS of the longest interval between the samples
+        kept away (at least ``floor_s``, the scanner's period, which is what a scan's sweep
+        and delivery need of fast odometry), never more than MAX_HORIZON_S, and never so far
+        that the newest velocity moves the pose more than MAX_CARRY_M or turns it more than
+        MAX_CARRY_RAD (a robot that stopped at the newest sample is then placed that far off
+        at most)."""
+        track = self.track()
+        if track is None:
+            return 0.0
+        longest = float(np.diff(track.t).max()) if track.t.size > 1 else 0.0
+        horizon = min(MAX_HORIZON_S, max(floor_s, HORIZON_INTERVALS * longest))
+        if track.velocity is not None:
+            vx, vy, wz = track.velocity
+            if (speed := math.hypot(vx, vy)) > 0:
+                horizon = min(horizon, MAX_CARRY_M / speed)
+            if (turn := abs(wz)) > 0:
+                horizon = min(horizon, MAX_CARRY_RAD / turn)
+        return horizon
+
+    def locate(self, base_ns: int, offsets_s: F64, floor_s: float) -> Located | None:
+        """The poses at ``base_ns + offsets_s`` by the horizon (:meth:`horizon_s` of
+        ``floor_s``), or the pose they are held at and why; None without any sample."""
+        track = self.track()
+        if track is None:
+            return None
+        horizon = self.horizon_s(floor_s)
+        t = (base_ns - track.t0_ns) * 1e-9 + np.asarray(offsets_s, dtype=np.float64)
+        if t.size and float(t.min()) < track.t[0]:
+            first = Pose(float(track.x[0]), float(track.y[0]), float(track.yaw[0]))
+            return Located("held", None, first, horizon, "before_odometry")
+        newest = Pose(float(track.x[-1]), float(track.y[-1]), float(track.yaw[-1]))
+        ahead = float(t.max()) - float(track.t[-1]) if t.size else 0.0
+        if ahead > horizon:
+            return Located("held", None, newest, horizon, "stale_odometry")
+        if ahead > 0 and track.velocity is None:
+            return Located("held", None, newest, horizon, "no_velocity")
+        if (poses := interpolate(track, base_ns, offsets_s, horizon)) is None:
+            return Located("held", None, newest, horizon, "stale_odometry")  # (rounding)
+        return Located("extrapolated" if ahead > 0 else "interpolated", poses, None, horizon)

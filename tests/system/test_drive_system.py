@@ -277,7 +277,8 @@ def test_the_mapper_maps_the_driving_emulator_onto_the_worlds_surfaces(
     assert counted.fields["odom_in"] > 0
     assert (counted.fields["deskewed"] > 0) == deskew
     skipped = counted.fields["deskew_skipped"]
-    assert set(skipped) <= {"stale_odometry", "no_odometry"}, skipped
+    causes = {"stale_odometry", "before_odometry", "no_velocity", "no_odometry"}
+    assert set(skipped) <= causes, skipped
     assert sum(skipped.values()) >= len(maps) - len(placed), skipped
     if deskew:
         # every grid on the surfaces; on a loaded machine, one whose odometry came late may be

@@ -283,3 +283,75 @@ def test_the_odometry_door_refuses_large_payloads_and_a_flood_before_decoding() 
     assert len(encode_odometry(Odometry(stamp_ns=T0, frame_id="o" * 256,
                                         child_frame_id="b" * 256, x=1, y=2, yaw=3,
                                         vx=0.1, vy=0.2, wz=0.3))) < MAX_ODOM_BYTES  # fmt: skip
+
+
+# --- the extrapolation horizon (docs/mapper.md, On a moving robot) -----------------------------
+
+
+def test_the_horizon_is_one_and_a_half_of_the_longest_interval_kept_within_its_floor_and_cap() -> (
+    None
+):
+    buf, now = OdometryBuffer(), T0 + 2 * S
+    assert buf.horizon_s(0.1) == 0.0  # no sample: nothing to carry
+    for t in (0.0, 0.1, 0.35, 0.45):  # still (no twist, no motion): no velocity bound
+        buf.add(sample(t), now)
+    assert buf.horizon_s(0.1) == pytest.approx(1.5 * 0.25)
+    assert buf.horizon_s(0.5) == pytest.approx(0.5)  # at least the floor (a scan period)
+    for t in np.arange(0.47, 2.5, 0.02).tolist():  # 50 Hz since, for more than KEEP_S
+        buf.add(sample(t), now)
+    assert buf.horizon_s(0.1) == pytest.approx(0.1)  # the 0.25 s gap has left the window
+    assert buf.horizon_s(0.02) == pytest.approx(0.03)
+    slow = OdometryBuffer()
+    for t in (0.0, 0.4, 0.8):
+        slow.add(sample(t), now)
+    assert slow.horizon_s(0.1) == pytest.approx(0.5)  # 1.5 x 0.4, capped
+
+
+@pytest.mark.parametrize(
+    ("twist", "horizon"),
+    [
+        ({"vx": 2.0, "vy": 0.0, "wz": 0.0}, 0.25),  # 0.5 m at 2 m/s
+        ({"vx": 0.0, "vy": -2.5, "wz": 0.0}, 0.2),  # sideways, 2.5 m/s
+        ({"vx": 0.0, "vy": 0.0, "wz": -3.0}, math.pi / 12),  # π/4 at 3 rad/s
+        ({"vx": 0.1, "vy": 0.0, "wz": 0.5}, 0.375),  # slow: the intervals' own
+    ],
+)
+def test_the_horizon_never_carries_the_pose_past_half_a_metre_or_an_eighth_of_a_turn(
+    twist: dict[str, float], horizon: float
+) -> None:
+    buf, now = OdometryBuffer(), T0 + S
+    speed, turn = math.hypot(twist["vx"], twist["vy"]), twist["wz"]
+    for t in (0.0, 0.25, 0.4):
+        buf.add(sample(t, x=speed * t, yaw=turn * t, **twist), now)
+    assert buf.horizon_s(0.1) == pytest.approx(horizon)
+
+
+def test_locate_says_how_each_scan_is_placed_and_where_it_is_held() -> None:
+    buf, now = OdometryBuffer(), T0 + S
+    buf.add(sample(0.0, 1.0, 2.0, 0.5, vx=0.0, vy=0.0, wz=1.0), now)
+    buf.add(sample(0.1, 1.0, 2.0, 0.6, vx=0.0, vy=0.0, wz=1.0), now)  # horizon 0.15 s
+
+    def at(*t: float) -> Any:
+        return buf.locate(T0, np.array(t), 0.1)
+
+    inside = at(0.02, 0.1)
+    assert (inside.placement, inside.cause, inside.held) == ("interpolated", "", None)
+    assert inside.poses[2].tolist() == pytest.approx([0.52, 0.6])
+    ahead = at(0.05, 0.25)
+    assert (ahead.placement, ahead.cause) == ("extrapolated", "")
+    assert ahead.poses[2].tolist() == pytest.approx([0.55, 0.75])
+    assert ahead.horizon_s == pytest.approx(0.15)
+    late = at(0.05, 0.2501)
+    assert (late.placement, late.cause, late.poses) == ("held", "stale_odometry", None)
+    assert late.held == Pose(1.0, 2.0, 0.6)  # the newest sample's
+    early = at(-0.01, 0.05)
+    assert (early.placement, early.cause) == ("held", "before_odometry")
+    assert early.held == Pose(1.0, 2.0, 0.5)  # the oldest sample's: the nearest
+    bare = OdometryBuffer()
+    bare.add(sample(0.0, 1.0), now)  # no twist, and no second sample to tell the motion
+    now_only = bare.locate(T0, np.array([0.0]), 0.1)
+    assert now_only is not None and now_only.placement == "interpolated"
+    alone = bare.locate(T0, np.array([0.01]), 0.1)
+    assert alone is not None
+    assert (alone.placement, alone.cause, alone.held) == ("held", "no_velocity", Pose(1.0, 0, 0))
+    assert OdometryBuffer().locate(T0, np.array([0.0]), 0.1) is None
