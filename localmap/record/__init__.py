@@ -1,8 +1,9 @@
 """``localmap record``: the scans and grids on the network, into an MCAP file that ``ros2 bag
 play``, Foxglove and rosbags open (see :mod:`localmap.record.bag` for the format).
 
-The recorder subscribes to the msgpack keys (``<prefix>/scan``, ``<prefix>/grid``, and the
-costmap ``<prefix>/costmap`` on ``/local_costmap``), so it works
+The recorder subscribes to the msgpack keys (``<prefix>/scan``, ``<prefix>/grid``, the
+costmap ``<prefix>/costmap`` on ``/local_costmap``, and the robot's odometry ``<prefix>/odom``,
+Odometry v1, on ``/odom`` as ``nav_msgs/msg/Odometry``, beside the scans it places), so it works
 whether or not the services publish their ROS 2 copies, and converts each message with our own
 CDR encoder (:mod:`common.ros2.cdr`): the file holds exactly what the bridge keys carry. The
 static transform has no msgpack twin: it is recorded from the bridge key ``tf_static`` (or
@@ -12,9 +13,10 @@ recording started after the mapper still has it.
 Threads: Zenoh's callbacks only stamp the receive time and queue the payload; the caller of
 :meth:`Recorder.pump` decodes, converts and writes, so the file is touched by one thread only.
 The queue is bounded by bytes (:data:`QUEUE_BYTES`): when messages come faster than the file
-takes them, the oldest waiting grids go first, then the oldest scans (the static transform,
-one small message, is never dropped), each drop counted by topic in :attr:`Recorder.dropped`
-and reported in the summary line. Memory stays bounded instead of growing with the backlog.
+takes them, the oldest waiting grids go first, then the oldest scans, then the oldest
+odometry (the static transform, one small message, is never dropped), each drop counted by
+topic in :attr:`Recorder.dropped` and reported in the summary line. Memory stays bounded
+instead of growing with the backlog.
 
 Named scanners (``<prefix>/scan/NAME``, each on its own topic ``/scan/NAME``) are recorded while
 they hold a slot (:mod:`localmap.scanner_slots`): the scanners the mapper fuses (its status' mounts,
@@ -36,24 +38,27 @@ from typing import Any
 import zenoh
 import zenoh.ext
 
-from common.door import MAX_GRID_BYTES, MAX_SCAN_BYTES
+from common.door import MAX_GRID_BYTES, MAX_ODOM_BYTES, MAX_SCAN_BYTES
 from common.keys import Keys
 from common.ledger import SeqLedger, StreamLedger
 from common.messages import MAX_STATUS_BYTES, MessageError, decode_grid, decode_scan, peek_seq
+from common.odometry import decode_odometry
 from common.ratelimit import RateLimitedLog
 from common.ros2.cdr import (
     CdrError,
     decode_tf_message,
     encode_laser_scan,
     encode_occupancy_grid,
+    encode_odometry,
 )
-from common.ros2.conversions import laser_scan_from_scan, occupancy_grid_from_grid
+from common.ros2.conversions import laser_scan_from_scan, occupancy_grid_from_grid, ros_odometry
 from common.ros2.keys import Ros2Keys, ros2_namespace
 from common.settings import Option
 from common.status import StatusError
 from localmap.record.bag import (
     COSTMAP_TOPIC,
     GRID_TOPIC,
+    ODOM_TOPIC,
     SCAN_TOPIC,
     TF_STATIC_TOPIC,
     BagWriter,
@@ -80,21 +85,28 @@ QUEUE_BYTES = 64 << 20  # payloads waiting for the writer: four of the largest g
 ENTRY_BYTES = 256  # what a waiting payload costs beyond its bytes (so tiny ones are bounded too)
 
 
+_KINDS = (SCAN_TOPIC, GRID_TOPIC, COSTMAP_TOPIC, TF_STATIC_TOPIC, ODOM_TOPIC)
+_UNLEDGERED = (TF_STATIC_TOPIC, ODOM_TOPIC)  # no seq to count them by (Odometry v1 has none)
+
+
 def _kind(topic: str) -> str:
-    named = topic not in (GRID_TOPIC, COSTMAP_TOPIC, TF_STATIC_TOPIC)
-    return SCAN_TOPIC if named else topic  # /scan/NAME: a scan
+    return topic if topic in _KINDS else SCAN_TOPIC  # /scan/NAME: a scan
+
+
+def _ledgered(topic: str) -> bool:
+    return topic not in _UNLEDGERED
 
 
 class _Inbox:
     """Payloads waiting for the writer, under a byte budget (see the module docstring): one
-    queue per kind (grids, scans of every scanner, the static transform), taken in arrival
+    queue per kind (grids, scans of every scanner, odometry, the static transform), taken in arrival
     order across them. Each payload costs its length plus :data:`ENTRY_BYTES`."""
 
     def __init__(self, budget: int, on_drop: Callable[[str], None] | None = None) -> None:
         self.budget = budget
         self._on_drop = on_drop  # told of the topic of each payload dropped, under the lock
         self._queues: dict[str, collections.deque[tuple[int, str, bytes, int]]] = {
-            t: collections.deque() for t in (SCAN_TOPIC, GRID_TOPIC, COSTMAP_TOPIC, TF_STATIC_TOPIC)
+            t: collections.deque() for t in _KINDS
         }
         self._order = 0
         self._bytes = 0
@@ -104,8 +116,9 @@ class _Inbox:
     def put(self, topic: str, payload: bytes, received_ns: int) -> None:
         cost = len(payload) + ENTRY_BYTES
         with self._cond:
-            # grids first (the large ones), then the oldest scans, of any scanner; never tf_static
-            for victim in (GRID_TOPIC, COSTMAP_TOPIC, SCAN_TOPIC):
+            # grids first (the large ones), then the oldest scans, of any scanner, then odometry;
+            # never tf_static
+            for victim in (GRID_TOPIC, COSTMAP_TOPIC, SCAN_TOPIC, ODOM_TOPIC):
                 q = self._queues[victim]
                 while q and self._bytes + cost > self.budget:
                     _, dropped, old, _ = q.popleft()
@@ -144,7 +157,8 @@ class _Inbox:
 
 
 class Recorder:
-    """Subscribes to one prefix's scans and grids and writes them into a :class:`BagWriter`."""
+    """Subscribes to one prefix's scans, grids and odometry and writes them into a
+    :class:`BagWriter`."""
 
     def __init__(
         self,
@@ -174,6 +188,7 @@ class Recorder:
             (self.keys.scan, SCAN_TOPIC),
             (self.keys.grid, GRID_TOPIC),
             (self.keys.costmap, COSTMAP_TOPIC),  # the mapper's costmap, if it makes one
+            (self.keys.odom, ODOM_TOPIC),  # the robot's odometry, if something publishes it
         ):
             self._subs.append(self._session.declare_subscriber(key, self._callback(topic)))
         self._subs.append(self._session.declare_subscriber(self.keys.scan_all, self._on_named))
@@ -199,9 +214,11 @@ class Recorder:
         """Whether the sample is no larger than its message's largest (common.door); one
         larger is refused unread (``too_large``), in the ledger too."""
         most = MAX_GRID_BYTES if topic in (GRID_TOPIC, COSTMAP_TOPIC) else MAX_SCAN_BYTES
+        if topic == ODOM_TOPIC:
+            most = MAX_ODOM_BYTES
         if (size := len(sample.payload)) <= most:
             return True
-        if topic != TF_STATIC_TOPIC:
+        if _ledgered(topic):
             with self._rejected_lock:
                 stream = self._stream(topic)
                 self._ledger.received(stream, None)
@@ -246,14 +263,14 @@ class Recorder:
     def _arrived(self, topic: str, payload: bytes, received_ns: int) -> None:
         """A message came (Zenoh's thread): in the ledger by its seq, in arrival order, before
         it is queued for the writer (which decodes it, or finds it malformed)."""
-        if topic != TF_STATIC_TOPIC:
+        if _ledgered(topic):
             with self._rejected_lock:
                 self._ledger.received(self._stream(topic), peek_seq(payload))
         self._q.put(topic, payload, received_ns)
 
     def _on_drop(self, topic: str) -> None:
         """A message the queue let go (the file fell behind): it came, and is counted so."""
-        if topic != TF_STATIC_TOPIC:
+        if _ledgered(topic):
             with self._rejected_lock:
                 self._ledger.lost(self._stream(topic), "dropped")
 
@@ -311,6 +328,9 @@ class Recorder:
                 tf = decode_tf_message(payload)  # recorded as it came, once it is known good
                 stamps = [t.header.stamp.ns for t in tf.transforms]
                 cdr, stamp = payload, min(stamps, default=received_ns)
+            elif topic == ODOM_TOPIC:
+                odom = decode_odometry(payload)
+                cdr, stamp = encode_odometry(ros_odometry(odom)), odom.stamp_ns
             else:
                 grid = decode_grid(payload)
                 cdr, stamp = encode_occupancy_grid(occupancy_grid_from_grid(grid)), grid.stamp_ns
@@ -318,7 +338,7 @@ class Recorder:
             kind = e.kind if isinstance(e, MessageError) else "cdr"
             with self._rejected_lock:
                 self.rejected[kind] += 1
-                if topic != TF_STATIC_TOPIC:
+                if _ledgered(topic):
                     self._ledger.lost(self._stream(topic), "malformed")
             self._rl.log(kind, logging.WARNING, "not recorded (%s on %s): %s", kind, topic, e)
             return 0

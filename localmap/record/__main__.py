@@ -1,4 +1,5 @@
-"""``localmap record out.mcap``: record the scans and grids on the network until Ctrl-C.
+"""``localmap record out.mcap``: record the scans, grids and odometry on the network until
+Ctrl-C.
 
 A progress line (messages, file size, duration) is redrawn on a terminal and printed once a
 second otherwise. The summary line counts what was rejected (not a valid message), what was
@@ -23,7 +24,7 @@ from typing import IO
 from common.cli import PREFIX, Command, Failed, Invocation, run
 from common.settings import positive
 from localmap.record import NAMESPACE_OPTION, Recorder
-from localmap.record.bag import COSTMAP_TOPIC, GRID_TOPIC, SCAN_TOPIC, BagWriter
+from localmap.record.bag import COSTMAP_TOPIC, GRID_TOPIC, ODOM_TOPIC, SCAN_TOPIC, BagWriter
 
 FLUSH_EVERY = 1.0  # s between closed chunks: what a killed recorder can lose at most
 
@@ -38,9 +39,10 @@ def _arguments(p: argparse.ArgumentParser) -> None:
 
 COMMAND = Command(
     prog="localmap record",
-    description="Record the scans and grids on the network into an MCAP file (ros2 "
+    description="Record the scans, grids and odometry on the network into an MCAP file (ros2 "
     f"profile: {SCAN_TOPIC} sensor_msgs/msg/LaserScan, {GRID_TOPIC} "
-    "nav_msgs/msg/OccupancyGrid) until Ctrl-C. ros2 bag play, Foxglove and rosbags open it.",
+    f"nav_msgs/msg/OccupancyGrid, {ODOM_TOPIC} nav_msgs/msg/Odometry) until Ctrl-C. ros2 bag "
+    "play, Foxglove and rosbags open it.",
     section="record",
     options=(PREFIX, NAMESPACE_OPTION),
     arguments=_arguments,
@@ -55,8 +57,9 @@ def _progress(w: BagWriter, elapsed: float) -> str:
     named = sorted(t for t in w.counts if t.startswith(SCAN_TOPIC + "/"))
     scans = "".join(f", {w.counts[t]} on {t}" for t in named)  # named scanners, by topic
     costmaps = f", {n} costmaps" if (n := w.counts[COSTMAP_TOPIC]) else ""
+    odometry = f", {n} odometry" if (n := w.counts[ODOM_TOPIC]) else ""
     return (
-        f"{w.counts[SCAN_TOPIC]} scans{scans}, {w.counts[GRID_TOPIC]} grids{costmaps}, "
+        f"{w.counts[SCAN_TOPIC]} scans{scans}, {w.counts[GRID_TOPIC]} grids{costmaps}{odometry}, "
         f"{_size(w.file_bytes)}, {elapsed:.1f} s"
     )
 
@@ -94,7 +97,7 @@ def _record(inv: Invocation) -> int:
         try:
             recorder.open()
             print(
-                f"recording {keys.scan}, {keys.scan_all} and {keys.grid} into {out} "
+                f"recording {keys.scan}, {keys.scan_all}, {keys.grid} and {keys.odom} into {out} "
                 "(Ctrl-C to stop)",
                 file=sys.stderr,
                 flush=True,

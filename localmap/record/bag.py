@@ -7,7 +7,8 @@ only decides what goes in it:
   ``.msg`` text (:func:`common.ros2.schema.msgdef`); one channel per topic, message
   encoding ``cdr``;
 - topics ``/scan`` (``sensor_msgs/msg/LaserScan``), ``/local_map``
-  (``nav_msgs/msg/OccupancyGrid``) and ``/tf_static`` (``tf2_msgs/msg/TFMessage``);
+  (``nav_msgs/msg/OccupancyGrid``), ``/tf_static`` (``tf2_msgs/msg/TFMessage``) and, once the
+  first sample comes, ``/odom`` (``nav_msgs/msg/Odometry``);
 - each channel's metadata as rosbag2's MCAP storage plugin writes it: ``offered_qos_profiles``
   (the topic's QoS in rosbag2's YAML, :mod:`common.ros2.qos`) and ``topic_type_hash`` (the
   type's RIHS01 hash, :mod:`common.ros2.typehash`), so ``ros2 bag play`` offers the recorded
@@ -52,8 +53,8 @@ from mcap.records import Channel, Chunk, Header, McapRecord, Message, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
-from common.ros2.messages import LaserScan, OccupancyGrid, TFMessage
-from common.ros2.qos import MAP_QOS, SCAN_QOS, TF_STATIC_QOS, QoS, rosbag2_yaml
+from common.ros2.messages import LaserScan, OccupancyGrid, Odometry, TFMessage
+from common.ros2.qos import MAP_QOS, ODOM_QOS, SCAN_QOS, TF_STATIC_QOS, QoS, rosbag2_yaml
 from common.ros2.schema import msgdef
 from common.ros2.typehash import type_hash
 
@@ -62,6 +63,7 @@ SCAN_TOPIC = "/scan"
 GRID_TOPIC = "/local_map"
 COSTMAP_TOPIC = "/local_costmap"  # the mapper's costmap, when it publishes one
 TF_STATIC_TOPIC = "/tf_static"
+ODOM_TOPIC = "/odom"  # the robot's odometry, when something publishes it
 ROS_DISTRO = "kilted"  # the distribution whose type hashes and formats the file follows
 METADATA_VERSION = 8  # rosbag2's bag metadata version (offered_qos_profiles as a string)
 
@@ -70,7 +72,7 @@ METADATA_VERSION = 8  # rosbag2's bag metadata version (offered_qos_profiles as 
 class Topic:
     """A recorded topic: its message class and the QoS it is offered with."""
 
-    message: type[LaserScan | OccupancyGrid | TFMessage]
+    message: type[LaserScan | OccupancyGrid | TFMessage | Odometry]
     qos: QoS
 
     @property
@@ -83,7 +85,9 @@ TOPICS = {
     GRID_TOPIC: Topic(OccupancyGrid, MAP_QOS),
     COSTMAP_TOPIC: Topic(OccupancyGrid, MAP_QOS),
     TF_STATIC_TOPIC: Topic(TFMessage, TF_STATIC_QOS),
+    ODOM_TOPIC: Topic(Odometry, ODOM_QOS),  # (a base's odometry: reliable, depth 10)
 }
+LATE_TOPICS = (COSTMAP_TOPIC, ODOM_TOPIC)  # channels opened with their first message
 
 
 def scan_topic_of(name: str = "") -> str:
@@ -135,7 +139,7 @@ class BagWriter:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         for topic in TOPICS:
-            if topic != COSTMAP_TOPIC:  # (a costmap's channel comes with its first message)
+            if topic not in LATE_TOPICS:  # (a costmap's or odometry's: with its first message)
                 self._channel(topic)
         self.counts: Counter[str] = Counter()
         self.first_log_ns: int | None = None

@@ -13,6 +13,19 @@ are a preset. A recorded costmap (``/local_costmap``) goes out with the grids, a
 ``local_costmap``. A recorded ``/tf_static`` goes out as it is on ``tf_static`` (latched), unless
 ROS 2 output is off.
 
+A recording with odometry (``nav_msgs/msg/Odometry`` on ``/odom``, or ``odom_topic``) puts it
+back as Odometry v1 on ``<prefix>/odom`` (and, as recorded, on the bridge key ``odom``), in
+``log_time`` order with the scans, on the same :class:`Pace`. The mapper judges odometry against
+its own clock (a sample stamped more than 5 s ago is refused as ``odom_old``), so with odometry
+every stamp moves onto the replay's clock (:class:`Clock`): a message recorded at ``stamp``
+goes out stamped ``w0 + (stamp - l0) / rate``, where ``l0`` is the pass's first ``log_time``
+and ``w0`` the UNIX time it went out. At ``rate`` 1 that is one offset for the whole pass, so
+every interval between a scan and an odometry sample is as recorded and the mapper places each
+beam exactly where it was placed live. At another rate the recording's time is scaled: scans'
+``time_increment`` and ``scan_time`` divided by ``rate``, odometry's twist multiplied by it, so
+the robot takes the recorded path at each recorded stamp, ``rate`` times as fast. Without
+odometry the stamps are the recorded ones.
+
 Timing follows the messages' ``log_time`` (when the recorder received them), divided by
 ``rate``, which lies in :data:`RATES` (1/1000 to 1000 times the recorded pace). A replay that
 falls behind (a slow disk, a loaded machine) never catches up in a burst: its clock slips by the
@@ -27,6 +40,7 @@ with a :class:`ScheduleError`, as at damage, and what came before has been playe
 from __future__ import annotations
 
 import collections
+import dataclasses
 import logging
 import threading
 import time
@@ -40,17 +54,48 @@ import zenoh.ext
 
 from common.keys import MAX_SCANNERS, Keys, scanner_name
 from common.messages import COSTMAP_VALUES, CellValues, Grid, Scan, encode_grid, encode_scan
+from common.odometry import Odometry, encode_odometry
 from common.pubsub import latched_publisher
 from common.ratelimit import RateLimitedLog
-from common.ros2.cdr import CdrError, decode_laser_scan, decode_occupancy_grid, decode_tf_message
-from common.ros2.conversions import grid_from_occupancy_grid, scan_from_laser_scan
+from common.ros2.cdr import (
+    CdrError,
+    decode_laser_scan,
+    decode_occupancy_grid,
+    decode_odometry,
+    decode_tf_message,
+    encode_laser_scan,
+    encode_occupancy_grid,
+)
+from common.ros2.cdr import encode_odometry as encode_ros_odometry
+from common.ros2.conversions import (
+    grid_from_occupancy_grid,
+    laser_scan_from_scan,
+    odometry_from_ros,
+    scan_from_laser_scan,
+)
 from common.ros2.keys import CDR, Ros2Keys
-from common.ros2.messages import LASER_SCAN, OCCUPANCY_GRID, TF_MESSAGE
+from common.ros2.messages import LASER_SCAN, OCCUPANCY_GRID, ODOMETRY, TF_MESSAGE, Time
 from common.settings import InvalidValue, positive
-from localmap.record.bag import COSTMAP_TOPIC, GRID_TOPIC, SCAN_TOPIC, TF_STATIC_TOPIC, BagMessage
+from localmap.record.bag import (
+    COSTMAP_TOPIC,
+    GRID_TOPIC,
+    ODOM_TOPIC,
+    SCAN_TOPIC,
+    TF_STATIC_TOPIC,
+    BagMessage,
+)
 from localmap.scanner_slots import ScannerSlots
 
-__all__ = ["MAX_SPAN_S", "RATES", "Pace", "PlayOptions", "Player", "ScheduleError", "rate_factor"]
+__all__ = [
+    "MAX_SPAN_S",
+    "RATES",
+    "Clock",
+    "Pace",
+    "PlayOptions",
+    "Player",
+    "ScheduleError",
+    "rate_factor",
+]
 
 log = logging.getLogger("localmap.replay")
 _PAIRED = 64  # recent grid stamps kept for pairing costmaps with their grids
@@ -98,6 +143,56 @@ class Pace:
         return 0.0
 
 
+class Clock:
+    """A pass's stamps on the replay's clock (see the module docstring): ``w0 + (stamp - l0) /
+    rate``, ``l0`` the first ``log_time`` of the pass and ``w0`` the UNIX time (ns) its first
+    message went out, both given by the caller (:meth:`start`). No clock read."""
+
+    def __init__(self, rate: float) -> None:
+        self.rate = rate
+        self.started = False
+        self._w0 = self._l0 = 0
+
+    def start(self, first_log_ns: int, unix_ns: int) -> None:
+        self._l0, self._w0, self.started = first_log_ns, unix_ns, True
+
+    @property
+    def offset_ns(self) -> int:
+        """What is added to a stamp at rate 1 (``w0 - l0``)."""
+        return self._w0 - self._l0
+
+    def stamp(self, recorded_ns: int) -> int:
+        if self.rate == 1.0:  # one integer offset: every interval exactly as recorded
+            return recorded_ns + self.offset_ns
+        return self._w0 + round((recorded_ns - self._l0) / self.rate)
+
+    def scan(self, scan: Scan) -> Scan:
+        """A scan restamped, its timing scaled by the rate."""
+        if self.rate == 1.0:
+            return dataclasses.replace(scan, stamp_ns=self.stamp(scan.stamp_ns))
+        return dataclasses.replace(
+            scan,
+            stamp_ns=self.stamp(scan.stamp_ns),
+            time_increment=scan.time_increment / self.rate,
+            scan_time=scan.scan_time / self.rate,
+        )
+
+    def odometry(self, odom: Odometry) -> Odometry:
+        """A sample restamped, its twist scaled by the rate (the same path, that much faster)."""
+        r = self.rate
+
+        def scaled(v: float | None) -> float | None:
+            return None if v is None else v * r
+
+        return dataclasses.replace(
+            odom,
+            stamp_ns=self.stamp(odom.stamp_ns),
+            vx=scaled(odom.vx),
+            vy=scaled(odom.vy),
+            wz=scaled(odom.wz),
+        )
+
+
 class ScheduleError(ValueError):
     """A message whose time cannot be scheduled (see the module docstring)."""
 
@@ -115,6 +210,9 @@ class PlayOptions:
     ros2_namespace: str = ""
     scan_topic: str = SCAN_TOPIC
     grid_topic: str = GRID_TOPIC
+    odom_topic: str = ODOM_TOPIC
+    # the recording holds odometry: replay it, with every stamp on the replay's clock (Clock)
+    odometry: bool = False
     values: CellValues = field(default_factory=CellValues)
 
 
@@ -159,15 +257,18 @@ class Player:
         # left at the end of a pass, go out with the next grid's seq).
         self._grid_seqs: collections.OrderedDict[int, int] = collections.OrderedDict()
         self._held: collections.OrderedDict[int, BagMessage] = collections.OrderedDict()
+        self._clock: Clock | None = None  # this pass's, when odometry is replayed
 
     @property
     def topics(self) -> _Topics:
         """The recorded topics played: the scans (named scanners' ``SCAN/NAME`` too), the grids
-        with ``grids``, and the static transform unless ROS 2 output is off."""
+        with ``grids``, the odometry with ``odometry``, and the static transform unless ROS 2
+        output is off."""
         o = self.options
         tf = (TF_STATIC_TOPIC,) if self.ros2 is not None else ()
         grids = (o.grid_topic, COSTMAP_TOPIC) if o.grids else ()
-        names = (o.scan_topic, *grids, *tf)
+        odom = (o.odom_topic,) if o.odometry else ()
+        names = (o.scan_topic, *grids, *odom, *tf)
         return _Topics(names, scans=o.scan_topic)
 
     @property
@@ -176,6 +277,10 @@ class Player:
         out = [self.keys.scan]
         if self.ros2 is not None:
             out.append(self.ros2.scan)
+        if self.options.odometry:
+            out.append(self.keys.odom)
+            if self.ros2 is not None:
+                out.append(self.ros2.odom)
         if self.options.grids:
             out += [self.keys.grid, self.keys.costmap]
             if self.ros2 is not None:
@@ -199,6 +304,10 @@ class Player:
         self._pubs["scan"] = self._publisher(self.keys.scan, Scan.ENCODING)
         if self.ros2 is not None:
             self._pubs["scan_cdr"] = self._publisher(self.ros2.scan, CDR, LASER_SCAN)
+        if self.options.odometry:
+            self._pubs["odometry"] = self._publisher(self.keys.odom, Odometry.ENCODING)
+            if self.ros2 is not None:
+                self._pubs["odometry_cdr"] = self._publisher(self.ros2.odom, CDR, ODOMETRY)
         if self.options.grids:
             self._pubs["grid"] = self._publisher(self.keys.grid, Grid.ENCODING)
             self._pubs["costmap"] = self._publisher(self.keys.costmap, Grid.ENCODING)
@@ -288,6 +397,7 @@ class Player:
         (with what was sent so far) once ``stop`` is set; raises :class:`ScheduleError` at a
         message more than :data:`MAX_SPAN_S` after the first."""
         pace = Pace(self.options.rate)
+        self._clock = Clock(self.options.rate) if self.options.odometry else None
         sent = 0
         for m in messages:
             if stop.is_set():
@@ -305,6 +415,8 @@ class Player:
             self.behind_s = pace.behind_s
             if delay > 0 and stop.wait(delay):
                 break
+            if self._clock is not None and not self._clock.started:
+                self._clock.start(m.log_time_ns, time.time_ns())
             sent += self._publish(m)
         while self._held:  # costmaps whose grid never came
             sent += self._publish(self._held.popitem(last=False)[1], hold=False)
@@ -321,12 +433,52 @@ class Player:
                 self._held[stamp] = m
                 return None
             seq = self._grid_seqs.get(stamp, self._grid_seq)
-            return encode_grid(grid_from_occupancy_grid(msg, seq=seq, values=COSTMAP_VALUES))
+            costmap = grid_from_occupancy_grid(msg, seq=seq, values=COSTMAP_VALUES)
+            return encode_grid(self._restamped_grid(costmap))
         grid = grid_from_occupancy_grid(msg, seq=self._grid_seq, values=self.options.values)
         self._grid_seqs[stamp] = grid.seq
         while len(self._grid_seqs) > _PAIRED:
             self._grid_seqs.popitem(last=False)
-        return encode_grid(grid)
+        return encode_grid(self._restamped_grid(grid))
+
+    def _restamped_grid(self, grid: Grid) -> Grid:
+        if self._clock is None:
+            return grid
+        return dataclasses.replace(grid, stamp_ns=self._clock.stamp(grid.stamp_ns))
+
+    def _cdr_out(self, m: BagMessage, scan: Scan | None, odom: Any) -> bytes:
+        """The CDR copy for the bridge key: the recorded bytes, or with odometry replayed, the
+        message again with its stamp (and timing) on the replay's clock."""
+        clock = self._clock
+        if clock is None:
+            return m.data
+        if scan is not None:
+            return encode_laser_scan(laser_scan_from_scan(scan))
+        if odom is not None:
+            twist = odom.twist.twist
+            r = clock.rate
+            moved = dataclasses.replace(
+                odom,
+                header=dataclasses.replace(
+                    odom.header, stamp=Time.from_ns(clock.stamp(odom.header.stamp.ns))
+                ),
+                twist=dataclasses.replace(
+                    odom.twist,
+                    twist=dataclasses.replace(
+                        twist,
+                        linear=dataclasses.replace(
+                            twist.linear, x=twist.linear.x * r, y=twist.linear.y * r
+                        ),
+                        angular=dataclasses.replace(twist.angular, z=twist.angular.z * r),
+                    ),
+                ),
+            )
+            return encode_ros_odometry(moved)
+        grid = decode_occupancy_grid(m.data)
+        stamp = Time.from_ns(clock.stamp(grid.header.stamp.ns))
+        return encode_occupancy_grid(
+            dataclasses.replace(grid, header=dataclasses.replace(grid.header, stamp=stamp))
+        )
 
     def _release(self, stamp: int) -> int:
         """The held costmap of the grid just replayed (if any), and the oldest ones past the
@@ -336,9 +488,36 @@ class Player:
             out.append(self._held.popitem(last=False)[1])
         return sum(self._publish(m, hold=False) for m in out)
 
+    def _publish_odometry(self, m: BagMessage) -> int:
+        """A recorded ``nav_msgs/msg/Odometry``: an Odometry v1 on ``<prefix>/odom`` (and the
+        CDR on the bridge key), on the replay's clock."""
+        try:
+            if m.encoding != "cdr" or m.type_name not in ("", ODOMETRY):
+                detail = f"{m.type_name or 'no schema'} in {m.encoding!r}, not {ODOMETRY} in 'cdr'"
+                raise ValueError(detail)
+            ros = decode_odometry(m.data)
+            odom = odometry_from_ros(ros)
+            if self._clock is not None:
+                odom = self._clock.odometry(odom)
+            payload = encode_odometry(odom)
+            cdr = self._cdr_out(m, None, ros) if "odometry_cdr" in self._pubs else b""
+        except (CdrError, ValueError) as e:  # (MessageError is a ValueError)
+            self.skipped["odometry"] += 1
+            self._rl.log(
+                "odometry", logging.WARNING, "skipped a recorded odometry on %s: %s", m.topic, e
+            )
+            return 0
+        self._pubs["odometry"].put(payload)
+        if cdr:
+            self._pubs["odometry_cdr"].put(cdr)
+        self.sent["odometry"] += 1
+        return 1
+
     def _publish(self, m: BagMessage, *, hold: bool = True) -> int:
         if m.topic == TF_STATIC_TOPIC:
             return self._publish_tf(m)
+        if self.options.odometry and m.topic == self.options.odom_topic:
+            return self._publish_odometry(m)
         scans = self.options.scan_topic
         is_scan = m.topic == scans or m.topic.startswith(scans + "/")
         want = LASER_SCAN if is_scan else OCCUPANCY_GRID
@@ -349,9 +528,12 @@ class Player:
             if m.encoding != "cdr" or m.type_name not in ("", want):
                 detail = f"{m.type_name or 'no schema'} in {m.encoding!r}, not {want} in 'cdr'"
                 raise ValueError(detail)
+            scan = None
             if is_scan:
                 seq = self._scan_seqs[name]
                 scan = scan_from_laser_scan(decode_laser_scan(m.data), seq=seq)
+                if self._clock is not None:
+                    scan = self._clock.scan(scan)
                 payload = encode_scan(scan)
                 out = self._scan_publishers(name)  # once the scan is known good
             else:
@@ -366,7 +548,7 @@ class Player:
         msgpack_pub, cdr = out if is_scan else (self._pubs[kind], self._pubs.get(f"{kind}_cdr"))
         msgpack_pub.put(payload)
         if cdr is not None:
-            cdr.put(m.data)  # the recorded CDR bytes, as they are
+            cdr.put(self._cdr_out(m, scan, None))  # the recorded CDR bytes, or restamped
         if is_scan:
             self._scan_seqs[name] += 1
         self.sent[kind] += 1

@@ -1,5 +1,6 @@
-"""``localmap replay in.mcap``: put a recording's scans (and with ``--grids`` its grids) back on
-Zenoh at the recorded pace.
+"""``localmap replay IN``: put a recording's scans, its odometry (and with ``--grids`` its grids)
+back on Zenoh at the recorded pace. IN is one of ours, or a bag that ROS 2 recorded: a rosbag2
+directory, or one of its storage files (MCAP or sqlite3), see :mod:`localmap.replay.recording`.
 
 Exit 0 after a full replay (or Ctrl-C). A damaged or truncated file is replayed up to the
 damage, then a one-line warning says where it stopped, and the exit status is 1; a file with
@@ -19,8 +20,9 @@ from common.cli import PREFIX, Command, Failed, Invocation, run
 from common.messages import PRESETS
 from common.ros2.keys import ros2_namespace
 from common.settings import Option
-from localmap.record.bag import GRID_TOPIC, SCAN_TOPIC, BagError, read_bag
+from localmap.record.bag import GRID_TOPIC, ODOM_TOPIC, SCAN_TOPIC, BagError
 from localmap.replay import RATES, Player, PlayOptions, ScheduleError, rate_factor
+from localmap.replay.recording import has_topic, read_recording
 
 # Like the scanner's: a replay stands in for it, under the same LOCALMAP_* settings. The ROS 2
 # bridge keys are opt-in: on a live robot, /scan and /local_map must not carry a second stream.
@@ -48,7 +50,13 @@ OPTIONS = (
 
 
 def _arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("bag", type=Path, metavar="IN.mcap", help="an MCAP recording (ros2 profile)")
+    p.add_argument(
+        "bag",
+        type=Path,
+        metavar="IN",
+        help="a recording: an MCAP file (ours, or rosbag2's), a rosbag2 sqlite3 file (.db3), or "
+        "a rosbag2 bag directory",
+    )
     p.add_argument(
         "--rate",
         type=rate_factor,
@@ -85,13 +93,21 @@ def _arguments(p: argparse.ArgumentParser) -> None:
         metavar="TOPIC",
         help=f"recorded topic of the grids (default {GRID_TOPIC})",
     )
+    p.add_argument(
+        "--odom-topic",
+        default=ODOM_TOPIC,
+        metavar="TOPIC",
+        help=f"recorded topic of the odometry, nav_msgs/msg/Odometry (default {ODOM_TOPIC}); "
+        "replayed on <prefix>/odom, with every stamp moved onto this clock",
+    )
 
 
 COMMAND = Command(
     prog="localmap replay",
-    description="Republish a recording's laser scans on Zenoh at the recorded pace (Scan v1 "
-    "on <prefix>/scan; with --ros2 also the LaserScan on the bridge key), e.g. to run the "
-    "mapper on it.",
+    description="Republish a recording's laser scans and odometry on Zenoh at the recorded pace "
+    "(Scan v1 on <prefix>/scan, Odometry v1 on <prefix>/odom; with --ros2 also the ROS 2 "
+    "messages on the bridge keys), e.g. to run the mapper on it. Reads our recordings and "
+    "rosbag2's bags (MCAP and sqlite3).",
     section="replay",
     options=OPTIONS,
     arguments=_arguments,
@@ -101,9 +117,8 @@ COMMAND = Command(
 def _check_readable(path: Path) -> str | None:
     """A one-line reason if ``path`` cannot be replayed at all."""
     try:
-        with path.open("rb") as f:
-            for _ in read_bag(f):
-                return None
+        for _ in read_recording(path):
+            return None
     except OSError as e:
         return f"cannot read {path}: {e.strerror}"
     except BagError as e:
@@ -119,6 +134,14 @@ def _replay(inv: Invocation) -> int:
     reason = _check_readable(path)
     if reason is not None:
         raise Failed(reason)
+    odometry = has_topic(path, ns.odom_topic)
+    if not odometry:
+        print(
+            f"no odometry on {ns.odom_topic} in {path}: replaying the scans only, with their "
+            "recorded stamps",
+            file=sys.stderr,
+            flush=True,
+        )
     options = PlayOptions(
         rate=ns.rate,
         grids=ns.grids,
@@ -126,6 +149,8 @@ def _replay(inv: Invocation) -> int:
         ros2_namespace=values["ros2_namespace"],
         scan_topic=ns.scan_topic,
         grid_topic=ns.grid_topic,
+        odom_topic=ns.odom_topic,
+        odometry=odometry,
         values=PRESETS[ns.values],
     )
     stop = inv.stop
@@ -146,6 +171,8 @@ def _replay(inv: Invocation) -> int:
         player.close()
         inv.close()
     parts = [f"{player.sent['scan']} scans"]
+    if odometry:
+        parts.append(f"{player.sent['odometry']} odometry")
     if ns.grids:
         parts.append(f"{player.sent['grid']} grids")
         if player.sent["costmap"]:
@@ -175,8 +202,7 @@ def _play(player: Player, path: Path, stop: threading.Event, *, loop: bool) -> B
     while not stop.is_set():
         before = sum(player.sent.values())
         try:
-            with path.open("rb") as f:
-                player.play(read_bag(f, player.topics), stop)
+            player.play(read_recording(path, player.topics), stop)
         except BagError as e:
             damaged = e
         except ScheduleError as e:

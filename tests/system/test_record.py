@@ -99,7 +99,8 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
         out = tmp / "session.mcap"
         rec = Service(["-m", "localmap.record", str(out), *router.client_args])
         procs.append(rec)
-        rec.wait_for(r"^recording localmap/scan, localmap/scan/\* and localmap/grid into ")
+        ready = r"^recording localmap/scan, localmap/scan/\*, localmap/grid and localmap/odom into "
+        rec.wait_for(ready)
         rec.wait_for(ENOUGH, timeout=30)
         assert rec.stop(signal.SIGINT) == 0, rec.lines
         m = rec.wait_for(SUMMARY)

@@ -39,7 +39,7 @@ def test_named_scans_are_recorded_on_their_own_topics_and_replayed_under_their_k
 ) -> None:
     out = tmp_path / "two.mcap"
     rec = spawn(["-m", "localmap.record", str(out), *router.client_args])
-    rec.wait_for(r"localmap/scan/\* ")
+    rec.wait_for(r"localmap/scan/\*, ")
     enough = r"(?:[2-9]\d|\d{3,})"  # 20 or more
     rec.wait_for(rf"recording: .*{enough} on /scan/front, {enough} on /scan/rear")
     assert rec.stop() == 0
