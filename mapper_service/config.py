@@ -22,6 +22,7 @@ from common.settings import (
     STATUS_EVERY,
     SettingsError,
     angle,
+    choice,
     default_of,
     finite,
     in_range,
@@ -33,7 +34,7 @@ from common.settings import (
     settings_of,
 )
 from mapper_service.costmap import MAX_INFLATION_CELLS, Inflation
-from mapper_service.filters import ShadowFilter, SpeckleFilter
+from mapper_service.filters import SHADOW_MODES, ShadowFilter, SpeckleFilter
 from mapper_service.footprint import FOOTPRINT_FORMS, parse_footprint
 from mapper_service.fusion import ScannerMount, source_spec
 from mapper_service.grid import GridSpec
@@ -220,9 +221,16 @@ class PlannerOptions:
         parse=non_negative,
         metavar="M",
     )
-    shadow_angle: float = _own(_SH, "angle", "a shadow: a line this near the beam", _angle, "DEG")
-    shadow_window: int = _own(_SH, "window", "neighbours the shadow test sees", _beams, "N")
-    shadow_neighbors: int = _own(_SH, "neighbors", "dropped if farther, each side", _beams0, "N")
+    shadow_mode: str = setting(
+        default_of(_SH, "mode"),
+        "edges: drop readings between a near and a far surface, keep grazing walls; "
+        "laser_filters: its ScanShadowsFilter, reading for reading",
+        parse=choice(*SHADOW_MODES),
+        metavar="MODE",
+    )
+    shadow_angle: float = _own(_SH, "angle", "depth jump: a line this near a beam", _angle, "DEG")
+    shadow_window: int = _own(_SH, "window", "laser_filters: neighbours it sees", _beams, "N")
+    shadow_neighbors: int = _own(_SH, "neighbors", "laser_filters: drop if farther", _beams0, "N")
     speckle_range_difference: float = _own(
         _SP, "max_range_difference", "run's spread (m)", positive, "M"
     )
@@ -381,6 +389,7 @@ def _planner(v: Mapping[str, Any], resolution: float) -> dict[str, Any]:
     shadow = speckle = inflation = None
     if v["shadow_filter"]:
         shadow = ShadowFilter(
+            mode=str(v["shadow_mode"]),
             angle=float(v["shadow_angle"]),
             window=int(v["shadow_window"]),
             neighbors=int(v["shadow_neighbors"]),

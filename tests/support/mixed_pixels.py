@@ -1,22 +1,86 @@
 """A stand-in URG-04LX with mixed pixels: a room with pillars, read halfway between the near
 and the far surface at every depth edge (the URG-04LX's veiling), and the yardstick of ghosts:
-occupied cells far from every true surface. Shared by the filter and costmap tests."""
+occupied cells far from every true surface. Shared by the filter and costmap tests; also the
+real scans of tests/data/scip (a URG-04LX, a UTM-30LX, a UXM-30LX-E) as Scan v1, and a grazing
+wall, for the shadow filter's tests and bench/bench_shadow.py."""
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 
-from common.messages import Scan
+from common.messages import DeviceInfo, Scan
 from mapper_service.grid import GridSpec, build_grid
+from scanner_service.geometry import Geometry
+from scanner_service.scan import build_scan
+from scanner_service.scip import InfoReply, ReplyParser, ScanReply
 
 F64 = npt.NDArray[np.float64]
 ANGLES = (np.arange(44, 726) - 384) * (2 * math.pi / 1024)  # the URG-04LX's data steps
 INC = 2 * math.pi / 1024
 ROOM = 3.0  # walls at x, y = ±ROOM (m)
 PILLARS = ((1.5, 0.4, 0.15), (-0.6, 1.7, 0.1), (0.9, -1.7, 0.2))  # centre x, y, radius (m)
+
+
+SCIP = Path(__file__).resolve().parents[1] / "data" / "scip"
+# The real sessions (each holds its scanner's PP reply and one scan reply).
+CAPTURES = {
+    "URG-04LX": "urg04lx_aist_session_sensor_to_host.bin",
+    "UTM-30LX": "utm30lx_aist_session_sensor_to_host.bin",
+    "UXM-30LX-E": "uxm30lxe_aist_session_sensor_to_host.bin",
+}
+
+
+def real_scan(model: str) -> Scan:
+    """The scan of a real session, as the scanner service builds it (every code no echo)."""
+    p = ReplyParser()
+    p.feed((SCIP / CAPTURES[model]).read_bytes())
+    pp: dict[str, str] = {}
+    scan: ScanReply | None = None
+    while (r := p.next_reply()) is not None:
+        if isinstance(r, InfoReply) and "ARES" in r.fields:
+            pp = r.fields
+        elif isinstance(r, ScanReply) and r.values.size:
+            scan = r
+    assert scan is not None, model
+    g = Geometry.from_pp(pp)
+    return build_scan(
+        scan,
+        geometry=g,
+        seq=1,
+        stamp_ns=0,
+        device_ms=0,
+        frame_id="laser",
+        skip=0,
+        device=DeviceInfo(model=model),
+    )
+
+
+def grazing_wall_scan(distance: float = 0.4, rng: np.random.Generator | None = None) -> Scan:
+    """A URG-04LX beside a long straight wall (y = ``distance``) with nothing else in range:
+    the wall is seen face-on abeam and ever more grazing ahead and behind, out to 5.6 m. With
+    ``rng``, the spec sheet's noise (σ half of ±30 mm / ±3 %, clipped to it)."""
+    s = np.sin(ANGLES)
+    with np.errstate(divide="ignore"):
+        r = np.where(s > 0, distance / s, np.inf)
+    r[r > 5.6] = np.inf
+    if rng is not None:
+        tol = np.maximum(0.03, 0.03 * np.where(np.isfinite(r), r, 0.0))
+        r = r + np.clip(rng.normal(0.0, 0.5, r.shape) * tol, -tol, tol)
+    return Scan(
+        seq=1,
+        stamp_ns=1_700_000_000_000_000_000,
+        angle_min=float(ANGLES[0]),
+        angle_max=float(ANGLES[-1]),
+        angle_increment=INC,
+        range_min=0.02,
+        range_max=5.6,
+        ranges=r.astype(np.float32),
+        angles=ANGLES.astype(np.float32),
+    )
 
 
 def _true_ranges(angles: npt.NDArray[np.floating]) -> tuple[F64, npt.NDArray[np.intp]]:

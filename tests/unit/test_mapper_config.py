@@ -89,6 +89,7 @@ def test_flag_beats_env_beats_file(tmp_path: Path) -> None:
         (["--footprint=1,0,0,1"], "footprint"),
         (["--footprint=0,0;1,0;1,1;0.5,-1"], "crosses"),
         (["--shadow-angle", "0"], "positive"),
+        (["--shadow-mode", "veiling"], "edges, laser_filters"),
         (["--speckle-window", "0"], "1..1000"),
         (["--inflation-radius", "nan"], "finite"),
         (["--inflation-radius", "20"], "at most 250"),
@@ -124,7 +125,9 @@ def test_planner_options_reach_the_filters_and_the_costmap() -> None:
         {"LOCALMAP_SPECKLE_WINDOW": "3", "LOCALMAP_INFLATION_RADIUS": "0.55"},
     )
     assert s.shadow is not None and (s.shadow.angle, s.shadow.window) == (12.0, 2)
-    assert s.shadow.neighbors == 1
+    assert s.shadow.neighbors == 1 and s.shadow.mode == "edges"  # the default mode
+    lf = settings(["--shadow-filter"], {"LOCALMAP_SHADOW_MODE": "laser_filters"}).shadow
+    assert lf is not None and lf.mode == "laser_filters"
     assert s.speckle is not None and (s.speckle.window, s.speckle.max_range) == (3, 2.0)
     assert s.inflation is not None and s.inflation.inflation_radius == 0.55
     assert (s.inflation.inscribed_radius, s.inflation.cost_scaling_factor) == (0.0, 10.0)

@@ -1,8 +1,9 @@
 """The scan filters: laser_filters' conventions (checked against a line-by-line port of its
 loops), and what the shadow filter is for: a stand-in URG-04LX that reads halfway between the
 near and the far surface at every depth edge (mixed pixels) leaves ghost cells in the free space
-between a pillar and the wall behind it; with the filter there are none, and the pillar and the
-walls are still there."""
+between a pillar and the wall behind it; with the filter (either mode) there are none, and the
+pillar and the walls are still there. The edges mode (the default) also keeps a wall seen at a
+grazing angle, which laser_filters' mode cuts up, and the walls of the real captures."""
 
 from __future__ import annotations
 
@@ -17,16 +18,28 @@ from hypothesis import strategies as st
 from common.messages import Scan
 from mapper_service.filters import ScanFilters, ShadowFilter, SpeckleFilter
 from mapper_service.grid import GridSpec
-from tests.support.mixed_pixels import INC, PILLARS, ghosts, mixed_pixel_scan, occupied_cells
+from tests.support.mixed_pixels import (
+    CAPTURES,
+    INC,
+    PILLARS,
+    ghosts,
+    grazing_wall_scan,
+    mixed_pixel_scan,
+    occupied_cells,
+    real_scan,
+)
+
+MODES = ["edges", "laser_filters"]
 
 
-def test_mixed_pixels_leave_ghosts_and_the_shadow_filter_removes_them() -> None:
+@pytest.mark.parametrize("mode", MODES)
+def test_mixed_pixels_leave_ghosts_and_the_shadow_filter_removes_them(mode: str) -> None:
     spec = GridSpec()
     mixed, clean, edges = mixed_pixel_scan()
     assert edges >= 6  # two edges per pillar, at least
     assert ghosts(clean, spec) == 0  # the stand-in itself is faithful
     assert ghosts(mixed, spec) >= edges * 0.8  # and its mixed pixels are ghosts in free space
-    f = ScanFilters(shadow=ShadowFilter())
+    f = ScanFilters(shadow=ShadowFilter(mode=mode))
     filtered = f.apply(mixed)
     assert ghosts(filtered, spec) == 0
     assert f.shadow_dropped >= edges
@@ -40,6 +53,72 @@ def test_mixed_pixels_leave_ghosts_and_the_shadow_filter_removes_them() -> None:
     for px, py, pr in PILLARS:  # each pillar keeps its face
         x, y = np.array([p[0] for p in got]), np.array([p[1] for p in got])
         assert np.count_nonzero(np.abs(np.hypot(x - px, y - py) - pr) < 0.06) >= 3
+
+
+def _lost(scan: Scan, mode: str) -> tuple[int, float]:
+    """Readings the shadow filter drops, and the share of the unfiltered grid's occupied cells
+    that its grid loses."""
+    spec = GridSpec()
+    f = ScanFilters(shadow=ShadowFilter(mode=mode))
+    before = set(zip(*occupied_cells(scan, spec), strict=True))
+    after = set(zip(*occupied_cells(f.apply(scan), spec), strict=True))
+    return f.shadow_dropped, len(before - after) / len(before)
+
+
+@pytest.mark.parametrize("noisy", [False, True])
+def test_a_grazing_wall_stays_in_the_edges_mode_and_not_in_laser_filters(noisy: bool) -> None:
+    """A long wall 0.4 m beside the scanner, seen face-on abeam and at up to 86° ahead: every
+    pair of its far readings is a depth jump, but they lie on one straight line."""
+    scan = grazing_wall_scan(rng=np.random.default_rng(7) if noisy else None)
+    dropped, lost = _lost(scan, "edges")
+    assert lost <= 0.01 and dropped <= (0.02 * np.isfinite(scan.ranges).sum() if noisy else 0)
+    dropped, lost = _lost(scan, "laser_filters")
+    assert lost >= 0.1 and dropped >= 15  # laser_filters cuts the grazing part away
+
+
+def test_the_real_captures_keep_their_walls_in_the_edges_mode() -> None:
+    """The three real scans of tests/data/scip: the edges mode loses at most 3 % of the
+    unfiltered grid's occupied cells (median over the scans), laser_filters' several times it;
+    and the edges mode only drops what laser_filters' mode drops too."""
+    edges, theirs = [], []
+    for model in CAPTURES:
+        scan = real_scan(model)
+        edges.append(_lost(scan, "edges")[1])
+        theirs.append(_lost(scan, "laser_filters")[1])
+        r, a = scan.ranges.astype(np.float64), scan.angles.astype(np.float64)
+        ours = ShadowFilter().drops(r, a)
+        assert not (ours & ~ShadowFilter(mode="laser_filters").drops(r, a)).any()
+    assert float(np.median(edges)) <= 0.03
+    assert float(np.median(theirs)) >= 3 * float(np.median(edges))
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.one_of(st.floats(0.05, 6.0), st.just(math.inf), st.just(math.nan)), max_size=60),
+    st.sampled_from([5.0, 10.0, 30.0]),
+)
+def test_the_edges_mode_drops_a_subset_of_laser_filters(r: list[float], angle: float) -> None:
+    """Each reading the edges mode drops is farther than a neighbour across a depth jump, so
+    laser_filters' mode (window and neighbours 1) drops it too; no echo and no data never go."""
+    a = np.arange(len(r), dtype=np.float64) * INC
+    x = np.array(r, dtype=np.float64)
+    ours = ShadowFilter(angle=angle).drops(x, a)
+    theirs = ShadowFilter(angle=angle, mode="laser_filters").drops(x, a)
+    assert not (ours & ~theirs).any()
+    assert not (ours & ~np.isfinite(x)).any()
+
+
+def test_a_lone_mixed_pixel_goes_and_a_straight_steep_run_stays() -> None:
+    """The rule on five readings: near, mixed, far goes; three on a steep line stay."""
+    a = np.arange(7, dtype=np.float64) * INC
+    near_far = np.array([1.0, 1.0, 1.0, 2.0, 3.0, 3.0, 3.0])
+    assert ShadowFilter().drops(near_far, a).tolist() == [False] * 3 + [True] + [False] * 3
+    # beside no data (a dropout at the edge) it goes too
+    assert ShadowFilter().drops(np.where(a > 3.5 * INC, np.nan, near_far), a)[3]
+    # the same jumps on a straight line (1/r linear in the angle's sines and cosines) stay
+    line = 0.1 / np.cos(a + 1.5)  # a line 0.1 m from the scanner: 1.41 m to 2.97 m
+    assert ShadowFilter(mode="laser_filters").drops(line, a).sum() >= 5  # every pair jumps
+    assert not ShadowFilter().drops(line, a).any()
 
 
 def test_the_speckle_filter_removes_isolated_returns_and_keeps_the_rest() -> None:
@@ -144,7 +223,10 @@ def test_shadows_follow_laser_filters(
 ) -> None:
     want = laser_filters_shadows(r, inc, angle, 180 - angle, window=window, neighbors=neighbors)
     a = np.arange(len(r), dtype=np.float64) * inc
-    got = ShadowFilter(angle=angle, window=window, neighbors=neighbors).drops(np.array(r), a)
+    mode = "laser_filters"
+    got = ShadowFilter(angle=angle, window=window, neighbors=neighbors, mode=mode).drops(
+        np.array(r), a
+    )
     assert got.tolist() == want
 
 
@@ -169,6 +251,8 @@ def test_speckles_follow_laser_filters(
         lambda: ShadowFilter(angle=0.0),
         lambda: ShadowFilter(angle=90.0),
         lambda: ShadowFilter(window=0),
+        lambda: ShadowFilter(mode="veiling"),
+        lambda: ShadowFilter(noise=-0.1),
         lambda: SpeckleFilter(window=0),
         lambda: SpeckleFilter(max_range_difference=0.0),
     ],
