@@ -1,25 +1,40 @@
 """Memory for what the scan cannot see (``--memory SECONDS``): cells behind the scanner, beyond
-its range or masked keep their last observed value, carried with the robot's motion, until they
+its range or masked keep their last measured value, carried with the robot's motion, until they
 are SECONDS old. Pure NumPy; the caller gives each grid's odometry pose.
 
-Cells the current scan observes follow the seed's rule, always: memory only fills cells the
-scan left unknown. What is remembered lives in the odometry frame, never in a grid frame, so
-nothing is resampled from a resampled copy and no blur accumulates:
+It keeps the evidence it has, by its strength (docs/mapper.md, "Memory"):
+
+- an **obstacle** seen (a hit) is strong: it is kept, and only a scan that measures its cell
+  (free: crossed by a beam that ended on a hit further on; occupied: a hit there, which
+  becomes the cell's point in its turn) erases it;
+- a **free** cell (crossed by a beam that ended on a hit) is kept;
+- a **probably-free** cell (crossed only by no-echo beams: an assumption, not a measurement;
+  a code 6 on a dark or grazing wall is one, and its ray runs on through the wall) is **never
+  remembered**. The scan that makes it shows it while it is in view, so no more of it is ever
+  shown than a single scan shows, and it erases nothing: a remembered obstacle in a cell the
+  scan says only "probably free" is shown (occupied over probably-free, as within one scan),
+  and a remembered free cell stays free.
+
+Cells the current scan observes follow the seed's rule otherwise: memory fills the cells the
+scan left unknown, and the probably-free ones holding a remembered obstacle. What is remembered
+lives in the odometry frame, never in a grid frame, so nothing is resampled from a resampled
+copy and no blur accumulates:
 
 - **obstacles** as points: the exact end point of every hit (odometry frame, metres, with the
   time it was seen). Each grid re-projects them; a point falls in the cell that holds it, so a
   pillar stays within a cell of its true place however the robot turns. A point whose cell a
-  later scan observes is dropped (that scan says what is there now).
-- **free and probably-free** cells in a raster aligned with the odometry frame, at the grid's
-  resolution, a window that follows the robot by whole cells (the rolling window of nav2's
-  local costmap, addressed modulo its size: moving it clears what enters, it never copies or
-  resamples a cell). Each observed cell
-  writes its value to the raster cell its centre falls in; each unobserved one reads the raster
-  cell its centre falls in. Every remembered free cell is a sample of one observed grid, within
-  about a cell of where it was seen.
+  later scan sees free or occupied is dropped (that scan says what is there now).
+- **free** cells in a raster aligned with the odometry frame, at the grid's resolution, a
+  window that follows the robot by whole cells (the rolling window of nav2's local costmap,
+  addressed modulo its size: moving it clears what enters, it never copies or resamples a
+  cell). Each cell observed free writes the raster cell its centre falls in; each unobserved
+  one reads the raster cell its centre falls in. Every remembered free cell is a sample of one
+  observed grid, within about a cell of where it was seen.
 
 Each output cell also has an age (:data:`OBSERVED` for the scan's own cells, :data:`UNKNOWN_AGE`
 where nothing is known, else how long ago it was seen), published as the grid's age layer.
+With ``--probably-free`` set to the free value the two cannot be told apart, and the memory
+keeps both as free.
 """
 
 from __future__ import annotations
@@ -141,8 +156,8 @@ class Memory:
         now = self._units(stamp_ns)
         observed = np.not_equal(data, vals.unknown, out=self._observed)
         slot = self._slots(pose)
-        # free and probably free, from the raster (whole-grid operations: cheaper here than
-        # gathering and scattering the unobserved cells)
+        # free, from the raster (whole-grid operations: cheaper here than gathering and
+        # scattering the unobserved cells)
         packed = self._cells.take(slot, out=self._packed, mode="wrap")  # (in range; unbuffered)
         old = np.greater_equal(packed, (now - self.keep) << 8, out=self._mask)  # (not _NEVER)
         np.greater(old, observed, out=old)  # (old and not observed)
@@ -160,7 +175,8 @@ class Memory:
         age &= np.subtract(observed, 1, dtype=np.uint16)  # ...OBSERVED (0) where observed
         remembered = int(np.count_nonzero(old))
         # obstacles, from the points, and this scan's hits, both located in one pass: a point
-        # in a cell this grid observes is dropped, a hit in a cell it marks becomes a point
+        # in a cell this grid sees free or occupied is dropped (one it sees probably free
+        # shows it), a hit in a cell it marks becomes a point
         c, s = math.cos(pose.yaw), math.sin(pose.yaw)
         dx, dy = self._px - pose.x, self._py - pose.y
         hx, hy = hits
@@ -171,7 +187,7 @@ class Memory:
         n = dx.size
         pc, hc, dv = cell[:n], cell[n:], there[:n]
         keep = self._pt >= now - self.keep  # (fresh...
-        keep &= (pc < 0) | (dv == vals.unknown)  # ...and not observed)
+        keep &= (pc < 0) | ((dv != vals.free) & (dv != vals.occupied))  # ...and not erased)
         shown = keep & (pc >= 0)
         at = pc[shown]
         remembered += int(np.count_nonzero(out[at] != vals.occupied))
@@ -181,12 +197,10 @@ class Memory:
         marked |= hc < 0
         hx, hy = hx[marked], hy[marked]
         # remember: this grid's free cells in the raster (an obstacle's point stands for it,
-        # and outlives any free value the raster holds there), its hits as points
-        free = np.not_equal(data, vals.occupied, out=self._mask)
-        free &= observed
-        seen = data[free].view(np.uint8).astype(np.int32)
-        seen |= now << 8
-        self._cells[slot[free]] = seen
+        # and outlives any free value the raster holds there; a probably-free cell writes
+        # nothing, so it neither piles up nor erases an older free one), its hits as points
+        free = np.equal(data, vals.free, out=self._mask)
+        self._cells[slot[free]] = (now << 8) | (vals.free & 0xFF)
         px = np.concatenate((self._px[keep], pose.x + c * hx - s * hy))
         py = np.concatenate((self._py[keep], pose.y + s * hx + c * hy))
         pt = np.concatenate((self._pt[keep], np.full(hx.size, now, dtype=np.int64)))

@@ -125,8 +125,11 @@ def test_what_the_scan_observes_follows_the_seeds_rule() -> None:
     unknown = SPEC.values.unknown
     remembered_any = False
     for f in frames:
-        observed = f["scan"] != unknown
-        # observed cells: exactly the scan's grid; observed cells have age 0
+        # observed cells: exactly the scan's grid, with age 0; but a probably-free one (weak
+        # evidence) may show a remembered obstacle, with its age
+        shows = (f["scan"] == SPEC.values.probably_free) & (f["grid"] == OCCUPIED)
+        assert (f["age"][shows] != OBSERVED).all()
+        observed = (f["scan"] != unknown) & ~shows
         assert (f["grid"][observed] == f["scan"][observed]).all()
         assert (f["age"][observed] == OBSERVED).all()
         # the rest: remembered (an age) or unknown (no age)

@@ -1,6 +1,8 @@
 """``Memory.apply`` (whole-grid NumPy passes, a raster addressed modulo its side, merges by bit
-masks) against a plain per-cell reference written here: the remembered free cells in a dict
-keyed by odometry cell, dropped when the window leaves them; the obstacles as a list of points.
+masks) against a plain per-cell reference written here: the remembered free cells (free only:
+a no-echo ray's probably-free cells are never kept) in a dict keyed by odometry cell, dropped
+when the window leaves them; the obstacles as a list of points, erased only by a cell the scan
+sees free or occupied (a probably-free cell shows the obstacle).
 Same grids, ages and counts, bit for bit, over random grids, poses, jumps and stamps."""
 
 from __future__ import annotations
@@ -94,14 +96,14 @@ class Reference:
         for px, py, seen in self.points:
             dx, dy = px - pose.x, py - pose.y
             cell = self.cell_of(c * dx + s * dy, c * dy - s * dx)
-            if seen < now - self.keep or (cell >= 0 and data[cell] != vals.unknown):
-                continue
+            if seen < now - self.keep or (cell >= 0 and data[cell] in (vals.free, vals.occupied)):
+                continue  # (too old, or erased: a hit's free ray crossed it, or a hit marked it)
             kept.append((px, py, seen))
             if cell >= 0:  # (counted as the cell was before any point marked it: twice...
                 remembered += int(before[cell] != vals.occupied)  # ...for two points in one)
                 out[cell], age[cell] = vals.occupied, (now - seen) & 0xFFFF
         for i, key in enumerate(keys):
-            if data[i] not in (vals.unknown, vals.occupied):
+            if data[i] == vals.free:  # (probably free, a no-echo ray's, is never kept)
                 self.free[key] = (now, int(data[i]))
         for hx, hy in zip(*hits, strict=True):
             cell = self.cell_of(hx, hy)
