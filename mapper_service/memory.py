@@ -111,7 +111,8 @@ class Memory:
         # nothing (no copying, no resampling).
         self._bits = raster_bits(spec)
         self.side = 1 << self._bits
-        # per raster cell: when it was seen (AGE_UNIT_S since the epoch) << 8 | its value's byte
+        # per raster cell: when it was last seen free (AGE_UNIT_S since the epoch), or _NEVER
+        # (free is the only value it keeps, so it holds no value)
         self._cells = np.full(self.side * self.side, _NEVER, dtype=np.int32)
         self._corner: tuple[int, int] | None = None  # the window's lowest odometry cell
         self._last_slots: tuple[Pose, npt.NDArray[np.intp]] | None = None
@@ -120,6 +121,10 @@ class Memory:
         self._packed = np.empty(n, dtype=np.int32)
         self._observed = np.empty(n, dtype=np.bool_)
         self._mask = np.empty(n, dtype=np.bool_)
+        # the slots' buffers (fresh arrays this large cost page faults each scan)
+        self._u = np.empty((spec.height, spec.width), dtype=np.int32)
+        self._v = np.empty((spec.height, spec.width), dtype=np.int32)
+        self._slot = np.empty(n, dtype=np.intp)
         self._epoch_ns = 0
         self._px = np.zeros(0)
         self._py = np.zeros(0)
@@ -159,16 +164,14 @@ class Memory:
         # free, from the raster (whole-grid operations: cheaper here than gathering and
         # scattering the unobserved cells)
         packed = self._cells.take(slot, out=self._packed, mode="wrap")  # (in range; unbuffered)
-        old = np.greater_equal(packed, (now - self.keep) << 8, out=self._mask)  # (not _NEVER)
+        old = np.greater_equal(packed, now - self.keep, out=self._mask)  # (not _NEVER)
         np.greater(old, observed, out=old)  # (old and not observed)
-        # Merged by bit masks, not masked copies (measured slower here): old's cells take the
-        # raster's value, the others keep the grid's. The age layer's merge relies on OBSERVED
-        # being all zeros and UNKNOWN_AGE all ones (tests/unit/test_memory_reference.py).
-        out = packed.astype(np.int8)  # (the low byte: the value)
-        out ^= data
+        # Merged by bit masks, not masked copies (measured slower here): old's cells become
+        # free, the others keep the grid's. The age layer's merge relies on OBSERVED being all
+        # zeros and UNKNOWN_AGE all ones (tests/unit/test_memory_reference.py).
+        out = np.bitwise_xor(data, np.int8(vals.free))
         out &= np.negative(old.view(np.int8))  # (all ones where old)
         out ^= data
-        packed >>= 8
         np.subtract(now, packed, out=packed)  # the ages: at most keep (< 65535) where old
         age = packed.astype(np.uint16)
         age |= np.subtract(old, 1, dtype=np.uint16)  # UNKNOWN_AGE (all ones) where not old...
@@ -200,7 +203,7 @@ class Memory:
         # and outlives any free value the raster holds there; a probably-free cell writes
         # nothing, so it neither piles up nor erases an older free one), its hits as points
         free = np.equal(data, vals.free, out=self._mask)
-        self._cells[slot[free]] = (now << 8) | (vals.free & 0xFF)
+        self._cells[slot[free]] = now
         px = np.concatenate((self._px[keep], pose.x + c * hx - s * hy))
         py = np.concatenate((self._py[keep], pose.y + s * hx + c * hy))
         pt = np.concatenate((self._pt[keep], np.full(hx.size, now, dtype=np.int64)))
@@ -211,8 +214,7 @@ class Memory:
 
     def _units(self, stamp_ns: int) -> int:
         """A stamp in AGE_UNIT_S since the memory's epoch (the epoch restarts, and the memory
-        is forgotten, when a stamp goes back or would not fit the raster's 23 bits: once a
-        day)."""
+        is forgotten, when a stamp goes back or is 2**23 units past it: once a day)."""
         if not self._epoch_ns or not 0 <= stamp_ns - self._epoch_ns < (1 << 23) * _UNIT_NS:
             self.clear()
             self._epoch_ns = stamp_ns
@@ -239,14 +241,15 @@ class Memory:
         yc = np.floor((fy + (corner[1] & m) + s * cols) * one).astype(np.int32)
         xr = np.floor(-s * rows * one).astype(np.int32)
         yr = np.floor(c * rows * one).astype(np.int32)
-        u = xc[None, :] + xr[:, None]
+        u, v, slots = self._u, self._v, self._slot
+        np.add(xc[None, :], xr[:, None], out=u)
         u >>= fix
         u &= m
-        v = yc[None, :] + yr[:, None]
+        np.add(yc[None, :], yr[:, None], out=v)
         v >>= fix - bits  # (the row, already times the raster's width...
         v &= m << bits  # ...once the fraction's bits are masked off)
         u |= v
-        slots = u.ravel().astype(np.intp)  # (indexing converts to intp anyway: once, here)
+        slots[:] = u.ravel()  # (indexing converts to intp anyway: once, here)
         self._last_slots = (pose, slots)
         return slots
 
