@@ -19,7 +19,7 @@ import numpy.typing as npt
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.common import machine, median_us, report
+from bench.common import machine, median_us, report, sample_grid
 from common.messages import Grid, Scan
 from localmap.render import costmap_image, encode_png, grey_image
 from mapper_service.costmap import Inflater, Inflation, costmap_grid
@@ -60,19 +60,7 @@ def mixed_pixel_scan() -> tuple[Scan, int]:
 
 def _grid(scan: Scan, spec: GridSpec, cache: TraversalCache) -> Grid:
     data = build_grid(scan.ranges, scan.angles, scan.range_min, scan.range_max, spec, cache=cache)
-    ox, oy = spec.origin
-    return Grid(
-        seq=scan.seq,
-        stamp_ns=scan.stamp_ns,
-        frame_id="laser",
-        resolution=spec.resolution,
-        width=spec.width,
-        height=spec.height,
-        position=(ox, oy, 0.0),
-        data=data,
-        values=spec.values,
-        scan_seq=scan.seq,
-    )
+    return sample_grid(data, spec, seq=scan.seq, stamp_ns=scan.stamp_ns)
 
 
 def figures(scan: Scan, spec: GridSpec, inflation: Inflation) -> list[str]:

@@ -25,7 +25,7 @@ import numpy.typing as npt
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.common import report
+from bench.common import report, sample_grid
 from common.messages import Grid, Scan
 from localmap.render import encode_png, grey_image
 from mapper_service.filters import SHADOW_MODES, ScanFilters, ShadowFilter
@@ -145,19 +145,7 @@ def measure(spec: GridSpec) -> list[str]:
 
 def _grid(scan: Scan, spec: GridSpec) -> Grid:
     data = build_grid(scan.ranges, scan.angles, scan.range_min, scan.range_max, spec)
-    ox, oy = spec.origin
-    return Grid(
-        seq=1,
-        stamp_ns=1,
-        frame_id="laser",
-        resolution=spec.resolution,
-        width=spec.width,
-        height=spec.height,
-        position=(ox, oy, 0.0),
-        data=data,
-        values=spec.values,
-        scan_seq=1,
-    )
+    return sample_grid(data, spec)
 
 
 def figures(spec: GridSpec) -> list[str]:

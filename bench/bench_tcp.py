@@ -12,7 +12,6 @@ later) to the callback. Two readers in turns in the same run: the one the driver
 
 from __future__ import annotations
 
-import argparse
 import os
 import statistics
 import sys
@@ -24,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import zenoh
 
-from bench.common import machine, report
+from bench.common import machine, report, windowed_args
 from common.keys import Keys
 from common.messages import decode_scan
 from common.router import LoopbackRouter
@@ -124,19 +123,8 @@ def run(command: list[str], seconds: float, model: str) -> dict[str, float]:
     }
 
 
-def _args() -> argparse.Namespace:
-    ap = argparse.ArgumentParser(description=__doc__)
-    for flag, kind, default, what in (
-        ("--seconds", float, 15.0, "measured window per run"),
-        ("--rounds", int, 2, "turns of each row"),
-    ):
-        ap.add_argument(flag, type=kind, default=default, help=what)
-    ap.add_argument("--write", action="store_true", help="rewrite its docs/benchmarks.md section")
-    return ap.parse_args()
-
-
 def main() -> int:
-    args = _args()
+    args = windowed_args(__doc__, rounds=2)
     results: dict[str, list[dict[str, float]]] = {name: [] for name, _, _ in RUNS}
     for _ in range(args.rounds):
         for name, model, command in RUNS:

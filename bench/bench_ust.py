@@ -15,7 +15,6 @@ its own loss ledger (its status: scans replaced in the mailbox, throttled, refus
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
 import os
@@ -35,7 +34,7 @@ import zenoh
 
 from bench.bench_fusion import interleaved, world_scan
 from bench.bench_tcp import cpu_s
-from bench.common import DOC, machine, report
+from bench.common import DOC, machine, report, windowed_args
 from common.keys import Keys
 from common.ledger import StreamLedger
 from common.messages import MessageError, decode_grid, decode_scan
@@ -376,18 +375,6 @@ def run(
 # --- report -------------------------------------------------------------------------------
 
 
-def _args() -> argparse.Namespace:
-    ap = argparse.ArgumentParser(description=__doc__)
-    for flag, kind, default, what in (
-        ("--seconds", float, 15.0, "measured window per row"),
-        ("--rounds", int, 3, "turns of each row"),
-    ):
-        ap.add_argument(flag, type=kind, default=default, help=what)
-    ap.add_argument("--quick", action="store_true", help="few kernel runs (a smoke test)")
-    ap.add_argument("--write", action="store_true", help="rewrite its docs/benchmarks.md section")
-    return ap.parse_args()
-
-
 def _median(rs: list[dict[str, float]], key: str) -> float:
     return statistics.median(r[key] for r in rs)
 
@@ -421,7 +408,7 @@ def _losses(results: dict[str, list[dict[str, float]]]) -> str:
 
 
 def main() -> int:
-    args = _args()
+    args = windowed_args(__doc__, rounds=3, quick=True)
     k = kernel_figures(args.quick)
     print({n: round(v) for n, v in k.items()}, flush=True)
     results: dict[str, list[dict[str, float]]] = {row[0]: [] for row in ROWS}

@@ -3,6 +3,7 @@ writing a section of docs/benchmarks.md."""
 
 from __future__ import annotations
 
+import argparse
 import multiprocessing
 import os
 import platform
@@ -32,19 +33,24 @@ def median_us(fn: Callable[[], object], *, repeat: int = 2000, warmup: int = 50)
     return statistics.median(samples) / 1000.0
 
 
-def sample_grid(data: npt.NDArray[np.int8], spec: GridSpec | None = None) -> Grid:
-    """A Grid v1 message of the mapper's default spec holding ``data``."""
+def sample_grid(
+    data: npt.NDArray[np.int8], spec: GridSpec | None = None, *, seq: int = 1, stamp_ns: int = 1
+) -> Grid:
+    """A Grid v1 message of ``spec`` (the mapper's default) holding ``data``, as the mapper
+    would publish it for scan ``seq``."""
     spec = spec or GridSpec()
+    ox, oy = spec.origin
     return Grid(
-        seq=1,
-        stamp_ns=1,
+        seq=seq,
+        stamp_ns=stamp_ns,
         frame_id="laser",
         resolution=spec.resolution,
         width=spec.width,
         height=spec.height,
-        position=(-6.0, -6.0, 0.0),
+        position=(ox, oy, 0.0),
         data=data,
-        scan_seq=1,
+        values=spec.values,
+        scan_seq=seq,
     )
 
 
@@ -103,3 +109,15 @@ class Hogs:
             p.terminate()
         for p in self._procs:
             p.join()
+
+
+def windowed_args(doc: str | None, *, rounds: int, quick: bool = False) -> argparse.Namespace:
+    """The flags of a benchmark that measures rows over windows, in turns: ``--seconds`` (a
+    window), ``--rounds`` (turns of each row), ``--write``; ``--quick`` where it has one."""
+    ap = argparse.ArgumentParser(description=doc)
+    ap.add_argument("--seconds", type=float, default=15.0, help="measured window per row")
+    ap.add_argument("--rounds", type=int, default=rounds, help="turns of each row")
+    if quick:
+        ap.add_argument("--quick", action="store_true", help="few kernel runs (a smoke test)")
+    ap.add_argument("--write", action="store_true", help="rewrite its docs/benchmarks.md section")
+    return ap.parse_args()

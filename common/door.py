@@ -31,6 +31,7 @@ __all__ = [
     "Limit",
     "grid_age_bytes",
     "grid_bytes",
+    "server_doors",
 ]
 
 TOO_LARGE = "too_large"  # over the size limit: never copied nor read
@@ -113,3 +114,24 @@ class Door:
         if size > lim.max_bytes:
             return f"{size} bytes on {key} (at most {lim.max_bytes})"
         return f"on {key}: more than {lim.max_rate:g} a second"
+
+
+# Grids, costmaps and age layers come to the servers' latest-only slots, where a newer one
+# replaces one not yet sent: past this many a second (after a burst) they are refused unread,
+# as they would be replaced anyway. A mapper makes one grid a scan: 10 to 50 a second a scanner.
+LATEST_RATE = 250.0
+LATEST_BURST = 25.0
+
+
+def server_doors(max_cells: int) -> dict[str, Limit]:
+    """The bounds of a server's inputs, by kind (each for a :class:`Door`): grids
+    and age layers no larger than the ``max_cells`` it serves, scans no larger than Scan v1's
+    largest, statuses as every consumer's (:data:`STATUS_DOOR`)."""
+    grid = Limit(grid_bytes(max_cells), LATEST_RATE, LATEST_BURST)
+    return {
+        "grid": grid,
+        "costmap": grid,
+        "age": Limit(grid_age_bytes(max_cells), LATEST_RATE, LATEST_BURST),
+        "scan": Limit(MAX_SCAN_BYTES),
+        "status": STATUS_DOOR,
+    }

@@ -14,14 +14,7 @@ from typing import Any, Protocol, TypeVar
 import zenoh
 
 from common.cli import PREFIX, Command, Failed
-from common.door import (
-    MAX_SCAN_BYTES,
-    STATUS_DOOR,
-    Door,
-    Limit,
-    grid_age_bytes,
-    grid_bytes,
-)
+from common.door import Door, server_doors
 from common.keys import Keys
 from common.ledger import SeqLedger, StreamLedger
 from common.messages import Grid, MessageError, decode_grid, peek_seq
@@ -94,27 +87,6 @@ class _Numbered(Protocol):
 
 
 _M = TypeVar("_M", bound=_Numbered)
-
-
-# Grids, costmaps and age layers come to the servers' latest-only slots, where a newer one
-# replaces one not yet sent: past this many a second (after a burst) they are refused unread,
-# as they would be replaced anyway. A mapper makes one grid a scan: 10 to 50 a second a scanner.
-LATEST_RATE = 250.0
-LATEST_BURST = 25.0
-
-
-def server_doors(max_cells: int) -> dict[str, Limit]:
-    """The bounds of a server's inputs, by kind (each a :class:`common.door.Door`): grids
-    and age layers no larger than the ``max_cells`` it serves, scans no larger than Scan v1's
-    largest, statuses as every consumer's (common.door.STATUS_DOOR)."""
-    grid = Limit(grid_bytes(max_cells), LATEST_RATE, LATEST_BURST)
-    return {
-        "grid": grid,
-        "costmap": grid,
-        "age": Limit(grid_age_bytes(max_cells), LATEST_RATE, LATEST_BURST),
-        "scan": Limit(MAX_SCAN_BYTES),
-        "status": STATUS_DOOR,
-    }
 
 
 class StackServer:

@@ -114,11 +114,7 @@ def capture_emu(tmp_path: Path) -> Iterator[Emulator]:
 
 @pytest.fixture
 def router() -> Iterator[Router]:
-    r = Router()
-    try:
-        yield r
-    finally:
-        r.close()
+    yield from Router.opened()
 
 
 @pytest.fixture

@@ -152,14 +152,8 @@ def _read_sqlite(path: Path, topics: Collection[str] | None) -> Iterator[BagMess
                 raise BagError(reason, messages=count)
             topic, kind, fmt = wanted[tid]
             count += 1
-            yield BagMessage(
-                topic=topic,
-                type_name=kind,
-                encoding=fmt,
-                log_time_ns=stamp,
-                publish_time_ns=stamp,
-                data=data,
-            )
+            # (rosbag2 keeps one time a message: its log and publish times)
+            yield BagMessage(topic, kind, fmt, stamp, stamp, data)
     except sqlite3.Error as e:
         raise BagError(f"sqlite3: {e}", messages=count) from None
     finally:

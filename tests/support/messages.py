@@ -1,5 +1,6 @@
 """Small messages the unit tests build on: a grid with every cell value, a scan with every
-kind of reading, ROS 2's cell values, and a quaternion rotation to check transforms with."""
+kind of reading, ROS 2's cell values, a device's reply as the scanner service makes it a Scan
+v1, and a quaternion rotation to check transforms with."""
 
 from __future__ import annotations
 
@@ -8,7 +9,10 @@ from typing import Any
 
 import numpy as np
 
-from common.messages import CellValues, Grid, Scan
+from common.messages import CellValues, DeviceInfo, Grid, Scan
+from scanner_service.geometry import Geometry
+from scanner_service.scan import build_scan
+from scanner_service.scip import ScanReply
 
 ROS = CellValues(free=0, occupied=100, unknown=-1, probably_free=25)
 
@@ -54,3 +58,19 @@ def rotate(q: Any, v: np.ndarray) -> np.ndarray:
     """v rotated by the unit quaternion q (x, y, z, w)."""
     u, w = np.array([q.x, q.y, q.z]), q.w
     return np.asarray(v + 2 * np.cross(u, np.cross(u, v) + w * v))
+
+
+def scan_of(reply: ScanReply, geometry: Geometry, device: DeviceInfo, echo: str = "first") -> Scan:
+    """``reply`` of a device of ``geometry`` as the scanner service makes it a Scan v1 (the
+    first scan of its run: seq 1, frame ``laser``, every beam)."""
+    return build_scan(
+        reply,
+        geometry=geometry,
+        seq=1,
+        stamp_ns=5,
+        device_ms=9,
+        frame_id="laser",
+        skip=0,
+        device=device,
+        echo=echo,
+    )

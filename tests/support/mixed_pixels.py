@@ -15,8 +15,8 @@ import numpy.typing as npt
 from common.messages import DeviceInfo, Scan
 from mapper_service.grid import GridSpec, build_grid
 from scanner_service.geometry import Geometry
-from scanner_service.scan import build_scan
 from scanner_service.scip import InfoReply, ReplyParser, ScanReply
+from tests.support.messages import scan_of
 
 F64 = npt.NDArray[np.float64]
 ANGLES = (np.arange(44, 726) - 384) * (2 * math.pi / 1024)  # the URG-04LX's data steps
@@ -47,16 +47,7 @@ def real_scan(model: str) -> Scan:
             scan = r
     assert scan is not None, model
     g = Geometry.from_pp(pp)
-    return build_scan(
-        scan,
-        geometry=g,
-        seq=1,
-        stamp_ns=0,
-        device_ms=0,
-        frame_id="laser",
-        skip=0,
-        device=DeviceInfo(model=model),
-    )
+    return scan_of(scan, g, DeviceInfo(model=model))
 
 
 def grazing_wall_scan(distance: float = 0.4, rng: np.random.Generator | None = None) -> Scan:
@@ -70,9 +61,17 @@ def grazing_wall_scan(distance: float = 0.4, rng: np.random.Generator | None = N
     if rng is not None:
         tol = np.maximum(0.03, 0.03 * np.where(np.isfinite(r), r, 0.0))
         r = r + np.clip(rng.normal(0.0, 0.5, r.shape) * tol, -tol, tol)
+    return _urg_scan(r, 1, EPOCH_NS)
+
+
+EPOCH_NS = 1_700_000_000_000_000_000  # the scans' stamps: late 2023
+
+
+def _urg_scan(r: F64, seq: int, stamp_ns: int) -> Scan:
+    """A URG-04LX scan of ranges ``r`` over :data:`ANGLES`."""
     return Scan(
-        seq=1,
-        stamp_ns=1_700_000_000_000_000_000,
+        seq=seq,
+        stamp_ns=stamp_ns,
         angle_min=float(ANGLES[0]),
         angle_max=float(ANGLES[-1]),
         angle_increment=INC,
@@ -112,20 +111,8 @@ def mixed_pixel_scan(seq: int = 0) -> tuple[Scan, Scan, int]:
                 edges += 1
                 break
 
-    def scan(r: F64) -> Scan:
-        return Scan(
-            seq=seq,
-            stamp_ns=1_700_000_000_000_000_000 + seq * 100_000_000,
-            angle_min=float(ANGLES[0]),
-            angle_max=float(ANGLES[-1]),
-            angle_increment=INC,
-            range_min=0.02,
-            range_max=5.6,
-            ranges=r.astype(np.float32),
-            angles=ANGLES.astype(np.float32),
-        )
-
-    return scan(mixed), scan(clean), edges
+    stamp = EPOCH_NS + seq * 100_000_000  # (10 Hz)
+    return _urg_scan(mixed, seq, stamp), _urg_scan(clean, seq, stamp), edges
 
 
 def _surface_distance(x: npt.NDArray[np.floating], y: npt.NDArray[np.floating]) -> F64:

@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 import re
 import signal
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -30,6 +30,15 @@ class Router(LoopbackRouter):
     def __init__(self, port: int | None = None) -> None:
         super().__init__(port)
         self.open()
+
+    @classmethod
+    def opened(cls) -> Iterator[Router]:
+        """A router for as long as the generator runs, closed after (a fixture's body)."""
+        r = cls()
+        try:
+            yield r
+        finally:
+            r.close()
 
 
 class Service(Child):

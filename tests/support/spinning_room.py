@@ -94,15 +94,8 @@ class SpinningRoom:
     def __init__(self, world: World, spec: GridSpec, rate: float = 1.0, seed: int = 33) -> None:
         self.world, self.spec, self.drive = world, spec, Drive("spin", turn_rate=rate)
         self.rng = np.random.default_rng(seed)
-        self.moving = World(  # (the same world, carried by the spinning robot)
-            world.walls,
-            world.boxes,
-            world.circles,
-            world.movers,
-            world.pose,
-            world.optics,
-            robot=Driven(self.drive, start=0.0),
-        )
+        # (the same world, carried by the spinning robot)
+        self.moving = replace(world, robot=Driven(self.drive, start=0.0))
         bearings = np.arange(BEARINGS) * (math.tau / BEARINGS)
         still = World(world.walls, world.boxes, world.circles, (), world.pose, world.optics)
         self.first = still.raycast(bearings).distance  # the first surface, per world bearing

@@ -31,21 +31,13 @@ from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 from websockets.typing import Origin, Subprotocol
 
+from common import messages as msg
+from common.door import server_doors
 from common.keys import Keys
-from common.messages import (
-    Grid,
-    Scan,
-    decode_grid,
-    decode_scan,
-    encode_grid,
-    encode_scan,
-    encode_status,
-)
 from common.status import MapperState, MapperStatus, Mount
 from localmap.foxglove.bridge import GRID_TOPIC, SCAN_TOPIC, FoxgloveBridge, FoxgloveServing
 from localmap.foxglove.costmap_feed import COSTMAP_TOPIC
 from localmap.foxglove.limits import IDLE_GRACE, FrontLimits
-from localmap.tool import server_doors
 from tests.conftest import Router, Service, matched_publisher
 from tests.support.samples import Samples, decoded
 from tests.system.test_foxglove import (
@@ -234,13 +226,13 @@ def _flood_costmaps(session: zenoh.Session, key: str, stop: threading.Event) -> 
         while not stop.wait(0.1):  # the pace of a mapper's costmap, not a synchronisation
             seq += 1
             big = replace(_grid(seq), width=side, height=side, data=data, stamp_ns=time.time_ns())
-            pub.put(encode_grid(big))
+            pub.put(msg.encode_grid(big))
     finally:
         pub.undeclare()
 
 
 def _served_in_window(
-    client: FoxgloveClient, grids: Samples[Grid], scans: Samples[Scan], n: int
+    client: FoxgloveClient, grids: Samples[msg.Grid], scans: Samples[msg.Scan], n: int
 ) -> dict[str, tuple[int, int]]:
     """Of the next ``n`` grids the mapper publishes and the scans meanwhile (as the test's own
     subscription saw them), how many the client got, by topic: (served, published)."""
@@ -280,8 +272,8 @@ def test_sixteen_idle_clients_and_a_costmap_flood_leave_a_new_client_its_rates(
     spawn(["-m", "mapper_service", *zen]).wait_for("mapper ready")
     spawn(["-m", "scanner_service", "--port", str(link), *zen]).wait_for(r"scanner ready")
     fox, url = _foxglove(spawn, router, prefix, "--port", "0")
-    grids = Samples(zsession, keys.grid, decoded(decode_grid))
-    scans = Samples(zsession, keys.scan, decoded(decode_scan))
+    grids = Samples(zsession, keys.grid, decoded(msg.decode_grid))
+    scans = Samples(zsession, keys.scan, decoded(msg.decode_scan))
     stop = threading.Event()
     flood = threading.Thread(target=_flood_costmaps, args=(zsession, keys.costmap, stop))
     with contextlib.ExitStack() as stack:
@@ -510,7 +502,7 @@ def test_sigterm_ends_it_at_once_whatever_the_clients_do(
             silent = _silent_subscriber(url, reader.channels["/local_map"].id)
             fox.wait_for(r"client \d+ subscribed to /local_map")
             for seq in range(40):  # 18 MB the silent client never takes
-                pub.put(encode_grid(_big_grid(seq)))
+                pub.put(msg.encode_grid(_big_grid(seq)))
             last = _big_grid(39).stamp_ns
             for r in reader.messages():
                 if r.topic == "/local_map" and stamp_ns(r.message.timestamp) == last:
@@ -592,22 +584,22 @@ def test_a_frame_id_flood_keeps_the_transform_table_and_first_tf_small(
         grid_pub = matched_publisher(zsession, keys.grid, wait=WAIT)
         scan_pub = matched_publisher(zsession, keys.scan, wait=WAIT)
         with FoxgloveClient(url) as c:
-            status_pub.put(encode_status(status.to_status(time.time_ns())))
-            grid_pub.put(encode_grid(replace(_grid(1), frame_id="base_link")))
+            status_pub.put(msg.encode_status(status.to_status(time.time_ns())))
+            grid_pub.put(msg.encode_grid(replace(_grid(1), frame_id="base_link")))
             c.subscribe("/local_map", "/tf")
             next(r for r in c.messages() if r.topic == "/local_map")
             _eventually(lambda: bridge._mount is not None, "the mapper's mount")
             n = 3000
             stamp = 1_700_000_000_000_000_000
             for i in range(n):  # a new frame on every scan
-                scan_pub.put(encode_scan(_named_scan(f"frame{i}", stamp + i)))
+                scan_pub.put(msg.encode_scan(_named_scan(f"frame{i}", stamp + i)))
             for r in c.messages():
                 if r.topic == "/tf" and r.message.transforms[0].child_frame_id == f"frame{n - 1}":
                     break
             else:
                 pytest.fail("the last scan's transform never came")
             assert len(bridge._tf) <= 2
-            scan_pub.put(encode_scan(_named_scan("x" * 300, stamp + n)))  # over FRAME_ID_MAX
+            scan_pub.put(msg.encode_scan(_named_scan("x" * 300, stamp + n)))  # over FRAME_ID_MAX
             c.until(lambda: any("scan:frame_id" in s["message"] for s in c.statuses), "refusal")
         with FoxgloveClient(url) as late:  # a new /tf subscriber: what is known, in one message
             late.subscribe("/tf")
@@ -654,7 +646,7 @@ def test_an_oversize_payload_on_each_input_is_refused_unread_and_counted(
         with FoxgloveClient(url) as c:
             c.subscribe("/local_map")
             _eventually(lambda: bridge._listener.subscribed >= 1, "the subscription")
-            pubs["grid"].put(encode_grid(_grid(5)))
+            pubs["grid"].put(msg.encode_grid(_grid(5)))
             got = next(r for r in c.messages() if r.topic == "/local_map")
             assert stamp_ns(got.message.timestamp) == _grid(5).stamp_ns
         for pub in pubs.values():

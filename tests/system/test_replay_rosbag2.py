@@ -126,11 +126,7 @@ def write_bag(path: Path, storage: StoragePlugin, *, with_odometry: bool = True)
 
 @pytest.fixture(scope="module")
 def router() -> Iterator[Router]:
-    r = Router()
-    try:
-        yield r
-    finally:
-        r.close()
+    yield from Router.opened()
 
 
 @dataclass

@@ -23,10 +23,10 @@ from websockets.datastructures import Headers
 from websockets.http11 import Request
 from websockets.sync.client import connect
 
+from common.door import server_doors
 from common.keys import Keys
 from common.messages import MAX_CELLS, Grid, encode_grid, encode_scan
 from localmap.render import grey_image
-from localmap.tool import server_doors
 from localmap.viewer.server import MAX_VIEW_CELLS, Viewer, ViewerServing
 from tests.conftest import Router
 from tests.support.frames import decode_grid_frame

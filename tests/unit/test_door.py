@@ -11,6 +11,7 @@ import pytest
 
 from common.door import (
     ENVELOPE,
+    LATEST_BURST,
     MAX_ODOM_BYTES,
     MAX_SCAN_BYTES,
     STATUS_DOOR,
@@ -18,6 +19,7 @@ from common.door import (
     Limit,
     grid_age_bytes,
     grid_bytes,
+    server_doors,
 )
 from common.grid_age import GridAge, encode_grid_age
 from common.keys import Keys
@@ -34,7 +36,6 @@ from common.messages import (
 )
 from localmap.client import Subscription
 from localmap.overview import Collector
-from localmap.tool import LATEST_BURST, server_doors
 from tests.support.messages import _grid
 
 

@@ -3,6 +3,7 @@ patterns' trajectories, and the odometer's noise and drift."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -79,15 +80,8 @@ def test_a_standing_world_measures_as_before() -> None:
     world = default_world()
     assert world.robot is None
     values = world.measure(0.0, 0.1, rng=None)
-    still = World(
-        world.walls,
-        world.boxes,
-        world.circles,
-        world.movers,
-        world.pose,
-        world.optics,
-        robot=Driven(Drive("spin", turn_rate=1.0), start=1e9),  # starts long after
-    )
+    # a robot that starts long after
+    still = dataclasses.replace(world, robot=Driven(Drive("spin", turn_rate=1.0), start=1e9))
     assert (still.measure(0.0, 0.1, rng=None) == values).all()
 
 

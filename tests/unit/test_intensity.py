@@ -23,12 +23,12 @@ from scanner_service.emulator.echoes import (
 from scanner_service.emulator.faults import Faults
 from scanner_service.emulator.models import MODELS
 from scanner_service.geometry import Geometry
-from scanner_service.scan import build_scan
 from scanner_service.scip import ScanReply, commands, decode_int, encode_scan_reply
 from scanner_service.scip.encoding import verify
 from tests.conftest import FIXTURES
 from tests.golden import golden_scan
 from tests.scip_support import parse_all, parsed_in_two, replies_of
+from tests.support.messages import scan_of
 from tests.unit.test_emulator_models import host
 
 REAL_ME = FIXTURES / "utm30lx_aist_me_scan_status99.bin"
@@ -208,17 +208,7 @@ _UST_PP = {
 def ust_scan(reply: ScanReply, echo: str = "first") -> Scan:
     """``reply`` as a UST-10LX's scanner service makes it a Scan v1."""
     geometry, device = Geometry.from_pp(_UST_PP), DeviceInfo()
-    return build_scan(
-        reply,
-        geometry=geometry,
-        seq=1,
-        stamp_ns=5,
-        device_ms=9,
-        frame_id="laser",
-        skip=0,
-        device=device,
-        echo=echo,
-    )
+    return scan_of(reply, geometry, device, echo)
 
 
 def test_a_scans_intensities_reach_scan_v1_and_back_value_for_value() -> None:

@@ -18,21 +18,10 @@ from common.odometry import Odometry
 from mapper_service.config import MapperSettings
 from mapper_service.core import MapperCore, Publish
 from mapper_service.grid import GridSpec
-from tests.support.moving_world import (
-    STEP_S,
-    Trajectory,
-    cell_centres,
-    odometry_at,
-    on_surfaces,
-    room,
-    scan_at,
-    spin,
-    stamp_of,
-    still,
-)
+from tests.support import moving_world as mw
 
 SPEC = GridSpec()
-WORLD = room()
+WORLD = mw.room()
 OCCUPIED = SPEC.values.occupied
 SCAN_PERIOD = 0.1
 DELIVERY = 0.1  # a scan arrives when its turn is over: 0.1 s after its first beam
@@ -101,7 +90,7 @@ def expected(delivered: list[Odometry], scan: Scan, *, carry: bool = True) -> st
     newest = delivered[-1].stamp_ns
     if scan.stamp_ns < min(o.stamp_ns for o in delivered if o.stamp_ns >= newest - KEEP_S * 1e9):
         return "held"
-    ahead = (scan.stamp_ns + (BEAMS - 1) * STEP_S * 1e9 - newest) * 1e-9
+    ahead = (scan.stamp_ns + (BEAMS - 1) * mw.STEP_S * 1e9 - newest) * 1e-9
     if ahead > horizon(delivered, carry=carry):
         return "held"
     return "extrapolated" if ahead > 0 else "interpolated"
@@ -121,7 +110,7 @@ class Drive:
 
 
 def drive(
-    path: Trajectory, odometer: Odometer, seed: int, seconds: float = 40.0, memory: float = 3.0
+    path: mw.Trajectory, odometer: Odometer, seed: int, seconds: float = 40.0, memory: float = 3.0
 ) -> Drive:
     """Scans at 10 Hz for ``seconds`` and the odometry, each event given to the core at its
     arrival."""
@@ -136,13 +125,13 @@ def drive(
     out = Drive([], [], [], [], [], {})
     before = core.status_fields()["placement"]
     for seq, (arrival, kind, t) in enumerate(events):
-        wall, mono = stamp_of(arrival), round(arrival * 1e9)
+        wall, mono = mw.stamp_of(arrival), round(arrival * 1e9)
         if kind == 0:
-            odom = odometry_at(path, t)
+            odom = mw.odometry_at(path, t)
             assert core.odometry(odom, wall_ns=wall).notes == []
             delivered.append(odom)
             continue
-        scan = scan_at(WORLD, path, t, seq=seq)
+        scan = mw.scan_at(WORLD, path, t, seq=seq)
         step = core.scan(encode_scan(scan), "", arrived_ns=mono, now_ns=mono, wall_ns=wall)
         (grid,) = step.grids
         now = core.status_fields()["placement"]
@@ -159,7 +148,7 @@ def drive(
 
 def _old_rule(delivered: list[Odometry], scan: Scan) -> str:
     """Before issue 33: at most one scan period past the newest sample."""
-    last = scan.stamp_ns + (BEAMS - 1) * STEP_S * 1e9
+    last = scan.stamp_ns + (BEAMS - 1) * mw.STEP_S * 1e9
     return "held" if last - delivered[-1].stamp_ns > SCAN_PERIOD * 1e9 else "placed"
 
 
@@ -180,7 +169,7 @@ def test_odometry_at_irregular_intervals_places_nearly_every_grid_by_the_rule(
     assert (gaps.min(), gaps.max()) == pytest.approx((odometer.lo, odometer.hi))
     rate = 1 / float(gaps.mean())
     assert rate == pytest.approx(10.0 if odometer is TEN_HZ else 5.0, rel=0.08), rate
-    path = spin(1.0)
+    path = mw.spin(1.0)
     run = drive(path, odometer, seed)
     assert run.counted == run.rule  # every grid, exactly as the rule says
     n = len(run.rule)
@@ -201,15 +190,15 @@ def test_odometry_at_irregular_intervals_places_nearly_every_grid_by_the_rule(
         if t > 2 * math.pi / 3 + 0.2:  # the blind sector was seen before: memory holds it
             assert remembered(grid) > 0, (t, how)
         if how != "held":
-            pts = cell_centres(grid.grid.data, OCCUPIED, SPEC.width, SPEC.resolution)
-            assert on_surfaces(WORLD, pts, path(t), 1.5 * SPEC.resolution) >= 0.98, (t, how)
+            pts = mw.cell_centres(grid.grid.data, OCCUPIED, SPEC.width, SPEC.resolution)
+            assert mw.on_surfaces(WORLD, pts, path(t), 1.5 * SPEC.resolution) >= 0.98, (t, how)
 
 
 def test_a_fast_turn_shortens_the_horizon_exactly_as_the_rule_says() -> None:
     """2.84 rad/s (a TurtleBot3 Burger's top turn rate): the newest twist turns the pose π/4 in
     0.277 s, shorter than 1.5 of the longest interval once that is past 0.184 s: with 5 Hz
     odometry that bound is the horizon, and the grids past it are held."""
-    run = drive(spin(2.84), FIVE_HZ, 5, seconds=20.0)
+    run = drive(mw.spin(2.84), FIVE_HZ, 5, seconds=20.0)
     assert run.counted == run.rule
     bound = [i for i, (a, b) in enumerate(zip(run.rule, run.uncarried, strict=True)) if a != b]
     assert bound and all(run.rule[i] == "held" for i in bound), bound
@@ -222,7 +211,7 @@ def _core(memory: float = 3.0) -> MapperCore:
 
 
 def _map(core: MapperCore, s: Scan, arrival: float) -> Publish:
-    mono, wall = round(arrival * 1e9), stamp_of(arrival)
+    mono, wall = round(arrival * 1e9), mw.stamp_of(arrival)
     (grid,) = core.scan(encode_scan(s), "", arrived_ns=mono, now_ns=mono, wall_ns=wall).grids
     return grid
 
@@ -232,26 +221,26 @@ def test_a_grid_beyond_the_horizon_is_held_at_the_last_pose_with_its_memory() ->
     are held. Their grids keep what memory holds, placed by the last pose (the robot stands
     still: exactly the grid of a mapper whose odometry goes on), carry no pose and are
     counted; they add nothing to memory."""
-    path = still()
+    path = mw.still()
     held, fed = _core(), _core()
-    seen = scan_at(WORLD, path, 0.0)
+    seen = mw.scan_at(WORLD, path, 0.0)
     blind_half = seen.ranges.copy()
     blind_half[BEAMS // 2 :] = np.nan  # (someone beside the scanner)
     ring = np.full(BEAMS, 1.0, dtype=np.float32)
     nothing = np.full(BEAMS, np.nan, dtype=np.float32)
     for t in np.arange(-1.0, -0.05, 0.1).tolist():
         for c in (held, fed):
-            c.odometry(odometry_at(path, t), wall_ns=stamp_of(t + 0.02))
+            c.odometry(mw.odometry_at(path, t), wall_ns=mw.stamp_of(t + 0.02))
     grids: dict[float, tuple[Publish, Publish]] = {}
     for k in range(16):
         t = round(0.1 * k, 6)
         for c in (held, fed) if t <= 0.4 else (fed,):
-            c.odometry(odometry_at(path, t), wall_ns=stamp_of(t + 0.005))
+            c.odometry(mw.odometry_at(path, t), wall_ns=mw.stamp_of(t + 0.005))
         stamp = round(t - 0.09, 6)  # its last beam 23.5 ms before the sample just sent
         ranges = (
             seen.ranges if t < 0.95 else blind_half if t < 1.15 else ring if t < 1.25 else nothing
         )
-        scan = dataclasses.replace(seen, seq=k, stamp_ns=stamp_of(stamp), ranges=ranges)
+        scan = dataclasses.replace(seen, seq=k, stamp_ns=mw.stamp_of(stamp), ranges=ranges)
         grids[stamp] = (_map(held, scan, t + 0.01), _map(fed, scan, t + 0.01))
     placement = held.status_fields()["placement"]
     # -0.09 .. 0.31: interpolated; 0.41: extrapolated (its last beam 76.5 ms past 0.4 s);
@@ -268,21 +257,23 @@ def test_a_grid_beyond_the_horizon_is_held_at_the_last_pose_with_its_memory() ->
     a, b = grids[1.31]
     near = []
     for g in (a, b):
-        pts = cell_centres(g.grid.data, OCCUPIED, SPEC.width, SPEC.resolution)
+        pts = mw.cell_centres(g.grid.data, OCCUPIED, SPEC.width, SPEC.resolution)
         near.append(int(np.count_nonzero(np.abs(np.hypot(pts[:, 0], pts[:, 1]) - 1.0) < 0.05)))
         assert remembered(g) > 0
     assert near[0] == 0 and near[1] > 100, near
-    pts = cell_centres(a.grid.data, OCCUPIED, SPEC.width, SPEC.resolution)
-    assert on_surfaces(WORLD, pts, path(1.31), 1.5 * SPEC.resolution) == 1.0
+    pts = mw.cell_centres(a.grid.data, OCCUPIED, SPEC.width, SPEC.resolution)
+    assert mw.on_surfaces(WORLD, pts, path(1.31), 1.5 * SPEC.resolution) == 1.0
 
 
 def test_before_any_odometry_a_grid_is_unplaced_and_before_the_oldest_sample_held() -> None:
-    path = spin(1.0)
+    path = mw.spin(1.0)
     core = _core()
-    first = _map(core, scan_at(WORLD, path, 0.0, seq=1), DELIVERY)
+    first = _map(core, mw.scan_at(WORLD, path, 0.0, seq=1), DELIVERY)
     assert first.grid.odom is None and first.age is None
-    core.odometry(odometry_at(path, 0.05), wall_ns=stamp_of(0.12))  # after the next one's stamp
-    second = _map(core, scan_at(WORLD, path, 0.04, seq=2), 0.04 + DELIVERY)
+    core.odometry(
+        mw.odometry_at(path, 0.05), wall_ns=mw.stamp_of(0.12)
+    )  # after the next one's stamp
+    second = _map(core, mw.scan_at(WORLD, path, 0.04, seq=2), 0.04 + DELIVERY)
     assert second.grid.odom is None and second.age is not None
     status = core.status_fields()
     assert status["placement"] == {"interpolated": 0, "extrapolated": 0, "held": 1, "unplaced": 1}
