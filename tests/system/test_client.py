@@ -16,7 +16,7 @@ import pytest
 import zenoh
 
 from common.door import MAX_GRID_BYTES, MAX_SCAN_BYTES
-from common.messages import Grid, Scan, decode_scan, encode_scan
+from common.messages import Grid, Scan, decode_scan, encode_grid, encode_scan
 from common.odometry import Odometry
 from common.zenoh_setup import ZenohConfigError, ZenohOptions
 from localmap.client import Client, Subscription
@@ -126,18 +126,41 @@ def test_latest_grid_comes_from_the_mappers_queryable(
 def test_latest_grid_refuses_an_oversize_reply_unread(
     client: Client, zsession: zenoh.Session
 ) -> None:
-    """A replier on the grid key answering with more than any Grid v1 holds: counted as
-    too large, never copied nor decoded, and latest_grid carries on (here: times out)."""
+    """A replier on the grid key answering with more than any Grid v1 holds: counted as too
+    large, never copied nor decoded, and latest_grid carries on to the next grid published."""
+    answered = threading.Event()
 
     def answer(query: zenoh.Query) -> None:
         query.reply(client.keys.grid, b"\xc1" * (MAX_GRID_BYTES + 1))
+        answered.set()
+
+    good = Grid(
+        seq=7,
+        stamp_ns=1,
+        frame_id="laser",
+        resolution=0.1,
+        width=2,
+        height=2,
+        position=(0.0, 0.0, 0.0),
+        data=np.zeros(4, np.int8),
+        scan_seq=7,
+    )
+
+    def publish_once_answered() -> None:
+        if answered.wait(60):
+            zsession.put(client.keys.grid, encode_grid(good))
 
     queryable = zsession.declare_queryable(client.keys.grid, answer)
+    t = threading.Thread(target=publish_once_answered)
+    t.start()
     try:
-        with pytest.raises(TimeoutError):
-            client.latest_grid(timeout=2)
+        # (the get ends once its one reply is in, however long 16 MB take on a loaded machine)
+        got = client.latest_grid(timeout=60)
     finally:
+        answered.set()
+        t.join()
         queryable.undeclare()
+    assert got.seq == good.seq
     # (b"\xc1" is no msgpack: decoded, it would have counted as not_msgpack)
     assert client.malformed == {"too_large": 1}
 
@@ -218,7 +241,7 @@ def test_a_payload_larger_than_its_message_is_refused_unread(
     """One byte over Scan v1's largest (common.door): counted as ``too_large`` (decoded, it
     would be ``not_msgpack``) and in the ledger; the next scan comes."""
     scans = client.scans(timeout=10)
-    pub = matched_publisher(zsession, client.keys.scan, SCAN_ENCODING)
+    pub = matched_publisher(zsession, client.keys.scan, SCAN_ENCODING, block=True)
     pub.put(b"\xc1" * (MAX_SCAN_BYTES + 1))
     pub.put(encode_scan(make_scan(8)))
     assert scans.next().seq == 8

@@ -632,7 +632,10 @@ def test_an_oversize_payload_on_each_input_is_refused_unread_and_counted(
             "status": keys.status("mapper"),
         }
         doors = server_doors(bridge._max_cells)
-        pubs = {what: matched_publisher(zsession, key, wait=WAIT) for what, key in inputs.items()}
+        pubs = {  # (blocking: the test's own puts, megabytes each, are not to be dropped)
+            what: matched_publisher(zsession, key, wait=WAIT, block=True)
+            for what, key in inputs.items()
+        }
         for what, pub in pubs.items():
             pub.put(b"\xc1" * (doors[what].max_bytes + 1))
         kinds = {f"{what}:too_large" for what in inputs}

@@ -170,7 +170,7 @@ def test_a_payload_larger_than_any_scan_is_refused_unread(
     (``too_large``; decoded, it would be ``not_msgpack``), never copied into the mailbox, in
     the ledger; the next scan is mapped."""
     keys, grids, status = _mapper(spawn, router, zsession, "--stale-timeout", "30")
-    pub = matched_publisher(zsession, keys.scan, zenoh.Encoding(Scan.ENCODING))
+    pub = matched_publisher(zsession, keys.scan, zenoh.Encoding(Scan.ENCODING), block=True)
     pub.put(b"\xc1" * (MAX_SCAN_BYTES + 1))
     s = status.wait(lambda s: s.fields["rejected"].get("too_large") == 1)
     pub.put(encode_scan(make_scan(5)))

@@ -137,6 +137,12 @@ class Replayed:
     closing: str
 
 
+def _all_in(s: MapperStatus) -> bool:
+    """The mapper has had every scan and every odometry sample of the bag (used or refused;
+    the last samples can come after the last scan)."""
+    return s.received >= SCANS and s.odom_in + sum(s.odom_rejected.values()) >= len(odom_stamps())
+
+
 def replay_into_mapper(router: Router, bag: Path, prefix: str, *args: str) -> Replayed:
     session = router.client()
     procs: list[Service] = []
@@ -154,7 +160,7 @@ def replay_into_mapper(router: Router, bag: Path, prefix: str, *args: str) -> Re
         assert player.proc is not None and player.proc.wait(60) == 0, player.output()
         closing = player.wait_for(r"^replayed .*").group(0)
         scans.wait_count(SCANS)
-        got = status.wait(lambda s: MapperStatus.parse(s).received >= SCANS, timeout=20)
+        got = status.wait(lambda s: _all_in(MapperStatus.parse(s)), timeout=20)
         last = grids.values()[-1].seq if grids.values() else -1
         mapper.stop()
         return Replayed(

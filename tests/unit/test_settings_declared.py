@@ -65,6 +65,7 @@ EXAMPLES = {
     "model": "UST-10LX",
     "tcp": "127.0.0.1:0",
     "allow_origin": "https://studio.example",
+    "shadow_mode": "laser_filters",
 }
 CANDIDATES = ("example", "2", "0.5", "7", "19200")
 
