@@ -357,6 +357,15 @@ def _array(buf: bytes, dtype: str, key: str) -> npt.NDArray[Any]:
     return np.frombuffer(buf, dtype=dtype)
 
 
+_NONE_F4 = np.frombuffer(b"", dtype="<f4")  # an optional float array that is not there
+
+
+def _read_optional_f4(f: _Fields, key: str) -> npt.NDArray[Any]:
+    """An optional float32 array (one empty array, shared and read-only, when it is absent:
+    most scans carry none, and each is read on the mapper's path)."""
+    return _array(f.get_bin(key), "<f4", key) if key in f.m else _NONE_F4
+
+
 def decode_scan(payload: bytes | bytearray | memoryview) -> Scan:
     f = _unpack(payload, Scan.SCHEMA, Scan.VERSION)
     ranges = _array(f.get_bin("ranges"), "<f4", "ranges")
@@ -371,8 +380,7 @@ def decode_scan(payload: bytes | bytearray | memoryview) -> Scan:
     if raw.size not in (0, ranges.size):
         raise MessageError("array_size", f"{raw.size} raw values but {ranges.size} ranges")
     optional = {
-        key: _array(f.get_bin(key, b""), "<f4", key)
-        for key in ("intensities", "echo_ranges", "echo_intensities")
+        key: _read_optional_f4(f, key) for key in ("intensities", "echo_ranges", "echo_intensities")
     }
     for key, n in (("intensities", 1), ("echo_ranges", ECHOES), ("echo_intensities", ECHOES)):
         if optional[key].size not in (0, n * ranges.size):
