@@ -128,11 +128,13 @@ class MapperService:
             received, dropped, throttled = mail.received, mail.dropped, mail.throttled
             too_large = mail.too_large
             scans = mail.streams()
-        tokens = mail.tokens()
-        # The scanner's token; with several, False if one is gone, True once all were seen.
-        alive = False if False in tokens else (None if None in tokens else True)
         spec = self.spec
         core = self._core.status_fields()
+        # The scanner's token; with several, False if one is gone, True once all were seen. Read
+        # after the core's fields: a token goes in the mailbox before the core hears of it, so a
+        # scanner the core holds missing for its token is never reported alive.
+        tokens = mail.tokens()
+        alive = False if False in tokens else (None if None in tokens else True)
         rejected: dict[str, int] = core.pop("rejected")
         if throttled:
             rejected["too_fast"] = throttled
