@@ -251,6 +251,14 @@ def setting(
     return Option("", parse, default, help, **more).field()
 
 
+def setting_from(
+    owner: Any, name: str, help: str, parse: Callable[[str], Any], metavar: str, **more: Any
+) -> Any:
+    """A :func:`setting` whose default is parameter ``name`` of ``owner`` (:func:`default_of`):
+    for an option of a lower layer's number, written there only."""
+    return setting(default_of(owner, name), help, parse=parse, metavar=metavar, **more)
+
+
 def options_of(cls: type) -> tuple[Option, ...]:
     """The options a settings dataclass declares, in field order."""
     out = []

@@ -31,6 +31,7 @@ from common.settings import (
     options_of,
     positive,
     setting,
+    setting_from,
     settings_of,
 )
 from mapper_service.costmap import MAX_INFLATION_CELLS, Inflation
@@ -151,26 +152,21 @@ class GridOptions:
     mount_y: float = setting(
         _mount("y"), "scanner position in the map frame, y (m)", parse=finite, metavar="M"
     )
-    mount_yaw: float = setting(
-        _mount("yaw"),
-        "scanner heading in the map frame (rad, within ±2π)",
-        parse=angle,
-        metavar="RAD",
+    mount_yaw: float = setting_from(
+        Pose, "yaw", "scanner heading in the map frame (rad, within ±2π)", angle, "RAD"
     )
     upside_down: bool = setting(
         _mount("upside_down"), "scanner mounted upside down (θ → −θ)", flag=True
     )
-    min_range: float = setting(
-        _grid("min_range"),
-        "ignore readings nearer than this (m)",
-        parse=non_negative,
-        metavar="M",
+    min_range: float = setting_from(
+        GridSpec, "min_range", "ignore readings nearer than this (m)", non_negative, "M"
     )
-    max_range: float = setting(
-        _grid("max_range"),
+    max_range: float = setting_from(
+        GridSpec,
+        "max_range",
         "readings at or beyond this count as no echo (m)",
-        parse=_unbounded(positive),
-        metavar="M",
+        _unbounded(positive),
+        "M",
     )
     angle_min: float = _beam_crop("angle_min", "below")
     angle_max: float = _beam_crop("angle_max", "above")

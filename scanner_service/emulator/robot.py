@@ -20,11 +20,11 @@ from common.keys import Keys
 from common.settings import (
     InvalidValue,
     choice,
-    default_of,
     finite,
     in_range,
     int_in,
     setting,
+    setting_from,
 )
 from scanner_service.emulator.drive import DRIVES, Drive, Driven, Odometer
 from scanner_service.emulator.odom_publisher import OdometryPublisher, read_together
@@ -51,6 +51,12 @@ _odom_noise = in_range(0.0, MAX_ODOM_NOISE, "(m on x and y, rad on yaw)")
 _odom_drift = in_range(-MAX_ODOM_DRIFT, MAX_ODOM_DRIFT, "rad/s")
 
 
+# (the longer helps, so that each setting below is one line)
+_TURN_RATE_HELP = "drive turn rate (rad/s, + = counter-clockwise; spin and circle)"
+_NOISE_HELP = "odometry noise: σ of each reading (m on x and y, rad on yaw; at most 1)"
+_DRIFT_HELP = "odometry heading drift (rad/s, at most ±1; the position is dead-reckoned along it)"
+
+
 @dataclass(frozen=True, slots=True)
 class RobotSettings:
     """The emulator's drive and odometry settings; each field is its option's one declaration
@@ -62,18 +68,10 @@ class RobotSettings:
         parse=choice(*DRIVES),
         metavar="PATTERN",
     )
-    speed: float = setting(
-        default_of(Drive, "speed"),
-        "drive speed (m/s)",
-        parse=in_range(0.0, MAX_SPEED, "m/s"),
-        metavar="M/S",
+    speed: float = setting_from(
+        Drive, "speed", "drive speed (m/s)", in_range(0.0, MAX_SPEED, "m/s"), "M/S"
     )
-    turn_rate: float = setting(
-        default_of(Drive, "turn_rate"),
-        "drive turn rate (rad/s, + = counter-clockwise; spin and circle)",
-        parse=_turn_rate,
-        metavar="RAD/S",
-    )
+    turn_rate: float = setting_from(Drive, "turn_rate", _TURN_RATE_HELP, _turn_rate, "RAD/S")
     # One start for every emulator of one robot (the demo's front and rear).
     drive_start: int | None = setting(
         None,
@@ -83,24 +81,11 @@ class RobotSettings:
         metavar="NS",
     )
     odom: bool = setting(False, "publish the robot's odometry on PREFIX/odom (Zenoh)", flag=True)
-    odom_rate: float = setting(
-        default_of(OdometryPublisher, "rate"),
-        "odometry rate (Hz)",
-        parse=in_range(1.0, MAX_ODOM_RATE_HZ, "Hz"),
-        metavar="HZ",
+    odom_rate: float = setting_from(
+        OdometryPublisher, "rate", "odometry rate (Hz)", in_range(1.0, MAX_ODOM_RATE_HZ, "Hz"), "HZ"
     )
-    odom_noise: float = setting(
-        default_of(Odometer, "noise"),
-        "odometry noise: σ of each reading (m on x and y, rad on yaw; at most 1)",
-        parse=_odom_noise,
-        metavar="SIGMA",
-    )
-    odom_drift: float = setting(
-        default_of(Odometer, "drift"),
-        "odometry heading drift (rad/s, at most ±1; the position is dead-reckoned along it)",
-        parse=_odom_drift,
-        metavar="RAD/S",
-    )
+    odom_noise: float = setting_from(Odometer, "noise", _NOISE_HELP, _odom_noise, "SIGMA")
+    odom_drift: float = setting_from(Odometer, "drift", _DRIFT_HELP, _odom_drift, "RAD/S")
 
     def __post_init__(self) -> None:
         if self.odom and self.drive is None:

@@ -21,6 +21,7 @@ from common.odometry import Odometry
 from common.zenoh_setup import ZenohConfigError, ZenohOptions
 from localmap.client import Client, Subscription
 from tests.conftest import Router, Service, free_port, matched_publisher
+from tests.golden import golden_grid
 
 SCAN_ENCODING = zenoh.Encoding(Scan.ENCODING)
 
@@ -134,17 +135,7 @@ def test_latest_grid_refuses_an_oversize_reply_unread(
         query.reply(client.keys.grid, b"\xc1" * (MAX_GRID_BYTES + 1))
         answered.set()
 
-    good = Grid(
-        seq=7,
-        stamp_ns=1,
-        frame_id="laser",
-        resolution=0.1,
-        width=2,
-        height=2,
-        position=(0.0, 0.0, 0.0),
-        data=np.zeros(4, np.int8),
-        scan_seq=7,
-    )
+    good = golden_grid()
 
     def publish_once_answered() -> None:
         if answered.wait(60):
