@@ -127,13 +127,31 @@ def test_2000_malformed_grids_are_counted_and_logged_a_few_times(
     pub = zsession.declare_publisher(KEYS.grid, congestion_control=zenoh.CongestionControl.BLOCK)
     for i in range(n):
         pub.put(payloads[i % len(payloads)])
-    _until("every bad grid counted", lambda: sum(running.viewer.faults.rejected.values()) >= n)
-    pub.put(encode_grid(_grid(6, 5, seq=77)))
-    _until("the good grid shown", lambda: running.viewer.state.grid is not None)
+    faults = running.viewer.faults
+    _until("every bad grid counted", lambda: sum(faults.rejected.values()) >= n)
+    # The flood is past the grid input's rate ceiling (common.door): a good grid right after it
+    # may find the door shut, refused unread and counted (too_fast); the next one, once the
+    # door has room again, is shown.
+    seq, refused = 76, 0
+    while True:
+        seq += 1
+        fast = faults.rejected.get("grid:too_fast", 0)
+        pub.put(encode_grid(_grid(6, 5, seq=seq)))
+        _until(
+            "the good grid shown or refused as too fast",
+            lambda: (
+                running.viewer.state.grid is not None
+                or faults.rejected.get("grid:too_fast", 0) > fast
+            ),
+        )
+        if running.viewer.state.grid is not None:
+            break
+        refused += 1
+        assert refused < 20, "the door never had room again"
     grid = running.viewer.state.grid
-    assert grid is not None and grid.seq == 77
+    assert grid is not None and grid.seq == seq
     rejected, errors = running.viewer.faults.totals()
-    assert sum(rejected.values()) == n and not errors, (rejected, errors)
+    assert sum(rejected.values()) == n + refused and not errors, (rejected, errors, refused)
     assert {"grid:bad_resolution", "grid:non_finite_origin", "grid:bad_values"} <= set(rejected)
     lines = [r.getMessage() for r in caplog.records if r.name == "localmap.viewer"]
     bad = [line for line in lines if "ignored" in line]
@@ -141,7 +159,7 @@ def test_2000_malformed_grids_are_counted_and_logged_a_few_times(
     assert max(len(line) for line in lines) < 400
     assert not any(r.exc_info for r in caplog.records)
     status, body, _ = running.get("/grid.bin", {"Host": running.hostport})
-    assert status == 200 and decode_grid_frame(body).seq == 77
+    assert status == 200 and decode_grid_frame(body).seq == seq
 
 
 def test_info_frames_stay_json_whatever_a_status_says(
