@@ -5,6 +5,7 @@ the viewer is bound to, and a big picture is never drawn on the event loop."""
 from __future__ import annotations
 
 import asyncio
+import functools
 import http.client
 import json
 import logging
@@ -117,6 +118,12 @@ HOSTILE: dict[str, dict[str, Any] | None] = {
 }
 
 
+def _shown_or_refused(running: Running, fast: int) -> bool:
+    """A grid shown, or one more refused as too fast than ``fast``."""
+    too_fast = running.viewer.faults.rejected.get("grid:too_fast", 0)
+    return running.viewer.state.grid is not None or too_fast > fast
+
+
 def test_2000_malformed_grids_are_counted_and_logged_a_few_times(
     running: Running, zsession: zenoh.Session, caplog: pytest.LogCaptureFixture
 ) -> None:
@@ -139,10 +146,7 @@ def test_2000_malformed_grids_are_counted_and_logged_a_few_times(
         pub.put(encode_grid(_grid(6, 5, seq=seq)))
         _until(
             "the good grid shown or refused as too fast",
-            lambda: (
-                running.viewer.state.grid is not None
-                or faults.rejected.get("grid:too_fast", 0) > fast
-            ),
+            functools.partial(_shown_or_refused, running, fast),
         )
         if running.viewer.state.grid is not None:
             break
