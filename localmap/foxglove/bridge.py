@@ -112,6 +112,11 @@ class FoxgloveServing(Serving):
 APP = FoxgloveServing()  # 127.0.0.1, on the bridge's port
 
 
+# The front's counts of clients disconnected by the server: too slow to read, given up by the
+# SDK (its queue full), or idle at the cap for a newcomer.
+LET_GO = ("too_slow", "closed_by_sdk", "let_go:idle")
+
+
 class FoxgloveBridge(StackServer):
     def __init__(self, session: zenoh.Session, keys: Keys, serving: FoxgloveServing = APP) -> None:
         super().__init__(session, keys, serving, max_cells=serving.max_cells)
@@ -352,12 +357,13 @@ class FoxgloveBridge(StackServer):
         replaced = sum(self.latest.replaced.values())
         front = dict(self.front.counts) if self.front is not None else {}
         refused = sum(n for k, n in front.items() if k.startswith("refused:"))
+        let_go = sum(front.get(k, 0) for k in LET_GO)
         gaps = sum(s.gaps for s in self.streams().values())  # the loss ledger (common.ledger)
         return (
             f"clients {self._listener.clients()} | grids {sent.get('grid', 0)} | "
             f"scans {sent.get('scan', 0)} | transforms {sent.get('tf', 0)} | "
             f"replaced {replaced} | rejected {rejected} | never came {gaps} | "
-            f"connections refused {refused}"
+            f"connections refused {refused} | let go {let_go}"
         )
 
     def _send(self, kind: str, send: Callable[[Any], None], item: Any) -> None:

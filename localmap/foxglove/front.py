@@ -107,13 +107,14 @@ async def _read_frame(
 
 @dataclass(eq=False, slots=True)
 class _Relayed:
-    """A client past its handshake: the subscriptions it holds, and since when it has held
-    none (monotonic s; None while it holds one)."""
+    """A client past its handshake: the subscriptions it holds, since when it has held none
+    (monotonic s; None while it holds one), and whether it has asked to close."""
 
     peer: str
     task: asyncio.Task[None]
     idle_since: float | None
     subscribed: set[int] = field(default_factory=set)
+    closing: bool = False  # it sent its close frame
 
     def change(self, added: list[int], removed: list[int], now: float) -> None:
         self.subscribed.update(added)
@@ -412,7 +413,7 @@ class Front:
         ready = asyncio.Event()
         tasks = [
             asyncio.create_task(self._inbound(reader, up_w, client)),
-            asyncio.create_task(self._outbound(up_r, outbox, ready, peer)),
+            asyncio.create_task(self._outbound(up_r, outbox, ready, client)),
             asyncio.create_task(self._write(writer, outbox, ready, peer)),
         ]
         try:
@@ -436,6 +437,7 @@ class Front:
         bucket = _Bucket(lim.sub_rate, float(lim.sub_burst))
         while True:
             h, head, payload = await _read_frame(reader, CLIENT_FRAME_MAX)
+            client.closing = client.closing or h.opcode == CLOSE
             added, removed = subscription_change(h, payload)
             client.change(added, removed, time.monotonic())
             n = len(added) + len(removed)
@@ -453,15 +455,25 @@ class Front:
             await up_w.drain()
 
     async def _outbound(
-        self, up_r: asyncio.StreamReader, outbox: Outbox, ready: asyncio.Event, peer: str
+        self, up_r: asyncio.StreamReader, outbox: Outbox, ready: asyncio.Event, client: _Relayed
     ) -> None:
-        """The SDK's frames into the client's outbox, read as fast as the SDK sends them."""
+        """The SDK's frames into the client's outbox, read as fast as the SDK sends them. A
+        close the client did not ask for is the SDK letting it go (its queue was full): it is
+        passed on, with the status before it, and counted."""
         pending: list[bytes] = []  # a fragmented message's frames so far
         while True:
             h, head, payload = await _read_frame(up_r, SERVER_FRAME_MAX)
             size = len(head) + len(payload)
             if h.opcode >= CLOSE:  # a control frame, between fragments or not
                 unit = Unit([head, payload], size, None)
+                if h.opcode == CLOSE and not client.closing:
+                    self._count("closed_by_sdk")
+                    self._rl.log(
+                        "closed_by_sdk",
+                        logging.WARNING,
+                        "client %s disconnected by the SDK's server: its message queue was full",
+                        client.peer,
+                    )
             elif not h.fin or pending:
                 pending += (head, payload)
                 if not h.fin:
@@ -470,7 +482,7 @@ class Front:
             else:
                 unit = Unit([head, payload], size, data_channel(h, payload[:5]))
             if not outbox.put(unit):
-                self._too_slow(peer, "its control messages alone pass --send-buffer")
+                self._too_slow(client.peer, "its control messages alone pass --send-buffer")
                 return
             ready.set()
 

@@ -11,15 +11,29 @@ import threading
 import foxglove
 from foxglove.websocket import ServerListener, WebSocketServer
 
-__all__ = ["BACKLOG", "CannotServe", "PrivateServer", "private_address", "start_server"]
+from common.keys import MAX_SCANNERS
+from localmap.scanner_slots import MAX_CONFIGURED
+
+__all__ = [
+    "BACKLOG",
+    "CONTROL_BURST",
+    "CannotServe",
+    "PrivateServer",
+    "private_address",
+    "start_server",
+]
 
 log = logging.getLogger("localmap.foxglove")
 
-# Messages queued per client before the oldest is dropped. A period's worth is three (scan,
-# grid, transform); eight leave room for a hiccup and bound a slow client's memory to eight
-# messages (3.6 MB for the default 300 x 300 grid, 170 MB at MAX_GRID_CELLS). The SDK's
-# control queue (advertisements, status) is the same size.
-BACKLOG = 8
+# Messages the SDK queues per client. Its control queue (advertisements, withdrawals, status)
+# is the same size, and when it is full the SDK disconnects the client: so it must hold the
+# largest burst the bridge makes, every scanner slot's channel withdrawn and another advertised
+# at once (the mapper's scanners and MAX_SCANNERS others), and the banner. A burst of nine new
+# scanners at once disconnected every client when it was 8 (found in CI). On the data side the
+# queue fills only while the front is behind reading it (the front bounds each client's
+# queue in bytes): at most BACKLOG messages per client, 18 MB of the default 300 x 300 grids.
+CONTROL_BURST = 2 * (MAX_CONFIGURED + MAX_SCANNERS) + 1
+BACKLOG = CONTROL_BURST + 7
 
 
 def private_address() -> str:

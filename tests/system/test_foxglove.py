@@ -126,6 +126,7 @@ class FoxgloveClient:
         self.server_info: dict[str, Any] | None = None
         self.channels: dict[str, Channel] = {}
         self.statuses: list[dict[str, Any]] = []
+        self.withdrawn: set[str] = set()  # topics unadvertised (their channels stay listed)
         self._subs: dict[int, Channel] = {}
         self._ids = itertools.count(1)
 
@@ -155,6 +156,9 @@ class FoxgloveClient:
                     c.get("schemaEncoding", ""),
                     message_class(c["schemaName"], c["schema"]),
                 )
+        elif op == "unadvertise":
+            ids = set(m["channelIds"])
+            self.withdrawn |= {t for t, c in self.channels.items() if c.id in ids}
         elif op == "status":
             self.statuses.append(m)
 
@@ -526,9 +530,9 @@ def test_a_grid_beyond_the_cell_cap_is_refused(
 
 
 def test_a_client_that_reads_slowly_gets_the_newest_messages_and_a_bounded_queue() -> None:
-    """The bridge's server (its backlog setting) against a client that stops reading: 300
+    """The bridge's server (its backlog setting) against a client that stops reading: 600
     grids of 300 x 300 cells (450 kB each) logged while it reads nothing. It then gets a few
-    (what the sockets held plus the backlog), the newest among them, not all 300."""
+    (what the sockets held plus the backlog), the newest among them, not all 600."""
     import foxglove
     from foxglove.channels import GridChannel
 
@@ -543,7 +547,7 @@ def test_a_client_that_reads_slowly_gets_the_newest_messages_and_a_bounded_queue
         with FoxgloveClient(f"ws://127.0.0.1:{server.port}", reads_slowly=True) as c:
             c.subscribe("/local_map")
             _eventually(channel.has_sinks, "the subscription")
-            n = 300
+            n = 600
             cells = np.zeros(300 * 300, np.int8)
             for i in range(n):
                 g = replace(base, stamp_ns=base.stamp_ns + i, width=300, height=300, data=cells)
@@ -559,7 +563,7 @@ def test_a_client_that_reads_slowly_gets_the_newest_messages_and_a_bounded_queue
     assert got[-1] == n - 1  # the newest always arrives
     assert len(got) < n // 4, got  # most were dropped: the queue is bounded
     assert got == sorted(got)
-    assert BACKLOG <= 16
+    assert BACKLOG < 1024 // 16  # far below the SDK's default
 
 
 def test_grid_rate_sends_the_newest_grid_at_most_that_often(router: Router) -> None:

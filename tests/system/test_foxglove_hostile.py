@@ -11,6 +11,7 @@ deadline; the client is the one of tests/test_foxglove.py, written from the spec
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import logging
 import signal
@@ -488,6 +489,75 @@ def test_a_client_that_never_reads_holds_a_bounded_queue(router: Router) -> None
             assert front.queued()[0] == 0  # nothing held once they are gone
             bridge._take_grid(_big_grid(n))  # and the reader is served as ever
             _until_stamp(reader, _big_grid(n).stamp_ns)
+
+
+def test_every_scanner_slot_changing_at_once_keeps_the_clients(router: Router) -> None:
+    """The largest burst of control messages the bridge makes: each of the scanner slots'
+    channels withdrawn and another advertised in one go, and the banner. The SDK disconnects a
+    client whose control queue fills; its queue (BACKLOG) holds the burst, so every client
+    keeps its connection and sees each change (with the queue at 8, as it was, nine new
+    scanners at once disconnected every client)."""
+    from foxglove.channels import LaserScanChannel
+    from foxglove.websocket import StatusLevel
+
+    from localmap.foxglove.sdk_server import CONTROL_BURST
+
+    slots = (CONTROL_BURST - 1) // 2
+
+    def advertised(c: FoxgloveClient, kind: str) -> bool:
+        return all(f"/scan/{kind}{i}" in c.channels for i in range(slots))
+
+    def burst_seen(c: FoxgloveClient) -> bool:
+        told = any(s["message"] == "burst" for s in c.statuses)
+        return len(c.withdrawn) == slots and advertised(c, "new") and told
+
+    with _bridge(router) as (bridge, url):
+        with FoxgloveClient(url) as a, FoxgloveClient(url) as b:
+            old = [LaserScanChannel(f"/scan/old{i}", context=bridge.context) for i in range(slots)]
+            for c in (a, b):
+                c.until(functools.partial(advertised, c, "old"), "the old channels")
+            # the burst, faster than any scanner can cause it
+            for ch in old:
+                ch.close()
+            new = [LaserScanChannel(f"/scan/new{i}", context=bridge.context) for i in range(slots)]
+            assert bridge.server is not None
+            bridge.server.publish_status("burst", StatusLevel.Info, id="burst")
+            for c in (a, b):
+                c.until(functools.partial(burst_seen, c), "every change of the burst")
+                assert c.withdrawn == {f"/scan/old{i}" for i in range(slots)}
+                assert not any("backlog" in s["message"] for s in c.statuses)
+            assert bridge.front is not None
+            assert "closed_by_sdk" not in bridge.front.counts
+            del new
+
+
+def test_a_client_the_sdk_gives_up_is_told_and_counted(
+    router: Router, caplog: pytest.LogCaptureFixture
+) -> None:
+    """When the SDK's control queue does fill (made small here: a queue of 2, and a burst of
+    64 channels made faster than the SDK sends them), the SDK says why and closes the
+    connection; the front passes both on, counts the client as let go (``closed_by_sdk``, in
+    the summary's ``let go``) and logs it once."""
+    from foxglove.channels import LaserScanChannel
+    from websockets.exceptions import ConnectionClosed
+
+    with _bridge(router, backlog=2) as (bridge, url):
+        assert bridge.front is not None
+        front = bridge.front
+        with FoxgloveClient(url) as c:
+            c.until(lambda: "/local_map" in c.channels, "the advertisements")
+            burst = [LaserScanChannel(f"/scan/b{i}", context=bridge.context) for i in range(64)]
+            with pytest.raises(ConnectionClosed):
+                c.until(lambda: False, "the close", timeout=WAIT)
+            assert any("backlog" in s["message"] for s in c.statuses), c.statuses
+        _eventually(lambda: front.counts.get("closed_by_sdk") == 1, "the count")
+        assert "let go 1" in bridge.summary()
+        said = [r for r in caplog.records if "disconnected by the SDK's server" in r.message]
+        assert len(said) == 1 and said[0].levelno == logging.WARNING
+        with FoxgloveClient(url) as again:  # the next client is served as ever
+            again.until(lambda: "/scan/b63" in again.channels, "the advertisements")
+        assert front.counts.get("closed_by_sdk") == 1
+        del burst
 
 
 def test_sigterm_ends_it_at_once_whatever_the_clients_do(
