@@ -172,7 +172,10 @@ def _crossings(pts: F64, x: F64, y: F64) -> Mask:
         if yi == yj:
             continue  # a horizontal edge is never crossed by the rightward ray's rule
         straddle = (yi > y) != (yj > y)
-        x_cross = xi + (y - yi) * (xj - xi) / (yj - yi)
+        # (an edge within a hair of horizontal overflows for the points far from it in y,
+        # which do not straddle it and whose answer is masked off)
+        with np.errstate(over="ignore"):
+            x_cross = xi + (y - yi) * (xj - xi) / (yj - yi)
         odd ^= straddle & (x < x_cross)
     return odd
 
