@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
@@ -40,20 +41,70 @@ def _start_index(u0: float, d: F64) -> Ints:
     return np.where(d < 0, math.ceil(u0) - 1, math.floor(u0)).astype(np.intp)
 
 
-def _axis_crossings(
-    u0: float, d: F64, i0: Ints, *, cells: int, limit: F64, axis: int
-) -> tuple[Ints, F64, Ints]:
-    """Every grid line each ray crosses with t ≤ limit: (ray, t, axis), unsorted."""
+@dataclass(frozen=True, slots=True)
+class _Lines:
+    """The grid lines of one axis that each ray crosses with t ≤ its limit, ascending in t
+    per ray. ``padded`` holds ray r's distances at ``at[r] : at[r] + count[r]`` between a
+    -inf and a +inf, so a count of them below a value walks from any guess without bounds
+    checks; per crossing, ``ray``, ``index`` (0, 1, ... over all crossings), ``t`` and
+    ``cell``, the index of the cell the ray enters along this axis."""
+
+    count: Ints
+    first: Ints  # per ray: its first crossing's index
+    at: Ints
+    padded: F64
+    ray: Ints
+    index: Ints
+    t: F64
+    cell: Ints
+
+
+def _lines(u0: float, d: F64, i0: Ints, *, cells: int, limit: F64) -> _Lines:
+    rays = d.size
     ahead = np.where(d > 0, cells - i0, np.where(d < 0, i0 + 1, 0))  # lines up to the edge
     n = np.minimum(ahead, np.ceil(np.abs(d) * limit) + 1).astype(np.intp)
-    ray = np.repeat(np.arange(d.size), n)
-    j = np.arange(ray.size) - np.repeat(np.cumsum(n) - n, n)
-    dr = d[ray]
-    line = np.where(dr > 0, i0[ray] + 1 + j, i0[ray] - j)
+    step = np.where(d > 0, 1, -1).astype(np.intp)
+    first_line = np.where(d > 0, i0 + 1, i0)  # line j is first_line + step * j
+    # Exactly the lines with t ≤ limit: t grows with j, so drop each ray's last while beyond
+    # (a line or two at most; the same float expression as for every crossing below).
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        while True:
+            over = (n > 0) & ((first_line + step * (n - 1) - u0) / d > limit)
+            if not over.any():
+                break
+            n -= over
+    first = np.cumsum(n) - n
+    ray = np.repeat(np.arange(rays), n)
+    index = np.arange(ray.size)
+    line = index * step[ray] + (first_line - step * first)[ray]
     with np.errstate(over="ignore"):  # a direction within 1e-308 of an axis: t = inf
-        t = (line - u0) / dr
-    keep = t <= limit[ray]
-    return ray[keep], t[keep], np.full(int(keep.sum()), axis, dtype=np.intp)
+        t = (line - u0) / d[ray]
+    at = first + 2 * np.arange(rays) + 1
+    padded = np.empty(ray.size + 2 * rays)
+    padded[at - 1] = -np.inf
+    padded[at + n] = np.inf
+    padded[index + 2 * ray + 1] = t
+    cell = line - (step[ray] < 0)  # heading down, a ray crossing line k enters cell k - 1
+    return _Lines(n, first, at, padded, ray, index, t, cell)
+
+
+def _count_below(q: F64, ray: Ints, lines: _Lines, guess: F64, *, strict: bool) -> Ints:
+    """Per query q (of ray ``ray``): where its ray's first distance ≥ q (``strict``) or > q
+    lies in ``lines.padded``, from a guess of how many lie before it, settled by exact
+    comparisons (a guess is off by a rounding at most: one or two steps, for a few)."""
+    c = np.fmin(np.fmax(np.ceil(guess), 0), lines.count[ray]).astype(np.intp)
+    at = lines.at[ray] + c
+    pad = lines.padded
+    todo: Ints | slice = slice(None)
+    while True:
+        a, qq = at[todo], q[todo]
+        back, fwd = (pad[a - 1] >= qq, pad[a] < qq) if strict else (pad[a - 1] > qq, pad[a] <= qq)
+        move = fwd.astype(np.intp) - back
+        moved = np.flatnonzero(move)
+        if not moved.size:
+            return at
+        todo = moved if isinstance(todo, slice) else todo[moved]
+        at[todo] += move[moved]
 
 
 def trace(
@@ -63,6 +114,11 @@ def trace(
 
     Returns (ray, t, col, row) for each ray's start cell and every cell it enters with t ≤ reach,
     ordered by ray then t. The cell after the grid edge is returned too (col or row out of range).
+
+    Each ray's u-line and v-line crossings are each ascending already: they are merged by
+    counting, per crossing, the other axis's crossings before it (no sort), and a crossing of
+    both at once (a vertex) is one diagonal step. The same bits as sorting them all would give
+    (tests/support/trace_reference.py, checked in tests/unit/test_trace_properties.py).
     """
     (u0, v0), (width, height) = origin, shape
     n = du.size
@@ -71,36 +127,52 @@ def trace(
         exit_u = np.where(du != 0, (np.where(du > 0, width, 0) - u0) / du, np.inf)
         exit_v = np.where(dv != 0, (np.where(dv > 0, height, 0) - v0) / dv, np.inf)
     limit = np.minimum(reach, np.minimum(exit_u, exit_v))
-    ru, tu, au = _axis_crossings(u0, du, i0, cells=width, limit=limit, axis=0)
-    rv, tv, av = _axis_crossings(v0, dv, j0, cells=height, limit=limit, axis=1)
-    ray = np.concatenate([ru, rv])
-    t = np.concatenate([tu, tv])
-    ax = np.concatenate([au, av])
-    order = np.lexsort((t, ray))
-    ray, t, ax = ray[order], t[order], ax[order]
-    # Cell index after each crossing: start + signed count of crossings so far, per ray.
-    step_u = np.where(ax == 0, np.sign(du[ray]), 0).astype(np.intp)
-    step_v = np.where(ax == 1, np.sign(dv[ray]), 0).astype(np.intp)
-    per_ray = np.bincount(ray, minlength=n)
-    first = np.cumsum(per_ray) - per_ray
-    cu = np.cumsum(step_u)
-    cv = np.cumsum(step_v)
-    before_u = np.concatenate([[0], cu])[first]
-    before_v = np.concatenate([[0], cv])[first]
-    col = i0[ray] + cu - before_u[ray]
-    row = j0[ray] + cv - before_v[ray]
-    # Simultaneous crossings (through a vertex) are one diagonal step: keep the last of a tie.
-    last = np.ones(ray.size, dtype=bool)
-    last[:-1] = (ray[1:] != ray[:-1]) | (t[1:] != t[:-1])
-    ray, t, col, row = ray[last], t[last], col[last], row[last]
-    # Prepend each ray's start cell (t = 0).
+    u = _lines(u0, du, i0, cells=width, limit=limit)
+    v = _lines(v0, dv, j0, cells=height, limit=limit)
+    # Per u crossing, the v crossings before it (a tie comes after: the cells' order), and per
+    # v crossing, the u crossings up to it, guessed from the lines' spacing along the ray.
+    off_v = np.where(dv > 0, v0 - j0 - 1, j0 - v0)
+    off_u = np.where(du > 0, u0 - i0 - 1, i0 - u0)
+    with np.errstate(invalid="ignore", over="ignore"):
+        v_at = _count_below(u.t, u.ray, v, u.t * np.abs(dv)[u.ray] + off_v[u.ray], strict=True)
+        u_at = _count_below(
+            v.t, v.ray, u, np.floor(v.t * np.abs(du)[v.ray] + off_u[v.ray]) + 1, strict=False
+        )
+    v_before = v_at - v.at[u.ray]
+    u_upto = u_at - u.at[v.ray]
+    # A crossing followed by another at the same t (through a vertex) is dropped: the cell
+    # after both is the one the ray enters.
+    drop_u = (u.padded[u.index + 2 * u.ray + 2] == u.t) | (v.padded[v_at] == u.t)
+    drop_v = v.padded[v.index + 2 * v.ray + 2] == v.t
+    # Where each lands: per ray, its start cell, then its crossings in t order, less the drops.
+    g_u = u.index + v.first[u.ray] + v_before  # in all rays' merged crossings
+    g_v = v.index + u.first[v.ray] + u_upto
+    g_first = u.first + v.first
+    dropped = np.sort(np.concatenate((g_u[drop_u], g_v[drop_v])))
     rays = np.arange(n)
-    ray = np.concatenate([rays, ray])
-    t = np.concatenate([np.zeros(n), t])
-    col = np.concatenate([i0, col])
-    row = np.concatenate([j0, row])
-    order = np.argsort(ray, kind="stable")
-    return ray[order], t[order], col[order], row[order]
+    o_first = g_first + rays
+    o_u, o_v = g_u + u.ray + 1, g_v + v.ray + 1
+    if dropped.size:
+        o_first -= np.searchsorted(dropped, g_first)
+        keep_u, keep_v = ~drop_u, ~drop_v
+        o_u = o_u[keep_u] - np.searchsorted(dropped, g_u[keep_u])
+        o_v = o_v[keep_v] - np.searchsorted(dropped, g_v[keep_v])
+        u_ray, u_t, u_cell, v_before = u.ray[keep_u], u.t[keep_u], u.cell[keep_u], v_before[keep_u]
+        v_ray, v_t, v_cell, u_upto = v.ray[keep_v], v.t[keep_v], v.cell[keep_v], u_upto[keep_v]
+    else:
+        u_ray, u_t, u_cell = u.ray, u.t, u.cell
+        v_ray, v_t, v_cell = v.ray, v.t, v.cell
+    total = n + u.ray.size + v.ray.size - dropped.size
+    su, sv = np.sign(du).astype(np.intp), np.sign(dv).astype(np.intp)
+    ray = np.empty(total, dtype=np.intp)
+    t = np.empty(total)
+    col = np.empty(total, dtype=np.intp)
+    row = np.empty(total, dtype=np.intp)
+    ray[o_first], ray[o_u], ray[o_v] = rays, u_ray, v_ray
+    t[o_first], t[o_u], t[o_v] = 0.0, u_t, v_t
+    col[o_first], col[o_u], col[o_v] = i0, u_cell, i0[v_ray] + su[v_ray] * u_upto
+    row[o_first], row[o_u], row[o_v] = j0, j0[u_ray] + sv[u_ray] * v_before, v_cell
+    return ray, t, col, row
 
 
 def trace_beams(
