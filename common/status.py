@@ -203,6 +203,8 @@ class MapperStatus(RoleStatus):
     # scans answered by tracing while their traversal table was built (on a thread of its own)
     traced: int = 0
     tables_built: int = 0  # traversal tables built and kept
+    # table builds whose child process could not start or died (then built in the mapper's)
+    table_child_failures: int = 0
     stale: bool = False
     stale_reason: str = ""
     scanner_alive: bool | None = None

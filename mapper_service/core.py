@@ -46,6 +46,7 @@ from mapper_service.filters import ScanFilters
 from mapper_service.fusion import Fusion
 from mapper_service.grid import Cells
 from mapper_service.grid.scan import prepare
+from mapper_service.grid.tables import TableMaker
 from mapper_service.layers import Layer, Mapped, layers_of
 from mapper_service.memory import AGE_UNIT_S, Ages
 from mapper_service.motion import RobotMotion
@@ -112,12 +113,13 @@ class MapperCore:
         stopwatch: Callable[[], int],
         builder: Executor | None = None,
         pause: Callable[[], None] | None = None,
+        make: TableMaker | None = None,
     ) -> None:
         self.settings = settings
         self.spec = spec = settings.spec
         self._stopwatch = stopwatch
         self._timeout_ns = round(settings.stale_timeout * 1e9)
-        self.fusion = Fusion(spec, settings.scanners, builder=builder, pause=pause)
+        self.fusion = Fusion(spec, settings.scanners, builder=builder, pause=pause, make=make)
         self.names = tuple(self.fusion.mounts)
         self.admission = Admission(
             self.names, max_beams=settings.max_beams, timeout_ns=self._timeout_ns

@@ -31,6 +31,7 @@ from mapper_service.deskew import BeamMotion, FanCache, build_deskewed
 from mapper_service.grid import Cells, GridSpec, TraversalCache
 from mapper_service.grid.classify import RANKS, by_rank
 from mapper_service.grid.scan import Beams, ScanLike
+from mapper_service.grid.tables import TableMaker
 
 __all__ = ["Fusion", "ScannerMount", "build_fused", "source_spec"]
 
@@ -74,8 +75,8 @@ class Fusion:
 
     Without ``mounts``, the fusion of one: the unnamed scanner ``""`` at ``spec.mount``. Each
     scanner's cache keeps ``cache_size`` tables (default: 16 for one scanner, 4 each for more),
-    built on ``builder``'s thread if given, pausing at ``pause`` between stages (see
-    :class:`~mapper_service.grid.TraversalCache`).
+    built on ``builder``'s thread if given, pausing at ``pause`` between stages, or by ``make``
+    (see :class:`~mapper_service.grid.TraversalCache`).
     """
 
     def __init__(
@@ -86,6 +87,7 @@ class Fusion:
         cache_size: int | None = None,
         builder: Executor | None = None,
         pause: Callable[[], None] | None = None,
+        make: TableMaker | None = None,
     ) -> None:
         self.spec = spec
         self.mounts = {m.name: m.pose for m in mounts} or {"": spec.mount}
@@ -98,7 +100,9 @@ class Fusion:
         budget = default.max_bytes / len(self.mounts)
         size = cache_size or (default.maxsize if lone else 4)
         self.caches = {
-            n: TraversalCache(maxsize=size, max_bytes=budget, builder=builder, pause=pause)
+            n: TraversalCache(
+                maxsize=size, max_bytes=budget, builder=builder, pause=pause, make=make
+            )
             for n in self.mounts
         }
         self.fans = {n: FanCache(maxsize=1) for n in self.mounts}  # (for scans taken moving)

@@ -12,8 +12,10 @@ Threads, and who owns what:
   it ticks the core, which after ``stale_timeout`` without a valid scan, or when the scanner's
   liveliness token goes away, asks for one all-unknown grid marked stale, and resumes with the
   next valid scan (after a token went, once the token is back).
-- The table builder's thread (``tables``) builds the traversal tables the core asks for, and
-  pauses while a scan is being mapped.
+- The table builder's thread (``tables``) has each traversal table the core asks for built in
+  a child process (:mod:`~mapper_service.table_worker`), and waits for it there, so the scans
+  traced meanwhile have the interpreter to themselves; where no child can be had, it builds
+  the table itself, pausing while a scan is being mapped.
 - A queryable on ``<prefix>/grid`` answers every ``get`` with the latest grid.
 - Unless ROS 2 output is off, each grid also goes out as a CDR ``nav_msgs/msg/OccupancyGrid``
   on the zenoh-bridge-ros2dds key ``local_map`` (``NS/local_map``), through an
@@ -63,6 +65,7 @@ from mapper_service.costmap_out import CostmapOutput
 from mapper_service.mailbox import Mailbox, Taken
 from mapper_service.notes import Note
 from mapper_service.odom_input import subscribe_odometry
+from mapper_service.table_worker import ChildTables
 from mapper_service.timings import Timings
 
 if TYPE_CHECKING:
@@ -88,13 +91,19 @@ class MapperService:
         self.spec = settings.spec
         self.keys = Keys(settings.prefix)
         self._session = session
-        # The tables are built on a thread of their own: meanwhile the scans are traced, so no
-        # scan waits behind a build (the first scans after start, a scanner's new angle set).
+        # The tables are built off the mapping thread (in a child process, which a thread of
+        # their own waits for): meanwhile the scans are traced, so no scan waits behind a build
+        # (the first scans after start, a scanner's new angle set), nor shares the GIL with it.
         self._builder = ThreadPoolExecutor(1, thread_name_prefix="tables")
         self._idle = threading.Event()  # clear while a scan is mapped: a build waits then
         self._idle.set()
+        self._tables = ChildTables(pause=self._wait_idle)
         self._core = MapperCore(
-            settings, stopwatch=time.perf_counter_ns, builder=self._builder, pause=self._wait_idle
+            settings,
+            stopwatch=time.perf_counter_ns,
+            builder=self._builder,
+            pause=self._wait_idle,
+            make=self._tables,
         )
         self._names = self._core.names
         self._mail = Mailbox(self._names, slots=_SLOTS, max_rate=settings.max_scan_rate)
@@ -171,6 +180,7 @@ class MapperService:
                 for m in self.settings.scanners
             },
             **core,
+            table_child_failures=self._tables.failed,
             **(self._costmap.status() if self._costmap is not None else {}),
             streams=streams,
         )
@@ -295,6 +305,7 @@ class MapperService:
             undeclare_all(self._pub, self._age_pub, self._costmap)
             if self._ros2 is not None:
                 self._ros2.close()
+            self._tables.close()  # (a child still building is killed)
             self._builder.shutdown(wait=False, cancel_futures=True)
 
     def _loop(self, stop: threading.Event) -> None:
@@ -339,14 +350,14 @@ class MapperService:
 
     def _emit(self, step: Step, taken: Taken | None = None) -> None:
         """Publish what the core asked for, then log its notes."""
-        if step.tables_built:
-            _release_memory()  # building a table peaks at ~3x its size; give that back
         for source, cause in step.lost:
             self._mail.lost(source, cause)
         for out in step.grids:
             self._publish(out)
         if step.mapped and taken is not None:
             self._map_ns.add(time.perf_counter_ns() - taken.arrived_ns)
+        if step.tables_built:  # (after the grid went out: it need not wait for this)
+            _release_memory()  # a table built here peaks at ~3x its size; give that back
         self._log(step.notes)
 
     def _log(self, notes: list[Note]) -> None:

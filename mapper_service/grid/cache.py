@@ -16,7 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 from mapper_service.grid.spec import GridSpec, effective_limits
-from mapper_service.grid.tables import BeamTable, build_table, table_bytes
+from mapper_service.grid.tables import BeamTable, TableMaker, build_table, table_bytes
 from mapper_service.grid.traversal import kept_beams
 
 
@@ -34,7 +34,10 @@ class TraversalCache:
     scan in ``traced``. One build at a time per cache: a second angle set missing meanwhile is
     traced and asked for again with its next scan, so a flood of new angle sets queues nothing.
     ``pause`` is called between the build's stages (see
-    :func:`~mapper_service.grid.tables.build_table`).
+    :func:`~mapper_service.grid.tables.build_table`). ``make``, if given, builds each table
+    instead (on the builder's thread): e.g. in a child process, off this interpreter
+    (:class:`~mapper_service.table_worker.ChildTables`), so the scans traced meanwhile do not
+    share the GIL with the build.
     """
 
     def __init__(
@@ -44,11 +47,13 @@ class TraversalCache:
         *,
         builder: Executor | None = None,
         pause: Callable[[], None] | None = None,
+        make: TableMaker | None = None,
     ) -> None:
         self.maxsize = maxsize
         self.max_bytes = max_bytes
         self._builder = builder
         self._pause = pause  # called between a build's stages on the builder's thread
+        self._make = make
         self._tables: OrderedDict[tuple[object, ...], BeamTable | None] = OrderedDict()
         self._last: tuple[GridSpec, tuple[object, ...], BeamTable | None] | None = None
         self._pending: tuple[tuple[object, ...], Future[BeamTable]] | None = None
@@ -127,9 +132,11 @@ class TraversalCache:
         self, a: npt.NDArray[np.floating], spec: GridSpec, depth: float, reach: float
     ) -> BeamTable:
         beams = kept_beams(a, spec)
-        table = build_table(
-            beams, spec.beam_angles(a[beams]), depth, reach, spec, pause=self._pause
-        )
+        phi = spec.beam_angles(a[beams])
+        if self._make is not None:
+            table = self._make(beams, phi, depth, reach, spec)
+        else:
+            table = build_table(beams, phi, depth, reach, spec, pause=self._pause)
         return dataclasses.replace(table, all_kept=True) if beams.size == a.size else table
 
     def table(

@@ -251,6 +251,11 @@ def build_table(
     )
 
 
+# Builds a table as build_table does (kept beams, their map angles, depth, reach, spec), maybe
+# elsewhere: e.g. in a child process (mapper_service.table_worker). The same table either way.
+TableMaker = Callable[[Ints, F64, float, float, GridSpec], BeamTable]
+
+
 def _no_pause() -> None:
     pass
 

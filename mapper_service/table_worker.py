@@ -1,0 +1,220 @@
+"""Traversal tables built in a child process, off the mapper's interpreter.
+
+A table build (~0.1 s for a UG01 on the default grid) on a thread of the mapper's own process
+shares the GIL with the scans traced meanwhile, and slows them. :class:`ChildTables` builds it in
+a short-lived child instead (``python -m mapper_service.table_worker``): the builder thread
+sends the inputs down a pipe, and waits (the GIL released) for the table's arrays to come back,
+pickled with out-of-band buffers read straight into place. The child lives only for its build:
+about 30 MB (the interpreter and NumPy) plus the build's peak, for a few hundred milliseconds,
+in a process of its own, not in the mapper's.
+
+Where a child cannot be started, or dies, or sends what cannot be read, the table is built in
+the mapper's process as before (pausing between stages while a scan is mapped), the failure is
+counted and logged once, and every later table is built that way too. :meth:`ChildTables.close`
+kills a child still building; a child whose parent dies is killed by the kernel (Linux's parent
+death signal), so no child outlives the mapper.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import logging
+import os
+import pickle
+import signal
+import struct
+import subprocess
+import sys
+import threading
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import IO, Any
+
+from mapper_service.grid.spec import F64, GridSpec, Ints
+from mapper_service.grid.tables import BeamTable, build_table
+
+log = logging.getLogger("mapper_service")
+
+_SIZE = struct.Struct("<Q")
+_MOST = 1 << 31  # bytes in one piece of a reply, at most (a table is far smaller): else garbage
+_PIECES = 64  # buffers in a reply, at most (a table has about 20)
+_PR_SET_PDEATHSIG = 1
+
+
+class NoTable(Exception):
+    """The child ended without a table (its exit status, or what it sent, says why)."""
+
+
+class ChildTables:
+    """A :data:`~mapper_service.grid.tables.TableMaker` that builds each table in a child
+    process, or in this one once a child has failed (see the module's docstring).
+
+    Called on the builder's thread, one build at a time; ``pause`` is the in-process build's
+    (see :func:`~mapper_service.grid.tables.build_table`). ``command`` starts the child (tests
+    give one that cannot start, or dies); ``on_spawn`` is called with each child once started.
+    """
+
+    def __init__(
+        self,
+        *,
+        pause: Callable[[], None] | None = None,
+        command: Sequence[str] | None = None,
+        on_spawn: Callable[[subprocess.Popen[bytes]], None] | None = None,
+    ) -> None:
+        self._pause = pause
+        self._command = list(command) if command is not None else None
+        self._on_spawn = on_spawn
+        self._lock = threading.Lock()  # guards _child and _closed (close() comes from another)
+        self._child: subprocess.Popen[bytes] | None = None
+        self._closed = False
+        self.in_child = 0  # tables built by a child
+        self.in_process = 0  # tables built here (after a child failed)
+        self.failed = 0  # children that could not start, died, or sent no table
+        self.failure = ""
+
+    def __call__(
+        self, beams: Ints, phi: F64, depth: float, reach: float, spec: GridSpec
+    ) -> BeamTable:
+        if not self.failed:
+            try:
+                table = self._in_child((beams, phi, depth, reach, spec))
+            except (OSError, EOFError, NoTable, pickle.UnpicklingError, ValueError) as e:
+                if self._closed:  # stopping: no table, and no build here either
+                    raise
+                self.failed += 1
+                self.failure = f"{type(e).__name__}: {e}"
+                log.warning(
+                    "could not build a traversal table in a child process (%s): tables are "
+                    "built in the mapper's own process from now on",
+                    self.failure,
+                )
+            else:
+                self.in_child += 1
+                return table
+        self.in_process += 1
+        return build_table(beams, phi, depth, reach, spec, pause=self._pause)
+
+    def _start(self) -> subprocess.Popen[bytes]:
+        command = self._command or [
+            sys.executable,
+            "-m",
+            "mapper_service.table_worker",
+            str(os.getpid()),
+        ]
+        # the child imports this very code, installed or not
+        root = str(Path(__file__).resolve().parents[1])
+        path = os.environ.get("PYTHONPATH")
+        env = os.environ | {"PYTHONPATH": root if not path else f"{root}{os.pathsep}{path}"}
+        with self._lock:
+            if self._closed:
+                raise NoTable("stopping")
+            child = subprocess.Popen(
+                command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env
+            )
+            self._child = child
+        return child
+
+    def _in_child(self, request: tuple[Any, ...]) -> BeamTable:
+        child = self._start()
+        try:
+            if self._on_spawn is not None:
+                self._on_spawn(child)
+            stdin, stdout = child.stdin, child.stdout
+            assert stdin is not None and stdout is not None  # (both piped)
+            with contextlib.suppress(BrokenPipeError):  # (then its exit status says why)
+                pickle.dump(request, stdin, protocol=pickle.HIGHEST_PROTOCOL)
+                stdin.close()
+            table = _receive(stdout)
+            if child.wait() != 0:
+                raise NoTable(f"the table's child process exited with {child.returncode}")
+        except BaseException:
+            child.kill()
+            child.wait()
+            raise
+        finally:
+            with self._lock:
+                self._child = None
+            for pipe in (child.stdin, child.stdout):
+                if pipe is not None:
+                    with contextlib.suppress(OSError):
+                        pipe.close()
+        if not isinstance(table, BeamTable):
+            raise NoTable(f"the table's child process sent a {type(table).__name__}")
+        return table
+
+    @property
+    def building(self) -> bool:
+        """Whether a child is building a table now."""
+        with self._lock:
+            return self._child is not None
+
+    def close(self) -> None:
+        """Stop: kill a child still building (its build then fails) and start no other."""
+        with self._lock:
+            self._closed = True
+            child = self._child
+        if child is not None:
+            with contextlib.suppress(OSError):
+                child.kill()
+
+
+def _read_exactly(stream: IO[bytes], n: int) -> bytearray:
+    """n bytes from ``stream`` into a fresh buffer (the read itself releases the GIL)."""
+    buf = bytearray(n)
+    view = memoryview(buf)
+    got = 0
+    while got < n:
+        k = stream.readinto(view[got:])  # type: ignore[attr-defined]
+        if not k:
+            raise EOFError(f"the table's child process sent {got} of {n} bytes")
+        got += k
+    return buf
+
+
+def _receive(stream: IO[bytes]) -> object:
+    """What :func:`_send` wrote: a pickle whose arrays come as separate buffers."""
+    (head_size,) = _SIZE.unpack(_read_exactly(stream, _SIZE.size))
+    (count,) = _SIZE.unpack(_read_exactly(stream, _SIZE.size))
+    if head_size > _MOST or count > _PIECES:
+        raise NoTable("the table's child process sent something else than a table")
+    sizes = struct.unpack(f"<{count}Q", _read_exactly(stream, 8 * count)) if count else ()
+    if any(size > _MOST for size in sizes):
+        raise NoTable("the table's child process sent something else than a table")
+    head = _read_exactly(stream, head_size)
+    buffers = [_read_exactly(stream, size) for size in sizes]  # writable: a table's scratch
+    return pickle.loads(head, buffers=buffers)
+
+
+def _send(stream: IO[bytes], obj: object) -> None:
+    buffers: list[pickle.PickleBuffer] = []
+    head = pickle.dumps(obj, protocol=5, buffer_callback=buffers.append)
+    raws = [b.raw() for b in buffers]
+    stream.write(_SIZE.pack(len(head)) + _SIZE.pack(len(raws)))
+    stream.write(struct.pack(f"<{len(raws)}Q", *(r.nbytes for r in raws)))
+    stream.write(head)
+    for r in raws:
+        stream.write(r)
+    stream.flush()
+
+
+def _die_with(parent: int) -> None:
+    """Be killed when the parent dies (Linux; elsewhere the closed pipe ends the child)."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+    if os.getppid() != parent:  # it died before the signal was asked for
+        raise SystemExit(1)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The child: one request on stdin, one table on stdout, then exit."""
+    args = sys.argv[1:] if argv is None else list(argv)
+    if args:
+        _die_with(int(args[0]))
+    beams, phi, depth, reach, spec = pickle.load(sys.stdin.buffer)
+    _send(sys.stdout.buffer, build_table(beams, phi, depth, reach, spec))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
