@@ -47,12 +47,15 @@ from mapper_service.fusion import Fusion
 from mapper_service.grid import Cells
 from mapper_service.grid.scan import prepare
 from mapper_service.grid.tables import TableMaker
+from mapper_service.grid.traversal import traced_grid
 from mapper_service.layers import Layer, Mapped, layers_of
 from mapper_service.memory import AGE_UNIT_S, Ages
 from mapper_service.motion import RobotMotion
 from mapper_service.notes import Note
 from mapper_service.tf_options import FUSED_FRAME
 from mapper_service.timings import Timings
+
+_WARM_BEAMS = 1024  # the made-up scan of MapperCore.warm_up: more beams than most scanners
 
 __all__ = ["STAGES", "MapperCore", "Publish", "Step", "map_scan"]
 
@@ -154,6 +157,16 @@ class MapperCore:
     def start(self, now_ns: int) -> None:
         """Start-up counts as every scanner's valid scan: none is missing before the timeout."""
         self._last_valid = dict.fromkeys(self.names, now_ns)
+
+    def warm_up(self) -> None:
+        """Trace one made-up scan (a full turn of no-echo beams, at the grid's own size) and
+        throw its grid away, so the first real scan, traced while its table is built, does
+        not also pay for the first call's cold memory (~2x a warm trace)."""
+        spec = self.spec
+        angles = np.linspace(-np.pi, np.pi, _WARM_BEAMS, endpoint=False, dtype=np.float32)
+        ranges = np.full(angles.size, np.inf, dtype=np.float32)
+        reach = float(np.hypot(spec.width, spec.height) * spec.resolution) / 2
+        traced_grid(ranges, angles, spec, limits=(0.0, reach, reach))
 
     def wait_s(self, now_ns: int) -> float | None:
         """Seconds until the next :meth:`tick` can change anything (None: none can, stale)."""

@@ -241,6 +241,8 @@ class MapperService:
 
     def run(self, stop: threading.Event) -> None:
         s = self._session
+        self._tables.start()  # the first table's child, loading while the rest is declared
+        self._core.warm_up()  # (meanwhile: the first scan is then traced warm)
         self._pub = s.declare_publisher(
             self.keys.grid, encoding=zenoh.Encoding(Grid.ENCODING), express=True
         )

@@ -4,9 +4,11 @@ A table build (~0.1 s for a UG01 on the default grid) on a thread of the mapper'
 shares the GIL with the scans traced meanwhile, and slows them. :class:`ChildTables` builds it in
 a short-lived child instead (``python -m mapper_service.table_worker``): the builder thread
 sends the inputs down a pipe, and waits (the GIL released) for the table's arrays to come back,
-pickled with out-of-band buffers read straight into place. The child lives only for its build:
-about 30 MB (the interpreter and NumPy) plus the build's peak, for a few hundred milliseconds,
-in a process of its own, not in the mapper's.
+pickled with out-of-band buffers read straight into place. The child lives only for its build,
+at a lower priority than the mapper: about 30 MB (the interpreter and NumPy) plus the build's
+peak (~3x the table), in a process of its own, not in the mapper's. The first is started with
+the mapper (:meth:`ChildTables.start`), so it has loaded by the first scan and the first table
+comes ~0.1 s later; it waits, idle, until then.
 
 Where a child cannot be started, or dies, or sends what cannot be read, the table is built in
 the mapper's process as before (pausing between stages while a scan is mapped), the failure is
@@ -40,6 +42,7 @@ _SIZE = struct.Struct("<Q")
 _MOST = 1 << 31  # bytes in one piece of a reply, at most (a table is far smaller): else garbage
 _PIECES = 64  # buffers in a reply, at most (a table has about 20)
 _PR_SET_PDEATHSIG = 1
+_NICE = 10  # the child's lower priority: on a busy board, the scans traced meanwhile go first
 
 
 class NoTable(Exception):
@@ -67,6 +70,7 @@ class ChildTables:
         self._on_spawn = on_spawn
         self._lock = threading.Lock()  # guards _child and _closed (close() comes from another)
         self._child: subprocess.Popen[bytes] | None = None
+        self._spare: subprocess.Popen[bytes] | None = None  # started ahead, waiting for work
         self._closed = False
         self.in_child = 0  # tables built by a child
         self.in_process = 0  # tables built here (after a child failed)
@@ -82,20 +86,47 @@ class ChildTables:
             except (OSError, EOFError, NoTable, pickle.UnpicklingError, ValueError) as e:
                 if self._closed:  # stopping: no table, and no build here either
                     raise
-                self.failed += 1
-                self.failure = f"{type(e).__name__}: {e}"
-                log.warning(
-                    "could not build a traversal table in a child process (%s): tables are "
-                    "built in the mapper's own process from now on",
-                    self.failure,
-                )
+                self._failed(e)
             else:
                 self.in_child += 1
                 return table
         self.in_process += 1
         return build_table(beams, phi, depth, reach, spec, pause=self._pause)
 
+    def start(self) -> None:
+        """Start a child ahead of the first build (at the mapper's start, before any scan), so
+        the first table does not wait for an interpreter and NumPy to load: the scans traced
+        meanwhile are then one or two, not four. It waits, idle, until a build comes."""
+        try:
+            spare = self._spawn()
+        except (OSError, NoTable) as e:
+            self._failed(e)
+            return
+        with self._lock:
+            self._spare = spare
+
+    def _failed(self, e: BaseException) -> None:
+        self.failed += 1
+        self.failure = f"{type(e).__name__}: {e}"
+        log.warning(
+            "could not build a traversal table in a child process (%s): tables are "
+            "built in the mapper's own process from now on",
+            self.failure,
+        )
+
     def _start(self) -> subprocess.Popen[bytes]:
+        with self._lock:
+            spare, self._spare = self._spare, None
+        if spare is not None and spare.poll() is None:
+            with self._lock:
+                self._child = spare
+            return spare
+        child = self._spawn()
+        with self._lock:
+            self._child = child
+        return child
+
+    def _spawn(self) -> subprocess.Popen[bytes]:
         command = self._command or [
             sys.executable,
             "-m",
@@ -109,11 +140,7 @@ class ChildTables:
         with self._lock:
             if self._closed:
                 raise NoTable("stopping")
-            child = subprocess.Popen(
-                command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env
-            )
-            self._child = child
-        return child
+            return subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
 
     def _in_child(self, request: tuple[Any, ...]) -> BeamTable:
         child = self._start()
@@ -153,10 +180,13 @@ class ChildTables:
         """Stop: kill a child still building (its build then fails) and start no other."""
         with self._lock:
             self._closed = True
-            child = self._child
-        if child is not None:
-            with contextlib.suppress(OSError):
-                child.kill()
+            children = (self._child, self._spare)
+            self._spare = None
+        for child in children:
+            if child is not None:
+                with contextlib.suppress(OSError):
+                    child.kill()
+                    child.wait()
 
 
 def _read_exactly(stream: IO[bytes], n: int) -> bytearray:
@@ -211,6 +241,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else list(argv)
     if args:
         _die_with(int(args[0]))
+    with contextlib.suppress(OSError):  # the mapping thread's traced scans come first
+        os.nice(_NICE)
     beams, phi, depth, reach, spec = pickle.load(sys.stdin.buffer)
     _send(sys.stdout.buffer, build_table(beams, phi, depth, reach, spec))
     return 0

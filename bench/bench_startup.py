@@ -1,0 +1,161 @@
+"""The mapper's start-up: its first ten scans' time from scan to grid, as a user runs it (the
+emulated UG01 at 10 Hz, `localmap router`, scanner and mapper as separate processes, several
+starts), and the same path replayed in this process at 10 Hz with each of its parts before and
+after (the sorted vs the merged trace; the table built on a thread of the mapping process vs in
+a child process); then the first corrected scan's fan table. A lighter part of
+bench_footprint's start-up section, to iterate with.
+
+    python bench/bench_startup.py [--starts 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.common import machine, report
+from mapper_service.deskew import build_fan
+from mapper_service.grid import GridSpec, TraversalCache, build_grid, traversal
+from mapper_service.table_worker import ChildTables
+from tests.support.pipeline import Pipeline
+from tests.support.rig import make_scan
+from tests.support.trace_reference import reference_trace
+
+SCANS = 10
+PERIOD = 0.1
+
+
+@contextmanager
+def _trace(old: bool) -> Iterator[None]:
+    """The traversal's trace: the sorted reference (before) or the merged one (now)."""
+    fast = traversal.trace
+    if old:
+        traversal.trace = reference_trace
+    try:
+        yield
+    finally:
+        traversal.trace = fast
+
+
+def first_scans_in_pipeline() -> list[float]:
+    """One start of the default set-up: its first ten scans, scan → grid, ms."""
+    with tempfile.TemporaryDirectory() as tmp, Pipeline(Path(tmp), period=PERIOD, router=True) as p:
+        p.wait(lambda c: len(c.grid_stage_ms) >= SCANS, 30)
+        return list(p.counts.grid_stage_ms[:SCANS])
+
+
+def first_scans_here(*, old_trace: bool, child: bool) -> list[float]:
+    """The service's path in this process: a new angle set's scans at 10 Hz on this thread,
+    each timed from its start to its grid, while its table is built on a builder thread (that
+    pauses while a scan is mapped, as the service's does), in a child process or not."""
+    scan, spec = make_scan(1), GridSpec()
+    idle = threading.Event()
+    idle.set()
+
+    def pause() -> None:
+        idle.wait(0.05)
+
+    builder = ThreadPoolExecutor(1)
+    make = ChildTables(pause=pause) if child else None
+    if make is not None:
+        make.start()  # as the service does when it starts, just before its first scan
+    cache = TraversalCache(builder=builder, pause=pause, make=make)
+    out = []
+    with _trace(old_trace):
+        next_at = time.perf_counter()
+        for _ in range(SCANS):
+            idle.clear()
+            t0 = time.perf_counter()
+            build_grid(scan.ranges, scan.angles, scan.range_min, scan.range_max, spec, cache=cache)
+            out.append((time.perf_counter() - t0) * 1e3)
+            idle.set()
+            next_at += PERIOD
+            time.sleep(max(0.0, next_at - time.perf_counter()))
+    builder.shutdown(wait=True)
+    assert make is None or make.in_child == 1, "the child did not build the table"
+    return out
+
+
+def _median_ms(fn: Callable[[], object], repeat: int = 15) -> float:
+    fn()
+    samples = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        samples.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(samples)
+
+
+def _per_scan(runs: list[list[float]]) -> list[tuple[float, float]]:
+    """Per scan index: (median, max) over the runs."""
+    return [(statistics.median(c), max(c)) for c in zip(*runs, strict=False)]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--starts", type=int, default=3, help="mapper starts (and in-process runs)")
+    args = ap.parse_args()
+    spec, scan = GridSpec(), make_scan(1)
+    limits = (scan.range_min, scan.range_max)
+
+    def traced() -> object:
+        return build_grid(scan.ranges, scan.angles, *limits, spec)
+
+    with _trace(True):
+        traced_old = _median_ms(traced)
+        fan_old = _median_ms(lambda: build_fan(spec, 5.6), 5)
+    traced_new = _median_ms(traced)
+    fan_new = _median_ms(lambda: build_fan(spec, 5.6), 5)
+    modes = (
+        ("sorted trace, table built on a thread (before)", True, False),
+        ("merged trace, table built on a thread", False, False),
+        ("merged trace, table built in a child process (now)", False, True),
+    )
+    here: dict[str, list[list[float]]] = {name: [] for name, _, _ in modes}
+    pipeline: list[list[float]] = []
+    for _ in range(args.starts):  # interleaved, so a busy spell of the machine hits them all
+        for name, old, child in modes:
+            here[name].append(first_scans_here(old_trace=old, child=child))
+        pipeline.append(first_scans_in_pipeline())
+    lines = [
+        f"Machine: {machine()}. `python bench/bench_startup.py` (`--starts {args.starts}`): "
+        f"the default set-up (emulated UG01 at 10 Hz, `localmap router`, scanner and mapper as "
+        f"separate processes) started {args.starts} times, each start's first {SCANS} scans "
+        "from the scan's arrival at a subscriber to the grid's; and the same scans' mapping "
+        "replayed in the benchmark process at 10 Hz while their table is built beside them, "
+        "with the parts before and after, interleaved in the same run. Median (max) over the "
+        "starts, ms.",
+        "",
+        "| scan | pipeline: scan → grid | "
+        + " | ".join(f"in process: {name}" for name, _, _ in modes)
+        + " |",
+        "|---:|---:|" + "---:|" * len(modes),
+    ]
+    columns = [_per_scan(pipeline), *(_per_scan(here[name]) for name, _, _ in modes)]
+    for i in range(SCANS):
+        cells = " | ".join(f"{c[i][0]:.1f} ({c[i][1]:.1f})" for c in columns)
+        lines.append(f"| {i + 1} | {cells} |")
+    lines += [
+        "",
+        "| one part, alone (median of 15) | before | now |",
+        "|---|---:|---:|",
+        f"| a UG01 scan traced without its table (sorted vs merged trace) | {traced_old:.1f} | "
+        f"{traced_new:.1f} |",
+        f"| the fan table a first corrected scan builds (on the mapping thread) | {fan_old:.0f} | "
+        f"{fan_new:.0f} |",
+    ]
+    report("Start-up", lines, write=False)  # (a part of bench_footprint's section: printed)
+
+
+if __name__ == "__main__":
+    main()
