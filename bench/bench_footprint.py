@@ -80,7 +80,8 @@ def _service_run(flags: tuple[str, ...], stock: bool, seconds: float) -> dict[st
             stock_router=stock,
         ) as p,
     ):
-        first = list(p.counts.grid_stage_ms[:5])  # the mapper's first scans, from its start
+        p.wait(lambda c: len(c.grid_stage_ms) >= 10, 30)
+        first = list(p.counts.grid_stage_ms[:10])  # the mapper's first ten, from its start
         usage = p.usage(seconds)
         mapper = p.counts.mapper
         return {"usage": usage, "first": first, "mapper": mapper}
@@ -202,7 +203,8 @@ def main() -> None:
         "The mapper's first scans after it starts, from the scan's arrival at a subscriber to "
         "the grid's (the default run above), and one scan's mapping time in this process: "
         "a new angle set's table built on the mapping thread (before) beside the traced path "
-        "that answers while the table is built on its own thread (now).",
+        "that answers while the table is built in a child process (now; "
+        "`python bench/bench_startup.py` has the parts before and after in one run).",
         "",
         "| figure | ms |",
         "|---|---:|",

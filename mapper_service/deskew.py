@@ -107,7 +107,7 @@ def _fan_rays(depth: float, resolution: float) -> int:
 
 
 def build_fan(spec: GridSpec, depth: float) -> FanTable:
-    """The fan table of ``spec``'s scanner cell traced to ``depth`` metres (about 0.2 s and
+    """The fan table of ``spec``'s scanner cell traced to ``depth`` metres (about 0.1 s and
     10 MB for the default grid and a URG-04LX)."""
     w, h = spec.width + 2 * PAD, spec.height + 2 * PAD
     padded = GridSpec(
