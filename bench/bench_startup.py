@@ -2,7 +2,8 @@
 emulated UG01 at 10 Hz, `localmap router`, scanner and mapper as separate processes, several
 starts), and the same path replayed in this process at 10 Hz with each of its parts before and
 after (the sorted vs the merged trace; the table built on a thread of the mapping process vs in
-a child process); then the first corrected scan's fan table. A lighter part of
+a child process); then a robot moving from its start (the correction's fan table built by its
+first scan, or in a child meanwhile); then each part alone. A lighter part of
 bench_footprint's start-up section, to iterate with.
 
     python bench/bench_startup.py [--starts 3]
@@ -23,9 +24,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.bench_deskew import motion
 from bench.common import machine, report
-from mapper_service.deskew import build_fan
-from mapper_service.grid import GridSpec, TraversalCache, build_grid, traversal
+from mapper_service.deskew import FanCache, build_deskewed, build_fan
+from mapper_service.grid import GridSpec, ScanInput, TraversalCache, build_grid, traversal
 from mapper_service.table_worker import ChildTables
 from tests.support.pipeline import Pipeline
 from tests.support.rig import make_scan
@@ -86,6 +88,33 @@ def first_scans_here(*, old_trace: bool, child: bool) -> list[float]:
     return out
 
 
+def first_moving_scans_here(*, child: bool) -> tuple[list[float], int]:
+    """A robot spinning at 1 rad/s from its start: its first ten scans at 10 Hz, each timed
+    from its start to its grid (their traversal table already built), the correction's fan
+    table built on this thread by the first (before) or in a child process meanwhile, the
+    scans mapped uncorrected until it comes (now); and how many were."""
+    scan, spec = make_scan(1), GridSpec()
+    ready = ScanInput(scan.ranges, scan.angles, scan.range_min, scan.range_max)
+    cache = TraversalCache()
+    build_grid(scan.ranges, scan.angles, scan.range_min, scan.range_max, spec, cache=cache)
+    spinning = motion(scan.ranges.size, 0.0, 1.0)
+    builder = ThreadPoolExecutor(1)
+    make = ChildTables() if child else None
+    if make is not None:
+        make.start()
+    fans = FanCache(builder=builder, make=make.fan) if make is not None else FanCache()
+    out = []
+    next_at = time.perf_counter()
+    for _ in range(SCANS):
+        t0 = time.perf_counter()
+        build_deskewed(ready, spec, motion=spinning, fans=fans, cache=cache)
+        out.append((time.perf_counter() - t0) * 1e3)
+        next_at += PERIOD
+        time.sleep(max(0.0, next_at - time.perf_counter()))
+    builder.shutdown(wait=True)
+    return out, fans.waited
+
+
 def _median_ms(fn: Callable[[], object], repeat: int = 15) -> float:
     fn()
     samples = []
@@ -123,10 +152,16 @@ def main() -> None:
     )
     here: dict[str, list[list[float]]] = {name: [] for name, _, _ in modes}
     pipeline: list[list[float]] = []
+    moving: dict[bool, list[list[float]]] = {False: [], True: []}
+    uncorrected: dict[bool, list[int]] = {False: [], True: []}
     for _ in range(args.starts):  # interleaved, so a busy spell of the machine hits them all
         for name, old, child in modes:
             here[name].append(first_scans_here(old_trace=old, child=child))
         pipeline.append(first_scans_in_pipeline())
+        for child in (False, True):
+            times, waited = first_moving_scans_here(child=child)
+            moving[child].append(times)
+            uncorrected[child].append(waited)
     lines = [
         f"Machine: {machine()}. `python bench/bench_startup.py` (`--starts {args.starts}`): "
         f"the default set-up (emulated UG01 at 10 Hz, `localmap router`, scanner and mapper as "
@@ -145,6 +180,23 @@ def main() -> None:
     for i in range(SCANS):
         cells = " | ".join(f"{c[i][0]:.1f} ({c[i][1]:.1f})" for c in columns)
         lines.append(f"| {i + 1} | {cells} |")
+    lines += [
+        "",
+        "A robot spinning at 1 rad/s from its start, in process: its first ten scans (their "
+        "traversal table built), each from its start to its grid, median (max) over the "
+        "starts, ms; the correction's fan table built by the first scan on the mapping thread "
+        "(before), or in a child process while the scans are mapped uncorrected (now: "
+        f"{statistics.median(uncorrected[True]):g} scans uncorrected, median of the starts).",
+        "",
+        "| scan | fan built by the first scan (before) | fan built in a child (now) |",
+        "|---:|---:|---:|",
+    ]
+    before, now = _per_scan(moving[False]), _per_scan(moving[True])
+    for i in range(SCANS):
+        lines.append(
+            f"| {i + 1} | {before[i][0]:.1f} ({before[i][1]:.1f}) | "
+            f"{now[i][0]:.1f} ({now[i][1]:.1f}) |"
+        )
     lines += [
         "",
         "| one part, alone (median of 15) | before | now |",

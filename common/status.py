@@ -202,6 +202,7 @@ class MapperStatus(RoleStatus):
     map_ms_p99: float | None = None
     # scans answered by tracing while their traversal table was built (on a thread of its own)
     traced: int = 0
+    uncorrected: int = 0  # scans taken moving, mapped uncorrected while their fan was built
     tables_built: int = 0  # traversal tables built and kept
     # table builds whose child process could not start or died (then built in the mapper's)
     table_child_failures: int = 0

@@ -42,6 +42,7 @@ from common.messages import Grid, OdomPose, Scan
 from common.odometry import Odometry
 from mapper_service.admission import Admission
 from mapper_service.config import MapperSettings
+from mapper_service.deskew import FanMaker
 from mapper_service.filters import ScanFilters
 from mapper_service.fusion import Fusion
 from mapper_service.grid import Cells
@@ -117,12 +118,15 @@ class MapperCore:
         builder: Executor | None = None,
         pause: Callable[[], None] | None = None,
         make: TableMaker | None = None,
+        make_fan: FanMaker | None = None,
     ) -> None:
         self.settings = settings
         self.spec = spec = settings.spec
         self._stopwatch = stopwatch
         self._timeout_ns = round(settings.stale_timeout * 1e9)
-        self.fusion = Fusion(spec, settings.scanners, builder=builder, pause=pause, make=make)
+        self.fusion = Fusion(
+            spec, settings.scanners, builder=builder, pause=pause, make=make, make_fan=make_fan
+        )
         self.names = tuple(self.fusion.mounts)
         self.admission = Admission(
             self.names, max_beams=settings.max_beams, timeout_ns=self._timeout_ns
@@ -146,6 +150,7 @@ class MapperCore:
         self.rejected: dict[str, int] = {}
         self.errors = 0
         self.traced = 0  # scans answered by tracing while their table was being built
+        self.uncorrected = 0  # scans taken moving, mapped uncorrected while their fan was built
         self.stale = False
         self.stale_reason = ""
         self._grid_seq = -1
@@ -230,6 +235,7 @@ class MapperCore:
             scan = self.filters.apply(scan)
             t0 = self._stopwatch()
             traced = cache.traced
+            waited = self._fan_waits()
             mapped = map_scan(self.motion, fusion, self.layers, source, scan)
             t1 = self._stopwatch()
             # outputs: the grid and its age layer
@@ -258,6 +264,7 @@ class MapperCore:
         with self._lock:
             self.scans_in += 1
             self.traced += cache.traced != traced
+            self.uncorrected += self._fan_waits() != waited
             self._build_ns.add(t1 - t0)
             resumed = self.stale
             self.stale = False
@@ -401,6 +408,9 @@ class MapperCore:
 
         return made
 
+    def _fan_waits(self) -> int:
+        return sum(f.waited for f in self.fusion.fans.values())
+
     # --- status (any thread) -------------------------------------------------------------
 
     def status_fields(self) -> dict[str, Any]:
@@ -413,6 +423,7 @@ class MapperCore:
                 "build_ms_p50": self._build_ns.percentile_ms(50),
                 "build_ms_p99": self._build_ns.percentile_ms(99),
                 "traced": self.traced,
+                "uncorrected": self.uncorrected,
                 "stale": self.stale,
                 "stale_reason": self.stale_reason,
                 "last_scan_seq": self._last_scan_seq,
@@ -435,9 +446,11 @@ def map_scan(
     placed = motion.place(scan)
     again = motion.replace(source, scan, placed, fusion.held)
     # fuse: with every other fresh scanner's newest
+    waited = fusion.fans[source].waited
     data = fusion.fuse(source, scan, motion=placed.beams, ready=ready, again=again)
     # layers: each in turn over the fused grid
-    mapped = Mapped(data, scan.stamp_ns, ready, spec, placed)
+    uncorrected = fusion.fans[source].waited != waited  # (its fan table on its way)
+    mapped = Mapped(data, scan.stamp_ns, ready, spec, placed, uncorrected=uncorrected)
     for layer in layers:
         layer.update(mapped)
     return mapped

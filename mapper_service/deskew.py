@@ -32,6 +32,8 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
+from collections.abc import Callable
+from concurrent.futures import Executor, Future
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,6 +50,7 @@ __all__ = [
     "PAD",
     "BeamMotion",
     "FanCache",
+    "FanMaker",
     "FanTable",
     "build_deskewed",
     "is_still",
@@ -158,15 +161,33 @@ def build_fan(spec: GridSpec, depth: float) -> FanTable:
     )
 
 
-class FanCache:
-    """Fan tables per (geometry, depth); a handful at most (one per scanner and range limit)."""
+FanMaker = Callable[[GridSpec, float], FanTable]  # builds a fan table (build_fan's shape)
 
-    def __init__(self, maxsize: int = 4) -> None:
+
+class FanCache:
+    """Fan tables per (geometry, depth); a handful at most (one per scanner and range limit).
+
+    With a ``builder`` (an executor: one worker thread), a missing table is built there, by
+    ``make`` if given (the service's builds it in a child process) or :func:`build_fan`; until
+    it is done, :meth:`table` returns None, and :func:`build_deskewed` maps the scan with the
+    ordinary kernel, uncorrected (counted in ``waited``): a build takes ~0.1 s, and the first
+    scans of a robot moving at start must not wait behind it (and a robot standing still with
+    its odometry flowing has it built ahead: :meth:`prefetch`). Without one, it is built at
+    once.
+    """
+
+    def __init__(
+        self, maxsize: int = 4, *, builder: Executor | None = None, make: FanMaker | None = None
+    ) -> None:
         self.maxsize = maxsize
+        self._builder = builder
+        self._make: FanMaker = make or build_fan
         self._tables: OrderedDict[tuple[GridSpec, float], FanTable] = OrderedDict()
         self._last: tuple[GridSpec, float, FanTable] | None = None
         self._directions: tuple[GridSpec, bytes, tuple[Ints, F64, F64]] | None = None
+        self._pending: tuple[tuple[GridSpec, float], Future[FanTable]] | None = None
         self.misses = 0
+        self.waited = 0  # scans mapped uncorrected while their table was being built
 
     def directions(self, angles: npt.NDArray[np.floating], spec: GridSpec) -> tuple[Ints, F64, F64]:
         """The beams the crop keeps and their nominal directions (cos, sin of their grid-frame
@@ -179,19 +200,54 @@ class FanCache:
             last = self._directions = (spec, raw, (beams, np.cos(phi), np.sin(phi)))
         return last[2]
 
-    def table(self, spec: GridSpec, depth: float) -> FanTable:
+    def table(self, spec: GridSpec, depth: float) -> FanTable | None:
+        """The fan table of ``spec`` to ``depth``; None while the builder builds it."""
         last = self._last
         if last is not None and last[0] is spec and last[1] == depth:
             return last[2]  # (hashing a GridSpec costs more than the rest of a look-up)
+        fan = self._lookup(spec, depth)
+        if fan is None:
+            self.waited += 1
+        return fan
+
+    def prefetch(self, spec: GridSpec, depth: float) -> None:
+        """With a builder, have the table built now, ahead of the first scan that needs it (a
+        robot standing still with its odometry flowing: when it moves, its scans are
+        corrected from the first)."""
+        last = self._last
+        if self._builder is not None and not (last and last[0] is spec and last[1] == depth):
+            self._lookup(spec, depth)
+
+    def _lookup(self, spec: GridSpec, depth: float) -> FanTable | None:
         key = (spec, depth)
+        self._collect()
         fan = self._tables.get(key)
         if fan is None:
+            if self._builder is not None:
+                if self._pending is None:  # one build at a time; another key asks again
+                    self.misses += 1
+                    self._pending = (key, self._builder.submit(self._make, spec, depth))
+                return None
             self.misses += 1
-            fan = self._tables[key] = build_fan(spec, depth)
-            while len(self._tables) > self.maxsize:
-                self._tables.popitem(last=False)
+            fan = self._keep(key, self._make(spec, depth))
         self._tables.move_to_end(key)
         self._last = (spec, depth, fan)
+        return fan
+
+    def _collect(self) -> None:
+        """Keep the table the builder finished, if any (its failure is raised here, once: the
+        scan is counted as an error and the next one asks for it again)."""
+        pending = self._pending
+        if pending is None or not pending[1].done():
+            return
+        self._pending = None
+        self._keep(pending[0], pending[1].result())
+
+    def _keep(self, key: tuple[GridSpec, float], fan: FanTable) -> FanTable:
+        self._tables[key] = fan
+        while len(self._tables) > self.maxsize:
+            self._tables.popitem(last=False)
+        self._last = None
         return fan
 
 
@@ -223,9 +279,14 @@ def build_deskewed(
         msg = f"{ready.ranges.shape} ranges for {motion.x.shape} poses"
         raise ValueError(msg)
     depth, reach = ready.depth, ready.reach
-    if motion is None or is_still(motion, depth, spec):
+    if motion is None:
+        return grid_of(ready, spec, cache)
+    if is_still(motion, depth, spec):
+        fans.prefetch(spec, depth)  # (odometry flows: the robot may move next)
         return grid_of(ready, spec, cache)
     fan = fans.table(spec, depth)
+    if fan is None:  # being built (see FanCache): this scan as if the robot stood still
+        return grid_of(ready, spec, cache)
     beams, cn, sn = fans.directions(ready.angles, spec)
     r, is_hit, is_ne = ready.classify(beams)
     # each beam's scanner pose at its time: origin (u, v) in cell units, direction (cos, sin)

@@ -27,7 +27,7 @@ import numpy.typing as npt
 from common.keys import scanner_name
 from common.messages import CellValues
 from common.pose import Pose
-from mapper_service.deskew import BeamMotion, FanCache, build_deskewed
+from mapper_service.deskew import BeamMotion, FanCache, FanMaker, build_deskewed
 from mapper_service.grid import Cells, GridSpec, TraversalCache
 from mapper_service.grid.classify import RANKS, by_rank
 from mapper_service.grid.scan import Beams, ScanLike
@@ -76,7 +76,8 @@ class Fusion:
     Without ``mounts``, the fusion of one: the unnamed scanner ``""`` at ``spec.mount``. Each
     scanner's cache keeps ``cache_size`` tables (default: 16 for one scanner, 4 each for more),
     built on ``builder``'s thread if given, pausing at ``pause`` between stages, or by ``make``
-    (see :class:`~mapper_service.grid.TraversalCache`).
+    (see :class:`~mapper_service.grid.TraversalCache`); so is each scanner's fan table for
+    scans taken moving, by ``make_fan`` if given (:class:`~mapper_service.deskew.FanCache`).
     """
 
     def __init__(
@@ -88,6 +89,7 @@ class Fusion:
         builder: Executor | None = None,
         pause: Callable[[], None] | None = None,
         make: TableMaker | None = None,
+        make_fan: FanMaker | None = None,
     ) -> None:
         self.spec = spec
         self.mounts = {m.name: m.pose for m in mounts} or {"": spec.mount}
@@ -105,7 +107,9 @@ class Fusion:
             )
             for n in self.mounts
         }
-        self.fans = {n: FanCache(maxsize=1) for n in self.mounts}  # (for scans taken moving)
+        # (for scans taken moving: with a builder, built there too, the scans meanwhile
+        # mapped uncorrected)
+        self.fans = {n: FanCache(maxsize=1, builder=builder, make=make_fan) for n in self.mounts}
         self._held: dict[str, Bytes] = {}
         self._out = np.empty(spec.size, dtype=np.uint8)  # scratch for the combined ranks
         self._fresh = False  # the lone scanner's output not yet handed out by grid()

@@ -66,6 +66,7 @@ class Mapped:
     spec: GridSpec
     placed: ScanMotion
     age: Ages | None = None
+    uncorrected: bool = False  # taken moving, mapped as if still (the correction not ready)
 
 
 class Layer(Protocol):
@@ -91,8 +92,9 @@ class Layer(Protocol):
 class MemoryLayer:
     """``--memory SECONDS``: what the scan cannot see, remembered (mapper_service/memory.py).
     Needs the scan's odometry pose: a scan without one passes as the scan made it; one held at
-    the last pose (past the odometry's horizon) is filled from memory by that pose but adds
-    nothing to it (its own cells may be misplaced)."""
+    the last pose (past the odometry's horizon), or taken moving and mapped uncorrected (the
+    first moving scans, while the correction's table is built), is filled from memory by its
+    pose but adds nothing to it (its own cells may be misplaced)."""
 
     name = "memory"
     feeds: tuple[Output, ...] = ("grid", "age")
@@ -109,8 +111,9 @@ class MemoryLayer:
             return
         hits = end_points(mapped.ready, mapped.spec, placed.beams)
         memory = self._memory
+        learn = placed.fresh and not mapped.uncorrected
         out = memory.apply(
-            mapped.data, placed.pose, mapped.stamp_ns, hits, placed.frame_id, learn=placed.fresh
+            mapped.data, placed.pose, mapped.stamp_ns, hits, placed.frame_id, learn=learn
         )
         mapped.data, mapped.age = out.data, out.age
         with self._lock:

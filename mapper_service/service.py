@@ -104,6 +104,7 @@ class MapperService:
             builder=self._builder,
             pause=self._wait_idle,
             make=self._tables,
+            make_fan=self._tables.fan,
         )
         self._names = self._core.names
         self._mail = Mailbox(self._names, slots=_SLOTS, max_rate=settings.max_scan_rate)

@@ -31,10 +31,13 @@ import sys
 import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, TypeVar
 
+from mapper_service.deskew import FanTable, build_fan
 from mapper_service.grid.spec import F64, GridSpec, Ints
 from mapper_service.grid.tables import BeamTable, build_table
+
+_T = TypeVar("_T")
 
 log = logging.getLogger("mapper_service")
 
@@ -80,18 +83,33 @@ class ChildTables:
     def __call__(
         self, beams: Ints, phi: F64, depth: float, reach: float, spec: GridSpec
     ) -> BeamTable:
+        table = self._build(BeamTable, "table", (beams, phi, depth, reach, spec))
+        if table is not None:
+            return table
+        return build_table(beams, phi, depth, reach, spec, pause=self._pause)
+
+    def fan(self, spec: GridSpec, depth: float) -> FanTable:
+        """A :data:`~mapper_service.deskew.FanMaker`: the correction's fan table, built the
+        same way (in a child, or here once a child has failed)."""
+        fan = self._build(FanTable, "fan", (spec, depth))
+        return fan if fan is not None else build_fan(spec, depth)
+
+    def _build(self, kind: type[_T], name: str, args: tuple[Any, ...]) -> _T | None:
+        """What a child built for ``(name, args)``; None: build it here (counted as such)."""
         if not self.failed:
             try:
-                table = self._in_child((beams, phi, depth, reach, spec))
+                made = self._in_child((name, args))
             except (OSError, EOFError, NoTable, pickle.UnpicklingError, ValueError) as e:
                 if self._closed:  # stopping: no table, and no build here either
                     raise
                 self._failed(e)
             else:
-                self.in_child += 1
-                return table
+                if isinstance(made, kind):
+                    self.in_child += 1
+                    return made
+                self._failed(NoTable(f"the child process sent a {type(made).__name__}"))
         self.in_process += 1
-        return build_table(beams, phi, depth, reach, spec, pause=self._pause)
+        return None
 
     def start(self) -> None:
         """Start a child ahead of the first build (at the mapper's start, before any scan), so
@@ -142,7 +160,7 @@ class ChildTables:
                 raise NoTable("stopping")
             return subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
 
-    def _in_child(self, request: tuple[Any, ...]) -> BeamTable:
+    def _in_child(self, request: tuple[str, tuple[Any, ...]]) -> object:
         child = self._start()
         try:
             if self._on_spawn is not None:
@@ -166,8 +184,6 @@ class ChildTables:
                 if pipe is not None:
                     with contextlib.suppress(OSError):
                         pipe.close()
-        if not isinstance(table, BeamTable):
-            raise NoTable(f"the table's child process sent a {type(table).__name__}")
         return table
 
     @property
@@ -243,8 +259,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         _die_with(int(args[0]))
     with contextlib.suppress(OSError):  # the mapping thread's traced scans come first
         os.nice(_NICE)
-    beams, phi, depth, reach, spec = pickle.load(sys.stdin.buffer)
-    _send(sys.stdout.buffer, build_table(beams, phi, depth, reach, spec))
+    name, request = pickle.load(sys.stdin.buffer)
+    made: object = build_fan(*request) if name == "fan" else build_table(*request)
+    _send(sys.stdout.buffer, made)
     return 0
 
 

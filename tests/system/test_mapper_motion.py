@@ -99,7 +99,18 @@ def test_odometry_places_the_grid_and_is_counted(moving: Rig, zsession: zenoh.Se
     assert status.fields["odom_rejected_total"] == 3
     scan = scan_at(WORLD, path, 0.0, seq=5)
     scan = type(scan)(**{**_fields(scan), "stamp_ns": base})
-    grid = r.send_scan(scan)
+    # The first scans taken moving are mapped uncorrected, and counted, while the
+    # correction's fan table is built off the mapping thread; then every scan is corrected.
+    sent = 0
+    while True:
+        grid = r.send_scan(type(scan)(**{**_fields(scan), "seq": scan.seq + sent}))
+        sent += 1
+        status = r.wait_status(_count("scans_in", at_least=sent))
+        if status.fields["uncorrected"] < sent:
+            break
+        assert sent < 200, "the fan table never came"
+    assert status.fields["uncorrected"] == sent - 1
+    scan = type(scan)(**{**_fields(scan), "seq": scan.seq + sent - 1})
     assert grid.odom is not None and grid.odom.frame_id == "odom"
     x, y, yaw = path(0.0)
     assert (grid.odom.pose.x, grid.odom.pose.y, grid.odom.pose.yaw) == pytest.approx(

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -349,6 +351,56 @@ def test_memory_keeps_what_a_scan_cannot_see_and_forgets_it_after_its_seconds() 
     gone = at(0.45, 3, blind).grids[0]  # 0.35 s after it was seen: forgotten
     assert int(np.count_nonzero(gone.grid.data == occupied)) == 0
     assert gone.age is not None and int(gone.age.remembered().sum()) == 0
+
+
+def test_a_moving_scan_before_the_correction_is_ready_is_counted_and_teaches_nothing() -> None:
+    """With a builder, the correction's fan table is built beside the scans: one taken moving
+    meanwhile is mapped as if still (counted ``uncorrected``), filled from memory by its pose,
+    and adds nothing to the memory (its cells may be misplaced); the next one, the table
+    ready, is corrected and remembered."""
+    from mapper_service.deskew import build_fan
+
+    gate = threading.Event()
+
+    def make_fan(spec: GridSpec, depth: float) -> Any:
+        assert gate.wait(30)
+        return build_fan(spec, depth)
+
+    builder = ThreadPoolExecutor(1)
+    run = Run()
+    run.core = MapperCore(
+        MapperSettings(spec=SPEC, memory=1.0),
+        stopwatch=run.watch,
+        builder=builder,
+        make_fan=make_fan,
+    )
+    run.core.start(0)
+    try:
+        for t in np.arange(0.0, 1.0, 0.02):  # spinning at 1 rad/s
+            ns = WALL + round(float(t) * S)
+            odom = Odometry(stamp_ns=ns, x=0.0, y=0.0, yaw=float(t), wz=1.0)
+            assert run.core.odometry(odom, wall_ns=ns).notes == []
+
+        def at(t: float, seq: int) -> Step:
+            scan = dataclasses.replace(
+                ring(1.0),
+                seq=seq,
+                stamp_ns=WALL + round(t * S),
+                time_increment=0.1 / 1024,  # (a UG01's: each beam by its own time)
+                scan_time=0.1,
+            )
+            return run.payload(encode_scan(scan), t)
+
+        first = at(0.2, 1).grids[0].grid
+        assert first.odom is not None  # placed, by its pose
+        assert run.status("uncorrected") == 1 and run.status("memory_points") == 0
+        gate.set()
+        builder.submit(lambda: None).result(30)  # (after the build)
+        at(0.4, 2)
+        assert run.status("uncorrected") == 1 and run.status("memory_points") > 0
+    finally:
+        gate.set()
+        builder.shutdown(wait=True)
 
 
 # --- the mailbox in front of the core -------------------------------------------------------

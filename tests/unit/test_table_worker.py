@@ -124,3 +124,63 @@ def test_the_child_builds_the_table_this_process_would() -> None:
         a, b = (build_grid(r, s.angles, 0.02, 5.6, SPEC, cache=c) for c in (remote, local))
         np.testing.assert_array_equal(a, b)
     assert remote.hits == 5 and remote.built == 1
+
+
+def test_a_moving_scan_is_mapped_uncorrected_while_a_child_builds_its_fan_then_corrected() -> None:
+    """The correction's fan table is built the same way: the scans taken moving meanwhile are
+    mapped by the ordinary kernel (the grid of a robot standing still) and counted in
+    ``waited``; then the fan from the child corrects them as an in-process fan does."""
+    from bench.bench_deskew import motion
+    from mapper_service.deskew import FanCache, build_deskewed
+    from mapper_service.grid import ScanInput
+
+    gate = Gate()
+    child = ChildTables(on_spawn=gate)
+    builder = ThreadPoolExecutor(1)
+    spinning = motion(ANGLES.size, 0.0, 1.0)
+
+    def scan(seq: int) -> ScanInput:
+        s = make_scan(seq)
+        return ScanInput(s.ranges, s.angles, s.range_min, s.range_max)
+
+    try:
+        fans = FanCache(builder=builder, make=child.fan)
+        for seq in (1, 2):  # answered meanwhile: the plain kernel's grid
+            got = build_deskewed(scan(seq), SPEC, motion=spinning, fans=fans)
+            np.testing.assert_array_equal(got, _grid(seq, None))
+        assert gate.spawned.wait(30)
+        assert fans.waited == 2 and fans.misses == 1 and child.building
+        gate.open.set()
+    finally:
+        gate.open.set()
+        builder.shutdown(wait=True)
+    here = FanCache()
+    for seq in (3, 4):
+        got = build_deskewed(scan(seq), SPEC, motion=spinning, fans=fans)
+        want = build_deskewed(scan(seq), SPEC, motion=spinning, fans=here)
+        np.testing.assert_array_equal(got, want)
+        assert not np.array_equal(got, _grid(seq, None))  # corrected: not the still grid
+    assert fans.waited == 2 and (child.in_child, child.failed) == (1, 0)
+
+
+def test_a_robot_standing_still_with_odometry_has_its_fan_built_ahead() -> None:
+    """A still scan with odometry flowing asks for the fan (the robot may move next): the
+    first scan taken moving afterwards is corrected, none is mapped uncorrected."""
+    from bench.bench_deskew import motion
+    from mapper_service.deskew import FanCache, build_deskewed
+    from mapper_service.grid import ScanInput
+
+    s = make_scan(1)
+    scan = ScanInput(s.ranges, s.angles, s.range_min, s.range_max)
+    builder = ThreadPoolExecutor(1)
+    fans = FanCache(builder=builder)
+    still = motion(ANGLES.size, 0.0, 0.0)
+    np.testing.assert_array_equal(
+        build_deskewed(scan, SPEC, motion=still, fans=fans), _grid(1, None)
+    )
+    assert fans.misses == 1 and fans.waited == 0  # asked for, not waited for
+    builder.shutdown(wait=True)
+    spinning = motion(ANGLES.size, 0.0, 1.0)
+    got = build_deskewed(scan, SPEC, motion=spinning, fans=fans)
+    np.testing.assert_array_equal(got, build_deskewed(scan, SPEC, motion=spinning, fans=FanCache()))
+    assert fans.waited == 0 and fans.misses == 1
