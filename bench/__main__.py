@@ -32,6 +32,7 @@ def main() -> int:
             ["--write", *(["--rounds", "1", "--scans", "50"] if args.quick else [])],
         ),
         ("bench_footprint.py", ["--write", *(["--seconds", "8"] if args.quick else [])]),
+        ("bench_startup.py", ["--write", *(["--starts", "1"] if args.quick else [])]),
         ("bench_burst.py", ["--write", *(["--bursts", "50"] if args.quick else [])]),
         ("bench_odom_flood.py", ["--write", *(["--seconds", "3"] if args.quick else [])]),
         ("bench_scan_stream.py", ["--write", *(["--seconds", "3"] if args.quick else [])]),

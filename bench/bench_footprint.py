@@ -1,9 +1,8 @@
 """Each service's footprint as a user runs it: the process on the emulator at 10 Hz with the
 default set-up (peers of a ``localmap router``), its resident memory and CPU, beside what the
 same run measures of the floor (Python + NumPy + a Zenoh session publishing 90 kB at 10 Hz),
-of zenoh's own defaults (its shared-memory copies), and of each part on its own; then the
-mapper's start-up: its first scans' time from scan to grid, and a table's build beside the
-traced path it answers with meanwhile.
+of zenoh's own defaults (its shared-memory copies), and of each part on its own. (The mapper's
+start-up, its first scans' time from scan to grid, is bench/bench_startup.py's.)
 
     python bench/bench_footprint.py [--seconds 20] [--write]
 """
@@ -14,7 +13,6 @@ import argparse
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -81,27 +79,9 @@ def _service_run(flags: tuple[str, ...], stock: bool, seconds: float) -> dict[st
         ) as p,
     ):
         p.wait(lambda c: len(c.grid_stage_ms) >= 10, 30)
-        first = list(p.counts.grid_stage_ms[:10])  # the mapper's first ten, from its start
         usage = p.usage(seconds)
         mapper = p.counts.mapper
-        return {"usage": usage, "first": first, "mapper": mapper}
-
-
-def _build_ms() -> tuple[float, float, float]:
-    """(table built on the mapping thread, traced meanwhile, cached): one scan's ms."""
-    scan, spec = make_scan(1), GridSpec()
-
-    def timed(cache: TraversalCache | None) -> float:
-        t0 = time.perf_counter()
-        build_grid(scan.ranges, scan.angles, scan.range_min, scan.range_max, spec, cache=cache)
-        return (time.perf_counter() - t0) * 1e3
-
-    built = min(timed(TraversalCache()) for _ in range(3))
-    traced = min(timed(None) for _ in range(3))
-    cache = TraversalCache()
-    timed(cache)
-    cached = min(timed(cache) for _ in range(50))
-    return built, traced, cached
+        return {"usage": usage, "mapper": mapper}
 
 
 def _accounting(
@@ -160,7 +140,6 @@ def main() -> None:
     cache = TraversalCache()
     s = make_scan(1)
     build_grid(s.ranges, s.angles, s.range_min, s.range_max, GridSpec(), cache=cache)
-    built, traced, cached = _build_ms()
     lines = [
         f"Machine: {machine()}. `python bench/bench_footprint.py` (run by `./dev bench`): the "
         "emulator at 10 Hz in the benchmark process, `localmap router`, scanner and mapper as "
@@ -197,24 +176,6 @@ def main() -> None:
         f"{cache.nbytes / 1e6:.1f} |",
         "",
         *_accounting(runs, dict(parts), floor, floor_shm, cache.nbytes / 1e6),
-        "",
-        "### Start-up",
-        "",
-        "The mapper's first scans after it starts, from the scan's arrival at a subscriber to "
-        "the grid's (the default run above), and one scan's mapping time in this process: "
-        "a new angle set's table built on the mapping thread (before) beside the traced path "
-        "that answers while the table is built in a child process (now; "
-        "`python bench/bench_startup.py` has the parts before and after in one run).",
-        "",
-        "| figure | ms |",
-        "|---|---:|",
-    ]
-    first: list[float] = runs[0][1]["first"]  # type: ignore[assignment]
-    lines += [f"| scan {i + 1} → grid | {ms:.1f} |" for i, ms in enumerate(first)]
-    lines += [
-        f"| first scan of an angle set, table built on the mapping thread (before) | {built:.1f} |",
-        f"| first scan of an angle set, traced while its table is built (now) | {traced:.1f} |",
-        f"| a scan with its table | {cached:.2f} |",
     ]
     report("Footprint", lines, write=args.write)
 

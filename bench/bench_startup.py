@@ -3,10 +3,9 @@ emulated UG01 at 10 Hz, `localmap router`, scanner and mapper as separate proces
 starts), and the same path replayed in this process at 10 Hz with each of its parts before and
 after (the sorted vs the merged trace; the table built on a thread of the mapping process vs in
 a child process); then a robot moving from its start (the correction's fan table built by its
-first scan, or in a child meanwhile); then each part alone. A lighter part of
-bench_footprint's start-up section, to iterate with.
+first scan, or in a child meanwhile); then each part alone.
 
-    python bench/bench_startup.py [--starts 3]
+    python bench/bench_startup.py [--starts 3] [--write]
 """
 
 from __future__ import annotations
@@ -33,6 +32,7 @@ from tests.support.pipeline import Pipeline
 from tests.support.rig import make_scan
 from tests.support.trace_reference import reference_trace
 
+TITLE = "Start-up"
 SCANS = 10
 PERIOD = 0.1
 
@@ -133,6 +133,7 @@ def _per_scan(runs: list[list[float]]) -> list[tuple[float, float]]:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--starts", type=int, default=3, help="mapper starts (and in-process runs)")
+    ap.add_argument("--write", action="store_true", help="rewrite docs/benchmarks.md")
     args = ap.parse_args()
     spec, scan = GridSpec(), make_scan(1)
     limits = (scan.range_min, scan.range_max)
@@ -205,8 +206,17 @@ def main() -> None:
         f"{traced_new:.1f} |",
         f"| the fan table a first corrected scan builds (on the mapping thread) | {fan_old:.0f} | "
         f"{fan_new:.0f} |",
+        "",
+        "The goal (issue 33): each of the first ten scans ≤ 20 ms from scan to grid; before, "
+        "bench_footprint measured scan 1 → grid 42.7 ms and scan 2 → 27.8 ms. In the process "
+        "replay the table's build ends within the 100 ms between scans, so only the first scan "
+        "meets it; in the pipeline the first scan's grid also carries the first put of each "
+        "output. The child process costs about 30 MB of its own (the interpreter and NumPy) "
+        "from the mapper's start until the first table is back, plus the build's peak (~3 × "
+        "the 5 MB table) while it builds, out of the mapper's own resident memory; each later "
+        "child (a fan table, a new angle set) lives only for its build.",
     ]
-    report("Start-up", lines, write=False)  # (a part of bench_footprint's section: printed)
+    report(TITLE, lines, write=args.write)
 
 
 if __name__ == "__main__":
