@@ -46,6 +46,7 @@ _MOST = 1 << 31  # bytes in one piece of a reply, at most (a table is far smalle
 _PIECES = 64  # buffers in a reply, at most (a table has about 20)
 _PR_SET_PDEATHSIG = 1
 _NICE = 10  # the child's lower priority: on a busy board, the scans traced meanwhile go first
+SPARE_S = 60.0  # how long the child started ahead waits for the first build
 
 
 class NoTable(Exception):
@@ -67,8 +68,11 @@ class ChildTables:
         pause: Callable[[], None] | None = None,
         command: Sequence[str] | None = None,
         on_spawn: Callable[[subprocess.Popen[bytes]], None] | None = None,
+        spare_s: float = SPARE_S,
     ) -> None:
         self._pause = pause
+        self._spare_s = spare_s
+        self._timer: threading.Timer | None = None
         self._command = list(command) if command is not None else None
         self._on_spawn = on_spawn
         self._lock = threading.Lock()  # guards _child and _closed (close() comes from another)
@@ -114,7 +118,9 @@ class ChildTables:
     def start(self) -> None:
         """Start a child ahead of the first build (at the mapper's start, before any scan), so
         the first table does not wait for an interpreter and NumPy to load: the scans traced
-        meanwhile are then one or two, not four. It waits, idle, until a build comes."""
+        meanwhile are then one or two, not four. It waits, idle, until a build comes, or for
+        ``spare_s`` at most (a mapper whose scanner is not there yet does not hold its ~30 MB:
+        the first build then starts a child of its own)."""
         try:
             spare = self._spawn()
         except (OSError, NoTable) as e:
@@ -122,6 +128,19 @@ class ChildTables:
             return
         with self._lock:
             self._spare = spare
+            self._timer = threading.Timer(self._spare_s, self._drop_spare, (spare,))
+            self._timer.daemon = True
+            self._timer.start()
+
+    def _drop_spare(self, spare: subprocess.Popen[bytes]) -> None:
+        """(The timer's thread) end the child started ahead if no build has taken it."""
+        with self._lock:
+            if self._spare is not spare:
+                return
+            self._spare = None
+        with contextlib.suppress(OSError):
+            spare.kill()
+            spare.wait()
 
     def _failed(self, e: BaseException) -> None:
         self.failed += 1
@@ -198,6 +217,8 @@ class ChildTables:
             self._closed = True
             children = (self._child, self._spare)
             self._spare = None
+            if self._timer is not None:
+                self._timer.cancel()
         for child in children:
             if child is not None:
                 with contextlib.suppress(OSError):

@@ -184,3 +184,23 @@ def test_a_robot_standing_still_with_odometry_has_its_fan_built_ahead() -> None:
     got = build_deskewed(scan, SPEC, motion=spinning, fans=fans)
     np.testing.assert_array_equal(got, build_deskewed(scan, SPEC, motion=spinning, fans=FanCache()))
     assert fans.waited == 0 and fans.misses == 1
+
+
+def test_the_child_started_ahead_is_let_go_when_no_build_comes_and_the_next_builds_anyway() -> None:
+    """A mapper whose scanner is not there yet does not hold the spare child's memory for
+    long: after ``spare_s`` it is ended (not counted as a failure), and the first build
+    starts a child of its own."""
+    spawned: list[subprocess.Popen[bytes]] = []
+    child = ChildTables(spare_s=0.05, on_spawn=spawned.append)
+    child.start()
+    spare = child._spare
+    assert spare is not None
+    assert spare.wait(30) != 0  # ended by the timer, and reaped
+    assert child._spare is None
+    builder = ThreadPoolExecutor(1)
+    cache = TraversalCache(builder=builder, make=child)
+    _grid(1, cache)
+    builder.shutdown(wait=True)
+    assert (child.in_child, child.failed) == (1, 0)
+    assert len(spawned) == 1 and spawned[0] is not spare
+    child.close()
