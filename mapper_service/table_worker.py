@@ -138,9 +138,7 @@ class ChildTables:
             if self._spare is not spare:
                 return
             self._spare = None
-        with contextlib.suppress(OSError):
-            spare.kill()
-            spare.wait()
+        _end(spare)
 
     def _failed(self, e: BaseException) -> None:
         self.failed += 1
@@ -212,18 +210,36 @@ class ChildTables:
             return self._child is not None
 
     def close(self) -> None:
-        """Stop: kill a child still building (its build then fails) and start no other."""
+        """Stop: let the child started ahead go (it exits by itself), kill one still building
+        (its build then fails), and start no other."""
         with self._lock:
             self._closed = True
-            children = (self._child, self._spare)
+            child, spare = self._child, self._spare
             self._spare = None
             if self._timer is not None:
                 self._timer.cancel()
-        for child in children:
-            if child is not None:
-                with contextlib.suppress(OSError):
-                    child.kill()
-                    child.wait()
+        if spare is not None:
+            _end(spare)
+        if child is not None:
+            with contextlib.suppress(OSError):
+                child.kill()
+                child.wait()
+
+
+def _end(idle: subprocess.Popen[bytes]) -> None:
+    """End a child that waits for its request: its stdin closed, it exits by itself (so it
+    ends as any process does, its files written); killed if it does not within a second."""
+    with contextlib.suppress(OSError):
+        if idle.stdin is not None:
+            idle.stdin.close()
+        try:
+            idle.wait(1.0)
+        except subprocess.TimeoutExpired:
+            idle.kill()
+            idle.wait()
+    if idle.stdout is not None:
+        with contextlib.suppress(OSError):
+            idle.stdout.close()
 
 
 def _read_exactly(stream: IO[bytes], n: int) -> bytearray:
@@ -280,7 +296,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         _die_with(int(args[0]))
     with contextlib.suppress(OSError):  # the mapping thread's traced scans come first
         os.nice(_NICE)
-    name, request = pickle.load(sys.stdin.buffer)
+    try:
+        name, request = pickle.load(sys.stdin.buffer)
+    except EOFError:  # let go before any request (the mapper stopped, or no build came)
+        return 0
     made: object = build_fan(*request) if name == "fan" else build_table(*request)
     _send(sys.stdout.buffer, made)
     return 0

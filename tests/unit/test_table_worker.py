@@ -195,7 +195,7 @@ def test_the_child_started_ahead_is_let_go_when_no_build_comes_and_the_next_buil
     child.start()
     spare = child._spare
     assert spare is not None
-    assert spare.wait(30) != 0  # ended by the timer, and reaped
+    assert spare.wait(30) == 0  # let go by the timer: it exits by itself, and is reaped
     assert child._spare is None
     builder = ThreadPoolExecutor(1)
     cache = TraversalCache(builder=builder, make=child)
