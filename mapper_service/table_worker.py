@@ -281,11 +281,13 @@ def _send(stream: IO[bytes], obj: object) -> None:
     stream.flush()
 
 
-def _die_with(parent: int) -> None:
-    """Be killed when the parent dies (Linux; elsewhere the closed pipe ends the child)."""
+def _die_with(parent: int | None) -> None:
+    """Be killed when the parent dies (Linux; elsewhere the closed pipe ends the child); None:
+    no longer."""
     with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
-    if os.getppid() != parent:  # it died before the signal was asked for
+        sig = signal.SIGKILL if parent is not None else 0
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, sig)
+    if parent is not None and os.getppid() != parent:  # it died before the signal was asked for
         raise SystemExit(1)
 
 
@@ -298,7 +300,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         os.nice(_NICE)
     try:
         name, request = pickle.load(sys.stdin.buffer)
-    except EOFError:  # let go before any request (the mapper stopped, or no build came)
+    except EOFError:  # let go before any request (the mapper stopped, or no build came):
+        _die_with(None)  # exit by itself, even if the mapper is gone meanwhile (files written)
         return 0
     made: object = build_fan(*request) if name == "fan" else build_table(*request)
     _send(sys.stdout.buffer, made)
