@@ -22,7 +22,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-import zenoh
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
@@ -35,6 +34,7 @@ from tests.conftest import Router, Service
 from tests.rclpy_support import rclpy_serialization
 from tests.ros2_support import rclpy_class
 from tests.support.samples import Samples, decoded, raw
+from tests.support.sync import matched_publisher
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 T0 = 1_700_000_000 * 10**9  # the first scan's stamp: November 2023, years before any "now"
@@ -353,9 +353,9 @@ def test_record_then_replay_round_trips_odometry_sample_for_sample(
         rec = Service(["-m", "localmap.record", str(out), *router.client_args])
         procs.append(rec)
         rec.wait_for(r"^recording .* localmap/odom into ")
-        pub = session.declare_publisher(
-            "localmap/odom", congestion_control=zenoh.CongestionControl.BLOCK
-        )
+        # (once the recorder's subscription has reached this publisher: a sample put before
+        # that goes nowhere, and the recorder could not count what never came)
+        pub = matched_publisher(session, "localmap/odom", block=True)
         for o in sent:
             pub.put(encode_odometry(o))
         rec.wait_for(rf"recording: 0 scans, 0 grids, {len(sent)} odometry, ", timeout=30)
