@@ -235,7 +235,6 @@ class MapperCore:
             scan = self.filters.apply(scan)
             t0 = self._stopwatch()
             traced = cache.traced
-            waited = self._fan_waits()
             mapped = map_scan(self.motion, fusion, self.layers, source, scan)
             t1 = self._stopwatch()
             # outputs: the grid and its age layer
@@ -264,7 +263,7 @@ class MapperCore:
         with self._lock:
             self.scans_in += 1
             self.traced += cache.traced != traced
-            self.uncorrected += self._fan_waits() != waited
+            self.uncorrected += mapped.uncorrected
             self._build_ns.add(t1 - t0)
             resumed = self.stale
             self.stale = False
@@ -407,9 +406,6 @@ class MapperCore:
             return out
 
         return made
-
-    def _fan_waits(self) -> int:
-        return sum(f.waited for f in self.fusion.fans.values())
 
     # --- status (any thread) -------------------------------------------------------------
 

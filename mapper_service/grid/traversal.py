@@ -107,6 +107,19 @@ def _count_below(q: F64, ray: Ints, lines: _Lines, guess: F64, *, strict: bool) 
         at[todo] += move[moved]
 
 
+def ray_bounds(
+    origin: tuple[float, float], du: F64, dv: F64, reach: F64, shape: tuple[int, int]
+) -> tuple[Ints, Ints, F64]:
+    """Per ray: its start cell (column, row) and how far it is traced (``reach``, or the
+    grid's edge)."""
+    (u0, v0), (width, height) = origin, shape
+    i0, j0 = _start_index(u0, du), _start_index(v0, dv)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        exit_u = np.where(du != 0, (np.where(du > 0, width, 0) - u0) / du, np.inf)
+        exit_v = np.where(dv != 0, (np.where(dv > 0, height, 0) - v0) / dv, np.inf)
+    return i0, j0, np.minimum(reach, np.minimum(exit_u, exit_v))
+
+
 def trace(
     origin: tuple[float, float], du: F64, dv: F64, reach: F64, shape: tuple[int, int]
 ) -> tuple[Ints, F64, Ints, Ints]:
@@ -122,11 +135,7 @@ def trace(
     """
     (u0, v0), (width, height) = origin, shape
     n = du.size
-    i0, j0 = _start_index(u0, du), _start_index(v0, dv)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        exit_u = np.where(du != 0, (np.where(du > 0, width, 0) - u0) / du, np.inf)
-        exit_v = np.where(dv != 0, (np.where(dv > 0, height, 0) - v0) / dv, np.inf)
-    limit = np.minimum(reach, np.minimum(exit_u, exit_v))
+    i0, j0, limit = ray_bounds(origin, du, dv, reach, shape)
     u = _lines(u0, du, i0, cells=width, limit=limit)
     v = _lines(v0, dv, j0, cells=height, limit=limit)
     # Per u crossing, the v crossings before it (a tie comes after: the cells' order), and per

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from mapper_service.grid.spec import F64, Ints
-from mapper_service.grid.traversal import _start_index
+from mapper_service.grid.traversal import ray_bounds
 
 
 def _axis_crossings(
@@ -33,11 +33,7 @@ def reference_trace(
     ordered by ray then t (the contract of :func:`~mapper_service.grid.traversal.trace`)."""
     (u0, v0), (width, height) = origin, shape
     n = du.size
-    i0, j0 = _start_index(u0, du), _start_index(v0, dv)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        exit_u = np.where(du != 0, (np.where(du > 0, width, 0) - u0) / du, np.inf)
-        exit_v = np.where(dv != 0, (np.where(dv > 0, height, 0) - v0) / dv, np.inf)
-    limit = np.minimum(reach, np.minimum(exit_u, exit_v))
+    i0, j0, limit = ray_bounds(origin, du, dv, reach, shape)
     ru, tu, au = _axis_crossings(u0, du, i0, cells=width, limit=limit, axis=0)
     rv, tv, av = _axis_crossings(v0, dv, j0, cells=height, limit=limit, axis=1)
     ray = np.concatenate([ru, rv])

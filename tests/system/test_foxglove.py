@@ -538,6 +538,7 @@ def test_a_client_that_reads_slowly_gets_the_newest_messages_and_a_bounded_queue
 
     from localmap.foxglove.bridge import BACKLOG, start_server
     from localmap.foxglove.convert import to_foxglove_grid
+    from localmap.foxglove.sdk_server import CONTROL_BURST
 
     ctx = foxglove.Context()
     server = start_server(bind="127.0.0.1", port=0, name="slow", context=ctx)
@@ -563,7 +564,8 @@ def test_a_client_that_reads_slowly_gets_the_newest_messages_and_a_bounded_queue
     assert got[-1] == n - 1  # the newest always arrives
     assert len(got) < n // 4, got  # most were dropped: the queue is bounded
     assert got == sorted(got)
-    assert BACKLOG < 1024 // 16  # far below the SDK's default
+    # the queue holds the bridge's largest burst of control messages, and little more
+    assert CONTROL_BURST <= BACKLOG <= CONTROL_BURST + 8
 
 
 def test_grid_rate_sends_the_newest_grid_at_most_that_often(router: Router) -> None:
