@@ -24,14 +24,16 @@ from bench.bench_fusion import interleaved
 from bench.bench_grid import RANGE_MAX, RANGE_MIN, beam_angles, open_space, room
 from bench.common import machine, report
 from common.pose import Pose
-from mapper_service.deskew import BeamMotion, FanCache, build_deskewed
+from mapper_service.deskew import BeamMotion, Directions, FanCache, build_deskewed
 from mapper_service.grid import GridSpec, ScanInput, TraversalCache, build_grid
-from mapper_service.memory import Memory
+from mapper_service.grid.scan import prepare
+from mapper_service.memory import COMPILED, Memory
 from mapper_service.motion import end_points
 
 TITLE = "On a moving robot"
 STEP_S = 0.1 / 1024  # the URG-04LX's time between beams
 T0 = 1_765_000_000 * 10**9
+KERNEL = "compiled kernel" if COMPILED else "NumPy path: the kernel is not built here"
 
 
 def motion(beams: int, speed: float, rate: float) -> BeamMotion:
@@ -69,10 +71,11 @@ def cases(quick: bool) -> dict[str, Callable[[], object]]:
     # sector, as on a robot
     turn = [room((angles + 0.1 * k).astype(np.float32), k) for k in range(63)]
 
-    def remembering(corrected: bool) -> Callable[[], object]:
+    def remembering(corrected: bool, compiled: bool | None = None) -> Callable[[], object]:
         """The memory (5 s) alone on each scan's plain grid, or the corrected kernel and the
-        memory: what the service runs per scan (the grid, the hits' end points, the memory)."""
-        memory, step = Memory(spec, 5.0), [0]
+        memory: what the service runs per scan (the grid, the hits' end points, the memory).
+        ``compiled``: the memory's kernel (None: as the service runs it)."""
+        memory, step, directions = Memory(spec, 5.0, compiled=compiled), [0], Directions()
         grids = [build_grid(r, angles, RANGE_MIN, RANGE_MAX, spec, cache=cache) for r in turn]
         hits = [end_points(ScanInput(r, angles, RANGE_MIN, RANGE_MAX), spec, None) for r in turn]
 
@@ -80,10 +83,11 @@ def cases(quick: bool) -> dict[str, Callable[[], object]]:
             step[0] += 1
             k = step[0]
             i = k % len(turn)
-            if corrected:
+            if corrected:  # as the core runs them: the scan prepared once, for both
                 scan = ScanInput(turn[i], angles, RANGE_MIN, RANGE_MAX)
-                data = build_deskewed(scan, spec, motion=spinning, fans=fans)
-                pts = end_points(scan, spec, spinning)
+                ready = prepare(scan, spec)
+                data = build_deskewed(scan, spec, motion=spinning, fans=fans, ready=ready)
+                pts = end_points(ready, spec, spinning, directions)
             else:
                 data, pts = grids[i], hits[i]
             return memory.apply(data, Pose(0.0, 0.0, 0.1 * k), T0 + k * 100_000_000, pts)
@@ -96,8 +100,14 @@ def cases(quick: bool) -> dict[str, Callable[[], object]]:
         "corrected, 1 m/s turning at 0.5 rad/s": kernel(driving),
         "open space (every beam no echo), plain kernel": kernel(None, nothing),
         "open space, corrected, spinning at 1 rad/s": kernel(spinning, nothing),
-        "memory alone (`Memory.apply`, 5 s, spinning in the room)": remembering(corrected=False),
-        "corrected (spinning) + memory": remembering(corrected=True),
+        f"memory alone (`Memory.apply`, 5 s, spinning in the room; {KERNEL})": remembering(
+            corrected=False
+        ),
+        f"corrected (spinning) + memory ({KERNEL})": remembering(corrected=True),
+        "memory alone, NumPy path (where the kernel is not built)": remembering(
+            corrected=False, compiled=False
+        ),
+        "corrected (spinning) + memory, NumPy path": remembering(corrected=True, compiled=False),
     }
 
 
@@ -126,7 +136,7 @@ def main() -> None:
     for name, us in r.items():
         base = open_base if name.startswith("open space") else room_base
         lines.append(f"| {name} | {us:.0f} | {us / base:.2f} |")
-    extra = r["corrected (spinning) + memory"] - r["corrected, spinning at 1 rad/s"]
+    extra = r[f"corrected (spinning) + memory ({KERNEL})"] - r["corrected, spinning at 1 rad/s"]
     load = os.getloadavg()[0]
     lines += [
         "",

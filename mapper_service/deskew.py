@@ -34,7 +34,7 @@ import math
 from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import Executor, Future
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -49,6 +49,7 @@ from mapper_service.grid.traversal import kept_beams, trace_beams
 __all__ = [
     "PAD",
     "BeamMotion",
+    "Directions",
     "FanCache",
     "FanMaker",
     "FanTable",
@@ -75,6 +76,39 @@ class BeamMotion:
     x: F64
     y: F64
     yaw: F64
+    _trig: tuple[F64, F64] | None = field(default=None, init=False, repr=False, compare=False)
+
+    def trig(self) -> tuple[F64, F64]:
+        """cos and sin of every beam's yaw, computed once: the correction and the memory's end
+        points both turn each beam by it."""
+        if self._trig is None:
+            object.__setattr__(self, "_trig", (np.cos(self.yaw), np.sin(self.yaw)))
+        assert self._trig is not None
+        return self._trig
+
+
+class Directions:
+    """The beams a crop keeps and their nominal directions (cos, sin of their grid-frame
+    angles), kept per scanner (geometry and angle set: a scanner's rarely change), for a
+    handful of scanners."""
+
+    def __init__(self, maxsize: int = 8) -> None:
+        self.maxsize = maxsize
+        self._kept: list[tuple[GridSpec, bytes, tuple[Ints, F64, F64]]] = []
+
+    def of(self, angles: npt.NDArray[np.floating], spec: GridSpec) -> tuple[Ints, F64, F64]:
+        raw = np.ascontiguousarray(angles).tobytes()
+        for i, (sp, a, found) in enumerate(self._kept):
+            if sp is spec and a == raw:  # (hashing a GridSpec costs more than comparing)
+                if i:
+                    self._kept.insert(0, self._kept.pop(i))
+                return found
+        beams = kept_beams(angles, spec)
+        phi = spec.beam_angles(np.asarray(angles)[beams])
+        found = (beams, np.cos(phi), np.sin(phi))
+        self._kept.insert(0, (spec, raw, found))
+        del self._kept[self.maxsize :]
+        return found
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -184,21 +218,14 @@ class FanCache:
         self._make: FanMaker = make or build_fan
         self._tables: OrderedDict[tuple[GridSpec, float], FanTable] = OrderedDict()
         self._last: tuple[GridSpec, float, FanTable] | None = None
-        self._directions: tuple[GridSpec, bytes, tuple[Ints, F64, F64]] | None = None
+        self._directions = Directions()
         self._pending: tuple[tuple[GridSpec, float], Future[FanTable]] | None = None
         self.misses = 0
         self.waited = 0  # scans mapped uncorrected while their table was being built
 
     def directions(self, angles: npt.NDArray[np.floating], spec: GridSpec) -> tuple[Ints, F64, F64]:
-        """The beams the crop keeps and their nominal directions (cos, sin of their grid-frame
-        angles), kept for the last angle set (a scanner's rarely change)."""
-        raw = np.ascontiguousarray(angles).tobytes()
-        last = self._directions
-        if last is None or last[0] is not spec or last[1] != raw:
-            beams = kept_beams(angles, spec)
-            phi = spec.beam_angles(np.asarray(angles)[beams])
-            last = self._directions = (spec, raw, (beams, np.cos(phi), np.sin(phi)))
-        return last[2]
+        """The beams the crop keeps and their nominal directions (:class:`Directions`)."""
+        return self._directions.of(angles, spec)
 
     def table(self, spec: GridSpec, depth: float) -> FanTable | None:
         """The fan table of ``spec`` to ``depth``; None while the builder builds it."""
@@ -290,8 +317,9 @@ def build_deskewed(
     beams, cn, sn = fans.directions(ready.angles, spec)
     r, is_hit, is_ne = ready.classify(beams)
     # each beam's scanner pose at its time: origin (u, v) in cell units, direction (cos, sin)
-    x, y, yaw = motion.x[beams], motion.y[beams], motion.yaw[beams]
-    c, s = np.cos(yaw), np.sin(yaw)
+    x, y = motion.x[beams], motion.y[beams]
+    turn_c, turn_s = motion.trig()
+    c, s = turn_c[beams], turn_s[beams]
     mx, my = spec.mount.x / spec.resolution, spec.mount.y / spec.resolution
     u0, v0 = spec.scanner_cell
     u = (u0 - mx) + x / spec.resolution + (c * mx - s * my)

@@ -42,6 +42,7 @@ from typing import Any, Literal, Protocol
 from common.messages import Grid
 from mapper_service.config import MapperSettings
 from mapper_service.costmap import CostmapLayer
+from mapper_service.deskew import Directions
 from mapper_service.footprint import FootprintLayer
 from mapper_service.grid import Cells, GridSpec
 from mapper_service.grid.scan import Beams
@@ -101,6 +102,7 @@ class MemoryLayer:
 
     def __init__(self, spec: GridSpec, seconds: float) -> None:
         self._memory = Memory(spec, seconds)
+        self._directions = Directions()  # the beams' nominal directions, per scanner
         self._lock = threading.Lock()
         self._cells = 0
         self._points = 0
@@ -109,7 +111,7 @@ class MemoryLayer:
         placed = mapped.placed
         if placed.pose is None:
             return
-        hits = end_points(mapped.ready, mapped.spec, placed.beams)
+        hits = end_points(mapped.ready, mapped.spec, placed.beams, self._directions)
         memory = self._memory
         learn = placed.fresh and not mapped.uncorrected
         out = memory.apply(
@@ -124,7 +126,11 @@ class MemoryLayer:
 
     def status(self) -> dict[str, Any]:
         with self._lock:
-            return {"memory_cells": self._cells, "memory_points": self._points}
+            return {
+                "memory_cells": self._cells,
+                "memory_points": self._points,
+                "memory_kernel": self._memory.kernel,
+            }
 
 
 def layers_of(settings: MapperSettings, stopwatch: Callable[[], int]) -> tuple[Layer, ...]:

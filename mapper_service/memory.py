@@ -35,6 +35,12 @@ Each output cell also has an age (:data:`OBSERVED` for the scan's own cells, :da
 where nothing is known, else how long ago it was seen), published as the grid's age layer.
 With ``--probably-free`` set to the free value the two cannot be told apart, and the memory
 keeps both as free.
+
+Two implementations of one rule: a compiled kernel (mapper_service/_memory_kernel.c, built
+with the package where a C compiler is at hand) visits each cell once, and skips the grid's
+tiles whose raster cells hold nothing fresh; the NumPy path (the reference, and the fallback
+where the kernel is not built) spends a pass over the grid per operation. Their outputs and
+what they remember are equal bit for bit (tests/unit/test_memory_kernel.py).
 """
 
 from __future__ import annotations
@@ -49,8 +55,16 @@ from common.grid_age import OBSERVED, UNKNOWN_AGE
 from common.pose import Pose
 from mapper_service.grid import Cells, GridSpec
 
+try:
+    from mapper_service import _memory_kernel
+
+    COMPILED = True  # the compiled kernel is built here
+except ImportError:  # (no C compiler when the package was built: the NumPy path)
+    COMPILED = False
+
 __all__ = [
     "AGE_UNIT_S",
+    "COMPILED",
     "MAX_MEMORY_S",
     "MAX_RASTER_BITS",
     "OBSERVED",
@@ -68,10 +82,12 @@ _FIX = 16  # fractional bits of the raster's fixed-point coordinates (int32: 2.5
 # largest square one, 4000 x 4000, is 5657).
 MAX_RASTER_BITS = 13
 _NEVER = -(2**31)  # a raster cell holding nothing (seen "never")
+_BLOCK_BITS = 4  # the compiled kernel's raster blocks: 16 x 16 cells (_memory_kernel.c)
 _MAX_POINTS = 200_000
 
 F64 = npt.NDArray[np.float64]
 Ages = npt.NDArray[np.uint16]
+Ints32 = npt.NDArray[np.int32]
 
 
 @dataclass(frozen=True, slots=True)
@@ -90,9 +106,16 @@ def raster_bits(spec: GridSpec) -> int:
 
 
 class Memory:
-    """What the grids of one mapper have seen, in the odometry frame. Not thread-safe."""
+    """What the grids of one mapper have seen, in the odometry frame. Not thread-safe.
 
-    def __init__(self, spec: GridSpec, seconds: float) -> None:
+    ``compiled``: run the compiled kernel (True: it must be built), the NumPy path (False), or
+    the kernel where it is built (None)."""
+
+    def __init__(self, spec: GridSpec, seconds: float, *, compiled: bool | None = None) -> None:
+        if compiled and not COMPILED:
+            msg = "the memory's compiled kernel is not built here (no C compiler at install)"
+            raise RuntimeError(msg)
+        self.compiled = COMPILED if compiled is None else compiled
         if not 0 < seconds <= MAX_MEMORY_S:
             msg = f"memory must be more than 0 and at most {MAX_MEMORY_S:g} s, not {seconds!r}"
             raise ValueError(msg)
@@ -114,6 +137,10 @@ class Memory:
         # per raster cell: when it was last seen free (AGE_UNIT_S since the epoch), or _NEVER
         # (free is the only value it keeps, so it holds no value)
         self._cells = np.full(self.side * self.side, _NEVER, dtype=np.int32)
+        # (the compiled kernel's) per 16 x 16 raster cells, the newest time written there: a
+        # bound, so that a tile of the grid reading only older blocks is not read at all
+        bside = self.side >> _BLOCK_BITS
+        self._blocks = np.full(bside * bside, _NEVER, dtype=np.int32)
         self._corner: tuple[int, int] | None = None  # the window's lowest odometry cell
         self._last_slots: tuple[Pose, npt.NDArray[np.intp]] | None = None
         # Buffers every scan reuses: what the raster holds at each grid cell, and two masks.
@@ -125,6 +152,10 @@ class Memory:
         self._u = np.empty((spec.height, spec.width), dtype=np.int32)
         self._v = np.empty((spec.height, spec.width), dtype=np.int32)
         self._slot = np.empty(n, dtype=np.intp)
+        # (the compiled kernel's) where the cell centres fall, by column and by row (_axes)
+        self._xy = tuple(
+            np.empty(k, dtype=np.int32) for k in (spec.width,) * 2 + (spec.height,) * 2
+        )
         self._epoch_ns = 0
         self._px = np.zeros(0)
         self._py = np.zeros(0)
@@ -138,8 +169,14 @@ class Memory:
     def points(self) -> int:
         return int(self._px.size)
 
+    @property
+    def kernel(self) -> str:
+        """Which implementation runs: "compiled" or "numpy" (the status's memory_kernel)."""
+        return "compiled" if self.compiled else "numpy"
+
     def clear(self) -> None:
         self._cells.fill(_NEVER)
+        self._blocks.fill(_NEVER)
         self._corner = None
         self._px, self._py, self._pt = np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int64)
 
@@ -161,6 +198,8 @@ class Memory:
             self.frame_id = frame_id
         vals = self.spec.values
         now = self._units(stamp_ns)
+        if self.compiled:
+            return self._apply_compiled(data, pose, now, hits, learn)
         observed = np.not_equal(data, vals.unknown, out=self._observed)
         slot = self._slots(pose)
         # free, from the raster (whole-grid operations: cheaper here than gathering and
@@ -216,6 +255,73 @@ class Memory:
         self._px, self._py, self._pt = px, py, pt
         return Remembered(out, age, remembered)
 
+    def _apply_compiled(
+        self, data: Cells, pose: Pose, now: int, hits: tuple[F64, F64], learn: bool
+    ) -> Remembered:
+        """:meth:`apply` in the compiled kernel: the same steps, in one loop over the grid
+        (recall, and learn two rows behind) and one over the points."""
+        spec, vals, kernel = self.spec, self.spec.values, _memory_kernel
+        w, h, keep, m = spec.width, spec.height, self.keep, self.side - 1
+        data = np.ascontiguousarray(data, dtype=np.int8)
+        corner = self._window(pose)
+        xc, yc, xr, yr = self._xy
+        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+        fx, fy = pose.x / spec.resolution - corner[0], pose.y / spec.resolution - corner[1]
+        kernel.axes(xc, yc, xr, yr, fx + (corner[0] & m), fy + (corner[1] & m), c, s)
+        out = np.empty_like(data)
+        age: Ages = np.empty(data.shape, dtype=np.uint16)
+        cells, blocks, bits = self._cells, self._blocks, self._bits
+        remembered = kernel.recall(
+            cells,
+            blocks,
+            bits,
+            data,
+            out,
+            age,
+            w,
+            h,
+            xc,
+            yc,
+            xr,
+            yr,
+            now,
+            keep,
+            vals.unknown,
+            vals.free,
+            learn,
+        )
+        hx, hy = (np.ascontiguousarray(a, dtype=np.float64) for a in hits)
+        room = self._px.size + hx.size
+        px, py, pt = np.empty(room), np.empty(room), np.empty(room, dtype=np.int64)
+        count, marked = kernel.points(
+            self._px,
+            self._py,
+            self._pt,
+            hx,
+            hy,
+            data,
+            out,
+            age,
+            px,
+            py,
+            pt,
+            w,
+            h,
+            spec.resolution,
+            pose.x,
+            pose.y,
+            c,
+            s,
+            now,
+            keep,
+            vals.free,
+            vals.occupied,
+        )
+        if learn:
+            first = max(0, count - _MAX_POINTS)  # the oldest go first
+            self._px, self._py, self._pt = px[first:count], py[first:count], pt[first:count]
+        return Remembered(out, age, remembered + marked)
+
     def _units(self, stamp_ns: int) -> int:
         """A stamp in AGE_UNIT_S since the memory's epoch (the epoch restarts, and the memory
         is forgotten, when a stamp goes back or is 2**23 units past it: once a day)."""
@@ -227,24 +333,13 @@ class Memory:
     def _slots(self, pose: Pose) -> npt.NDArray[np.intp]:
         """Per grid cell: the raster cell its centre falls in (after moving the window so that
         the robot is at its centre)."""
-        res, side, m = self.spec.resolution, self.side, self.side - 1
-        x, y, yaw = pose.x, pose.y, pose.yaw
-        corner = (math.floor(x / res) - side // 2, math.floor(y / res) - side // 2)
-        self._move(corner)
+        corner = self._window(pose)
         if self._last_slots is not None and self._last_slots[0] == pose:
             return self._last_slots[1]  # a robot standing still: the same cells as before
-        c, s = math.cos(yaw), math.sin(yaw)
-        fx, fy = x / res - corner[0], y / res - corner[1]  # the robot, in window cells
-        cols, rows = self._cols, self._rows
+        xc, yc, xr, yr = self._axes(pose, corner)
         # In fixed point (1/65536 cell for any grid up to 8192 cells across), int32: this is the
-        # memory's largest cost (every cell of the grid, each scan). Adding the corner's raster
-        # offset (a whole number of cells) turns window cells into raster cells.
-        fix, bits = _FIX, self._bits
-        one = float(1 << fix)
-        xc = np.floor((fx + (corner[0] & m) + c * cols) * one).astype(np.int32)
-        yc = np.floor((fy + (corner[1] & m) + s * cols) * one).astype(np.int32)
-        xr = np.floor(-s * rows * one).astype(np.int32)
-        yr = np.floor(c * rows * one).astype(np.int32)
+        # memory's largest cost (every cell of the grid, each scan).
+        fix, bits, m = _FIX, self._bits, self.side - 1
         u, v, slots = self._u, self._v, self._slot
         np.add(xc[None, :], xr[:, None], out=u)
         u >>= fix
@@ -256,6 +351,28 @@ class Memory:
         slots[:] = u.ravel()  # (indexing converts to intp anyway: once, here)
         self._last_slots = (pose, slots)
         return slots
+
+    def _window(self, pose: Pose) -> tuple[int, int]:
+        """Move the window so that the robot is at its centre; its lowest odometry cell."""
+        res, side = self.spec.resolution, self.side
+        corner = (math.floor(pose.x / res) - side // 2, math.floor(pose.y / res) - side // 2)
+        self._move(corner)
+        return corner
+
+    def _axes(self, pose: Pose, corner: tuple[int, int]) -> tuple[Ints32, Ints32, Ints32, Ints32]:
+        """Where the grid's cell centres fall in the raster, in fixed point (1/65536 cell), by
+        column (xc, yc) and by row (xr, yr): cell (row r, column c) is in raster cell
+        ((xc[c] + xr[r]) >> 16 & m, (yc[c] + yr[r]) >> 16 & m). Adding the corner's raster
+        offset (a whole number of cells) turns window cells into raster cells."""
+        res, m, one = self.spec.resolution, self.side - 1, float(1 << _FIX)
+        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+        fx, fy = pose.x / res - corner[0], pose.y / res - corner[1]  # the robot, window cells
+        cols, rows = self._cols, self._rows
+        xc = np.floor((fx + (corner[0] & m) + c * cols) * one).astype(np.int32)
+        yc = np.floor((fy + (corner[1] & m) + s * cols) * one).astype(np.int32)
+        xr = np.floor(-s * rows * one).astype(np.int32)
+        yr = np.floor(c * rows * one).astype(np.int32)
+        return xc, yc, xr, yr
 
     def _move(self, corner: tuple[int, int]) -> None:
         """Move the window to ``corner``: clear the raster cells of the strips entering it."""

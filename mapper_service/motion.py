@@ -22,10 +22,9 @@ from common.odometry import Odometry, decode_odometry
 from common.pose import Pose
 from common.trajectory import relative, wrap
 from mapper_service.config import MapperSettings
-from mapper_service.deskew import BeamMotion
+from mapper_service.deskew import BeamMotion, Directions
 from mapper_service.grid import F64, GridSpec
 from mapper_service.grid.scan import Beams, ScanLike, prepare
-from mapper_service.grid.traversal import kept_beams
 from mapper_service.notes import Note
 from mapper_service.odometry import OdometryBuffer, Placement
 
@@ -36,24 +35,33 @@ PLACEMENTS: tuple[Placement, ...] = ("interpolated", "extrapolated", "held", "un
 
 
 def end_points(
-    scan: ScanLike | Beams, spec: GridSpec, motion: BeamMotion | None
+    scan: ScanLike | Beams,
+    spec: GridSpec,
+    motion: BeamMotion | None,
+    directions: Directions | None = None,
 ) -> tuple[F64, F64]:
     """The grid-frame end points (metres) of the scan's hits, each from its scanner's pose at
     its own time (``motion``) or from the mount (None): what the memory keeps as obstacles.
-    A scan already prepared for ``spec`` is not prepared nor classified again."""
+    A scan already prepared for ``spec`` is not prepared nor classified again; ``directions``
+    keeps the beams' nominal directions from scan to scan (no trigonometry per scan but the
+    motion's, which the correction shares)."""
     ready = scan if isinstance(scan, Beams) else prepare(scan, spec)
-    beams = kept_beams(ready.angles, spec)
+    beams, cn, sn = (directions or Directions(1)).of(ready.angles, spec)
     r, hit, _ = ready.classify(beams)
-    beams, r = beams[hit], r[hit]
-    phi = spec.beam_angles(ready.angles[beams])
-    x = np.full(r.size, spec.mount.x)
-    y = np.full(r.size, spec.mount.y)
-    if motion is not None:
-        mx, my, yaw = motion.x[beams], motion.y[beams], motion.yaw[beams]
-        c, s = np.cos(yaw), np.sin(yaw)
-        x, y = mx + c * x - s * y, my + s * x + c * y
-        phi = phi + yaw
-    return x + r * np.cos(phi), y + r * np.sin(phi)
+    beams, r, cn, sn = beams[hit], r[hit], cn[hit], sn[hit]
+    x: F64 | float = spec.mount.x
+    y: F64 | float = spec.mount.y
+    if motion is not None:  # each beam turned by its yaw: the angles' sum, from the parts
+        mx, my = motion.x[beams], motion.y[beams]
+        turn_c, turn_s = motion.trig()
+        c, s = turn_c[beams], turn_s[beams]
+        if spec.mount.x or spec.mount.y:  # (a scanner off the robot's origin)
+            x = mx + c * spec.mount.x - s * spec.mount.y
+            y = my + s * spec.mount.x + c * spec.mount.y
+        else:
+            x, y = mx, my
+        cn, sn = cn * c - sn * s, sn * c + cn * s
+    return x + r * cn, y + r * sn
 
 
 def _near(a: Pose, b: Pose) -> bool:
