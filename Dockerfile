@@ -1,6 +1,7 @@
 # The localmap image: every service and tool, as `localmap <command>` (compose.yaml runs
 # `scanner`, `mapper` and `view`). eclipse-zenoh, numpy and msgpack ship wheels for amd64 and
-# arm64 (Raspberry Pi OS 64-bit, JetPack 5/6), so nothing is compiled.
+# arm64 (Raspberry Pi OS 64-bit, JetPack 5/6); the one thing compiled is our own: the memory's
+# kernel (mapper_service/_memory_kernel.c), with a C compiler that is removed again after.
 #
 #   docker build -t localmap .
 #   docker run --rm --device /dev/hokuyo localmap scanner --port /dev/hokuyo -m client -e tcp/ROUTER:7447
@@ -23,12 +24,16 @@ WORKDIR /opt/localmap/src
 # then the project itself, built by the locked setuptools.
 COPY requirements.lock ./
 RUN pip install --require-hashes --no-deps -r requirements.lock
-COPY pyproject.toml README.md LICENSE ./
+COPY pyproject.toml setup.py README.md LICENSE ./
 COPY common ./common
 COPY scanner_service ./scanner_service
 COPY mapper_service ./mapper_service
 COPY localmap ./localmap
-RUN pip install --no-deps --no-build-isolation . && pip check && rm -rf /opt/localmap/src/build
+RUN apt-get update && apt-get install -y --no-install-recommends gcc libc6-dev \
+    && pip install --no-deps --no-build-isolation . && pip check \
+    && python -c "import mapper_service._memory_kernel" \
+    && apt-get purge -y --auto-remove gcc libc6-dev && rm -rf /var/lib/apt/lists/* \
+    && rm -rf /opt/localmap/src/build
 
 USER localmap
 WORKDIR /

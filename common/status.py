@@ -220,7 +220,8 @@ class MapperStatus(RoleStatus):
     # A moving robot (docs/mapper.md): odometry samples used, and refused by kind (never used);
     # odometry resets seen; scans whose beams were placed by their own time (deskewed), and
     # scans that had no fresh pose, by reason (no_odometry, stale_odometry, ...); with --memory,
-    # the cells of the last grid filled from memory and the obstacle points remembered.
+    # the cells of the last grid filled from memory, the obstacle points remembered, and which
+    # implementation runs ("compiled" or "numpy": mapper_service/memory.py).
     odom_in: int = figure(0, "odom", rank=55)
     odom_rejected: dict[str, int] = field(default_factory=dict)
     odom_rejected_total: int = figure(0, "odom rejected", rank=55)
@@ -233,6 +234,7 @@ class MapperStatus(RoleStatus):
     odom_horizon_ms: float | None = None
     memory_cells: int = 0
     memory_points: int = 0
+    memory_kernel: str = ""
     # Scan filters (--shadow-filter, --speckle-filter): readings dropped as no data so far.
     shadow_dropped: int = figure(0, "shadows", rank=60)
     speckle_dropped: int = figure(0, "speckles", rank=60)

@@ -59,6 +59,7 @@ from common.pubsub import RateMeter, undeclare_all
 from common.ratelimit import RateLimitedLog
 from common.ros2.keys import Ros2Keys
 from common.status import GridShape, MapperState, MapperStatus
+from mapper_service import memory
 from mapper_service.config import MapperSettings
 from mapper_service.core import MapperCore, Publish, Step
 from mapper_service.costmap_out import CostmapOutput
@@ -289,6 +290,11 @@ class MapperService:
         if self._ros2 is not None:
             self._ros2.open_tf()
         spec = self.spec
+        if settings.memory > 0 and not memory.COMPILED:
+            log.warning(
+                "memory: its compiled kernel is not built here (no C compiler when localmap was"
+                " installed): the NumPy path runs, about 3 times slower (docs/mapper.md, Costs)"
+            )
         log.info(
             "mapper ready: %s -> %s%s%s, %d x %d cells at %g m, stale after %g s",
             ", ".join(self.keys.scan_of(n) for n in self._names),

@@ -326,7 +326,7 @@ def test_the_image_holds_every_package_and_runs_unprivileged() -> None:
     }
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())
     packages = {p.rstrip("*") for p in project["tool"]["setuptools"]["packages"]["find"]["include"]}
-    assert packages | {"pyproject.toml", project["project"]["readme"]} <= copied
+    assert packages | {"pyproject.toml", "setup.py", project["project"]["readme"]} <= copied
     assert re.search(r"^USER localmap$", dockerfile, re.M)
     assert re.search(r'^ENTRYPOINT \["localmap"\]$', dockerfile, re.M)
     ignore = (ROOT / ".dockerignore").read_text().splitlines()

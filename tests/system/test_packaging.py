@@ -1,7 +1,7 @@
-"""What ships: the sdist and the wheel hold the four packages (with the viewer's page), the
-commands and the Apache-2.0 LICENSE that pyproject declares, and nothing repository-only
-(tests, benchmarks, examples, docs, deployment files). Built here with the installed build
-backend (no isolation, so no download)."""
+"""What ships: the sdist and the wheel hold the four packages (with the viewer's page and the
+memory's compiled kernel), the commands and the Apache-2.0 LICENSE that pyproject declares,
+and nothing repository-only (tests, benchmarks, examples, docs, deployment files). Built here
+with the installed build backend (no isolation, so no download)."""
 
 from __future__ import annotations
 
@@ -53,6 +53,9 @@ def test_the_sdist_ships_the_packages_and_no_repository_only_files(dist: Path) -
         assert any(n.startswith(f"{pkg}/") for n in names), pkg
     assert "LICENSE" in names and "pyproject.toml" in names
     assert "localmap/viewer/static/viewer.js" in names
+    # the memory's compiled kernel builds from the sdist: its source, its stub and setup.py
+    assert "mapper_service/_memory_kernel.c" in names and "setup.py" in names
+    assert "mapper_service/_memory_kernel.pyi" in names
     leaked = [n for n in names if n.startswith(REPO_ONLY)]
     assert not leaked, leaked[:10]
 
@@ -70,4 +73,7 @@ def test_the_wheel_carries_the_commands_and_the_license(dist: Path) -> None:
     for cmd in ("localmap", "localmap-scanner", "localmap-mapper", "localmap-emulator"):
         assert f"{cmd} =" in entry
     assert "localmap/viewer/static/index.html" in names
+    # the memory's kernel, compiled for this machine (the C compiler is there), with its stub
+    assert any(n.startswith("mapper_service/_memory_kernel.") and n.endswith(".so") for n in names)
+    assert "mapper_service/_memory_kernel.pyi" in names
     assert not [n for n in names if n.startswith(REPO_ONLY)]

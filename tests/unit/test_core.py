@@ -398,6 +398,7 @@ def test_a_moving_scan_before_the_correction_is_ready_is_counted_and_teaches_not
         builder.submit(lambda: None).result(30)  # (after the build)
         at(0.4, 2)
         assert run.status("uncorrected") == 1 and run.status("memory_points") > 0
+        assert run.status("memory_kernel") == "compiled"  # (built here: test_memory_kernel)
     finally:
         gate.set()
         builder.shutdown(wait=True)

@@ -1,5 +1,6 @@
-"""``Memory.apply`` (whole-grid NumPy passes, a raster addressed modulo its side, merges by bit
-masks) against a plain per-cell reference written here: the remembered free cells (free only:
+"""``Memory.apply`` (each implementation: the whole-grid NumPy passes, the compiled kernel with
+and without AVX2; a raster addressed modulo its side) against a plain per-cell reference
+written here: the remembered free cells (free only:
 a no-echo ray's probably-free cells are never kept) in a dict keyed by odometry cell, dropped
 when the window leaves them; the obstacles as a list of points, erased only by a cell the scan
 sees free or occupied (a probably-free cell shows the obstacle).
@@ -17,6 +18,7 @@ from common.grid_age import OBSERVED, UNKNOWN_AGE
 from common.pose import Pose
 from mapper_service.grid import GridSpec
 from mapper_service.memory import AGE_UNIT_S, Memory, raster_bits
+from tests.support.memory_kernels import KERNELS, kernel
 
 F64 = npt.NDArray[np.float64]
 
@@ -113,13 +115,20 @@ class Reference:
         return out, age, remembered
 
 
+@pytest.mark.parametrize("name", KERNELS)
 @pytest.mark.parametrize(("width", "height", "resolution"), [(24, 17, 0.1), (9, 40, 0.05)])
 def test_apply_matches_the_reference_over_random_scans(
-    width: int, height: int, resolution: float
+    width: int, height: int, resolution: float, name: str
 ) -> None:
+    with kernel(name) as compiled:
+        check_against_the_reference(width, height, resolution, compiled)
+
+
+def check_against_the_reference(width: int, height: int, resolution: float, compiled: bool) -> None:
     spec = GridSpec(width=width, height=height, resolution=resolution)
     vals = spec.values
-    memory, reference = Memory(spec, 1.0), Reference(spec, 1.0)
+    memory, reference = Memory(spec, 1.0, compiled=compiled), Reference(spec, 1.0)
+    assert memory.kernel == ("compiled" if compiled else "numpy")
     rng = np.random.default_rng(width)
     kinds = np.array([vals.free, vals.occupied, vals.unknown, vals.probably_free], np.int8)
     x = y = yaw = 0.0
