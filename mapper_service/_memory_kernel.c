@@ -24,7 +24,7 @@
 #define FIX 16
 #define BLOCK_BITS 4 /* the raster's blocks: 16 x 16 cells */
 #define TILE 16      /* the grid's tiles, judged by the blocks their cells can read */
-#define MAX_SIDE 8192 /* the largest grid side (GridSpec's limit) */
+#define MAX_SIDE 8192 /* the largest grid side: the memory's raster is at most 8192 a side */
 
 typedef struct {
     Py_buffer b[11];
@@ -116,20 +116,6 @@ static int tile_fresh(const int32_t *blocks, int bits, const int32_t *xc, const 
         for (int32_t bu = ulo >> shift; bu <= uhi >> shift; bu++)
             if (blocks[((bv & bm) << (bits - BLOCK_BITS)) | (bu & bm)] >= oldest) return 1;
     return 0;
-}
-
-/* One unknown cell of the grid (column c of a row whose offsets are ur, vr; o and a: that
- * row's out and age): free, aged, where its raster cell was seen free since oldest. */
-static inline int recall_cell(const int32_t *cells, int bits, const int32_t *xc,
-                              const int32_t *yc, int32_t ur, int32_t vr, Py_ssize_t c, int8_t *o,
-                              uint16_t *a, int32_t now, int32_t oldest, int8_t fv) {
-    const int32_t m = (1 << bits) - 1;
-    const int32_t u = ((xc[c] + ur) >> FIX) & m, v = ((yc[c] + vr) >> FIX) & m;
-    const int32_t p = cells[((Py_ssize_t)v << bits) | u];
-    if (p < oldest) return 0;
-    o[c] = fv;
-    a[c] = (uint16_t)(now - p);
-    return 1;
 }
 
 /* One free cell of the grid: now, in its raster cell, and in that cell's block unless it is
@@ -348,7 +334,8 @@ static PyObject *recall(PyObject *self, PyObject *args) {
                                   unk, fv);
                 c0 = c1;
             }
-            if (learn && r >= 2) learn_one(cells, blocks, bits, data, w, xc, yc, xr, yr, r - 2, t_now, fv);
+            if (learn && r >= 2)
+                learn_one(cells, blocks, bits, data, w, xc, yc, xr, yr, r - 2, t_now, fv);
         }
     }
     for (Py_ssize_t r = h > 2 ? h - 2 : 0; learn && r < h; r++)
