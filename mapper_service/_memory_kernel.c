@@ -192,7 +192,12 @@ recall_run_avx2(const int32_t *cells, int bits, const int32_t *xc, const int32_t
                 Py_ssize_t c1, int32_t now, int32_t oldest, int8_t unk, int8_t fv) {
     const __m256i m = _mm256_set1_epi32((1 << bits) - 1), vu = _mm256_set1_epi32(ur),
                   vv = _mm256_set1_epi32(vr), before = _mm256_set1_epi32(oldest - 1),
-                  vunk = _mm256_set1_epi32(unk);
+                  vunk = _mm256_set1_epi32(unk), vnow = _mm256_set1_epi32(now);
+    /* the low two bytes of each 32-bit lane, packed into the lane's first eight bytes */
+    const __m256i narrow = _mm256_setr_epi8(0, 1, 4, 5, 8, 9, 12, 13, -1, -1, -1, -1, -1, -1,
+                                            -1, -1, 0, 1, 4, 5, 8, 9, 12, 13, -1, -1, -1, -1,
+                                            -1, -1, -1, -1);
+    const __m128i vfv = _mm_set1_epi8(fv);
     Py_ssize_t filled = 0, c = c0;
     for (; c + 8 <= c1; c += 8) {
         const __m256i x = _mm256_loadu_si256((const __m256i *)(xc + c)),
@@ -205,16 +210,20 @@ recall_run_avx2(const int32_t *cells, int bits, const int32_t *xc, const int32_t
         const __m256i p =
             _mm256_mask_i32gather_epi32(_mm256_setzero_si256(), (const int *)cells, at, unknown, 4);
         const __m256i hit = _mm256_and_si256(unknown, _mm256_cmpgt_epi32(p, before));
-        int mask = _mm256_movemask_ps(_mm256_castsi256_ps(hit));
+        const int mask = _mm256_movemask_ps(_mm256_castsi256_ps(hit));
         if (!mask) continue;
-        int32_t seen[8];
-        _mm256_storeu_si256((__m256i *)seen, p);
         filled += __builtin_popcount((unsigned)mask);
-        for (; mask; mask &= mask - 1) {
-            const int k = __builtin_ctz((unsigned)mask);
-            o[c + k] = fv;
-            a[c + k] = (uint16_t)(now - seen[k]);
-        }
+        /* the eight ages' low halves (a cast to uint16, as NumPy's), and the hit lanes' masks
+         * narrowed alike, blended into out and age where they hit */
+        const __m256i ages = _mm256_shuffle_epi8(_mm256_sub_epi32(vnow, p), narrow);
+        const __m256i hits = _mm256_shuffle_epi8(hit, narrow);
+        const __m128i age16 = _mm256_castsi256_si128(_mm256_permute4x64_epi64(ages, 0x08));
+        const __m128i hit16 = _mm256_castsi256_si128(_mm256_permute4x64_epi64(hits, 0x08));
+        __m128i *at_a = (__m128i *)(a + c);
+        _mm_storeu_si128(at_a, _mm_blendv_epi8(_mm_loadu_si128(at_a), age16, hit16));
+        const __m128i hit8 = _mm_packs_epi16(hit16, hit16); /* (all ones or zeros: exact) */
+        const __m128i o8 = _mm_loadl_epi64((const __m128i *)(o + c));
+        _mm_storel_epi64((__m128i *)(o + c), _mm_blendv_epi8(o8, vfv, hit8));
     }
     return filled + recall_run(cells, bits, xc, yc, ur, vr, d, o, a, c, c1, now, oldest, unk, fv);
 }
@@ -348,7 +357,8 @@ static PyObject *recall(PyObject *self, PyObject *args) {
 /* The grid cell holding a point (grid frame, metres), or -1 outside the grid: as
  * Memory._cells_of computes it. */
 static inline Py_ssize_t cell_of(double gx, double gy, Py_ssize_t w, Py_ssize_t h, double res) {
-    const double u = floor((double)w / 2 + gx / res), v = floor((double)h / 2 + gy / res);
+    /* floor(t) is in 0 .. w - 1 exactly when t is in [0, w), and then it is t truncated */
+    const double u = (double)w / 2 + gx / res, v = (double)h / 2 + gy / res;
     if (!(u >= 0 && u < (double)w && v >= 0 && v < (double)h)) return -1;
     return (Py_ssize_t)v * w + (Py_ssize_t)u;
 }
@@ -398,6 +408,11 @@ static PyObject *points(PyObject *self, PyObject *args) {
     const int8_t fv = (int8_t)fr, ov = (int8_t)occ;
     const int64_t oldest = now - keep;
     Py_ssize_t kept = 0, marked = 0;
+    Py_ssize_t *cell = PyMem_Malloc((size_t)(n ? n : 1) * sizeof(Py_ssize_t)); /* kept's */
+    if (!cell) {
+        release(&bs);
+        return PyErr_NoMemory();
+    }
     Py_BEGIN_ALLOW_THREADS
     /* The points first: which stay, and how many cells they newly mark, judged on out as the
      * scan and the raster left it (NumPy reads out[at] before it writes any). */
@@ -412,14 +427,12 @@ static PyObject *points(PyObject *self, PyObject *args) {
         npx[kept] = px[i];
         npy[kept] = py[i];
         npt[kept] = pt[i];
-        kept++;
+        cell[kept++] = at;
     }
     for (Py_ssize_t i = 0; i < kept; i++) { /* then shown */
-        const double dx = npx[i] - x, dy = npy[i] - y;
-        const Py_ssize_t at = cell_of(c * dx + s * dy, c * dy - s * dx, w, h, res);
-        if (at >= 0) {
-            out[at] = ov;
-            age[at] = (uint16_t)(now - npt[i]);
+        if (cell[i] >= 0) {
+            out[cell[i]] = ov;
+            age[cell[i]] = (uint16_t)(now - npt[i]);
         }
     }
     for (Py_ssize_t j = 0; j < k; j++) { /* this scan's hits, in the odometry frame */
@@ -431,6 +444,7 @@ static PyObject *points(PyObject *self, PyObject *args) {
         kept++;
     }
     Py_END_ALLOW_THREADS
+    PyMem_Free(cell);
     release(&bs);
     return Py_BuildValue("nn", kept, marked);
 }
