@@ -208,10 +208,16 @@ def main() -> None:
         f"{fan_new:.0f} |",
         "",
         "The goal (issue 33): each of the first ten scans ≤ 20 ms from scan to grid; before, "
-        "bench_footprint measured scan 1 → grid 42.7 ms and scan 2 → 27.8 ms. In the process "
-        "replay the table's build ends within the 100 ms between scans, so only the first scan "
-        "meets it; in the pipeline the first scan's grid also carries the first put of each "
-        "output. The child process costs about 30 MB of its own (the interpreter and NumPy) "
+        "bench_footprint measured scan 1 → grid 42.7 ms and scan 2 → 27.8 ms. In the pipeline "
+        "the first two or three scans are traced while their table is built in the child. The "
+        "mapper keeps freed heap for them (mapper_service/service.py, `_keep_heap`, before its "
+        "warm-up trace), so they reuse the warm-up's pages: with glibc's defaults they faulted "
+        "in their temporaries again, about 2,300 and 1,000 to 2,000 pages (the first two scans "
+        "then took 13 to 19 ms and 10 to 15 ms of CPU in the mapper, scan → grid up to 25 ms "
+        "and 23 ms; 7 ms each now). The process replay runs in this benchmark's process, with "
+        "glibc's defaults and without the service's outputs, so its first scans show the "
+        "traces alone. "
+        "The child process costs about 30 MB of its own (the interpreter and NumPy) "
         "from the mapper's start until the first table is back, plus the build's peak (~3 × "
         "the 5 MB table) while it builds, out of the mapper's own resident memory; each later "
         "child (a fan table, a new angle set) lives only for its build.",

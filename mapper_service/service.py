@@ -86,6 +86,23 @@ def _release_memory() -> None:
         ctypes.CDLL(None).malloc_trim(0)
 
 
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)
+_HEAP_KEPT = 32 << 20  # bytes of freed heap kept, and the largest array taken from the heap
+
+
+def _keep_heap() -> None:
+    """Have glibc keep up to _HEAP_KEPT of freed memory in the heap, and take arrays up to that
+    size from it, rather than from pages mapped afresh and unmapped on every free: a scan traced
+    while its table is built allocates megabytes of temporaries, and the first scans after start
+    would otherwise fault every page of them in again (2,300 faults, 7 ms, on a first scan here;
+    the warm-up's pages are kept for it instead). After each table build, _release_memory gives
+    back what the build peaked at. A no-op elsewhere than glibc."""
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL(None)
+        libc.mallopt(_M_TRIM_THRESHOLD, _HEAP_KEPT)
+        libc.mallopt(_M_MMAP_THRESHOLD, _HEAP_KEPT)
+
+
 class MapperService:
     def __init__(self, settings: MapperSettings, session: zenoh.Session) -> None:
         self.settings = settings
@@ -244,6 +261,7 @@ class MapperService:
     def run(self, stop: threading.Event) -> None:
         s = self._session
         self._tables.start()  # the first table's child, loading while the rest is declared
+        _keep_heap()  # (the warm-up's pages then stay for the first scans)
         self._core.warm_up()  # (meanwhile: the first scan is then traced warm)
         self._pub = s.declare_publisher(
             self.keys.grid, encoding=zenoh.Encoding(Grid.ENCODING), express=True

@@ -1,7 +1,8 @@
 """The mapper's start, as a user runs it: the first scan is answered from the traced path while
 its table is built in a child process (the status's counters say so: no child failed, so the
-table came from one), and a mapper with ROS 2
-output off never imports the ROS 2 modules."""
+table came from one), its temporaries are taken from a heap that keeps freed pages (the first
+scans do not fault them in again), and a mapper with ROS 2 output off never imports the ROS 2
+modules."""
 
 from __future__ import annotations
 
@@ -28,6 +29,44 @@ def test_the_first_scan_is_traced_while_its_table_is_built(
     r.send_scan(make_scan(2))
     s = r.wait_status(lambda s: s.fields["scans_in"] == 2).fields
     assert s["traced"] == 1 and s["tables_built"] == 1  # the second used the table
+
+
+# A URG-04LX-shaped scan traced twice (as the first scans are, while their table is built): the
+# page faults of the second time.
+_TRACE_TWICE = """
+import resource, sys
+import numpy as np
+from mapper_service import service
+from mapper_service.grid import GridSpec
+from mapper_service.grid.traversal import traced_grid
+if sys.argv[1] == "kept":
+    service._keep_heap()
+spec = GridSpec()
+angles = np.linspace(-2.09, 2.09, 682, dtype=np.float32)
+ranges = np.full(682, 4.0, dtype=np.float32)
+traced_grid(ranges, angles, spec, limits=(0.02, 5.6, 5.6))
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+traced_grid(ranges, angles, spec, limits=(0.02, 5.6, 5.6))
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+def test_a_traced_scan_reuses_the_pages_the_last_one_freed() -> None:
+    """With the mapper's heap settings (service._keep_heap, before its warm-up) a second traced
+    scan faults in no new page; with glibc's defaults it faults in its megabytes of temporaries
+    again (here ~2,700 pages: ~7 ms of each of the first scans after start)."""
+    if not sys.platform.startswith("linux"):
+        pytest.skip("glibc's heap (mallopt) is Linux's")
+
+    def second_faults(mode: str) -> int:
+        p = subprocess.run(
+            [sys.executable, "-c", _TRACE_TWICE, mode],
+            capture_output=True, text=True, cwd=ROOT, timeout=60, check=True,
+        )  # fmt: skip
+        return int(p.stdout.strip())
+
+    assert second_faults("default") > 1000  # (the cost exists here)
+    assert second_faults("kept") < 50
 
 
 # The modules a service must not load for outputs it was not asked for.
