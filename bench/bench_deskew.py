@@ -24,6 +24,7 @@ from bench.bench_fusion import interleaved
 from bench.bench_grid import RANGE_MAX, RANGE_MIN, beam_angles, open_space, room
 from bench.common import machine, report
 from common.pose import Pose
+from mapper_service import heap
 from mapper_service.deskew import BeamMotion, Directions, FanCache, build_deskewed
 from mapper_service.grid import GridSpec, ScanInput, TraversalCache, build_grid
 from mapper_service.grid.scan import prepare
@@ -113,6 +114,7 @@ def cases(quick: bool) -> dict[str, Callable[[], object]]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    heap.keep_freed()  # the mapper's heap settings: its scans reuse freed pages
     ap.add_argument("--write", action="store_true", help="rewrite docs/benchmarks.md")
     ap.add_argument("--quick", action="store_true", help="few runs, for a smoke test")
     args = ap.parse_args()
@@ -139,6 +141,9 @@ def main() -> None:
     extra = r[f"corrected (spinning) + memory ({KERNEL})"] - r["corrected, spinning at 1 rad/s"]
     load = os.getloadavg()[0]
     lines += [
+        "",
+        "The benchmark's process has the mapper's heap settings (mapper_service/heap.py: freed"
+        " pages kept for the next scan).",
         "",
         f"Memory adds {extra:.0f} µs to a corrected scan here (timed together: on a loaded"
         " machine a longer call is preempted more often, so the sum of the parts timed apart is"

@@ -210,7 +210,7 @@ def main() -> None:
         "The goal (issue 33): each of the first ten scans ≤ 20 ms from scan to grid; before, "
         "bench_footprint measured scan 1 → grid 42.7 ms and scan 2 → 27.8 ms. In the pipeline "
         "the first two or three scans are traced while their table is built in the child. The "
-        "mapper keeps freed heap for them (mapper_service/service.py, `_keep_heap`, before its "
+        "mapper keeps freed heap for them (mapper_service/heap.py, `keep_freed`, before its "
         "warm-up trace), so they reuse the warm-up's pages: with glibc's defaults they faulted "
         "in their temporaries again, about 2,300 and 1,000 to 2,000 pages (the first two scans "
         "then took 13 to 19 ms and 10 to 15 ms of CPU in the mapper, scan → grid up to 25 ms "

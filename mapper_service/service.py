@@ -35,8 +35,6 @@ scanner is left.
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
 import dataclasses
 import functools
 import logging
@@ -59,7 +57,7 @@ from common.pubsub import RateMeter, undeclare_all
 from common.ratelimit import RateLimitedLog
 from common.ros2.keys import Ros2Keys
 from common.status import GridShape, MapperState, MapperStatus
-from mapper_service import memory
+from mapper_service import heap, memory
 from mapper_service.config import MapperSettings
 from mapper_service.core import MapperCore, Publish, Step
 from mapper_service.costmap_out import CostmapOutput
@@ -78,29 +76,6 @@ log = logging.getLogger("mapper_service")
 _POLL = 0.1
 _SLOTS = 2  # scan payloads waiting at most, per scanner (see mapper_service.mailbox)
 _BUILD_YIELD = 0.05  # s a table build waits for a scan's mapping at most, per stage
-
-
-def _release_memory() -> None:
-    """Return freed heap to the OS (glibc keeps it otherwise); a no-op elsewhere."""
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL(None).malloc_trim(0)
-
-
-_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)
-_HEAP_KEPT = 32 << 20  # bytes of freed heap kept, and the largest array taken from the heap
-
-
-def _keep_heap() -> None:
-    """Have glibc keep up to _HEAP_KEPT of freed memory in the heap, and take arrays up to that
-    size from it, rather than from pages mapped afresh and unmapped on every free: a scan traced
-    while its table is built allocates megabytes of temporaries, and the first scans after start
-    would otherwise fault every page of them in again (2,300 faults, 7 ms, on a first scan here;
-    the warm-up's pages are kept for it instead). After each table build, _release_memory gives
-    back what the build peaked at. A no-op elsewhere than glibc."""
-    with contextlib.suppress(OSError, AttributeError):
-        libc = ctypes.CDLL(None)
-        libc.mallopt(_M_TRIM_THRESHOLD, _HEAP_KEPT)
-        libc.mallopt(_M_MMAP_THRESHOLD, _HEAP_KEPT)
 
 
 class MapperService:
@@ -261,7 +236,7 @@ class MapperService:
     def run(self, stop: threading.Event) -> None:
         s = self._session
         self._tables.start()  # the first table's child, loading while the rest is declared
-        _keep_heap()  # (the warm-up's pages then stay for the first scans)
+        heap.keep_freed()  # (the warm-up's pages then stay for the first scans)
         self._core.warm_up()  # (meanwhile: the first scan is then traced warm)
         self._pub = s.declare_publisher(
             self.keys.grid, encoding=zenoh.Encoding(Grid.ENCODING), express=True
@@ -384,7 +359,7 @@ class MapperService:
         if step.mapped and taken is not None:
             self._map_ns.add(time.perf_counter_ns() - taken.arrived_ns)
         if step.tables_built:  # (after the grid went out: it need not wait for this)
-            _release_memory()  # a table built here peaks at ~3x its size; give that back
+            heap.release()  # a table built here peaks at ~3x its size; give that back
         self._log(step.notes)
 
     def _log(self, notes: list[Note]) -> None:

@@ -36,11 +36,11 @@ def test_the_first_scan_is_traced_while_its_table_is_built(
 _TRACE_TWICE = """
 import resource, sys
 import numpy as np
-from mapper_service import service
+from mapper_service import heap
 from mapper_service.grid import GridSpec
 from mapper_service.grid.traversal import traced_grid
 if sys.argv[1] == "kept":
-    service._keep_heap()
+    heap.keep_freed()
 spec = GridSpec()
 angles = np.linspace(-2.09, 2.09, 682, dtype=np.float32)
 ranges = np.full(682, 4.0, dtype=np.float32)
@@ -52,7 +52,7 @@ print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
 
 
 def test_a_traced_scan_reuses_the_pages_the_last_one_freed() -> None:
-    """With the mapper's heap settings (service._keep_heap, before its warm-up) a second traced
+    """With the mapper's heap settings (heap.keep_freed, before its warm-up) a second traced
     scan faults in no new page; with glibc's defaults it faults in its megabytes of temporaries
     again (here ~2,700 pages: ~7 ms of each of the first scans after start)."""
     if not sys.platform.startswith("linux"):
