@@ -273,11 +273,11 @@ static RunFn recall_run_simd = recall_run;
 static LearnFn learn_row_simd = learn_row;
 static int simd = 0;
 
-/* recall(cells, blocks, bits, data, out, age, w, h, xc, yc, xr, yr, now, keep, unknown, free,
- * learn): out and age of every grid cell (data: the scan's grid, int8, h rows of w; out: int8;
- * age: uint16), an unknown cell filled as free where its raster cell was seen free within
- * keep of now; then, if learn, the grid's free cells remembered (now). Returns how many cells
- * were filled.
+/* recall((cells, blocks, bits), (data, out, age, w, h), (xc, yc, xr, yr), now, keep,
+ * (unknown, free), learn): out and age of every grid cell (data: the scan's grid, int8, h rows
+ * of w; out: int8; age: uint16), an unknown cell filled as free where its raster cell was seen
+ * free within keep of now; then, if learn, the grid's free cells remembered (now). Returns how
+ * many cells were filled.
  *
  * The two in one pass: row r is learnt once row r + 2 is recalled. Two cells whose centres
  * fall in one raster cell are less than a diagonal apart, so no row recalled after that reads
@@ -288,9 +288,9 @@ static PyObject *recall(PyObject *self, PyObject *args) {
     Py_ssize_t w, h;
     long long now, keep;
     (void)self;
-    if (!PyArg_ParseTuple(args, "OOiOOOnnOOOOLLiip", &o_cells, &o_blocks, &bits, &o_data,
-                          &o_out, &o_age, &w, &h, &o_xc, &o_yc, &o_xr, &o_yr, &now, &keep,
-                          &unknown, &fr, &learn))
+    if (!PyArg_ParseTuple(args, "(OOi)(OOOnn)(OOOO)LL(ii)p", &o_cells, &o_blocks, &bits,
+                          &o_data, &o_out, &o_age, &w, &h, &o_xc, &o_yc, &o_xr, &o_yr, &now,
+                          &keep, &unknown, &fr, &learn))
         return NULL;
     if (!check_bits(bits) || !check_grid(w, h)) return NULL;
     Buffers bs = {.n = 0};
@@ -363,14 +363,14 @@ static inline Py_ssize_t cell_of(double gx, double gy, Py_ssize_t w, Py_ssize_t 
     return (Py_ssize_t)v * w + (Py_ssize_t)u;
 }
 
-/* points(px, py, pt, hx, hy, data, out, age, npx, npy, npt, w, h, res, x, y, c, s, now, keep,
- * free, occupied): the remembered obstacle points (odometry frame: px, py; seen at pt) and
- * this scan's hits (grid frame: hx, hy), against the grid at pose (x, y, yaw: c = cos yaw,
- * s = sin yaw), as Memory.apply's NumPy path does it. A fresh point whose cell the grid shows
- * neither free nor occupied is kept, and shown occupied in out (age: how long ago it was
- * seen); a hit in a cell the grid marks occupied, or outside the grid, becomes a point. The
- * kept points, then the new ones, are written to npx, npy, npt (room for len(px) + len(hx)).
- * Returns (how many were written, how many cells the points newly marked). */
+/* points((px, py, pt), (hx, hy), (data, out, age, w, h), (npx, npy, npt), (x, y, c, s), res,
+ * now, keep, (free, occupied)): the remembered obstacle points (odometry frame: px, py; seen
+ * at pt) and this scan's hits (grid frame: hx, hy), against the grid at pose (x, y, yaw: c =
+ * cos yaw, s = sin yaw), as Memory.apply's NumPy path does it. A fresh point whose cell the
+ * grid shows neither free nor occupied is kept, and shown occupied in out (age: how long ago
+ * it was seen); a hit in a cell the grid marks occupied, or outside the grid, becomes a point.
+ * The kept points, then the new ones, are written to npx, npy, npt (room for len(px) +
+ * len(hx)). Returns (how many were written, how many cells the points newly marked). */
 static PyObject *points(PyObject *self, PyObject *args) {
     PyObject *o_px, *o_py, *o_pt, *o_hx, *o_hy, *o_data, *o_out, *o_age, *o_npx, *o_npy, *o_npt;
     Py_ssize_t w, h;
@@ -378,9 +378,9 @@ static PyObject *points(PyObject *self, PyObject *args) {
     long long now, keep;
     int fr, occ;
     (void)self;
-    if (!PyArg_ParseTuple(args, "OOOOOOOOOOOnndddddLLii", &o_px, &o_py, &o_pt, &o_hx, &o_hy,
-                          &o_data, &o_out, &o_age, &o_npx, &o_npy, &o_npt, &w, &h, &res, &x,
-                          &y, &c, &s, &now, &keep, &fr, &occ))
+    if (!PyArg_ParseTuple(args, "(OOO)(OO)(OOOnn)(OOO)(dddd)dLL(ii)", &o_px, &o_py, &o_pt,
+                          &o_hx, &o_hy, &o_data, &o_out, &o_age, &w, &h, &o_npx, &o_npy, &o_npt,
+                          &x, &y, &c, &s, &res, &now, &keep, &fr, &occ))
         return NULL;
     if (!check_grid(w, h)) return NULL;
     Buffers bs = {.n = 0};
@@ -449,7 +449,7 @@ static PyObject *points(PyObject *self, PyObject *args) {
     return Py_BuildValue("nn", kept, marked);
 }
 
-/* axes(xc, yc, xr, yr, bx, by, c, s): where the grid's cell centres fall in the raster, in
+/* axes((xc, yc, xr, yr), bx, by, c, s): where the grid's cell centres fall in the raster, in
  * fixed point, by column and by row, as Memory._axes computes them with NumPy (the same
  * operations in the same order): xc[i] = floor((bx + c * col_i) * 2**16), yc[i] with by and
  * s, xr[j] = floor(-s * row_j * 2**16), yr[j] with c, where col_i = i + 0.5 - w / 2 (w =
@@ -458,7 +458,7 @@ static PyObject *axes(PyObject *self, PyObject *args) {
     PyObject *o_xc, *o_yc, *o_xr, *o_yr;
     double bx, by, c, s;
     (void)self;
-    if (!PyArg_ParseTuple(args, "OOOOdddd", &o_xc, &o_yc, &o_xr, &o_yr, &bx, &by, &c, &s))
+    if (!PyArg_ParseTuple(args, "(OOOO)dddd", &o_xc, &o_yc, &o_xr, &o_yr, &bx, &by, &c, &s))
         return NULL;
     const Py_ssize_t w = PyObject_Length(o_xc), h = PyObject_Length(o_xr);
     if (w < 0 || h < 0) return NULL;

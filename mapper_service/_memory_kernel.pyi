@@ -6,60 +6,22 @@ import numpy.typing as npt
 BLOCK_BITS: int
 FIX: int
 
+F64 = npt.NDArray[np.float64]
+I32 = npt.NDArray[np.int32]
+I64 = npt.NDArray[np.int64]
+Raster = tuple[I32, I32, int]  # cells, blocks, bits
+Grid = tuple[npt.NDArray[np.int8], npt.NDArray[np.int8], npt.NDArray[np.uint16], int, int]
+Axes = tuple[I32, I32, I32, I32]  # xc, yc, xr, yr
+Points = tuple[F64, F64, I64]  # x, y, seen
+
+def axes(axes: Axes, bx: float, by: float, cos_yaw: float, sin_yaw: float, /) -> None: ...
 def recall(
-    cells: npt.NDArray[np.int32],
-    blocks: npt.NDArray[np.int32],
-    bits: int,
-    data: npt.NDArray[np.int8],
-    out: npt.NDArray[np.int8],
-    age: npt.NDArray[np.uint16],
-    width: int,
-    height: int,
-    xc: npt.NDArray[np.int32],
-    yc: npt.NDArray[np.int32],
-    xr: npt.NDArray[np.int32],
-    yr: npt.NDArray[np.int32],
-    now: int,
-    keep: int,
-    unknown: int,
-    free: int,
-    learn: bool,
-    /,
-) -> int: ...
-def axes(
-    xc: npt.NDArray[np.int32],
-    yc: npt.NDArray[np.int32],
-    xr: npt.NDArray[np.int32],
-    yr: npt.NDArray[np.int32],
-    bx: float,
-    by: float,
-    cos_yaw: float,
-    sin_yaw: float,
-    /,
-) -> None: ...
+    raster: Raster, grid: Grid, axes: Axes, now: int, keep: int, values: tuple[int, int],
+    learn: bool, /,
+) -> int: ...  # fmt: skip
 def points(
-    px: npt.NDArray[np.float64],
-    py: npt.NDArray[np.float64],
-    pt: npt.NDArray[np.int64],
-    hx: npt.NDArray[np.float64],
-    hy: npt.NDArray[np.float64],
-    data: npt.NDArray[np.int8],
-    out: npt.NDArray[np.int8],
-    age: npt.NDArray[np.uint16],
-    npx: npt.NDArray[np.float64],
-    npy: npt.NDArray[np.float64],
-    npt_: npt.NDArray[np.int64],
-    width: int,
-    height: int,
-    resolution: float,
-    x: float,
-    y: float,
-    cos_yaw: float,
-    sin_yaw: float,
-    now: int,
-    keep: int,
-    free: int,
-    occupied: int,
-    /,
-) -> tuple[int, int]: ...
+    points: Points, hits: tuple[F64, F64], grid: Grid, into: Points,
+    pose: tuple[float, float, float, float], resolution: float, now: int, keep: int,
+    values: tuple[int, int], /,
+) -> tuple[int, int]: ...  # fmt: skip
 def use_simd(on: bool, /) -> bool: ...

@@ -153,8 +153,11 @@ class Memory:
         self._v = np.empty((spec.height, spec.width), dtype=np.int32)
         self._slot = np.empty(n, dtype=np.intp)
         # (the compiled kernel's) where the cell centres fall, by column and by row (_axes)
-        self._xy = tuple(
-            np.empty(k, dtype=np.int32) for k in (spec.width,) * 2 + (spec.height,) * 2
+        self._xy = (
+            np.empty(spec.width, dtype=np.int32),
+            np.empty(spec.width, dtype=np.int32),
+            np.empty(spec.height, dtype=np.int32),
+            np.empty(spec.height, dtype=np.int32),
         )
         self._epoch_ns = 0
         self._px = np.zeros(0)
@@ -264,61 +267,32 @@ class Memory:
         w, h, keep, m = spec.width, spec.height, self.keep, self.side - 1
         data = np.ascontiguousarray(data, dtype=np.int8)
         corner = self._window(pose)
-        xc, yc, xr, yr = self._xy
         c, s = math.cos(pose.yaw), math.sin(pose.yaw)
         fx, fy = pose.x / spec.resolution - corner[0], pose.y / spec.resolution - corner[1]
-        kernel.axes(xc, yc, xr, yr, fx + (corner[0] & m), fy + (corner[1] & m), c, s)
+        axes = self._xy
+        kernel.axes(axes, fx + (corner[0] & m), fy + (corner[1] & m), c, s)
         out = np.empty_like(data)
         age: Ages = np.empty(data.shape, dtype=np.uint16)
-        cells, blocks, bits = self._cells, self._blocks, self._bits
-        remembered = kernel.recall(
-            cells,
-            blocks,
-            bits,
-            data,
-            out,
-            age,
-            w,
-            h,
-            xc,
-            yc,
-            xr,
-            yr,
-            now,
-            keep,
-            vals.unknown,
-            vals.free,
-            learn,
-        )
+        grid = (data, out, age, w, h)
+        raster = (self._cells, self._blocks, self._bits)
+        remembered = kernel.recall(raster, grid, axes, now, keep, (vals.unknown, vals.free), learn)
         hx, hy = (np.ascontiguousarray(a, dtype=np.float64) for a in hits)
         room = self._px.size + hx.size
-        px, py, pt = np.empty(room), np.empty(room), np.empty(room, dtype=np.int64)
+        into = (np.empty(room), np.empty(room), np.empty(room, dtype=np.int64))
         count, marked = kernel.points(
-            self._px,
-            self._py,
-            self._pt,
-            hx,
-            hy,
-            data,
-            out,
-            age,
-            px,
-            py,
-            pt,
-            w,
-            h,
+            (self._px, self._py, self._pt),
+            (hx, hy),
+            grid,
+            into,
+            (pose.x, pose.y, c, s),
             spec.resolution,
-            pose.x,
-            pose.y,
-            c,
-            s,
             now,
             keep,
-            vals.free,
-            vals.occupied,
+            (vals.free, vals.occupied),
         )
         if learn:
             first = max(0, count - _MAX_POINTS)  # the oldest go first
+            px, py, pt = into
             self._px, self._py, self._pt = px[first:count], py[first:count], pt[first:count]
         return Remembered(out, age, remembered + marked)
 

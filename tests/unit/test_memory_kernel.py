@@ -173,8 +173,14 @@ def test_bad_buffers_are_refused_not_read() -> None:
             xc=xc, yc=yc, xr=xr, yr=yr,
         )  # fmt: skip
         a.update(change)
+        v = list(a.values())
         loose: Any = k  # (called with what the stub would refuse)
-        return int(loose.recall(*a.values(), 10, 5, VALUES.unknown, VALUES.free, True))
+        return int(
+            loose.recall(
+                tuple(v[:3]), tuple(v[3:8]), tuple(v[8:]), 10, 5, (VALUES.unknown, VALUES.free),
+                True,
+            )
+        )  # fmt: skip
 
     assert recall() == 0  # (as given: nothing remembered yet)
     with pytest.raises(ValueError, match="cells"):
@@ -199,14 +205,20 @@ def test_bad_buffers_are_refused_not_read() -> None:
     read_only.flags.writeable = False
     with pytest.raises((BufferError, ValueError), match=r"read-only|writable"):
         recall(out=read_only)
+    loose: Any = k
+    with pytest.raises(TypeError):
+        loose.recall(
+            (cells, blocks), (data, out, age, w, h), (xc, yc, xr, yr), 10, 5, (50, 0), True
+        )
+    f64, i64 = np.zeros(3), np.zeros(3, np.int64)
     with pytest.raises(ValueError, match="npx"):
         k.points(
-            *(np.zeros(3),) * 2, np.zeros(3, np.int64), *(np.zeros(2),) * 2, data, out, age,
-            *(np.zeros(4),) * 2, np.zeros(5, np.int64), w, h, 0.1, 0.0, 0.0, 1.0, 0.0, 10, 5,
-            VALUES.free, VALUES.occupied,
+            (f64, f64, i64), (np.zeros(2), np.zeros(2)), (data, out, age, w, h),
+            (np.zeros(4), np.zeros(4), np.zeros(5, np.int64)), (0.0, 0.0, 1.0, 0.0), 0.1, 10,
+            5, (VALUES.free, VALUES.occupied),
         )  # fmt: skip
     with pytest.raises(ValueError, match="grid"):
-        k.axes(np.zeros(0, np.int32), np.zeros(0, np.int32), xr, yr, 0.0, 0.0, 1.0, 0.0)
+        k.axes((np.zeros(0, np.int32), np.zeros(0, np.int32), xr, yr), 0.0, 0.0, 1.0, 0.0)
 
 
 @pytest.mark.parametrize("yaw", [0.0, 0.7, -2.9, math.pi / 2])
@@ -225,6 +237,6 @@ def test_the_kernel_places_cells_where_numpy_does(yaw: float) -> None:
     m = mem.side - 1
     fx = pose.x / spec.resolution - corner[0] + (corner[0] & m)
     fy = pose.y / spec.resolution - corner[1] + (corner[1] & m)
-    k.axes(got[0], got[1], got[2], got[3], fx, fy, math.cos(yaw), math.sin(yaw))
+    k.axes((got[0], got[1], got[2], got[3]), fx, fy, math.cos(yaw), math.sin(yaw))
     for a, b in zip(got, want, strict=True):
         assert np.array_equal(a, b)
