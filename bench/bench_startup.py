@@ -213,7 +213,7 @@ def main() -> None:
         "mapper keeps freed heap for them (mapper_service/heap.py, `keep_freed`, before its "
         "warm-up trace), so they reuse the warm-up's pages: with glibc's defaults they faulted "
         "in their temporaries again, about 2,300 and 1,000 to 2,000 pages (the first two scans "
-        "then took 13 to 19 ms and 10 to 15 ms of CPU in the mapper, scan → grid up to 25 ms "
+        "then took 11 to 17 ms and 9 to 15 ms of CPU in the mapper, scan → grid up to 25 ms "
         "and 23 ms; 7 ms each now). The process replay runs in this benchmark's process, with "
         "glibc's defaults and without the service's outputs, so its first scans show the "
         "traces alone. "
