@@ -47,6 +47,10 @@ _PIECES = 64  # buffers in a reply, at most (a table has about 20)
 _PR_SET_PDEATHSIG = 1
 _NICE = 10  # the child's lower priority: on a busy board, the scans traced meanwhile go first
 SPARE_S = 60.0  # how long the child started ahead waits for the first build
+# How long a spare let go by its timer has to exit by itself (nothing waits on that thread): at
+# a lower priority on a busy board it may still be loading NumPy when told to go (a full test
+# run beside a busy loop took it past a second once).
+SPARE_EXIT_S = 10.0
 
 
 class NoTable(Exception):
@@ -138,7 +142,7 @@ class ChildTables:
             if self._spare is not spare:
                 return
             self._spare = None
-        _end(spare)
+        _end(spare, SPARE_EXIT_S)
 
     def _failed(self, e: BaseException) -> None:
         self.failed += 1
@@ -226,14 +230,14 @@ class ChildTables:
                 child.wait()
 
 
-def _end(idle: subprocess.Popen[bytes]) -> None:
+def _end(idle: subprocess.Popen[bytes], within: float = 1.0) -> None:
     """End a child that waits for its request: its stdin closed, it exits by itself (so it
-    ends as any process does, its files written); killed if it does not within a second."""
+    ends as any process does, its files written); killed if it does not ``within`` seconds."""
     with contextlib.suppress(OSError):
         if idle.stdin is not None:
             idle.stdin.close()
         try:
-            idle.wait(1.0)
+            idle.wait(within)
         except subprocess.TimeoutExpired:
             idle.kill()
             idle.wait()
