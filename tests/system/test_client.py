@@ -138,8 +138,15 @@ def test_latest_grid_refuses_an_oversize_reply_unread(
     good = golden_grid()
 
     def publish_once_answered() -> None:
+        # Once this session knows of the client's subscriber (its declaration may trail the
+        # query on a loaded machine, and a put no subscriber matches is not sent), and blocking
+        # (behind the 16 MB reply, a put with Zenoh's default policy may be dropped here)
         if answered.wait(60):
-            zsession.put(client.keys.grid, encode_grid(good))
+            pub = matched_publisher(zsession, client.keys.grid, block=True, wait=60)
+            try:
+                pub.put(encode_grid(good))
+            finally:
+                pub.undeclare()
 
     queryable = zsession.declare_queryable(client.keys.grid, answer)
     t = threading.Thread(target=publish_once_answered)
