@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
-from websockets.exceptions import InvalidStatus
+from websockets.exceptions import ConnectionClosedError, InvalidStatus
 from websockets.sync.client import connect
 from websockets.typing import Origin, Subprotocol
 
@@ -298,7 +298,17 @@ def test_sixteen_idle_clients_and_a_costmap_flood_leave_a_new_client_its_rates(
             assert time.monotonic() < deadline, "no idle client was let go"
             stop.wait(0.1)  # (between asks)
         fox.wait_for("let go for a new one")
-        new = stack.enter_context(FoxgloveClient(url))  # into the place it left
+        # Into the place it left, once the front has seen it leave: until then the cap holds,
+        # and unless another client has passed the grace (their handshakes spread over seconds
+        # on a loaded machine) the new one is refused (503, or the socket closed on it).
+        deadline = time.monotonic() + WAIT
+        while True:
+            try:
+                new = stack.enter_context(FoxgloveClient(url))
+                break
+            except (InvalidStatus, ConnectionClosedError, ConnectionResetError):
+                assert time.monotonic() < deadline, "the place the asker left was never freed"
+                stop.wait(0.1)
         new.subscribe(GRID_TOPIC, SCAN_TOPIC)
         first = {GRID_TOPIC: False, SCAN_TOPIC: False}
         for r in new.messages():  # both flowing: the windows may start
