@@ -118,19 +118,25 @@ static int tile_fresh(const int32_t *blocks, int bits, const int32_t *xc, const 
     return 0;
 }
 
-/* One free cell of the grid: now, in its raster cell, and in that cell's block unless it is
- * the block the row's last free cell wrote (*last: its index). */
+/* now, in the block of raster cell (u, v), unless it is the block the row's last free cell
+ * wrote (*last: its index). */
+static inline void mark_block(int32_t *blocks, int bits, int32_t u, int32_t v, int32_t now,
+                              Py_ssize_t *last) {
+    const Py_ssize_t k = ((Py_ssize_t)(v >> BLOCK_BITS) << (bits - BLOCK_BITS)) | (u >> BLOCK_BITS);
+    if (k != *last) {
+        blocks[k] = blocks[k] > now ? blocks[k] : now;
+        *last = k;
+    }
+}
+
+/* One free cell of the grid: now, in its raster cell and (mark_block) that cell's block. */
 static inline void learn_cell(int32_t *cells, int32_t *blocks, int bits, const int32_t *xc,
                               const int32_t *yc, int32_t ur, int32_t vr, Py_ssize_t c,
                               int32_t now, Py_ssize_t *last) {
     const int32_t m = (1 << bits) - 1;
     const int32_t u = ((xc[c] + ur) >> FIX) & m, v = ((yc[c] + vr) >> FIX) & m;
     cells[((Py_ssize_t)v << bits) | u] = now;
-    const Py_ssize_t k = ((Py_ssize_t)(v >> BLOCK_BITS) << (bits - BLOCK_BITS)) | (u >> BLOCK_BITS);
-    if (k != *last) {
-        blocks[k] = blocks[k] > now ? blocks[k] : now;
-        *last = k;
-    }
+    mark_block(blocks, bits, u, v, now, last);
 }
 
 /* Row r of the grid learnt: its free cells written (now) in the raster cells they read. */
@@ -234,7 +240,7 @@ learn_row_avx2(int32_t *cells, int32_t *blocks, int bits, const int8_t *data, Py
                const int32_t *xc, const int32_t *yc, const int32_t *xr, const int32_t *yr,
                Py_ssize_t r, int32_t now, int8_t fv) {
     const int8_t *d = data + r * w;
-    const int32_t ur = xr[r], vr = yr[r], bb = bits - BLOCK_BITS;
+    const int32_t ur = xr[r], vr = yr[r];
     const __m256i m = _mm256_set1_epi32((1 << bits) - 1), vu = _mm256_set1_epi32(ur),
                   vv = _mm256_set1_epi32(vr), vfree = _mm256_set1_epi32(fv);
     const __m128i shift = _mm_cvtsi32_si128(bits);
@@ -247,18 +253,14 @@ learn_row_avx2(int32_t *cells, int32_t *blocks, int bits, const int8_t *data, Py
                       y = _mm256_loadu_si256((const __m256i *)(yc + c));
         const __m256i u = _mm256_and_si256(_mm256_srai_epi32(_mm256_add_epi32(x, vu), FIX), m),
                       v = _mm256_and_si256(_mm256_srai_epi32(_mm256_add_epi32(y, vv), FIX), m);
-        int32_t at[8], bu[8], bv[8];
+        int32_t at[8], cu[8], cv[8];
         _mm256_storeu_si256((__m256i *)at, _mm256_or_si256(_mm256_sll_epi32(v, shift), u));
-        _mm256_storeu_si256((__m256i *)bu, _mm256_srli_epi32(u, BLOCK_BITS));
-        _mm256_storeu_si256((__m256i *)bv, _mm256_srli_epi32(v, BLOCK_BITS));
+        _mm256_storeu_si256((__m256i *)cu, u);
+        _mm256_storeu_si256((__m256i *)cv, v);
         for (; mask; mask &= mask - 1) {
             const int k = __builtin_ctz((unsigned)mask);
             cells[at[k]] = now;
-            const Py_ssize_t b = ((Py_ssize_t)bv[k] << bb) | bu[k];
-            if (b != last) {
-                blocks[b] = blocks[b] > now ? blocks[b] : now;
-                last = b;
-            }
+            mark_block(blocks, bits, cu[k], cv[k], now, &last);
         }
     }
     for (; c < w; c++)
@@ -507,6 +509,7 @@ static PyMethodDef methods[] = {
 static struct PyModuleDef module = {
     PyModuleDef_HEAD_INIT, "_memory_kernel",
     "The memory's per-cell loops, compiled (mapper_service/memory.py).", -1, methods,
+    NULL, NULL, NULL, NULL,
 };
 
 PyMODINIT_FUNC PyInit__memory_kernel(void) {
